@@ -1,0 +1,3 @@
+from elsd_cli.app import main
+
+main()

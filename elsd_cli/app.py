@@ -1,0 +1,40 @@
+"""The ``elsd`` typer application: a thin root that registers one module per command."""
+from __future__ import annotations
+
+import logging
+
+import typer
+
+from elsd_cli.commands import describe, detect, evaluate, info, match, synth, train
+
+app = typer.Typer(
+    name="elsd",
+    help="Detect, describe and match line segments with ELSD (ICCV 2021).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _root(
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug messages."),
+) -> None:
+    """Detect, describe and match line segments with ELSD (ICCV 2021)."""
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+
+
+app.command("detect")(detect.detect)
+app.command("describe")(describe.describe)
+app.command("match")(match.match)
+app.command("info")(info.info)
+app.command("train")(train.train)
+app.command("eval")(evaluate.evaluate)
+app.command("synth")(synth.synth)
+
+
+def main() -> None:
+    app()
