@@ -1,9 +1,53 @@
-"""`elsd describe`."""
+"""`elsd describe`: line descriptors (of the model's lines or of given lines)."""
 from __future__ import annotations
 
-from elsd_cli.errors import not_available
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from elsd_cli.commands._common import (
+    BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
+    ThresholdOpt, WorkersOpt,
+)
 
 
-def describe() -> None:
-    """Not available yet."""
-    raise not_available("describe", "tracked in the project's issues")
+def describe(
+    inputs: Annotated[
+        list[str],
+        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg').", show_default=False),
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Features file (HDF5); added to if it exists.")] = Path("features.h5"),
+    lines: Annotated[
+        Optional[Path],
+        typer.Option("--lines", help="Describe the lines stored in this HDF5 file (from elsd detect or another detector) instead of detecting."),
+    ] = None,
+    recursive: RecursiveOpt = False,
+    model: ModelOpt = "default",
+    device: DeviceOpt = "auto",
+    batch_size: BatchOpt = 4,
+    workers: WorkersOpt = 2,
+    input_size: InputSizeOpt = None,
+    threshold: ThresholdOpt = None,
+    max_lines: MaxLinesOpt = None,
+    overlay_dir: Annotated[
+        Optional[Path], typer.Option(help="Write an overlay PNG per image here.")
+    ] = None,
+    overwrite: OverwriteOpt = False,
+) -> None:
+    """Compute line descriptors and write lines, scores and descriptors to an HDF5 file.
+
+    Without --lines the model detects its own lines (like `elsd detect --descriptors`).
+    With --lines, each image's lines are read from that file (same keys: paths relative
+    to the input folder) and only described; their scores are copied.
+
+    Exit codes: 0 all images written, 1 some failed, 2 bad usage, 130 interrupted.
+    """
+    from elsd_cli.commands._run import run_images
+
+    run_images(
+        command="describe", inputs=inputs, output=output, recursive=recursive, model=model,
+        device=device, batch_size=batch_size, workers=workers, input_size=input_size,
+        threshold=threshold, max_lines=max_lines, descriptors=True,
+        overlay_dir=overlay_dir, overwrite=overwrite, lines_from=lines,
+    )

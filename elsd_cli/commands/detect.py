@@ -1,9 +1,53 @@
-"""`elsd detect`."""
+"""`elsd detect`: line segments of images or folders into an HDF5 results file."""
 from __future__ import annotations
 
-from elsd_cli.errors import not_available
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from elsd_cli.commands._common import (
+    BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
+    ThresholdOpt, WorkersOpt,
+)
 
 
-def detect() -> None:
-    """Not available yet."""
-    raise not_available("detect", "tracked in the project's issues")
+def detect(
+    inputs: Annotated[
+        list[str],
+        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg').", show_default=False),
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Results file (HDF5); added to if it exists.")] = Path("lines.h5"),
+    recursive: RecursiveOpt = False,
+    model: ModelOpt = "default",
+    device: DeviceOpt = "auto",
+    batch_size: BatchOpt = 4,
+    workers: WorkersOpt = 2,
+    input_size: InputSizeOpt = None,
+    threshold: ThresholdOpt = None,
+    max_lines: MaxLinesOpt = None,
+    descriptors: Annotated[
+        bool, typer.Option("--descriptors/--no-descriptors", help="Also store a descriptor per line.")
+    ] = False,
+    overlay_dir: Annotated[
+        Optional[Path], typer.Option(help="Write an overlay PNG per image (lines coloured by score) here.")
+    ] = None,
+    overwrite: OverwriteOpt = False,
+) -> None:
+    """Detect line segments and write them to an HDF5 file.
+
+    Each image becomes a group named by its path relative to the input folder, holding
+    lines (N,2,2) xy in original pixels and scores (N,). Images already in the file are
+    skipped, so an interrupted run is resumed by running the same command again. A bad
+    image is reported on one line and skipped.
+
+    Exit codes: 0 all images written, 1 some failed, 2 bad usage, 130 interrupted.
+    """
+    from elsd_cli.commands._run import run_images
+
+    run_images(
+        command="detect", inputs=inputs, output=output, recursive=recursive, model=model,
+        device=device, batch_size=batch_size, workers=workers, input_size=input_size,
+        threshold=threshold, max_lines=max_lines, descriptors=descriptors,
+        overlay_dir=overlay_dir, overwrite=overwrite,
+    )

@@ -11,13 +11,21 @@ Layout (documented in docs/conventions.md):
   int32 (-1 = unmatched) and ``matching_scores0`` (N0,) float32;
 - file attributes describe what made the file (e.g. the model config as JSON).
 
-Every write closes the group before returning and callers flush after each image, so a
-killed run leaves every finished image readable.
+Crash safety: :class:`ResultsFile` opens the file, writes one batch and closes it again,
+so between batches the file on disk is always complete and closed; a run killed (even with
+SIGKILL) loses at most the batch being written, and the file stays readable by any HDF5
+reader. Files use the default (oldest compatible) format, so that older h5py/HDF5 builds and
+other tools read them, and their superblock has no "file open" flag that a kill would leave
+set.
 """
 from __future__ import annotations
 
 from collections.abc import Iterable
 from pathlib import Path
+
+import json
+import time
+from typing import Any
 
 import h5py
 import numpy as np
@@ -143,3 +151,130 @@ def read_all_features(path: str | Path, keys: Iterable[str] | None = None) -> di
     with h5py.File(path, "r") as f:
         names = list(keys) if keys is not None else list_images(f)
         return {k: read_features(f, k) for k in names}
+
+
+def write_file_attrs(f: h5py.File, **attrs: Any) -> None:
+    """Set file attributes; dicts and lists are stored as JSON strings, None is skipped.
+
+    Always also sets ``elsd_version``.
+    """
+    f.attrs["elsd_version"] = __version__
+    for k, v in attrs.items():
+        if v is None:
+            continue
+        f.attrs[k] = json.dumps(v, sort_keys=True, default=str) if isinstance(v, (dict, list)) else v
+
+
+def read_file_attrs(f: h5py.File) -> dict[str, Any]:
+    """File attributes; values that are JSON objects (e.g. ``config``) are decoded."""
+    out: dict[str, Any] = {}
+    for k, v in f.attrs.items():
+        if isinstance(v, bytes):
+            v = v.decode()
+        if isinstance(v, str) and v[:1] in "{[":
+            try:
+                v = json.loads(v)
+            except ValueError:
+                pass
+        elif isinstance(v, np.generic):
+            v = v.item()
+        out[k] = v
+    return out
+
+
+class ResultsFileError(Exception):
+    """A results file that cannot be opened or written; ``str(e)`` is one line."""
+
+
+def _open(path: Path, mode: str) -> h5py.File:
+    try:
+        return h5py.File(path, mode)
+    except FileNotFoundError:
+        raise ResultsFileError(f"{str(path)!r} does not exist") from None
+    except (OSError, ValueError) as e:
+        msg = str(e)
+        if "lock" in msg.lower():
+            raise ResultsFileError(
+                f"{str(path)!r} is open in another program (close it there, or use another file)"
+            ) from None
+        if path.exists() and not h5py.is_hdf5(path):
+            raise ResultsFileError(
+                f"{str(path)!r} exists and is not an HDF5 file; not touching it "
+                "(delete it or choose another file)"
+            ) from None
+        if path.exists():
+            raise ResultsFileError(f"cannot open {str(path)!r}: {msg}") from None
+        raise ResultsFileError(f"cannot create {str(path)!r}: {msg}") from None
+
+
+def open_results(path: str | Path, mode: str = "r") -> h5py.File:
+    """``h5py.File(path, mode)`` with one-line :class:`ResultsFileError` messages."""
+    return _open(Path(path), mode)
+
+
+class ResultsFile:
+    """Append-only writer of a results file that survives being killed.
+
+    Each :meth:`write_images` / :meth:`write_pairs` call opens the file, writes and closes
+    it, so the file is complete and closed between calls.
+
+    Args:
+        path: the ``.h5`` file; created (with its parent folders) if missing.
+        attrs: file attributes to set (see :func:`write_file_attrs`).
+    Raises:
+        ResultsFileError: the path cannot be created or is not an HDF5 file.
+    """
+
+    def __init__(self, path: str | Path, **attrs: Any):
+        self.path = Path(path)
+        if self.path.is_dir():
+            raise ResultsFileError(f"{str(self.path)!r} is a folder; give a .h5 file path")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):
+            raise ResultsFileError(
+                f"cannot create {str(self.path)!r}: {str(self.path.parent)!r} is not a folder"
+            ) from None
+        except OSError as e:
+            raise ResultsFileError(f"cannot create {str(self.path)!r}: {e.strerror}") from None
+        with _open(self.path, "a") as f:
+            self.images = set(list_images(f))
+            self.pairs = set(list_pairs(f))
+            self.attrs = read_file_attrs(f)
+            if attrs:
+                write_file_attrs(f, **attrs)
+        self.write_seconds = 0.0
+
+    def set_attrs(self, **attrs: Any) -> None:
+        """Set file attributes (see :func:`write_file_attrs`)."""
+        with _open(self.path, "a") as f:
+            write_file_attrs(f, **attrs)
+        self.attrs = {**self.attrs, **attrs}
+
+    def write_images(self, records: Iterable[dict], model: str = "") -> None:
+        """Write image groups; each record has ``key``, ``lines``, ``scores``,
+        ``image_size`` and optionally ``descriptors`` (see :func:`write_features`)."""
+        records = list(records)
+        if not records:
+            return
+        t = time.perf_counter()
+        with _open(self.path, "a") as f:
+            for r in records:
+                write_features(
+                    f, r["key"], r["lines"], r["scores"], r["image_size"],
+                    descriptors=r.get("descriptors"), model=model,
+                )
+                self.images.add(r["key"])
+        self.write_seconds += time.perf_counter() - t
+
+    def write_pairs(self, records: Iterable[tuple[str, str, np.ndarray, np.ndarray]]) -> None:
+        """Write pair groups from ``(name0, name1, matches0, scores0)`` tuples."""
+        records = list(records)
+        if not records:
+            return
+        t = time.perf_counter()
+        with _open(self.path, "a") as f:
+            for name0, name1, m, s in records:
+                write_matches(f, name0, name1, m, s)
+                self.pairs.add(pair_key(name0, name1))
+        self.write_seconds += time.perf_counter() - t

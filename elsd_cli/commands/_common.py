@@ -1,0 +1,113 @@
+"""Shared pieces of the inference commands (detect, describe, match): model loading,
+progress display, per-image messages, exit codes.
+
+Exit codes: 0 every image (pair) is in the output, 1 some failed (each reported on one
+line; the others are written), 2 bad usage (no images, unwritable output, bad option,
+unknown model), 130 interrupted (what was finished is saved; run again to continue).
+"""
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+from typing import Annotated, Optional
+
+import typer
+from rich.markup import escape
+
+from elsd_cli.errors import err_console, fail
+
+EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+# Options shared by several commands (typer.Option objects can be reused).
+ModelOpt = Annotated[
+    str,
+    typer.Option(
+        "--model", "-m",
+        help="Bundled model name, checkpoint path, or random:<preset> (untrained, for tests).",
+    ),
+]
+DeviceOpt = Annotated[str, typer.Option(help="auto (cuda if available), cpu, cuda or cuda:N.")]
+InputSizeOpt = Annotated[
+    Optional[int],
+    typer.Option(help="Network input side in pixels (multiple of 32); default: the model's."),
+]
+ThresholdOpt = Annotated[
+    Optional[float], typer.Option(min=0.0, max=1.0, help="Keep lines scoring at least this.")
+]
+MaxLinesOpt = Annotated[Optional[int], typer.Option(min=1, help="Keep at most this many lines per image.")]
+WorkersOpt = Annotated[int, typer.Option(min=0, help="Image-decoding threads (0: decode in the main thread).")]
+BatchOpt = Annotated[int, typer.Option(min=1, help="Images per network forward pass.")]
+RecursiveOpt = Annotated[bool, typer.Option("--recursive", "-r", help="Descend into sub-folders.")]
+OverwriteOpt = Annotated[
+    bool, typer.Option(help="Recompute items already in the output file (default: skip them).")
+]
+
+
+def say(message: str) -> None:
+    """A one-line note on stderr (file names are printed literally)."""
+    err_console.print(escape(message), highlight=False, soft_wrap=True)
+
+
+def usage_error(message: str) -> typer.Exit:
+    """One-line error, exit code 2."""
+    return fail(escape(message), EXIT_USAGE)
+
+
+def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None):
+    """A Detector, or a usage error (exit 2) with a one-line reason."""
+    try:
+        from elsd_core.inference import Detector
+    except ImportError as e:  # pragma: no cover - broken install
+        raise usage_error(f"the model code cannot be imported: {e}") from None
+    try:
+        return Detector(
+            model=model, device=device, input_size=input_size,
+            threshold=threshold, max_lines=max_lines,
+        )
+    except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise usage_error(f"cannot load model {model!r}: {reason}") from None
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """Turn SIGTERM into KeyboardInterrupt while inside (so `kill` saves like Ctrl-C)."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def make_progress(unit: str = "img"):
+    """A rich Progress on stderr with a rate column; disabled when stderr is not a TTY."""
+    from rich.progress import (
+        BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn,
+        TimeElapsedColumn, TimeRemainingColumn,
+    )
+    from rich.text import Text
+
+    class RateColumn(ProgressColumn):
+        def render(self, task):
+            speed = task.finished_speed or task.speed
+            return Text(f"{speed:.1f} {unit}/s" if speed else f"- {unit}/s", style="cyan")
+
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
+        TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+        console=err_console, disable=not err_console.is_terminal, transient=False,
+    )
+
+
+def out_console():
+    from rich.console import Console
+
+    return Console(file=sys.stdout, highlight=False, soft_wrap=True)

@@ -1,0 +1,153 @@
+"""Overlays of detected and matched line segments (OpenCV drawing, no matplotlib).
+
+- :func:`draw_lines`: segments over a dimmed grey copy of the image, coloured by score
+  (``turbo`` colour map, score 0 blue ... 1 red; scores are clipped to [0, 1]), at the
+  resolution of the image given. The CLI passes the decoded image: original resolution,
+  or reduced for images above ``elsd_core.data.images.DEFAULT_MAX_PIXELS`` (16.7 MP), so
+  overlays of huge images stay small.
+- :func:`draw_matches`: both images side by side (each capped at ``max_side``), matched
+  lines in matching colours joined at their midpoints, unmatched lines thin and grey.
+
+All functions take and return (H, W, 3) uint8 RGB and segments (N, 2, 2) xy in the
+pixels of the image passed.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _background(image: np.ndarray, dim: float = 0.6) -> np.ndarray:
+    import cv2
+
+    grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    return cv2.cvtColor((grey * dim).astype(np.uint8), cv2.COLOR_GRAY2RGB)
+
+
+def _thickness(shape) -> int:
+    return max(1, int(round(max(shape[:2]) / 700)))
+
+
+def score_colors(scores: np.ndarray) -> np.ndarray:
+    """(N,) scores -> (N, 3) uint8 RGB colours of the ``turbo`` map (clipped to [0, 1])."""
+    import cv2
+
+    s = np.clip(np.nan_to_num(np.asarray(scores, np.float32)), 0, 1)
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)
+    return lut[(s * 255).round().astype(np.int64), 0, ::-1]
+
+
+def distinct_colors(n: int) -> np.ndarray:
+    """(n, 3) uint8 RGB colours with well-spread hues (golden-ratio steps)."""
+    import cv2
+
+    h = (np.arange(n) * 0.618033988749895 % 1.0 * 180).astype(np.uint8)
+    hsv = np.stack([h, np.full(n, 230, np.uint8), np.full(n, 255, np.uint8)], -1)
+    return cv2.cvtColor(hsv[None], cv2.COLOR_HSV2RGB)[0] if n else np.zeros((0, 3), np.uint8)
+
+
+def _draw_segments(canvas, lines, colors, thickness, endpoints=True):
+    import cv2
+
+    shift = 4  # sub-pixel precision for cv2 drawing
+    pts = np.round(np.nan_to_num(np.asarray(lines, np.float64)).reshape(-1, 2, 2) * 16)
+    pts = np.clip(pts, -(2**28), 2**28).astype(np.int64)
+    for (p, q), c in zip(pts, colors):
+        color = tuple(int(v) for v in c)
+        cv2.line(canvas, tuple(map(int, p)), tuple(map(int, q)), color, thickness, cv2.LINE_AA, shift)
+        if endpoints:
+            for e in (p, q):
+                cv2.circle(canvas, tuple(map(int, e)), (thickness + 1) * 16, color, -1, cv2.LINE_AA, shift)
+
+
+def draw_lines(image: np.ndarray, lines: np.ndarray, scores: np.ndarray | None = None) -> np.ndarray:
+    """Segments over the image, coloured by score.
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        lines: (N, 2, 2) xy in the pixels of ``image``.
+        scores: (N,) in [0, 1]; None draws all lines in the top colour.
+    Returns:
+        (H, W, 3) uint8 RGB.
+    """
+    canvas = _background(image)
+    lines = np.asarray(lines, np.float32).reshape(-1, 2, 2)
+    scores = np.ones(len(lines), np.float32) if scores is None else np.asarray(scores)
+    order = np.argsort(scores, kind="stable")  # best lines drawn last, on top
+    _draw_segments(canvas, lines[order], score_colors(scores[order]), _thickness(image.shape))
+    return canvas
+
+
+def _cap(image: np.ndarray, lines: np.ndarray, max_side: int | None):
+    import cv2
+
+    h, w = image.shape[:2]
+    if not max_side or max(h, w) <= max_side:
+        return image, lines
+    s = max_side / max(h, w)
+    small = cv2.resize(image, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+    sx, sy = small.shape[1] / w, small.shape[0] / h
+    return small, (lines + 0.5) * np.array([sx, sy], np.float32) - 0.5
+
+
+def draw_matches(
+    image0: np.ndarray,
+    image1: np.ndarray,
+    lines0: np.ndarray,
+    lines1: np.ndarray,
+    matches0: np.ndarray,
+    max_side: int | None = 1600,
+    gap: int = 10,
+) -> np.ndarray:
+    """Two images side by side with their matched lines.
+
+    Args:
+        image0, image1: (H0, W0, 3), (H1, W1, 3) uint8 RGB.
+        lines0, lines1: (N0, 2, 2), (N1, 2, 2) xy in the pixels of each image.
+        matches0: (N0,) index into ``lines1`` or -1.
+        max_side: each image is shrunk to at most this many pixels on its long side.
+    Returns:
+        (max(H0', H1'), W0' + gap + W1', 3) uint8 RGB.
+    """
+    lines0 = np.asarray(lines0, np.float32).reshape(-1, 2, 2)
+    lines1 = np.asarray(lines1, np.float32).reshape(-1, 2, 2)
+    m = np.asarray(matches0).astype(np.int64).reshape(-1)
+    im0, l0 = _cap(image0, lines0, max_side)
+    im1, l1 = _cap(image1, lines1, max_side)
+    h = max(im0.shape[0], im1.shape[0])
+    w0 = im0.shape[1]
+    canvas = np.full((h, w0 + gap + im1.shape[1], 3), 255, np.uint8)
+    canvas[: im0.shape[0], :w0] = _background(im0)
+    canvas[: im1.shape[0], w0 + gap :] = _background(im1)
+    l1 = l1 + np.array([w0 + gap, 0], np.float32)
+    t = _thickness((h, h))
+    grey = np.full((1, 3), 150, np.uint8)
+    i0 = np.flatnonzero(m >= 0)
+    j1 = m[i0]
+    un0 = np.setdiff1d(np.arange(len(l0)), i0)
+    un1 = np.setdiff1d(np.arange(len(l1)), j1)
+    _draw_segments(canvas, l0[un0], np.repeat(grey, len(un0), 0), 1, endpoints=False)
+    _draw_segments(canvas, l1[un1], np.repeat(grey, len(un1), 0), 1, endpoints=False)
+    colors = distinct_colors(len(i0))
+    _draw_segments(canvas, l0[i0], colors, t + 1)
+    _draw_segments(canvas, l1[j1], colors, t + 1)
+    mid0 = l0[i0].mean(1)
+    mid1 = l1[j1].mean(1)
+    conn = np.stack([mid0, mid1], 1)
+    _draw_segments(canvas, conn, colors, max(1, t - 1), endpoints=False)
+    return canvas
+
+
+def save_png(path: str | Path, image: np.ndarray) -> None:
+    """Write (H, W, 3) uint8 RGB as a PNG (parent folders created; any file name)."""
+    import cv2
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(f"cannot encode {path}")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buf.tobytes())
+    tmp.replace(path)  # never leave a half-written PNG behind
