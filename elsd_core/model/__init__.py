@@ -1,1 +1,1 @@
-"""model."""
+"""The ELSD network: backbones, heads and the one model definition (``elsd.ELSD``)."""

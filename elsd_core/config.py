@@ -1,0 +1,138 @@
+"""Configs as frozen dataclasses, with commented defaults, and the named model presets.
+
+A checkpoint stores ``dataclasses.asdict(config)``; ``from_dict`` rebuilds the config and
+rejects unknown keys, so a model is rebuilt from its checkpoint alone.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class LinePoolingConfig:
+    """Line pooling (paper Sec. 3.4): a rotated RoI along each segment, sampled bilinearly
+    from the dense descriptor map into C x H' x W', then a 1 x W' depth-wise convolution,
+    a stride-S max pooling along the segment, a fully connected layer and L2 norm."""
+
+    samples_along: int = 16  # H': samples along the segment, from one endpoint to the other
+    samples_across: int = 5  # W': samples across the segment
+    width: float = 4.0  # RoI width in head-map pixels (the receptive field across the line)
+    pool_stride: int = 4  # S: max-pooling stride along the segment (H' / S bins remain)
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Dense maps -> segments (paper Sec. 3.3, Eq. 3)."""
+
+    threshold: float = 0.1  # minimum NCS score P = P_mid * P_cen ** centerness_power
+    max_lines: int = 1000  # top-K candidates per image (sAP caps at 1000 too)
+    nms_kernel: int = 3  # max-pooling window of the midpoint NMS
+    centerness_power: float = 0.5  # exponent of the centerness in NCS; 0 disables NCS
+    min_length: float = 1.0  # drop segments shorter than this, in head-map pixels
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The ELSD network. ``backbone`` selects the encoder-decoder; every other field
+    shapes the heads. Head maps are at ``input_size * 2 / feature_stride``."""
+
+    name: str = "res34"
+    backbone: str = "resnet34"  # "resnet34" | "hourglass" | "tiny"
+    input_size: int = 512  # square network input; images are resized to it
+    feature_stride: int = 4  # stride of the shared feature (4, or 2 for the lite preset)
+    feature_channels: int = 128  # channels of the shared feature
+    head_channels: int = 128  # channels inside the detector heads
+    deformable: bool = True  # deformable first convolution in the localization heads
+    descriptor: bool = True  # build the descriptor branch
+    descriptor_map_channels: int = 128  # channels of the dense descriptor map
+    descriptor_dim: int = 64  # d: final descriptor length
+    pooling: LinePoolingConfig = field(default_factory=LinePoolingConfig)
+    # Backbone widths. resnet34: unused. hourglass: stacks and depth. tiny: stage widths.
+    hourglass_stacks: int = 2
+    hourglass_depth: int = 4
+    tiny_widths: tuple[int, ...] = (16, 32, 64, 96)
+    decode: DecodeConfig = field(default_factory=DecodeConfig)
+
+    @property
+    def head_size(self) -> int:
+        """Side of the square head maps."""
+        return self.input_size * 2 // self.feature_stride
+
+    @property
+    def head_stride(self) -> float:
+        """Input pixels per head-map pixel."""
+        return self.feature_stride / 2
+
+
+PRESETS: dict[str, ModelConfig] = {
+    # The paper's main model: ResNet34 U-Net, 512 input, 256x256 heads.
+    "res34": ModelConfig(),
+    # Stacked Hourglass backbone (as in L-CNN / HAWP), 512 input.
+    "hg": ModelConfig(name="hg", backbone="hourglass"),
+    # ELSD-Lite: 256 input, one more decoder block so the heads are 256x256.
+    "lite": ModelConfig(name="lite", input_size=256, feature_stride=2),
+    # Designed for a 2-core CPU: depth-wise separable encoder and decoder, 16-channel
+    # heads with a plain first convolution (the grid_sample deformable convolution cost
+    # more than the rest of the heads together), 256 input with 128x128 heads (the sAP
+    # frame is 128x128 anyway).
+    "tiny": ModelConfig(
+        name="tiny",
+        backbone="tiny",
+        input_size=256,
+        deformable=False,
+        feature_channels=32,
+        head_channels=16,
+        descriptor_map_channels=32,
+        descriptor_dim=64,
+        pooling=LinePoolingConfig(samples_along=16, samples_across=3, width=3.0),
+    ),
+}
+
+
+def preset(name: str, **overrides: Any) -> ModelConfig:
+    """A named preset, optionally with some fields replaced."""
+    if name not in PRESETS:
+        raise KeyError(f"unknown model preset {name!r}; choose from {', '.join(PRESETS)}")
+    return dataclasses.replace(PRESETS[name], **overrides) if overrides else PRESETS[name]
+
+
+def to_dict(config: Any) -> dict:
+    """A config as nested plain dicts/lists (what checkpoints and YAML hold)."""
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls: type[T], data: dict) -> T:
+    """Rebuild a (nested) frozen dataclass from plain data; unknown keys are errors."""
+    if not isinstance(data, dict):
+        raise TypeError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown key(s) {', '.join(unknown)}")
+    kwargs = {}
+    hints = {f.name: f.type for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        sub = _dataclass_of(cls, key)
+        if sub is not None:
+            kwargs[key] = value if isinstance(value, sub) else from_dict(sub, value)
+        elif isinstance(value, list) and "tuple" in str(hints[key]):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+def _dataclass_of(cls: type, key: str) -> type | None:
+    """The dataclass type of field ``key`` of ``cls``, if it is one."""
+    default = next(f for f in dataclasses.fields(cls) if f.name == key)
+    if default.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+        value = default.default_factory()  # type: ignore[misc]
+        if dataclasses.is_dataclass(value):
+            return type(value)
+    if dataclasses.is_dataclass(default.default):
+        return type(default.default)
+    return None

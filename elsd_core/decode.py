@@ -1,0 +1,60 @@
+"""Dense maps -> scored segments (paper Sec. 3.3): NCS (Eq. 3), max-pool NMS, top-K, score
+threshold, sub-pixel offsets, endpoints by Eq. 1. Vectorised over pixels, lines and the
+batch; shared by evaluation, detection and training's dynamic lines."""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+from elsd_core.config import DecodeConfig
+from elsd_core.lines import cal_to_segments
+
+
+def ncs_score(mid_logits: torch.Tensor, cen_logits: torch.Tensor, power: float = 0.5) -> torch.Tensor:
+    """Non-centerness suppression: P = sigmoid(mid) * sigmoid(cen) ** power. (B,1,H,W) -> same."""
+    p = torch.sigmoid(mid_logits)
+    if power:
+        p = p * torch.sigmoid(cen_logits).pow(power)
+    return p
+
+
+def nms(score: torch.Tensor, kernel: int = 3) -> torch.Tensor:
+    """Keep only local maxima of ``score`` (B, 1, H, W) in a kernel x kernel window."""
+    peak = F.max_pool2d(score, kernel, stride=1, padding=kernel // 2)
+    return score * (score == peak)
+
+
+def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) -> dict[str, torch.Tensor]:
+    """Segments from a batch of dense maps (the keys of ``ELSD.forward``).
+
+    Returns a dict of padded tensors, K = min(cfg.max_lines, H*W):
+        ``lines`` (B, K, 2, 2) in head-map pixels, ``scores`` (B, K) descending,
+        ``valid`` (B, K) bool (score > threshold and length >= min_length),
+        ``index`` (B, K) flat index of each midpoint pixel.
+    """
+    score = ncs_score(maps["mid_logits"], maps["cen_logits"], cfg.centerness_power)
+    score = nms(score, cfg.nms_kernel)
+    b, _, h, w = score.shape
+    k = min(cfg.max_lines, h * w)
+    scores, index = score.flatten(1).topk(k, dim=1)
+
+    def gather(name: str) -> torch.Tensor:  # (B, C, H, W) -> (B, K, C)
+        m = maps[name].flatten(2)
+        return m.gather(2, index[:, None].expand(-1, m.shape[1], -1)).transpose(1, 2)
+
+    offset = gather("offset")
+    centers = torch.stack([(index % w).to(score.dtype), (index // w).to(score.dtype)], -1)
+    centers = centers + offset.clamp(-1, 1)
+    angles = gather("angle")[..., 0] * math.pi
+    lengths = gather("length")[..., 0] * max(h, w)
+    lines = cal_to_segments(centers, angles, lengths)
+    valid = (scores > cfg.threshold) & (lengths >= cfg.min_length)
+    return {"lines": lines, "scores": scores, "valid": valid, "index": index}
+
+
+def split_valid(decoded: dict[str, torch.Tensor]) -> list[dict[str, torch.Tensor]]:
+    """Per-image dicts with ``lines`` (N_b, 2, 2) and ``scores`` (N_b,) of valid segments."""
+    return [{"lines": lines[v], "scores": scores[v]}
+            for lines, scores, v in zip(decoded["lines"], decoded["scores"], decoded["valid"])]

@@ -1,0 +1,76 @@
+"""The one ELSD network, used by training, evaluation, detection and export."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from elsd_core.config import ModelConfig
+from elsd_core.describe import LinePooling
+from elsd_core.model.backbone import build_backbone
+from elsd_core.model.heads import DescriptorHead, LocalizationHead, RegressionHead
+
+# ImageNet statistics: images enter as RGB in [0, 1] and are standardised inside.
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
+
+class ELSD(nn.Module):
+    """Backbone -> shared feature -> detector heads and descriptor branch (paper Fig. 2).
+
+    ``forward`` returns dense maps only; ``elsd_core.decode`` turns them into segments and
+    ``describe`` pools descriptors for any segments.
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        c, ch = config.feature_channels, config.head_channels
+        self.backbone = build_backbone(config)
+        self.midpoint = LocalizationHead(c, ch, config.deformable)
+        self.centerness = LocalizationHead(c, ch, config.deformable)
+        self.geometry = RegressionHead(c, ch, 2)  # angle, length
+        self.offset = RegressionHead(c, ch, 2)  # dx, dy
+        self.descriptor = None
+        self.pooling = None
+        if config.descriptor:
+            self.descriptor = DescriptorHead(c, config.descriptor_map_channels)
+            self.pooling = LinePooling(config.descriptor_map_channels, config.descriptor_dim,
+                                       config.pooling)
+        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, image: torch.Tensor, descriptors: bool = True) -> dict[str, torch.Tensor]:
+        """Dense maps of a batch of images.
+
+        Args:
+            image: (B, 3, S, S) RGB in [0, 1]; S a multiple of 32 (the preset's input size).
+            descriptors: compute ``desc_map`` (skipped when only lines are needed).
+        Returns:
+            dict, with Hh = Wh = S * 2 / feature_stride (the head resolution):
+            ``mid_logits`` (B, 1, Hh, Wh): midpoint logits;
+            ``cen_logits`` (B, 1, Hh, Wh): line-centerness logits;
+            ``angle`` (B, 1, Hh, Wh): theta / pi in [0, 1];
+            ``length`` (B, 1, Hh, Wh): rho / Wh, >= 0;
+            ``offset`` (B, 2, Hh, Wh): sub-pixel midpoint offset (dx, dy) in head pixels;
+            ``desc_map`` (B, D_map, Hh, Wh): dense descriptor map (if the branch exists and
+            ``descriptors`` is true).
+        """
+        feat = self.backbone((image - self.mean) / self.std)
+        geo = self.geometry(feat)
+        out = {
+            "mid_logits": self.midpoint(feat),
+            "cen_logits": self.centerness(feat),
+            "angle": torch.sigmoid(geo[:, :1]),
+            "length": nn.functional.softplus(geo[:, 1:]),
+            "offset": self.offset(feat),
+        }
+        if self.descriptor is not None and descriptors:
+            out["desc_map"] = self.descriptor(feat)
+        return out
+
+    def describe(self, desc_map: torch.Tensor, lines: list[torch.Tensor]) -> list[torch.Tensor]:
+        """Line pooling: B tensors (N_b, 2, 2) of segments in head pixels -> B tensors
+        (N_b, D) of unit descriptors."""
+        if self.pooling is None:
+            raise RuntimeError("this model was built without the descriptor branch")
+        return self.pooling(desc_map, lines)

@@ -1,0 +1,113 @@
+"""Ground-truth segments -> dense training maps at the head resolution (paper Sec. 3.5).
+
+All maps are for one image, numpy float32, in head-map coordinates (pixel centres at
+integers). ``batch_targets`` stacks them into torch tensors for a batch.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from elsd_core.lines import clip_segments, rescale_segments, segments_to_cal
+
+
+def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 1.0) -> dict:
+    """Training targets of one image.
+
+    Args:
+        lines: (N, 2, 2) GT segments in head-map coordinates.
+        size: head map side, or (width, height).
+        sigma: std of the Gaussian on the four pixels around each midpoint.
+    Returns:
+        dict of numpy arrays, H x W = head size:
+        ``mid`` (H, W) midpoint confidence in [0, 1], 1 at the pixel nearest each midpoint;
+        ``cen`` (H, W) line-centerness (Eq. 2), max over overlapping lines;
+        ``angle`` (H, W) theta / pi in [0, 1); ``length`` (H, W) rho / max(W, H);
+        ``offset`` (2, H, W) sub-pixel midpoint minus pixel, in head pixels;
+        ``mask`` (H, W) bool, where mid == 1 (regression losses apply there only);
+        ``num_lines`` int.
+    """
+    w, h = (size, size) if isinstance(size, int) else size
+    lines = np.asarray(lines, np.float32).reshape(-1, 2, 2)
+    lines, _ = clip_segments(lines, (w, h), min_length=1e-3)
+    mid = np.zeros((h, w), np.float32)
+    cen = np.zeros((h, w), np.float32)
+    angle = np.zeros((h, w), np.float32)
+    length = np.zeros((h, w), np.float32)
+    offset = np.zeros((2, h, w), np.float32)
+    mask = np.zeros((h, w), bool)
+    out = dict(mid=mid, cen=cen, angle=angle, length=length, offset=offset, mask=mask,
+               num_lines=len(lines))
+    if len(lines) == 0:
+        return out
+
+    centers, angles, lengths = segments_to_cal(lines.astype(np.float64))
+    _draw_midpoints(mid, centers, sigma)
+    _draw_centerness(cen, lines.astype(np.float64))
+
+    # Regression targets at the pixel nearest each midpoint. Longer lines are written last,
+    # so they win a pixel two midpoints share.
+    order = np.argsort(lengths, kind="stable")
+    c = centers[order]
+    ix = np.clip(np.rint(c[:, 0]).astype(np.int64), 0, w - 1)
+    iy = np.clip(np.rint(c[:, 1]).astype(np.int64), 0, h - 1)
+    angle[iy, ix] = angles[order] / math.pi
+    length[iy, ix] = lengths[order] / max(w, h)
+    offset[0, iy, ix] = c[:, 0] - ix
+    offset[1, iy, ix] = c[:, 1] - iy
+    mask[iy, ix] = True
+    mid[iy, ix] = 1.0
+    return out
+
+
+def _draw_midpoints(mid: np.ndarray, centers: np.ndarray, sigma: float) -> None:
+    """Max-merge a max-normalised Gaussian on the 4 floor/ceil pixels of each centre."""
+    h, w = mid.shape
+    fx, fy = np.floor(centers[:, 0]), np.floor(centers[:, 1])
+    cand_x = np.stack([fx, fx + 1, fx, fx + 1], 1)  # (N, 4)
+    cand_y = np.stack([fy, fy, fy + 1, fy + 1], 1)
+    d2 = (cand_x - centers[:, :1]) ** 2 + (cand_y - centers[:, 1:]) ** 2
+    g = np.exp(-d2 / (2 * sigma**2))
+    g = g / g.max(1, keepdims=True)
+    inside = (cand_x >= 0) & (cand_x < w) & (cand_y >= 0) & (cand_y < h)
+    ix = cand_x[inside].astype(np.int64)
+    iy = cand_y[inside].astype(np.int64)
+    np.maximum.at(mid, (iy, ix), g[inside].astype(np.float32))
+
+
+def _draw_centerness(cen: np.ndarray, lines: np.ndarray) -> None:
+    """Rasterise sqrt(min(d1, d2) / max(d1, d2)) along every segment (Eq. 2)."""
+    h, w = cen.shape
+    lengths = np.linalg.norm(lines[:, 1] - lines[:, 0], axis=-1)
+    counts = np.ceil(lengths * 2).astype(np.int64) + 2  # two samples per pixel
+    line_idx = np.repeat(np.arange(len(lines)), counts)
+    starts = np.cumsum(counts) - counts
+    t = (np.arange(counts.sum()) - starts[line_idx]) / (counts[line_idx] - 1)
+    pts = lines[line_idx, 0] * (1 - t)[:, None] + lines[line_idx, 1] * t[:, None]
+    value = np.sqrt(np.minimum(t, 1 - t) / np.maximum(np.maximum(t, 1 - t), 1e-12))
+    ix = np.rint(pts[:, 0]).astype(np.int64)
+    iy = np.rint(pts[:, 1]).astype(np.int64)
+    ok = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+    np.maximum.at(cen, (iy[ok], ix[ok]), value[ok].astype(np.float32))
+
+
+def targets_for_image(lines: np.ndarray, image_size: tuple[int, int], head_size: int,
+                      sigma: float = 1.0) -> dict:
+    """``make_targets`` for GT given in image pixels of an image of size (w, h)."""
+    head = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), image_size,
+                            (head_size, head_size))
+    return make_targets(head, head_size, sigma)
+
+
+def batch_targets(targets: list[dict]):
+    """Stack per-image targets into torch tensors: ``mid``, ``cen``, ``angle``, ``length``,
+    ``mask`` (B, 1, H, W); ``offset`` (B, 2, H, W); ``num_lines`` (B,)."""
+    import torch
+
+    out = {}
+    for key in ("mid", "cen", "angle", "length", "mask"):
+        out[key] = torch.from_numpy(np.stack([t[key] for t in targets]))[:, None]
+    out["offset"] = torch.from_numpy(np.stack([t["offset"] for t in targets]))
+    out["num_lines"] = torch.tensor([t["num_lines"] for t in targets])
+    return out
