@@ -1,9 +1,88 @@
-"""`elsd info`."""
+"""`elsd info`: what a results file holds."""
 from __future__ import annotations
 
-from elsd_cli.errors import not_available
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from elsd_cli.commands._common import out_console, usage_error
 
 
-def info() -> None:
-    """Not available yet."""
-    raise not_available("info", "tracked in the project's issues")
+def summarize(path: Path) -> dict:
+    """Counts and metadata of a results file (reads shapes only, not the data)."""
+    from elsd_core.io.h5 import list_images, list_pairs, open_results, read_file_attrs
+
+    with open_results(path, "r") as f:
+        attrs = read_file_attrs(f)
+        images = list_images(f)
+        n_lines = [f[k]["lines"].shape[0] for k in images]
+        dims = sorted({f[k]["descriptors"].shape[1] for k in images if "descriptors" in f[k]})
+        with_desc = sum("descriptors" in f[k] for k in images)
+        models = sorted({str(f[k].attrs.get("model", "")) for k in images} - {""})
+        pairs = list_pairs(f)
+        n_matches = [int((f[p]["matches0"][()] >= 0).sum()) for p in pairs]
+    total = int(sum(n_lines))
+    return {
+        "file": str(path),
+        "elsd_version": attrs.get("elsd_version"),
+        "created_by": attrs.get("created_by"),
+        "model": attrs.get("model") or (models[0] if len(models) == 1 else models or None),
+        "config": attrs.get("config"),
+        "images": len(images),
+        "lines_total": total,
+        "lines_mean": total / len(images) if images else 0.0,
+        "lines_min": int(min(n_lines)) if n_lines else 0,
+        "lines_max": int(max(n_lines)) if n_lines else 0,
+        "images_with_descriptors": with_desc,
+        "descriptor_dim": dims[0] if len(dims) == 1 else (dims or None),
+        "pairs": len(pairs),
+        "matches_total": int(sum(n_matches)),
+        "matches_mean": sum(n_matches) / len(pairs) if pairs else 0.0,
+    }
+
+
+def info(
+    file: Annotated[Path, typer.Argument(help="A results file (.h5) from elsd detect, describe or match.", show_default=False)],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    images: Annotated[bool, typer.Option("--images", help="Also list every image and its number of lines.")] = False,
+) -> None:
+    """Show what a results file holds: images, lines, descriptors, model, pairs."""
+    from elsd_core.io.h5 import ResultsFileError, list_images, open_results
+
+    if not file.is_file():
+        raise usage_error(f"no such file: {str(file)!r}")
+    try:
+        s = summarize(file)
+    except ResultsFileError as e:
+        raise usage_error(str(e)) from None
+    con = out_console()
+    if images:
+        with open_results(file, "r") as f:
+            s["per_image"] = {k: int(f[k]["lines"].shape[0]) for k in list_images(f)}
+    if as_json:
+        con.print_json(json.dumps(s, default=str))
+        return
+    cfg = s.pop("config")
+    per_image = s.pop("per_image", None)
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(show_header=False, box=None, pad_edge=False)
+    t.add_column(style="bold")
+    t.add_column()
+    for k, v in s.items():
+        if isinstance(v, float):
+            v = f"{v:.1f}"
+        t.add_row(k, escape(str(v)))
+    if isinstance(cfg, dict):
+        dec = cfg.get("decode") or {}
+        t.add_row("config", escape(
+            f"{cfg.get('name', '?')} input {cfg.get('input_size', '?')}, "
+            f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}"
+        ))
+    con.print(t)
+    if per_image:
+        for k, n in per_image.items():
+            con.print(f"  {escape(k)}\t{n}")

@@ -1,9 +1,232 @@
-"""`elsd match`."""
+"""`elsd match`: match the lines of two images, or of the pairs of a list (hloc style)."""
 from __future__ import annotations
 
-from elsd_cli.errors import not_available
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from elsd_cli.commands._common import (
+    EXIT_INTERRUPTED, EXIT_SOME_FAILED, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
+    OverwriteOpt, ThresholdOpt, load_detector, make_progress, out_console, say,
+    sigterm_as_interrupt, usage_error,
+)
 
 
-def match() -> None:
-    """Not available yet."""
-    raise not_available("match", "tracked in the project's issues")
+def match(
+    images: Annotated[
+        Optional[list[str]],
+        typer.Argument(help="Two images to match (leave out with --pairs).", show_default=False),
+    ] = None,
+    pairs: Annotated[
+        Optional[Path], typer.Option(help="Text file of pairs, 'name0 name1' per line (hloc style); needs --features.")
+    ] = None,
+    features: Annotated[
+        Optional[Path], typer.Option(help="Features file with descriptors (from elsd describe or elsd detect --descriptors).")
+    ] = None,
+    output: Annotated[
+        Optional[Path],
+        typer.Option("--output", "-o", help="Matches file (HDF5). Two-image mode: also stores both images' features; default: write nothing. Pairs mode default: matches.h5."),
+    ] = None,
+    overlay: Annotated[
+        Optional[Path], typer.Option(help="Two-image mode: write a side-by-side PNG of the matches.")
+    ] = None,
+    cross_check: Annotated[
+        bool, typer.Option("--cross-check/--no-cross-check", help="Keep only mutual nearest neighbours.")
+    ] = True,
+    max_distance: Annotated[
+        Optional[float], typer.Option(min=0.0, max=2.0, help="Reject matches with a larger descriptor L2 distance.")
+    ] = None,
+    ratio: Annotated[
+        Optional[float], typer.Option(min=0.0, max=1.0, help="Lowe ratio test: nearest/second-nearest distance below this.")
+    ] = None,
+    model: ModelOpt = "default",
+    device: DeviceOpt = "auto",
+    input_size: InputSizeOpt = None,
+    threshold: ThresholdOpt = None,
+    max_lines: MaxLinesOpt = None,
+    overwrite: OverwriteOpt = False,
+) -> None:
+    """Match line descriptors by nearest neighbour (mutual cross-check by default).
+
+    Two images: elsd match A.png B.png [-o matches.h5] [--overlay out.png] detects and
+    describes both, then matches. A list of pairs: elsd match --pairs pairs.txt
+    --features feats.h5 -o matches.h5 uses stored descriptors. Each pair is written as
+    matches0 (N0,) (index into image 1's lines, -1 unmatched) and matching_scores0 (N0,)
+    (cosine similarity), in the group "name0/name1" (with '/' in names replaced by '-').
+
+    Exit codes: 0 all pairs matched, 1 some pairs failed, 2 bad usage, 130 interrupted.
+    """
+    opts = dict(cross_check=cross_check, max_distance=max_distance, ratio=ratio)
+    if pairs is not None:
+        if images:
+            raise usage_error("give either two images or --pairs, not both")
+        if features is None:
+            raise usage_error("--pairs needs --features (a file with descriptors)")
+        if overlay is not None:
+            raise usage_error("--overlay is for two-image mode only")
+        _match_pairs(pairs, features, output or Path("matches.h5"), overwrite, opts)
+        return
+    if features is not None:
+        raise usage_error("--features goes with --pairs")
+    if not images or len(images) != 2:
+        raise usage_error(f"give exactly two images (got {len(images or [])}), or --pairs and --features")
+    _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines)
+
+
+def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines):
+    from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
+    from elsd_core.io.h5 import ResultsFile, ResultsFileError
+    from elsd_core.lines import rescale_segments
+    from elsd_core.matching import match_nn
+
+    loaded = []
+    for p in images:
+        if not Path(p).is_file():
+            raise usage_error(f"no such file: {p!r}")
+        try:
+            loaded.append(decode_image(_read_bytes(p), DEFAULT_MAX_PIXELS))
+        except ImageError as e:
+            raise usage_error(f"{p!r}: {e}") from None
+    names = [Path(p).name for p in images]
+    if names[0] == names[1]:
+        names = [Path(p).as_posix() for p in images]
+    results = None
+    if output is not None:
+        try:
+            results = ResultsFile(output)
+        except ResultsFileError as e:
+            raise usage_error(str(e)) from None
+    det = load_detector(model, device, input_size, threshold, max_lines)
+    if not getattr(det, "has_descriptors", True):
+        raise usage_error(f"model {det.name!r} has no descriptor branch")
+    res = det.detect_batch([img for img, _ in loaded], descriptors=True)
+    m, s = match_nn(res[0]["descriptors"], res[1]["descriptors"], **opts)
+    n_match = int((m >= 0).sum())
+    if results is not None:
+        from elsd_core.pipeline import detector_settings
+
+        records = []
+        for name, (img, size), r in zip(names, loaded, res):
+            lines = r["lines"]
+            if (img.shape[1], img.shape[0]) != size:
+                lines = rescale_segments(lines, (img.shape[1], img.shape[0]), size).astype("float32")
+            records.append({"key": name, "lines": lines, "scores": r["scores"],
+                            "image_size": size, "descriptors": r["descriptors"]})
+        settings = detector_settings(det, True)
+        results.set_attrs(settings=settings, model=str(det.name), config=settings["config"],
+                          created_by="elsd match", matching=opts)
+        results.write_images(records, model=str(det.name))
+        results.write_pairs([(names[0], names[1], m, s)])
+    if overlay is not None:
+        from elsd_core.viz import draw_matches, save_png
+
+        save_png(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"], m))
+    where = f" -> {output}" if output is not None else ""
+    out_console().print(
+        f"match: {names[0]!r} {len(m)} lines, {names[1]!r} {len(res[1]['scores'])} lines, "
+        f"{n_match} matches{where}"
+    )
+
+
+def _parse_pairs(path: Path, known: set[str]) -> list[tuple[str, str]]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise usage_error(f"cannot read pairs file {str(path)!r}: {e}") from None
+    out = []
+    for i, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != 2:
+            # Names with spaces: find the split where both halves are known images.
+            splits = [(line[:k].strip(), line[k:].strip()) for k, c in enumerate(line) if c.isspace()]
+            splits = [sp for sp in splits if sp[0] in known and sp[1] in known]
+            if len(splits) != 1:
+                raise usage_error(f"{path}:{i}: expected 'name0 name1', got {line!r}")
+            parts = list(splits[0])
+        out.append((parts[0], parts[1]))
+    return out
+
+
+def _match_pairs(pairs_path, features, output, overwrite, opts):
+    import time
+
+    from elsd_core.io.h5 import (
+        ResultsFile, ResultsFileError, list_images, open_results, pair_key, read_features,
+    )
+    from elsd_core.matching import match_nn
+
+    if not pairs_path.is_file():
+        raise usage_error(f"pairs file {str(pairs_path)!r} does not exist")
+    if not features.is_file():
+        raise usage_error(f"features file {str(features)!r} does not exist")
+    if features.resolve() == output.resolve():
+        raise usage_error("write matches to another file than --features (-o matches.h5)")
+    try:
+        feats = open_results(features, "r")
+    except ResultsFileError as e:
+        raise usage_error(str(e)) from None
+    with feats:
+        known = set(list_images(feats))
+        if known and not any("descriptors" in feats[k] for k in list(known)[:1]):
+            raise usage_error(
+                f"{str(features)!r} has no descriptors: run elsd describe, or elsd detect --descriptors"
+            )
+        pairs = _parse_pairs(pairs_path, known)
+        if not pairs:
+            raise usage_error(f"no pairs in {str(pairs_path)!r}")
+        try:
+            results = ResultsFile(output, created_by="elsd match", features=features.name, matching=opts)
+        except ResultsFileError as e:
+            raise usage_error(str(e)) from None
+        todo = [p for p in pairs if overwrite or pair_key(*p) not in results.pairs]
+        skipped = len(pairs) - len(todo)
+        cache: dict[str, dict] = {}
+
+        def get(name):
+            if name not in cache:
+                if len(cache) > 256:
+                    cache.pop(next(iter(cache)))
+                cache[name] = read_features(feats, name)
+            return cache[name]
+
+        failed, n_matches, pending = 0, 0, []
+        t0 = last = time.perf_counter()
+        progress = make_progress("pair")
+        try:
+            with sigterm_as_interrupt(), progress:
+                task = progress.add_task("match", total=len(todo))
+                for n0, n1 in todo:
+                    progress.advance(task)
+                    missing = [n for n in (n0, n1) if n not in known]
+                    if missing:
+                        failed += 1
+                        say(f"skipped pair ({n0!r}, {n1!r}): {missing[0]!r} is not in {features.name!r}")
+                        continue
+                    f0, f1 = get(n0), get(n1)
+                    if "descriptors" not in f0 or "descriptors" not in f1:
+                        failed += 1
+                        say(f"skipped pair ({n0!r}, {n1!r}): no descriptors stored")
+                        continue
+                    m, s = match_nn(f0["descriptors"], f1["descriptors"], **opts)
+                    n_matches += int((m >= 0).sum())
+                    pending.append((n0, n1, m, s))
+                    if len(pending) >= 512 or time.perf_counter() - last > 2.0:
+                        results.write_pairs(pending)
+                        pending, last = [], time.perf_counter()
+                results.write_pairs(pending)
+        except KeyboardInterrupt:
+            results.write_pairs(pending)
+            say(f"interrupted: finished pairs are saved in {str(output)!r}; run the same command again to continue")
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+    done = len(todo) - failed
+    secs = time.perf_counter() - t0
+    out_console().print(
+        f"match: {done} pairs matched, {skipped} already in the file, {failed} failed; "
+        f"{n_matches} matches ({n_matches / done if done else 0:.1f}/pair); {secs:.1f} s -> {output}"
+    )
+    if failed:
+        raise typer.Exit(EXIT_SOME_FAILED)

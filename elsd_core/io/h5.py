@@ -186,13 +186,30 @@ class ResultsFileError(Exception):
     """A results file that cannot be opened or written; ``str(e)`` is one line."""
 
 
+LOCK_WAIT_SECONDS = 30.0
+"""How long a write waits for another process (e.g. a notebook reading the file) to let go."""
+
+
 def _open(path: Path, mode: str) -> h5py.File:
+    deadline = time.monotonic() + (LOCK_WAIT_SECONDS if mode != "r" else 0.0)
+    while True:
+        try:
+            return _open_once(path, mode)
+        except ResultsFileError as e:
+            if "open in another program" not in str(e) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
+def _open_once(path: Path, mode: str) -> h5py.File:
     try:
         return h5py.File(path, mode)
     except FileNotFoundError:
         raise ResultsFileError(f"{str(path)!r} does not exist") from None
     except (OSError, ValueError) as e:
         msg = str(e)
+        if "already open" in msg.lower():
+            raise ResultsFileError(f"{str(path)!r} is already open in this program; close it first") from None
         if "lock" in msg.lower():
             raise ResultsFileError(
                 f"{str(path)!r} is open in another program (close it there, or use another file)"
