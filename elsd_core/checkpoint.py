@@ -2,7 +2,6 @@
 rebuilt from the file alone. Loaded with ``torch.load(..., weights_only=True)``."""
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -42,14 +41,20 @@ def read_checkpoint(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
+    with open(path, "rb") as fh:
+        if fh.read(4) != b"PK\x03\x04":  # torch.save writes a zip archive
+            raise CheckpointError(f"{path} is not a readable checkpoint (not a torch file, or "
+                                  f"corrupt)")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+    except Exception as exc:  # torch raises many types for bad files
+        text = str(exc)
+        if "Unsupported global" in text or "Unsupported operand" in text:
+            raise CheckpointError(f"{path} holds Python objects a safe load refuses; it is not "
+                                  f"an elsd checkpoint") from None
+        first = next((ln.strip() for ln in text.splitlines() if ln.strip()), type(exc).__name__)
         raise CheckpointError(f"{path} is not a readable checkpoint (corrupt or truncated?): "
-                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-    except Exception as exc:  # an unpickling error for objects weights_only refuses
-        raise CheckpointError(f"{path} holds objects a safe load refuses; not an elsd "
-                              f"checkpoint ({type(exc).__name__})")
+                              f"{first[:120]}") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an elsd checkpoint (no '{FORMAT}' marker)")
     if blob.get("format_version", 0) > FORMAT_VERSION:

@@ -119,6 +119,9 @@ def clip_segments(segments, size, min_length: float = 0.0):
     a = p + t0[:, None] * d
     b = p + t1[:, None] * d
     out = xp.stack([a, b], 1)
+    # Round-off can leave an endpoint a hair outside the box.
+    out[..., 0] = xp.clip(out[..., 0], 0, w - 1)
+    out[..., 1] = xp.clip(out[..., 1], 0, h - 1)
     lengths = xp.sqrt(((b - a) ** 2).sum(-1))
     keep = keep & (lengths >= min_length) if min_length > 0 else keep & (lengths >= 0)
     return out[keep], keep

@@ -43,37 +43,44 @@ def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 
         return out
 
     centers, angles, lengths = segments_to_cal(lines.astype(np.float64))
-    _draw_midpoints(mid, centers, sigma)
     _draw_centerness(cen, lines.astype(np.float64))
+    ix, iy = _draw_midpoints(mid, centers, sigma)
 
-    # Regression targets at the pixel nearest each midpoint. Longer lines are written last,
-    # so they win a pixel two midpoints share.
+    # Regression targets at each midpoint's confidence-1 pixel. Longer lines are written
+    # last, so they win a pixel two midpoints share.
     order = np.argsort(lengths, kind="stable")
-    c = centers[order]
-    ix = np.clip(np.rint(c[:, 0]).astype(np.int64), 0, w - 1)
-    iy = np.clip(np.rint(c[:, 1]).astype(np.int64), 0, h - 1)
+    ix, iy, c = ix[order], iy[order], centers[order]
     angle[iy, ix] = angles[order] / math.pi
     length[iy, ix] = lengths[order] / max(w, h)
     offset[0, iy, ix] = c[:, 0] - ix
     offset[1, iy, ix] = c[:, 1] - iy
     mask[iy, ix] = True
-    mid[iy, ix] = 1.0
+    cen[iy, ix] = 1.0  # the pixel of the midpoint itself is fully central
     return out
 
 
-def _draw_midpoints(mid: np.ndarray, centers: np.ndarray, sigma: float) -> None:
-    """Max-merge a max-normalised Gaussian on the 4 floor/ceil pixels of each centre."""
+def _draw_midpoints(mid: np.ndarray, centers: np.ndarray, sigma: float):
+    """Max-merge a max-normalised Gaussian on the 4 floor/ceil pixels of each centre.
+
+    Exactly one pixel per line gets confidence 1 (ties, e.g. a centre at x = 10.5, go to
+    the first of the floor/ceil candidates); the others stay below 1, so each line has one
+    focal-loss positive and one pixel of regression targets. Returns that pixel (ix, iy).
+    """
     h, w = mid.shape
-    fx, fy = np.floor(centers[:, 0]), np.floor(centers[:, 1])
+    fx = np.clip(np.floor(centers[:, 0]), 0, w - 1)
+    fy = np.clip(np.floor(centers[:, 1]), 0, h - 1)
     cand_x = np.stack([fx, fx + 1, fx, fx + 1], 1)  # (N, 4)
     cand_y = np.stack([fy, fy, fy + 1, fy + 1], 1)
+    inside = (cand_x < w) & (cand_y < h)
     d2 = (cand_x - centers[:, :1]) ** 2 + (cand_y - centers[:, 1:]) ** 2
-    g = np.exp(-d2 / (2 * sigma**2))
-    g = g / g.max(1, keepdims=True)
-    inside = (cand_x >= 0) & (cand_x < w) & (cand_y >= 0) & (cand_y < h)
-    ix = cand_x[inside].astype(np.int64)
-    iy = cand_y[inside].astype(np.int64)
-    np.maximum.at(mid, (iy, ix), g[inside].astype(np.float32))
+    g = np.where(inside, np.exp(-d2 / (2 * sigma**2)), 0.0)
+    best = g.argmax(1)
+    g = np.minimum(g / g.max(1, keepdims=True), 1 - 1e-3)
+    rows = np.arange(len(centers))
+    g[rows, best] = 1.0
+    np.maximum.at(mid, (cand_y[inside].astype(np.int64), cand_x[inside].astype(np.int64)),
+                  g[inside].astype(np.float32))
+    return cand_x[rows, best].astype(np.int64), cand_y[rows, best].astype(np.int64)
 
 
 def _draw_centerness(cen: np.ndarray, lines: np.ndarray) -> None:
@@ -111,3 +118,22 @@ def batch_targets(targets: list[dict]):
     out["offset"] = torch.from_numpy(np.stack([t["offset"] for t in targets]))
     out["num_lines"] = torch.tensor([t["num_lines"] for t in targets])
     return out
+
+
+def targets_as_maps(targets: dict, eps: float = 1e-6) -> dict:
+    """The network output a perfect model would give for these targets (one image):
+    torch maps shaped like ``ELSD.forward``'s, batch of 1. Used to test decoding and
+    losses against ground truth."""
+    import torch
+
+    def logit(p: np.ndarray) -> torch.Tensor:
+        p = np.clip(p, eps, 1 - eps)
+        return torch.from_numpy(np.log(p / (1 - p)).astype(np.float32))[None, None]
+
+    return {
+        "mid_logits": logit(targets["mid"]),
+        "cen_logits": logit(targets["cen"]),
+        "angle": torch.from_numpy(targets["angle"])[None, None],
+        "length": torch.from_numpy(targets["length"])[None, None],
+        "offset": torch.from_numpy(targets["offset"])[None],
+    }

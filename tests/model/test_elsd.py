@@ -1,0 +1,63 @@
+import pytest
+import torch
+from torch import nn
+
+from elsd_core.config import PRESETS, preset
+from elsd_core.model.deform_conv import DeformConv2d
+from elsd_core.model.elsd import ELSD
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_output_shapes(name):
+    torch.manual_seed(0)
+    cfg = preset(name)
+    model = ELSD(cfg).eval()
+    s = 64
+    with torch.no_grad():
+        out = model(torch.rand(2, 3, s, s))
+    hs = s * 2 // cfg.feature_stride
+    assert out["mid_logits"].shape == (2, 1, hs, hs)
+    assert out["cen_logits"].shape == (2, 1, hs, hs)
+    assert out["angle"].shape == (2, 1, hs, hs)
+    assert out["length"].shape == (2, 1, hs, hs)
+    assert out["offset"].shape == (2, 2, hs, hs)
+    assert out["desc_map"].shape == (2, cfg.descriptor_map_channels, hs, hs)
+    assert 0 <= out["angle"].min() and out["angle"].max() <= 1 and out["length"].min() >= 0
+    lines = [torch.tensor([[[3.0, 4.0], [20.0, 25.0]], [[1.0, 1.0], [1.0, 30.0]]]),
+             torch.zeros(0, 2, 2)]
+    desc = model.describe(out["desc_map"], lines)
+    assert desc[0].shape == (2, cfg.descriptor_dim) and desc[1].shape == (0, cfg.descriptor_dim)
+    torch.testing.assert_close(desc[0].norm(dim=1), torch.ones(2))
+    # Without descriptors the branch is skipped.
+    assert "desc_map" not in model(torch.rand(1, 3, s, s), descriptors=False)
+
+
+def test_head_resolution_of_presets():
+    assert preset("res34").head_size == 256
+    assert preset("lite").head_size == 256 and preset("lite").input_size == 256
+    assert preset("tiny").head_size == 128
+
+
+def test_deform_conv_equals_conv_with_zero_offsets():
+    torch.manual_seed(0)
+    dc = DeformConv2d(5, 7)
+    conv = nn.Conv2d(5, 7, 3, padding=1)
+    conv.weight.data.copy_(dc.weight.data)
+    conv.bias.data.copy_(dc.bias.data)
+    x = torch.randn(2, 5, 9, 11)
+    torch.testing.assert_close(dc(x), conv(x), atol=1e-5, rtol=1e-5)
+    # Integer offsets shift the sampling: +1 in x for all taps equals the conv of x shifted.
+    off = torch.zeros(2, 18, 9, 11)
+    off[:, 0::2] = 1.0
+    shifted = torch.cat([x[..., 1:], torch.zeros_like(x[..., :1])], -1)
+    # (Column 0 differs by construction: there the deformable taps still see x[..., 0].)
+    torch.testing.assert_close(dc(x, off)[..., 1:], conv(shifted)[..., 1:], atol=1e-5,
+                               rtol=1e-5)
+
+
+def test_deform_conv_gradients_reach_offsets():
+    dc = DeformConv2d(3, 4)
+    x = torch.randn(1, 3, 8, 8, requires_grad=True)
+    off = torch.full((1, 18, 8, 8), 0.3, requires_grad=True)
+    dc(x, off).square().sum().backward()
+    assert off.grad is not None and off.grad.abs().sum() > 0 and torch.isfinite(off.grad).all()

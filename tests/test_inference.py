@@ -1,0 +1,49 @@
+import numpy as np
+import pytest
+
+from elsd_core.checkpoint import CheckpointError, save_checkpoint
+from elsd_core.inference import Detector, to_rgb_uint8
+
+
+def test_random_detector_outputs_in_original_coordinates(rng):
+    det = Detector.random("tiny", device="cpu", input_size=128, threshold=0.0, max_lines=50)
+    img = rng.integers(0, 255, (90, 200, 3), dtype=np.uint8)
+    out = det.detect(img, descriptors=True)
+    n = len(out["lines"])
+    assert out["lines"].shape == (n, 2, 2) and out["lines"].dtype == np.float32
+    assert out["scores"].shape == (n,) and out["descriptors"].shape == (n, 64)
+    assert 0 < n <= 50
+    assert np.all(np.diff(out["scores"]) <= 0)
+    assert out["lines"][..., 0].min() >= 0 and out["lines"][..., 0].max() <= 199
+    assert out["lines"][..., 1].min() >= 0 and out["lines"][..., 1].max() <= 89
+    np.testing.assert_allclose(np.linalg.norm(out["descriptors"], axis=1), 1, atol=1e-5)
+    # Batched detection equals one-by-one detection.
+    img2 = rng.integers(0, 255, (64, 64), dtype=np.uint8)
+    batch = det.detect_batch([img, img2])
+    np.testing.assert_allclose(batch[0]["lines"], out["lines"], atol=1e-3)
+    np.testing.assert_allclose(batch[1]["lines"], det.detect(img2)["lines"], atol=1e-3)
+    # describe() on the detected lines gives the detector's descriptors.
+    desc = det.describe(img, out["lines"])
+    np.testing.assert_allclose(desc, out["descriptors"], atol=1e-4)
+
+
+def test_detector_from_checkpoint(tmp_path):
+    det = Detector.random("tiny", seed=3, device="cpu", input_size=64)
+    path = save_checkpoint(tmp_path / "x.pt", det.net, det.config)
+    again = Detector(path, device="cpu", threshold=0.0)
+    img = np.full((64, 64, 3), 128, np.uint8)
+    img[20:24] = 255
+    np.testing.assert_allclose(again.detect(img)["scores"][:5],
+                               Detector(path, device="cpu", threshold=0.0).detect(img)["scores"][:5])
+    with pytest.raises(CheckpointError, match="no model named"):
+        Detector("no-such-model", device="cpu")
+    with pytest.raises(ValueError, match="multiple of 32"):
+        Detector.random("tiny", input_size=100)
+
+
+def test_to_rgb_uint8():
+    assert to_rgb_uint8(np.zeros((4, 5), np.uint8)).shape == (4, 5, 3)
+    assert to_rgb_uint8(np.zeros((4, 5, 4), np.uint8)).shape == (4, 5, 3)
+    assert to_rgb_uint8(np.full((4, 5, 3), 65535, np.uint16)).max() == 255
+    with pytest.raises(ValueError):
+        to_rgb_uint8(np.zeros((4, 5, 2), np.uint8))

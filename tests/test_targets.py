@@ -1,0 +1,112 @@
+import math
+
+import numpy as np
+
+from elsd_core.config import DecodeConfig
+from elsd_core.decode import decode, split_valid
+from elsd_core.lines import clip_segments, segments_to_cal
+from elsd_core.targets import make_targets, targets_as_maps
+
+
+def random_lines(rng, n, size, min_len=3.0, max_len=None, min_mid_gap=2.0):
+    """Random segments with midpoints at least ``min_mid_gap`` apart (so each keeps its
+    own midpoint pixel), including ones that run past the border."""
+    max_len = max_len or size * 1.2
+    out = []
+    while len(out) < n:
+        c = rng.uniform(-0.1 * size, 1.1 * size, 2)
+        a = rng.uniform(0, math.pi)
+        l = rng.uniform(min_len, max_len)
+        d = 0.5 * l * np.array([math.cos(a), math.sin(a)])
+        seg, keep = clip_segments(np.array([[c + d, c - d]]), (size, size), min_length=min_len)
+        if not keep[0]:
+            continue
+        mid = seg[0].mean(0)
+        if all(np.linalg.norm(mid - o.mean(0)) >= min_mid_gap for o in out):
+            out.append(seg[0])
+    return np.array(out, np.float32)
+
+
+def endpoint_error(pred, gt):
+    """Per GT line, the endpoint error (max over the two endpoints, best order) of the
+    closest prediction."""
+    d1 = np.abs(pred[:, None] - gt[None]).max(-1).max(-1)
+    d2 = np.abs(pred[:, None, ::-1] - gt[None]).max(-1).max(-1)
+    return np.minimum(d1, d2).min(0)
+
+
+def round_trip(lines, size):
+    t = make_targets(lines, size)
+    maps = targets_as_maps(t)
+    out = split_valid(decode(maps, DecodeConfig(threshold=0.5, max_lines=1000)))[0]
+    return out["lines"].numpy(), out["scores"].numpy()
+
+
+def test_targets_maps_content():
+    lines = np.array([[[10.3, 20.6], [50.3, 20.6]]], np.float32)
+    t = make_targets(lines, 64)
+    cx, cy = 30.3, 20.6
+    assert t["mid"][21, 30] == 1.0 and t["mask"][21, 30] and t["mask"].sum() == 1
+    # The other three floor/ceil neighbours are below 1, everything else is 0.
+    assert 0 < t["mid"][20, 30] < 1 and 0 < t["mid"][21, 31] < 1 and 0 < t["mid"][20, 31] < 1
+    assert (t["mid"] > 0).sum() == 4
+    np.testing.assert_allclose(t["offset"][:, 21, 30], [cx - 30, cy - 21], atol=1e-5)
+    assert t["angle"][21, 30] == 0.0
+    np.testing.assert_allclose(t["length"][21, 30], 40 / 64, rtol=1e-6)
+    # Centerness: 1 at the midpoint, falling towards the endpoints, on the line only.
+    assert t["cen"][21, 30] > 0.97 and t["cen"][21, 12] < 0.4 and t["cen"][30, 30] == 0
+    # sqrt(min(d1,d2)/max(d1,d2)) at a quarter of the line: sqrt(10/30)
+    np.testing.assert_allclose(t["cen"][21, 20], math.sqrt(10 / 30), atol=0.03)
+
+
+def test_round_trip_random_sets(rng):
+    size = 128
+    for trial in range(5):
+        gt = random_lines(rng, 60, size)
+        gt, _ = clip_segments(gt, (size, size))
+        pred, _ = round_trip(gt, size)
+        err = endpoint_error(pred, gt)
+        assert len(pred) == len(gt)
+        assert err.max() < 1e-3, (trial, err.max())
+
+
+def test_round_trip_special_lines():
+    size = 128
+    gt = np.array([
+        [[5, 64], [120, 64.2]],   # near-horizontal
+        [[64.4, 3], [64.1, 124]],  # near-vertical, crossing the first
+        [[20, 20], [22.5, 21]],   # very short
+        [[0, 0], [127, 127]],     # long diagonal touching corners
+        [[0, 100], [40, 127]],    # touching two borders
+        [[127, 10], [90, 40]],    # touching the right border
+    ], np.float32)
+    pred, _ = round_trip(gt, size)
+    assert endpoint_error(pred, gt).max() < 1e-3
+
+
+def test_ncs_removes_fragment_midpoint():
+    """A long horizontal line crossed by a vertical one: the fragment from its left end to
+    the crossing looks like a line to a midpoint detector. With NCS (P_mid * P_cen^0.5)
+    the fragment's midpoint, where the centerness is low, falls under the threshold."""
+    size = 100
+    gt = np.array([[[10, 30], [90, 30]], [[30, 10], [30, 50]]], np.float32)
+    t = make_targets(gt, size)
+    frag = (30, 20)  # (row, col) of the midpoint of the fragment (10,30)-(30,30)
+    t["mid"][frag] = 0.6  # a false midpoint response, with the fragment's geometry
+    t["length"][frag] = 20 / size
+    t["angle"][frag] = 0.0
+    maps = targets_as_maps(t)
+    cfg = DecodeConfig(threshold=0.4)
+    with_ncs = split_valid(decode(maps, cfg))[0]["lines"].numpy()
+    without = split_valid(decode(maps, DecodeConfig(threshold=0.4, centerness_power=0)))[0]
+    mids = lambda lines: {tuple(np.rint(l.mean(0)).astype(int)) for l in lines}
+    assert (20, 30) in mids(without["lines"].numpy())
+    assert (20, 30) not in mids(with_ncs)
+    assert {(50, 30), (30, 30)} <= mids(with_ncs)
+
+
+def test_empty_targets():
+    t = make_targets(np.zeros((0, 2, 2)), (32, 16))
+    assert t["mid"].shape == (16, 32) and t["num_lines"] == 0 and not t["mask"].any()
+    out = split_valid(decode(targets_as_maps(t), DecodeConfig(threshold=0.5)))[0]
+    assert len(out["lines"]) == 0
