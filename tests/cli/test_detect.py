@@ -1,0 +1,198 @@
+import os
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+from image_factory import scene, write_scene
+
+from elsd_cli.app import app
+from elsd_core.io.h5 import list_images, read_features, read_file_attrs
+
+
+def run(runner, args):
+    return runner.invoke(app, args)
+
+
+def test_detect_folder_schema(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "lines.h5"
+    r = run(runner, ["detect", str(folder), "-r", "-o", str(out), *fast_args])
+    assert r.exit_code == 0, r.output
+    assert "3 images processed" in r.stdout and "Traceback" not in r.output
+    with h5py.File(out, "r") as f:
+        assert list_images(f) == ["a.png", "sub/b.jpg", "sub/deeper/c.png"]
+        feat = read_features(f, "sub/b.jpg")
+        assert feat["lines"].shape == (12, 2, 2) and feat["lines"].dtype == np.float32
+        assert feat["scores"].shape == (12,) and feat["image_size"] == (80, 60)
+        assert "descriptors" not in feat and feat["model"] == "random:tiny"
+        xy = feat["lines"].reshape(-1, 2)
+        assert xy.min() >= -0.5 and xy[:, 0].max() <= 79.5 and xy[:, 1].max() <= 59.5
+        attrs = read_file_attrs(f)
+        assert attrs["model"] == "random:tiny" and attrs["elsd_version"]
+        assert attrs["config"]["input_size"] == 64 and attrs["config"]["decode"]["max_lines"] == 12
+        assert attrs["created_by"] == "elsd detect"
+
+
+def test_not_recursive_and_descriptors(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "d.h5"
+    r = run(runner, ["detect", str(folder), "-o", str(out), "--descriptors", *fast_args])
+    assert r.exit_code == 0, r.output
+    with h5py.File(out, "r") as f:
+        assert list_images(f) == ["a.png"]
+        d = f["a.png"]["descriptors"][()]
+        assert d.shape == (12, 64) and np.allclose(np.linalg.norm(d, axis=1), 1, atol=1e-4)
+
+
+def test_skip_existing_and_overwrite(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "lines.h5"
+    args = ["detect", str(folder), "-r", "-o", str(out), *fast_args]
+    assert run(runner, args).exit_code == 0
+    with h5py.File(out, "a") as f:  # mark an image to see whether it is recomputed
+        f["a.png"].attrs["marker"] = 1
+    r = run(runner, args)
+    assert r.exit_code == 0 and "0 images processed, 3 already in the file" in r.stdout
+    with h5py.File(out, "r") as f:
+        assert f["a.png"].attrs["marker"] == 1
+    write_scene(folder / "new.png", 30, 30)
+    r = run(runner, args)
+    assert "1 images processed, 3 already" in r.stdout
+    r = run(runner, [*args, "--overwrite"])
+    assert r.exit_code == 0 and "4 images processed" in r.stdout
+    with h5py.File(out, "r") as f:
+        assert "marker" not in f["a.png"].attrs and len(list_images(f)) == 4
+
+
+def test_other_settings_refused(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "lines.h5"
+    assert run(runner, ["detect", str(folder), "-o", str(out), *fast_args]).exit_code == 0
+    r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args, "--max-lines", "5"])
+    assert r.exit_code == 2 and "other settings" in r.stderr and "max_lines" in r.stderr
+    r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args, "--max-lines", "5", "--overwrite"])
+    assert r.exit_code == 0
+
+
+def test_overlays(runner, folder, tmp_path, fast_args):
+    ov = tmp_path / "ov"
+    r = run(runner, ["detect", str(folder), "-r", "-o", str(tmp_path / "o.h5"), "--overlay-dir", str(ov), *fast_args])
+    assert r.exit_code == 0, r.output
+    for key, (w, h) in {"a.png": (64, 48), "sub/b.png": (80, 60), "sub/deeper/c.png": (50, 70)}.items():
+        data = (ov / key).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n"
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert img.shape == (h, w, 3)
+
+
+def make_bad_folder(d):
+    """Good and bad images side by side; returns {key: expected status}."""
+    d.mkdir(parents=True, exist_ok=True)
+    bgr = cv2.cvtColor(scene(48, 40), cv2.COLOR_RGB2BGR)
+    jpg = cv2.imencode(".jpg", bgr)[1].tobytes()
+    (d / "truncated.jpg").write_bytes(jpg[: len(jpg) // 2])
+    (d / "zero.png").write_bytes(b"")
+    (d / "text.png").write_text("not an image\n")
+    cv2.imwrite(str(d / "deep16.png"), (np.arange(48 * 40).reshape(40, 48) * 30).astype(np.uint16))
+    cv2.imwrite(str(d / "rgba.png"), np.dstack([bgr, np.full((40, 48), 128, np.uint8)]))
+    cv2.imwrite(str(d / "gray.png"), bgr[..., 1])
+    cv2.imwrite(str(d / "tiny.png"), np.zeros((1, 1, 3), np.uint8))
+    (d / "ünïcödé name with spaces.jpg").write_bytes(jpg)
+    (d / "[brackets].png").write_bytes(cv2.imencode(".png", bgr)[1].tobytes())
+    return {"truncated.jpg": "bad", "zero.png": "bad", "text.png": "bad", "tiny.png": "bad",
+            "deep16.png": "ok", "rgba.png": "ok", "gray.png": "ok",
+            "ünïcödé name with spaces.jpg": "ok", "[brackets].png": "ok"}
+
+
+def test_bad_inputs_are_skipped(runner, tmp_path, fast_args):
+    d = tmp_path / "mixed"
+    expected = make_bad_folder(d)
+    out = tmp_path / "out.h5"
+    r = run(runner, ["detect", str(d), "-o", str(out), *fast_args])
+    assert r.exit_code == 1, r.output
+    assert "Traceback" not in r.output
+    msgs = [line for line in r.stderr.splitlines() if line.startswith("skipped")]
+    bad = sorted(k for k, v in expected.items() if v == "bad")
+    assert len(msgs) == len(bad)  # exactly one line per bad image
+    for k in bad:
+        assert any(repr(k) in m for m in msgs), (k, msgs)
+    with h5py.File(out, "r") as f:
+        assert list_images(f) == sorted(k for k, v in expected.items() if v == "ok")
+        assert read_features(f, "deep16.png")["image_size"] == (48, 40)
+    # The failures are retried on the next run; the good ones are not recomputed.
+    r = run(runner, ["detect", str(d), "-o", str(out), *fast_args])
+    assert r.exit_code == 1 and "0 images processed, 5 already in the file, 4 failed" in r.stdout
+
+
+def test_same_name_in_two_subfolders(runner, tmp_path, fast_args):
+    write_scene(tmp_path / "in" / "x" / "img.png", 40, 30, seed=1)
+    write_scene(tmp_path / "in" / "y" / "img.png", 30, 40, seed=2)
+    out = tmp_path / "o.h5"
+    assert run(runner, ["detect", str(tmp_path / "in"), "-r", "-o", str(out), *fast_args]).exit_code == 0
+    with h5py.File(out, "r") as f:
+        assert list_images(f) == ["x/img.png", "y/img.png"]
+        assert read_features(f, "y/img.png")["image_size"] == (30, 40)
+    # Given as two files they would collide: a usage error, nothing written.
+    r = run(runner, ["detect", str(tmp_path / "in/x/img.png"), str(tmp_path / "in/y/img.png"),
+                     "-o", str(tmp_path / "o2.h5"), *fast_args])
+    assert r.exit_code == 2 and "common parent" in r.stderr and not (tmp_path / "o2.h5").exists()
+
+
+@pytest.mark.slow
+def test_huge_image(runner, tmp_path, fast_args):
+    big = np.zeros((9000, 12000, 3), np.uint8)
+    cv2.rectangle(big, (500, 500), (11500, 8500), (255, 255, 255), 50)
+    cv2.imwrite(str(tmp_path / "huge.jpg"), big)
+    del big
+    out = tmp_path / "o.h5"
+    r = run(runner, ["detect", str(tmp_path / "huge.jpg"), "-o", str(out), "--overlay-dir", str(tmp_path / "ov"), *fast_args])
+    assert r.exit_code == 0, r.output
+    with h5py.File(out, "r") as f:
+        feat = read_features(f, "huge.jpg")
+    assert feat["image_size"] == (12000, 9000)
+    xy = feat["lines"].reshape(-1, 2)
+    assert xy[:, 0].max() > 3000 and xy[:, 0].max() <= 11999.5  # original pixels
+    ov = cv2.imread(str(tmp_path / "ov" / "huge.png"))
+    assert ov.shape == (2250, 3000, 3)  # overlay at the reduced decoding resolution
+
+
+def test_usage_errors(runner, folder, tmp_path, fast_args):
+    r = run(runner, ["detect", str(tmp_path / "missing"), *fast_args])
+    assert r.exit_code == 2 and "no such file or folder" in r.stderr
+    (tmp_path / "empty").mkdir()
+    r = run(runner, ["detect", str(tmp_path / "empty"), *fast_args])
+    assert r.exit_code == 2 and "no images found" in r.stderr
+    r = run(runner, ["detect", str(folder), "--model", "no-such-model", "-o", str(tmp_path / "x.h5")])
+    assert r.exit_code == 2 and "cannot load model" in r.stderr and "Traceback" not in r.output
+    r = run(runner, ["detect", str(folder), *fast_args, "--input-size", "50", "-o", str(tmp_path / "y.h5")])
+    assert r.exit_code == 2 and "multiple of 32" in r.stderr
+    r = run(runner, ["detect"])
+    assert r.exit_code == 2
+
+
+def test_unwritable_output(runner, folder, tmp_path, fast_args):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    r = run(runner, ["detect", str(folder), "-o", str(blocker / "out.h5"), *fast_args])
+    assert r.exit_code == 2 and "not a folder" in r.stderr and "Traceback" not in r.output
+    r = run(runner, ["detect", str(folder), "-o", str(blocker), *fast_args])
+    assert r.exit_code == 2 and "not an HDF5 file" in r.stderr and blocker.read_text() == "x"
+    r = run(runner, ["detect", str(folder), "-o", str(folder), *fast_args])
+    assert r.exit_code == 2 and "is a folder" in r.stderr
+
+
+def test_read_only_folder(runner, folder, tmp_path, fast_args):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if os.access(ro, os.W_OK):
+            pytest.skip("running as root: chmod does not block writes (see test_unwritable_output)")
+        r = run(runner, ["detect", str(folder), "-o", str(ro / "out.h5"), *fast_args])
+        assert r.exit_code == 2 and "cannot create" in r.stderr
+    finally:
+        ro.chmod(0o700)
+
+
+def test_help_explains(runner):
+    r = run(runner, ["detect", "--help"])
+    assert r.exit_code == 0
+    for word in ("--overlay-dir", "--recursive", "--overwrite", "Exit codes"):
+        assert word in r.stdout
