@@ -33,7 +33,7 @@ app.command("match")(match.match)
 app.command("info")(info.info)
 app.command("train")(train.train)
 app.command("eval")(evaluate.evaluate)
-app.command("synth")(synth.synth)
+app.add_typer(synth.app, name="synth")
 
 
 def main() -> None:
