@@ -1,0 +1,26 @@
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_cli_docs_are_current():
+    """docs/cli.md is generated from the typer app; regenerate with scripts/gen_cli_docs.py."""
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "gen_cli_docs.py"), "--check"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
+def test_help_is_fast_and_light():
+    """`elsd --help` must not import torch, cv2 or h5py."""
+    code = "import sys, elsd_cli.app; print(' '.join(m for m in ('torch', 'cv2', 'h5py') if m in sys.modules))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "", r.stdout + r.stderr
+
+
+def test_api_is_lazy():
+    code = ("import sys, elsd_core; assert 'torch' not in sys.modules; "
+            "from elsd_core import Detector, match, load_image; assert Detector.__name__ == 'Detector'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr

@@ -1,0 +1,29 @@
+import numpy as np
+
+from elsd_core.viz import distinct_colors, draw_lines, draw_matches, save_png, score_colors
+
+
+def test_draw_lines_shape_and_colour():
+    img = np.zeros((30, 40, 3), np.uint8)
+    lines = np.array([[[2, 15], [37, 15]]], np.float32)
+    out = draw_lines(img, lines, np.array([1.0]))
+    assert out.shape == (30, 40, 3) and out.dtype == np.uint8
+    r, g, b = out[15, 20].tolist()
+    top = score_colors(np.array([1.0]))[0]  # turbo's top end is red
+    assert top[0] > top[1] + 50 and r > g + 50 and r > b + 50
+    assert out[2, 20].tolist() == [0, 0, 0]
+    assert draw_lines(img, np.zeros((0, 2, 2)), np.zeros(0)).shape == (30, 40, 3)
+
+
+def test_draw_matches_and_save(tmp_path):
+    a = np.zeros((30, 40, 3), np.uint8)
+    b = np.zeros((50, 20, 3), np.uint8)
+    l0 = np.array([[[1, 1], [30, 20]], [[5, 5], [5, 25]]], np.float32)
+    l1 = np.array([[[1, 1], [15, 40]]], np.float32)
+    out = draw_matches(a, b, l0, l1, np.array([0, -1]))
+    assert out.shape == (50, 40 + 10 + 20, 3)
+    big = draw_matches(np.zeros((3000, 2000, 3), np.uint8), b, l0, l1, np.array([-1, -1]), max_side=600)
+    assert big.shape[0] == 600
+    save_png(tmp_path / "sub" / "x ü.png", out)
+    assert (tmp_path / "sub" / "x ü.png").read_bytes()[:4] == b"\x89PNG"
+    assert distinct_colors(0).shape == (0, 3) and len({tuple(c) for c in distinct_colors(5)}) == 5
