@@ -67,7 +67,7 @@ def generate_pair(family: str, size=256, seed: int = 0, mode: str = "homography"
     Returns:
         dict with image0, lines0, image1, lines1 and matches (M, 2) int64 (index in lines0,
         index in lines1); 'homography' adds H (3, 3), 'multiview' adds K0, T_wc0, K1, T_wc1,
-        depth0, depth1.
+        depth0, depth1, edge_id0/1, edge_t0/1 and edges3d (E, 2, 3) world edge endpoints.
     """
     from .pairs import homography_pair, multiview_matches, second_view
 
@@ -90,7 +90,8 @@ def generate_pair(family: str, size=256, seed: int = 0, mode: str = "homography"
     m = multiview_matches(f0.edge_id, f0.edge_t, f1.edge_id, f1.edge_t)
     return {"image0": f0.image, "lines0": f0.lines, "image1": f1.image, "lines1": f1.lines, "matches": m,
             "K0": f0.K, "T_wc0": f0.T_wc, "K1": f1.K, "T_wc1": f1.T_wc, "depth0": f0.depth, "depth1": f1.depth,
-            "edge_id0": f0.edge_id, "edge_id1": f1.edge_id, "edge_t0": f0.edge_t, "edge_t1": f1.edge_t}
+            "edge_id0": f0.edge_id, "edge_id1": f1.edge_id, "edge_t0": f0.edge_t, "edge_t1": f1.edge_t,
+            "edges3d": layout.scene.edge_array()}
 
 
 def family_of(index: int, seed: int, families) -> str:
