@@ -82,7 +82,7 @@ def building(S, rng, x0, x1, y0, depth, height, ground, facing=-1, recessed=True
         S.add_edge(p, p + ez, (side, *front))
         S.add_edge(p + ez, p + ez + (ey if facing < 0 else -ey), (side, f["top"]))
         S.add_edge(p, p + (ey if facing < 0 else -ey), (side, ground))
-    p = o if facing < 0 else o - uh * W
+    p = np.array([x0, y0, 0.0])
     S.add_edge(p + ez, p + ex + ez, (f["top"], *front))
     S.add_edge(p, p + ex, (ground, *front))
     # string courses (horizontal ledges) between floors
