@@ -260,3 +260,19 @@ def test_cli_synth(tmp_path):
         res = r.invoke(app, ["synth", *bad])
         assert res.exit_code == 2, (bad, res.output)
         assert "error" in res.output
+
+
+@pytest.mark.parametrize("family", ["street", "facade", "room"])
+def test_no_gt_line_floats_in_empty_sky(family):
+    """Every GT segment's midpoint touches rendered geometry (regression: misplaced roof edges)."""
+    from elsd_core.data.synthetic.dataset import render_view
+    from elsd_core.data.synthetic.families import SCENES_3D
+    from elsd_core.data.synthetic.visibility import _neighbours
+
+    for seed in range(2):
+        rng = np.random.default_rng(seed)
+        layout = SCENES_3D[family](rng)
+        fr = render_view(layout, (SIZE, SIZE), rng, effects=0.0)
+        ras = rasterize(layout.scene, fr.K, fr.T_wc, (SIZE, SIZE))
+        nb = _neighbours(ras.face, fr.lines.mean(1))
+        assert ((nb >= 0).any(1)).all()
