@@ -1,9 +1,58 @@
-"""`elsd train`."""
+"""`elsd train`: the paper's training recipe from a preset or YAML file."""
 from __future__ import annotations
 
-from elsd_cli.errors import not_available
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from elsd_cli.errors import err_console, fail
 
 
-def train() -> None:
-    """Not available yet."""
-    raise not_available("train", "tracked in the project's issues")
+def train(
+    config: Annotated[str, typer.Argument(
+        help="A shipped preset (synthetic-tiny, wireframe-res34, wireframe-lite) or a YAML file.")],
+    overrides: Annotated[Optional[list[str]], typer.Argument(
+        help="key=value overrides with dotted keys, e.g. optim.lr=5e-4 model.input_size=320.",
+        show_default=False)] = None,
+    run_dir: Annotated[Path, typer.Option("--run-dir", "-o",
+                                          help="Folder for config.yaml, metrics.jsonl, last.pt, "
+                                               "best.pt and curves.png.")] = Path("runs/elsd"),
+    resume: Annotated[bool, typer.Option(help="Continue from RUN_DIR/last.pt (its config "
+                                              "wins; overrides are refused).")] = False,
+    device: Annotated[str, typer.Option(help="auto, cpu, cuda or cuda:N.")] = "auto",
+    max_steps: Annotated[Optional[int], typer.Option(
+        help="Stop (and save last.pt) after this many steps; for smoke tests.")] = None,
+    progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
+) -> None:
+    """Train ELSD. Multi-GPU / multi-machine: `torchrun --nproc_per_node N -m elsd_cli train
+    ...` (DistributedDataParallel; the effective batch is optim.batch_size x processes)."""
+    from elsd_core.checkpoint import CheckpointError
+    from elsd_core.train.config import load_train_config
+    from elsd_core.train.distributed import cleanup
+    from elsd_core.train.loop import Trainer
+
+    overrides = overrides or []
+    if resume and overrides:
+        raise fail("--resume continues with the run's saved config; drop the overrides")
+    if resume and not (run_dir / "last.pt").is_file():
+        raise fail(f"nothing to resume: {run_dir / 'last.pt'} does not exist")
+    try:
+        cfg = load_train_config(config, overrides)
+    except ValueError as exc:
+        raise fail(str(exc))
+    try:
+        trainer = Trainer(cfg, run_dir, resume=resume, device=device, progress=progress)
+    except (CheckpointError, ValueError, FileNotFoundError) as exc:
+        raise fail(str(exc))
+    try:
+        state = trainer.fit(max_steps=max_steps)
+    except KeyboardInterrupt:
+        err_console.print(f"interrupted: saved {run_dir / 'last.pt'}; continue with "
+                          f"`elsd train {config} --run-dir {run_dir} --resume`")
+        raise typer.Exit(130)
+    finally:
+        cleanup(trainer.ctx)
+    if trainer.ctx.is_main:
+        typer.echo(f"done: epoch {state.epoch}, step {state.global_step}, best val sAP10 "
+                   f"{max(state.best_sap10, 0):.1f}; checkpoints in {run_dir}")

@@ -1,0 +1,15 @@
+# The bundled default model's recipe: the CPU-sized network on the synthetic engine,
+# detector and descriptor trained jointly on homography pairs.
+model:
+  preset: tiny
+data:
+  dataset: synthetic
+  train_length: 2000
+  val_length: 64
+  workers: 2
+optim:
+  lr: 0.001
+  batch_size: 16
+  epochs: 60
+  milestones: [40, 52]
+descriptor_from_epoch: 0

@@ -1,0 +1,1 @@
+"""Training: configs, data, dynamic lines, the loop, multi-process setup."""

@@ -1,0 +1,227 @@
+"""The training loop: one step of the joint detector + descriptor loss, epochs with a
+step-decay learning rate, validation by sAP^10, checkpoints (``last.pt``, ``best.pt``) that
+resume exactly, a JSONL metrics log and a PNG of the curves.
+
+Run folder layout: ``config.yaml``, ``metrics.jsonl``, ``last.pt``, ``best.pt``, ``curves.png``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from elsd_core.checkpoint import read_checkpoint, save_checkpoint
+from elsd_core.config import to_dict
+from elsd_core.decode import decode
+from elsd_core.lines import rescale_segments
+from elsd_core.model.elsd import ELSD
+from elsd_core.train import distributed as dist
+from elsd_core.train.config import TrainConfig, config_from_dict, save_train_config
+from elsd_core.train.data import TrainSamples, annotated_source, collate, synthetic_source
+from elsd_core.train.step import TrainStep
+
+
+@dataclass
+class TrainState:
+    """Where a run is; saved in every checkpoint."""
+
+    epoch: int = 0
+    step_in_epoch: int = 0
+    global_step: int = 0
+    best_sap10: float = -1.0
+    history: list = field(default_factory=list)
+
+
+def learning_rate(cfg: TrainConfig, epoch: int) -> float:
+    """Step decay: lr x gamma^(number of milestones reached)."""
+    return cfg.optim.lr * cfg.optim.gamma ** sum(epoch >= m for m in cfg.optim.milestones)
+
+
+def build_datasets(cfg: TrainConfig) -> tuple[TrainSamples, TrainSamples]:
+    """Training and validation samples for ``cfg.data``."""
+    d, s, head = cfg.data, cfg.model.input_size, cfg.model.head_size
+    pairs = d.pairs and cfg.model.descriptor
+    if d.dataset == "synthetic":
+        train = TrainSamples(synthetic_source(d, s), d.train_length, s, d, True, pairs, head)
+        val = TrainSamples(synthetic_source(d, s, seed_offset=1_000_003), d.val_length, s, d,
+                           augment=False, pairs=False)
+        val.fresh_per_epoch = False
+        return train, val
+    from elsd_core.data import datasets
+
+    train_samples, val_samples = datasets.load_split(d.dataset, d.root)
+    train = TrainSamples(annotated_source(train_samples), len(train_samples), s, d, True, pairs,
+                         head)
+    train.fresh_per_epoch = False
+    val = TrainSamples(annotated_source(val_samples), min(d.val_length, len(val_samples)), s, d,
+                       augment=False, pairs=False)
+    val.fresh_per_epoch = False
+    return train, val
+
+
+class Trainer:
+    """Trains ``ELSD(cfg.model)`` into ``run_dir``; ``resume`` continues from ``last.pt``."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
+                 device: str = "cpu", progress: bool = True) -> None:
+        self.run_dir = Path(run_dir)
+        self.ctx = dist.setup(device)
+        self.device = self.ctx.device
+        self.state = TrainState()
+        ckpt = None
+        if resume:
+            ckpt = read_checkpoint(self.run_dir / "last.pt")
+            cfg = config_from_dict(ckpt["train_config"])
+        self.cfg = cfg
+        torch.manual_seed(cfg.seed)
+        self.model = ELSD(cfg.model).to(self.device)
+        if cfg.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.optim.lr,
+                                          weight_decay=cfg.optim.weight_decay)
+        if ckpt is not None:
+            self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
+                                        for k, v in ckpt["model"].items()})
+            self.optimizer.load_state_dict(ckpt["optimizer"])
+            self.state = TrainState(**ckpt["state"])
+            torch.set_rng_state(ckpt["torch_rng"])
+        self.ddp_step = dist.wrap(TrainStep(self.model, cfg, self.device), self.ctx)
+        self.train_set, self.val_set = build_datasets(cfg)
+        self.progress = progress and self.ctx.is_main
+        if self.ctx.is_main:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            save_train_config(cfg, self.run_dir / "config.yaml")
+
+    def step_losses(self, batch: dict, epoch: int) -> dict[str, torch.Tensor]:
+        """Loss terms of one batch (see ``TrainStep``); ``total`` is optimised."""
+        return self.ddp_step(batch, epoch)
+
+    # ---------------------------------------------------------------- epochs
+    def _loader(self, epoch: int, start_step: int) -> torch.utils.data.DataLoader:
+        cfg = self.cfg
+        self.train_set.set_epoch(epoch)
+        n = len(self.train_set)
+        if self.train_set.fresh_per_epoch:
+            order = np.arange(n)
+        else:
+            order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
+        order = order[self.ctx.rank::self.ctx.world_size]  # each process its own shard
+        bs = cfg.optim.batch_size
+        order = order[start_step * bs: len(order) // bs * bs]
+        return torch.utils.data.DataLoader(self.train_set, batch_size=bs, sampler=order.tolist(),
+                                           collate_fn=collate, num_workers=cfg.data.workers,
+                                           drop_last=True)
+
+    def steps_per_epoch(self) -> int:
+        return len(self.train_set) // self.ctx.world_size // self.cfg.optim.batch_size
+
+    def fit(self, max_steps: int | None = None) -> TrainState:
+        """Train until ``cfg.optim.epochs`` (or ``max_steps`` more steps). Ctrl-C saves
+        ``last.pt`` and re-raises KeyboardInterrupt."""
+        from elsd_core.train.progress import TrainProgress
+
+        cfg, st = self.cfg, self.state
+        steps_done = 0
+        bar = TrainProgress(self.progress, cfg.optim.epochs, self.steps_per_epoch())
+        try:
+            with bar:
+                while st.epoch < cfg.optim.epochs:
+                    lr = learning_rate(cfg, st.epoch)
+                    for g in self.optimizer.param_groups:
+                        g["lr"] = lr
+                    self.model.train()
+                    bar.start_epoch(st.epoch, st.step_in_epoch)
+                    t0, epoch_steps = time.perf_counter(), 0
+                    for batch in self._loader(st.epoch, st.step_in_epoch):
+                        losses = self.step_losses(batch, st.epoch)
+                        self.optimizer.zero_grad(set_to_none=True)
+                        losses["total"].backward()
+                        if cfg.optim.grad_clip > 0:
+                            torch.nn.utils.clip_grad_norm_(self.model.parameters(),
+                                                           cfg.optim.grad_clip)
+                        self.optimizer.step()
+                        st.step_in_epoch += 1
+                        st.global_step += 1
+                        steps_done += 1
+                        epoch_steps += 1
+                        record = {k: float(v.detach()) for k, v in losses.items()}
+                        st.history.append(record["total"])
+                        rate = (cfg.optim.batch_size * self.ctx.world_size * epoch_steps
+                                / max(time.perf_counter() - t0, 1e-9))
+                        bar.advance(record, rate)
+                        if st.global_step % cfg.log_every == 0:
+                            self._log({"step": st.global_step, "epoch": st.epoch, "lr": lr,
+                                       "world_size": self.ctx.world_size,
+                                       "samples_per_s": rate, **record})
+                        if max_steps is not None and steps_done >= max_steps:
+                            self.save("last")
+                            return st
+                    st.epoch += 1
+                    st.step_in_epoch = 0
+                    if cfg.val_every and st.epoch % cfg.val_every == 0:
+                        self.validate()
+                    self.save("last")
+        except KeyboardInterrupt:
+            self.save("last")
+            raise
+        finally:
+            if self.ctx.is_main:
+                from elsd_core.train.progress import plot_curves
+
+                plot_curves(self.run_dir / "metrics.jsonl", self.run_dir / "curves.png")
+        return st
+
+    @torch.no_grad()
+    def validate(self) -> dict:
+        """sAP on the held-out split (main process), in the network's input frame."""
+        from elsd_core.metrics.sap import SAPAccumulator
+
+        metrics = {}
+        if self.ctx.is_main:
+            self.model.eval()
+            acc = SAPAccumulator()
+            s = self.cfg.model.input_size
+            for i in range(len(self.val_set)):
+                item = self.val_set[i]
+                x = torch.from_numpy(item["image0"]).permute(2, 0, 1)[None].float() / 255
+                maps = self.model(x.to(self.device), descriptors=False)
+                dec = decode(maps, self.cfg.model.decode)
+                head = maps["mid_logits"].shape[-1]
+                v = dec["valid"][0]
+                lines = rescale_segments(dec["lines"][0][v].cpu().numpy(), (head, head), (s, s))
+                acc.add(lines, dec["scores"][0][v].cpu().numpy(), item["lines0"], (s, s))
+            res = acc.compute()
+            metrics = {k: res[k] for k in ("sAP5", "sAP10", "sAP15", "msAP")}
+            self._log({"step": self.state.global_step, "epoch": self.state.epoch,
+                       **{f"val_{k}": v for k, v in metrics.items()}})
+            if metrics["sAP10"] > self.state.best_sap10:
+                self.state.best_sap10 = metrics["sAP10"]
+                self.save("best")
+            self.model.train()
+        dist.barrier(self.ctx)
+        return metrics
+
+    # ---------------------------------------------------------------- files
+    def save(self, name: str) -> Path | None:
+        """Write ``<run_dir>/<name>.pt`` (main process only)."""
+        if not self.ctx.is_main:
+            return None
+        st = self.state
+        return save_checkpoint(
+            self.run_dir / f"{name}.pt", self.model, self.cfg.model,
+            train_config=to_dict(self.cfg), optimizer=self.optimizer.state_dict(),
+            state={"epoch": st.epoch, "step_in_epoch": st.step_in_epoch,
+                   "global_step": st.global_step, "best_sap10": st.best_sap10,
+                   "history": list(st.history[-1000:])},
+            torch_rng=torch.get_rng_state())
+
+    def _log(self, record: dict) -> None:
+        if self.ctx.is_main:
+            with open(self.run_dir / "metrics.jsonl", "a") as f:
+                f.write(json.dumps({k: (round(v, 6) if isinstance(v, float) and math.isfinite(v)
+                                        else v) for k, v in record.items()}) + "\n")

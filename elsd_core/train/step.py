@@ -1,0 +1,77 @@
+"""One training step's losses as a module, so DistributedDataParallel sees every parameter
+use (the dense maps and the line pooling) inside one ``forward``."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from elsd_core.decode import decode
+from elsd_core.lines import rescale_segments
+from elsd_core.losses import descriptor_loss, detector_loss, total_loss
+from elsd_core.train.config import TrainConfig
+from elsd_core.train.dynamic import dynamic_matches, label_dynamic
+
+
+class TrainStep(nn.Module):
+    """``forward(batch, epoch)`` -> dict of loss terms with ``total``:
+    lambda_p (L_p(A) + L_p(B)) + lambda_d L_d(A, B) (paper Sec. 3.5)."""
+
+    def __init__(self, model: nn.Module, cfg: TrainConfig, device: torch.device) -> None:
+        super().__init__()
+        self.model, self.cfg, self.device = model, cfg, device
+
+    def forward(self, batch: dict, epoch: int) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        pairs = "image1" in batch
+        use_desc = cfg.model.descriptor and pairs and epoch >= cfg.descriptor_from_epoch
+        images = torch.cat([batch["image0"], batch["image1"]]) if pairs else batch["image0"]
+        images = images.to(self.device)
+        if cfg.channels_last:
+            images = images.contiguous(memory_format=torch.channels_last)
+        targets = batch["targets0"]
+        if pairs:
+            targets = {k: torch.cat([batch["targets0"][k], batch["targets1"][k]])
+                       for k in targets}
+        targets = {k: v.to(self.device) for k, v in targets.items()}
+        maps = self.model(images, descriptors=use_desc)
+        det = detector_loss(maps, targets, cfg.loss)
+        # L_p(A) + L_p(B): the batch mean covers both images of each pair.
+        det_total = dict(det, total=det["total"] * (2 if pairs else 1))
+        out = {k: v.detach() for k, v in det.items() if k != "total"}
+        desc = None
+        if use_desc:
+            desc = self._descriptor_losses(batch, maps, epoch)
+            out.update(desc_static=desc["static"].detach(), desc_dynamic=desc["dynamic"].detach())
+        out["total"] = total_loss(det_total, None, desc, cfg.loss)
+        return out
+
+    def _descriptor_losses(self, batch: dict, maps: dict, epoch: int) -> dict:
+        """Static (GT) and dynamic (predicted, close to GT) triplet losses, batch mean."""
+        cfg = self.cfg
+        s, head = cfg.model.input_size, maps["desc_map"].shape[-1]
+        b = len(batch["lines0"])
+
+        def to_head(lines: torch.Tensor) -> torch.Tensor:
+            return torch.from_numpy(rescale_segments(lines.numpy().astype(np.float32), (s, s),
+                                                     (head, head))).to(self.device)
+
+        gt = [to_head(l) for l in batch["lines0"]] + [to_head(l) for l in batch["lines1"]]
+        static = self.model.describe(maps["desc_map"], gt)
+        with torch.no_grad():
+            dec = decode({k: v.detach() for k, v in maps.items()}, cfg.model.decode)
+        dyn_lines, dyn_gt = [], []
+        for i in range(2 * b):
+            pred = dec["lines"][i][dec["valid"][i]]
+            kept, gt_idx = label_dynamic(pred, gt[i], cfg.dynamic_max_distance, 128.0 / head)
+            dyn_lines.append(kept)
+            dyn_gt.append(gt_idx)
+        dynamic = self.model.describe(maps["desc_map"], dyn_lines)
+        losses = []
+        for i in range(b):
+            m = batch["matches"][i].to(self.device)
+            dm = dynamic_matches(dyn_gt[i], dyn_gt[b + i], m)
+            losses.append(descriptor_loss((static[i], static[b + i], m),
+                                          (dynamic[i], dynamic[b + i], dm),
+                                          epoch, cfg.optim.epochs, cfg.loss))
+        return {k: torch.stack([l[k] for l in losses]).mean() for k in losses[0]}

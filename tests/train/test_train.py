@@ -1,0 +1,87 @@
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from elsd_cli.app import app
+from elsd_core.checkpoint import load_model
+from elsd_core.train.config import load_train_config
+from elsd_core.train.loop import Trainer, learning_rate
+
+TINY = ["model.input_size=64", "data.train_length=8", "data.val_length=2", "optim.batch_size=2",
+        "optim.epochs=2", "data.workers=0", "log_every=1"]
+
+
+def test_config_overrides_and_errors():
+    cfg = load_train_config("synthetic-tiny", TINY + ["optim.milestones=[1]"])
+    assert cfg.model.name == "tiny" and cfg.model.input_size == 64 and cfg.optim.batch_size == 2
+    assert learning_rate(cfg, 0) == pytest.approx(1e-3)
+    assert learning_rate(cfg, 1) == pytest.approx(1e-4)
+    with pytest.raises(ValueError, match="unknown key"):
+        load_train_config("synthetic-tiny", ["optim.nope=1"])
+    with pytest.raises(ValueError, match="no config file or preset"):
+        load_train_config("no-such-preset")
+
+
+def test_resume_continues_exactly(tmp_path):
+    cfg = load_train_config("synthetic-tiny", TINY)
+    full = Trainer(cfg, tmp_path / "full", progress=False)
+    full.fit()
+    assert full.state.global_step == 8 and len(full.state.history) == 8
+
+    part = Trainer(cfg, tmp_path / "part", progress=False)
+    part.fit(max_steps=3)  # stops mid-epoch and writes last.pt
+    assert part.state.global_step == 3
+    resumed = Trainer(cfg, tmp_path / "part", resume=True, progress=False)
+    assert resumed.state.step_in_epoch == 3
+    resumed.fit()
+    np.testing.assert_allclose(resumed.state.history, full.state.history, rtol=1e-5)
+    for name in ("config.yaml", "metrics.jsonl", "last.pt", "best.pt", "curves.png"):
+        assert (tmp_path / "full" / name).is_file(), name
+    # The checkpoint is a model file too.
+    model, mcfg, blob = load_model(tmp_path / "full" / "last.pt")
+    assert mcfg == cfg.model and blob["state"]["epoch"] == 2
+    rows = [json.loads(l) for l in (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()]
+    assert any("val_sAP10" in r for r in rows) and any("desc_static" in r for r in rows)
+
+
+def test_cli_train_smoke_and_errors(tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(app, ["train", "synthetic-tiny", *TINY, "--run-dir", str(tmp_path / "r"),
+                              "--max-steps", "1", "--no-progress", "--device", "cpu"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "r" / "last.pt").is_file()
+    res = runner.invoke(app, ["train", "synthetic-tiny", "optim.bogus=3", "--run-dir",
+                              str(tmp_path / "x")])
+    assert res.exit_code == 2 and "unknown key" in res.output
+    res = runner.invoke(app, ["train", "synthetic-tiny", "--resume", "--run-dir",
+                              str(tmp_path / "none")])
+    assert res.exit_code == 2 and "nothing to resume" in res.output
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_processes_with_gloo(tmp_path):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+           "--master_addr", "127.0.0.1", "--master_port", str(_free_port()),
+           "-m", "elsd_cli", "train", "synthetic-tiny", *TINY, "--run-dir", str(tmp_path / "ddp"),
+           "--device", "cpu", "--no-progress", "--max-steps", "2"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [json.loads(l) for l in (tmp_path / "ddp" / "metrics.jsonl").read_text().splitlines()]
+    assert rows and all(r["world_size"] == 2 for r in rows if "world_size" in r)
+    model, _, blob = load_model(tmp_path / "ddp" / "last.pt")
+    assert blob["state"]["global_step"] == 2
+    assert all(torch.isfinite(p).all() for p in model.parameters())
