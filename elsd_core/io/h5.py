@@ -42,13 +42,20 @@ def pair_key(name0: str, name1: str) -> str:
 
 
 def _visit_groups(f: h5py.File, marker: str) -> list[str]:
+    # A manual walk over groups only: several times faster than visititems, which also
+    # visits every dataset (matters for files with thousands of images).
     names: list[str] = []
 
-    def visit(name, obj):
-        if isinstance(obj, h5py.Group) and marker in obj:
-            names.append(name)
+    def walk(group: h5py.Group, prefix: str) -> None:
+        for name in group:
+            if group.get(name, getclass=True) is not h5py.Group:
+                continue
+            sub = group[name]
+            if marker in sub:
+                names.append(prefix + name)
+            walk(sub, prefix + name + "/")
 
-    f.visititems(visit)
+    walk(f, "")
     return sorted(names)
 
 
