@@ -83,7 +83,9 @@ class Detector:
         config = dataclasses.replace(config, decode=decode_cfg,
                                      input_size=input_size or config.input_size)
         self.config: ModelConfig = config
-        self.net = net
+        from elsd_core.model.fuse import fuse_batchnorm
+
+        self.net = fuse_batchnorm(net.eval())
         if self.device.type == "cpu":
             self.net = self.net.to(memory_format=torch.channels_last)
 

@@ -28,8 +28,11 @@ def test_random_detector_outputs_in_original_coordinates(rng):
 
 
 def test_detector_from_checkpoint(tmp_path):
-    det = Detector.random("tiny", seed=3, device="cpu", input_size=64)
-    path = save_checkpoint(tmp_path / "x.pt", det.net, det.config)
+    from elsd_core.config import preset
+    from elsd_core.model.elsd import ELSD
+
+    cfg = preset("tiny", input_size=64)
+    path = save_checkpoint(tmp_path / "x.pt", ELSD(cfg), cfg)
     again = Detector(path, device="cpu", threshold=0.0)
     img = np.full((64, 64, 3), 128, np.uint8)
     img[20:24] = 255

@@ -61,3 +61,25 @@ def test_deform_conv_gradients_reach_offsets():
     off = torch.full((1, 18, 8, 8), 0.3, requires_grad=True)
     dc(x, off).square().sum().backward()
     assert off.grad is not None and off.grad.abs().sum() > 0 and torch.isfinite(off.grad).all()
+
+
+def test_batchnorm_fusion_keeps_outputs():
+    import copy
+
+    from elsd_core.model.fuse import fuse_batchnorm
+
+    torch.manual_seed(0)
+    model = ELSD(preset("tiny")).eval()
+    # Non-trivial BatchNorm statistics, as after training.
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    fused = fuse_batchnorm(copy.deepcopy(model))
+    assert sum(isinstance(m, nn.BatchNorm2d) for m in fused.modules()) < \
+        sum(isinstance(m, nn.BatchNorm2d) for m in model.modules())
+    x = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        a, b = model(x), fused(x)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=1e-4, rtol=1e-4)
