@@ -6,6 +6,7 @@ workers or processes, and a resumed run, see the same data.
 """
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -27,9 +28,15 @@ def synthetic_source(cfg: DataConfig, size: int, seed_offset: int = 0) -> Source
     def source(i: int):
         seed = cfg.seed + seed_offset
         fam = family_of(i, seed, families)
-        s = int(np.random.default_rng([seed, i]).integers(2**63))
-        d = generate(fam, size, s, cfg.effects)
-        return d["image"], d["lines"]
+        for attempt in range(5):  # a rare degenerate scene must not stop a long run
+            s = int(np.random.default_rng([seed, i, attempt]).integers(2**63))
+            try:
+                d = generate(fam, size, s, cfg.effects)
+                return d["image"], d["lines"]
+            except Exception as exc:  # noqa: BLE001 - logged and replaced by another scene
+                logging.getLogger(__name__).warning("synthetic %s scene %d failed (%s); "
+                                                    "drawing another", fam, i, exc)
+        raise RuntimeError(f"synthetic family {fam!r} failed 5 times at index {i}")
 
     return source
 

@@ -351,7 +351,8 @@ def stairs(rng: np.random.Generator) -> Layout:
             p = np.array([rr.uniform(sw * 0.5, W - 0.4), rr.uniform(0.3, max(0.35, y0 - 0.2)), rr.uniform(1.2, 1.8)])
             yaw, pitch = np.pi / 2 + rr.normal(0, 0.35), rr.uniform(0.0, 0.5)
         else:  # from the landing, looking down
-            p = np.array([rr.uniform(0.4, W - 0.4), rr.uniform(ye + 0.3, D - 0.4), Hf + rr.uniform(1.2, 1.8)])
+            p = np.array([rr.uniform(0.4, W - 0.4), rr.uniform(min(ye + 0.3, D - 0.4), D - 0.4),
+                          Hf + rr.uniform(1.2, 1.8)])
             yaw, pitch = -np.pi / 2 + rr.normal(0, 0.35), rr.uniform(-0.6, -0.1)
         return pose_from_angles(p, yaw, pitch, rr.normal(0, 0.04)), rr.uniform(55, 105)
 
