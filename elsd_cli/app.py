@@ -5,7 +5,7 @@ import logging
 
 import typer
 
-from elsd_cli.commands import describe, detect, evaluate, info, match, synth, train
+from elsd_cli.commands import describe, detect, evaluate, export, info, match, synth, train
 
 app = typer.Typer(
     name="elsd",
@@ -33,6 +33,7 @@ app.command("match")(match.match)
 app.command("info")(info.info)
 app.command("train")(train.train)
 app.command("eval")(evaluate.evaluate)
+app.command("export")(export.export)
 app.add_typer(synth.app, name="synth")
 
 
