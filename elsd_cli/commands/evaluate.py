@@ -1,9 +1,108 @@
-"""`elsd eval`."""
+"""`elsd eval`: score a detector on a line-segment benchmark (logic in elsd_core.evaluate)."""
 from __future__ import annotations
 
-from elsd_cli.errors import not_available
+import json
+from enum import Enum
+from pathlib import Path
+
+import typer
+
+from elsd_cli.errors import fail
 
 
-def evaluate() -> None:
-    """Not available yet."""
-    raise not_available("eval", "tracked in the project's issues")
+class DatasetName(str, Enum):
+    wireframe = "wireframe"
+    york = "york"
+    synthetic = "synthetic"
+
+
+class MethodName(str, Enum):
+    elsd = "elsd"
+    lsd = "lsd"
+    fld = "fld"
+
+
+_WHERE = {
+    "wireframe": "valid.json (L-CNN raw form) or test.json (HAWP form) beside an images/ folder",
+    "york": "NAME/NAME.jpg + NAME/NAMELinesAndVP.mat folders, or test.json + images/ (HAWP form)",
+    "synthetic": "valid.json + images/ as written by `elsd synth wireframe OUT`",
+}
+
+
+def _data_root(dataset: str, root: Path | None) -> Path:
+    from elsd_core.evaluate import DEFAULT_ROOTS
+
+    if root is not None:
+        return root
+    default = Path(DEFAULT_ROOTS[dataset])
+    if default.exists():
+        return default
+    raise fail(f"no {dataset} data at {default}/ (expected {_WHERE[dataset]}); "
+               f"put it there or pass --data-root PATH")
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.1f}"
+
+
+def _print_table(result, console) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"{result.method} on {result.dataset}")
+    cols = ("sAP5", "sAP10", "sAP15", "msAP", "sF10", "APH", "FH")
+    for c in (*cols, "FPS", "images"):
+        t.add_column(c, justify="right")
+    t.add_row(*(_fmt(result.metrics[c]) for c in cols), _fmt(result.fps), str(result.n_images))
+    console.print(t)
+    size = f", input {result.input_size}" if result.input_size else ""
+    fps_note = (f"FPS over {result.n_timed} images, batch 1, decoded images, method call only"
+                if result.fps is not None else "FPS: none (every image came from the cache)")
+    import torch
+
+    console.print(f"device {result.device}, torch threads {torch.get_num_threads()}, "
+                  f"{result.method} threads {result.threads}{size}, descriptors "
+                  f"{'on' if result.descriptors else 'off'}; {fps_note}", highlight=False)
+    console.print(f"mid-point AP {result.metrics['mAPmid']:.1f}"
+                  + (f"; {result.n_skipped} unreadable images skipped" if result.n_skipped else ""),
+                  highlight=False)
+
+
+def evaluate(
+    dataset: DatasetName = typer.Option(..., "--dataset", help="Benchmark to score on."),
+    data_root: Path = typer.Option(None, "--data-root", help="Dataset folder (default: data/<dataset>)."),
+    method: MethodName = typer.Option(MethodName.elsd, "--method", help="Detector to evaluate."),
+    model: str = typer.Option(None, "--model", help="ELSD model name or checkpoint path."),
+    input_size: int = typer.Option(None, "--input-size", help="ELSD network input side."),
+    device: str = typer.Option("cpu", "--device", help="ELSD device: cpu, cuda, cuda:N, auto."),
+    limit: int = typer.Option(None, "--limit", min=1, help="Only the first N images."),
+    json_out: Path = typer.Option(None, "--json", help="Write the scores to this JSON file."),
+    plot_dir: Path = typer.Option(None, "--plot-dir", help="Write PR-curve PNGs here."),
+    cache: Path = typer.Option(None, "--cache", help="HDF5 predictions cache (re-scoring skips the detector)."),
+) -> None:
+    """Score a detector with sAP^5/10/15, sF^10, AP^H/F^H and FPS (L-CNN / HAWP protocol)."""
+    from rich.console import Console
+
+    from elsd_core.data.wireframe import DatasetError
+    from elsd_core.evaluate import EvalError, evaluate as run_eval, load_dataset, make_method, plot_curves
+
+    root = _data_root(dataset.value, data_root)
+    try:
+        samples = load_dataset(dataset.value, root)
+    except DatasetError as e:
+        raise fail(str(e)) from None
+    if limit is not None:
+        samples = samples[:limit]
+    if not samples:
+        raise fail(f"no images in {root}")
+    try:
+        m = make_method(method.value, model, input_size, device)
+        result = run_eval(samples, m, dataset.value, cache)
+    except (EvalError, DatasetError) as e:
+        raise fail(str(e)) from None
+    _print_table(result, Console())
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(result.summary(), indent=2) + "\n")
+    if plot_dir is not None:
+        for p in plot_curves(result, plot_dir):
+            typer.echo(f"wrote {p}")

@@ -182,9 +182,12 @@ class HeatmapAccumulator:
         q = np.linspace(0.0, 1.0, self.n_thresholds)
         return np.unique(np.quantile(scores, q, method="inverted_cdf"))[::-1]
 
-    def compute(self) -> dict:
+    def __len__(self) -> int:
+        return len(self._images)
+
+    def compute(self, progress=None) -> dict:
         """``{"APH", "FH"}`` x100 and ``curve``: (thresholds (T,), recall (T,), precision (T,)),
-        with thresholds descending (recall ascending)."""
+        with thresholds descending (recall ascending). ``progress()`` is called per image."""
         thresholds = self.threshold_list()
         tp = np.zeros(len(thresholds), np.int64)
         n_pred = np.zeros(len(thresholds), np.int64)
@@ -194,6 +197,8 @@ class HeatmapAccumulator:
             tp += t_i
             n_pred += p_i
             n_gt += g_i
+            if progress is not None:
+                progress()
         keep = n_pred > 0
         thresholds, tp, n_pred = thresholds[keep], tp[keep], n_pred[keep]
         recall = tp / max(n_gt, 1)
