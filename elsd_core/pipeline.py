@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,6 +108,7 @@ def run_detection(
     on_start: Callable[[int], None] | None = None,
     on_image: Callable[[str, int], None] | None = None,
     on_error: Callable[[str, str], None] | None = None,
+    source: Callable[[list[ImageItem]], Iterable[LoadedImage]] | None = None,
 ) -> RunSummary:
     """Detect (and optionally describe) lines in ``items`` and write them to ``output``.
 
@@ -124,6 +125,9 @@ def run_detection(
         max_pixels: decode images above this many pixels at reduced resolution; lines are
             still written in original pixels.
         on_start(n_todo), on_image(key, n_lines), on_error(key, reason): progress hooks.
+        source: given the items to process, yields a LoadedImage for each, in order
+            (default: :func:`iter_images` decoding files; video frames come from
+            :func:`elsd_core.video.frame_source`).
     Returns:
         a :class:`RunSummary`.
     Raises:
@@ -248,7 +252,9 @@ def run_detection(
 
     try:
         batch: list[LoadedImage] = []
-        for loaded in iter_images(todo, workers=workers, max_pixels=max_pixels):
+        frames = (source(todo) if source is not None
+                  else iter_images(todo, workers=workers, max_pixels=max_pixels))
+        for loaded in frames:
             if loaded.error is not None:
                 fail(loaded.item.key, loaded.error)
                 if on_image:

@@ -54,8 +54,27 @@ def usage_error(message: str) -> typer.Exit:
     return fail(escape(message), EXIT_USAGE)
 
 
-def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None):
-    """A Detector, or a usage error (exit 2) with a one-line reason."""
+BackendOpt = Annotated[
+    str,
+    typer.Option(
+        help="torch, or onnxruntime (--model is then an .onnx file from elsd export; needs "
+        "pip install 'elsd[onnx]'); auto: onnxruntime for an .onnx model, else torch.",
+    ),
+]
+
+
+def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None,
+                  backend: str = "auto"):
+    """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
+    (exit 2) with a one-line reason."""
+    if backend == "auto":
+        backend = "onnxruntime" if str(model).lower().endswith(".onnx") else "torch"
+    if backend == "onnxruntime":
+        return _load_onnx(model, device, input_size, threshold, max_lines)
+    if backend != "torch":
+        raise usage_error(f"unknown backend {backend!r}; choose torch, onnxruntime or auto")
+    if str(model).lower().endswith(".onnx"):
+        raise usage_error(f"{model!r} is an ONNX file: add --backend onnxruntime")
     try:
         from elsd_core.inference import Detector
     except ImportError as e:  # pragma: no cover - broken install
@@ -68,6 +87,23 @@ def load_detector(model: str, device: str, input_size=None, threshold=None, max_
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise usage_error(f"cannot load model {model!r}: {reason}") from None
+
+
+def _load_onnx(model, device, input_size, threshold, max_lines):
+    if device not in ("auto", "cpu"):
+        raise usage_error("the onnxruntime backend runs on the CPU: use --device cpu")
+    if not str(model).lower().endswith(".onnx"):
+        raise usage_error(f"--backend onnxruntime needs an .onnx file from `elsd export` "
+                          f"as --model (got {model!r})")
+    try:
+        from elsd_core.backends.onnx import OnnxDetector
+
+        return OnnxDetector(model, input_size=input_size, threshold=threshold,
+                            max_lines=max_lines)
+    except ImportError as e:
+        raise usage_error(str(e).splitlines()[0]) from None
+    except (ValueError, FileNotFoundError, KeyError, OSError) as e:
+        raise usage_error(f"cannot load model {model!r}: {str(e).strip().splitlines()[0]}") from None
 
 
 @contextlib.contextmanager

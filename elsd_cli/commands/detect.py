@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import (
-    BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
+    BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
     ThresholdOpt, WorkersOpt,
 )
 
@@ -15,7 +15,7 @@ from elsd_cli.commands._common import (
 def detect(
     inputs: Annotated[
         list[str],
-        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg').", show_default=False),
+        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg'); or video files (one group per frame).", show_default=False),
     ],
     output: Annotated[Path, typer.Option("--output", "-o", help="Results file (HDF5); added to if it exists.")] = Path("lines.h5"),
     recursive: RecursiveOpt = False,
@@ -33,6 +33,11 @@ def detect(
         Optional[Path], typer.Option(help="Write an overlay PNG per image (lines coloured by score) here.")
     ] = None,
     overwrite: OverwriteOpt = False,
+    backend: BackendOpt = "auto",
+    every: Annotated[int, typer.Option(min=1, help="Videos: process every N-th frame (0, N, 2N, ...).")] = 1,
+    overlay_video: Annotated[
+        Optional[Path], typer.Option(help="Videos: write the frames with their lines as a video (.mp4 or .avi).")
+    ] = None,
 ) -> None:
     """Detect line segments and write them to an HDF5 file.
 
@@ -41,13 +46,34 @@ def detect(
     skipped, so an interrupted run is resumed by running the same command again. A bad
     image is reported on one line and skipped.
 
+    A video (clip.mp4) gives one group per frame, "clip.mp4/000123" (frame index);
+    frames already in the file are skipped in the same way.
+
     Exit codes: 0 all images written, 1 some failed, 2 bad usage, 130 interrupted.
     """
+    from elsd_cli.commands._common import usage_error
+    from elsd_core.video import is_video_file
+
+    videos = [p for p in inputs if is_video_file(p)]
+    if videos:
+        if len(videos) != len(inputs):
+            raise usage_error("give videos and images in separate runs")
+        from elsd_cli.commands._video import run_videos
+
+        run_videos(
+            videos=videos, output=output, model=model, device=device, backend=backend,
+            batch_size=batch_size, input_size=input_size, threshold=threshold,
+            max_lines=max_lines, descriptors=descriptors, overlay_dir=overlay_dir,
+            overlay_video=overlay_video, overwrite=overwrite, every=every,
+        )
+        return
+    if every != 1 or overlay_video is not None:
+        raise usage_error("--every and --overlay-video are for video inputs")
     from elsd_cli.commands._run import run_images
 
     run_images(
         command="detect", inputs=inputs, output=output, recursive=recursive, model=model,
         device=device, batch_size=batch_size, workers=workers, input_size=input_size,
         threshold=threshold, max_lines=max_lines, descriptors=descriptors,
-        overlay_dir=overlay_dir, overwrite=overwrite,
+        overlay_dir=overlay_dir, overwrite=overwrite, backend=backend,
     )
