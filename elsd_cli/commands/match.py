@@ -46,6 +46,15 @@ def match(
     threshold: ThresholdOpt = None,
     max_lines: MaxLinesOpt = None,
     overwrite: OverwriteOpt = False,
+    track: Annotated[
+        bool, typer.Option("--track", help="Track lines through the frames of a video in --features (from elsd detect VIDEO --descriptors): ids persist along matches of consecutive frames. Output default: tracks.h5.")
+    ] = False,
+    video_key: Annotated[
+        Optional[str], typer.Option(help="With --track: the video's key in --features (its file name); needed when the file holds several videos.")
+    ] = None,
+    max_displacement: Annotated[
+        Optional[float], typer.Option(min=0.0, help="With --track: only match lines whose midpoints moved at most this many pixels between frames.")
+    ] = None,
 ) -> None:
     """Match line descriptors by nearest neighbour (mutual cross-check by default).
 
@@ -55,9 +64,25 @@ def match(
     matches0 (N0,) (index into image 1's lines, -1 unmatched) and matching_scores0 (N0,)
     (cosine similarity), in the group "name0/name1" (with '/' in names replaced by '-').
 
+    A video: elsd match --track --features out.h5 [--video-key clip.mp4] -o tracks.h5
+    matches each frame to the previous one and writes track_ids (N,) per frame group
+    ("clip.mp4/000123"), plus the pairs of consecutive frames; tracks are recomputed on
+    every run.
+
     Exit codes: 0 all pairs matched, 1 some pairs failed, 2 bad usage, 130 interrupted.
     """
     opts = dict(cross_check=cross_check, max_distance=max_distance, ratio=ratio)
+    if track:
+        if images or pairs is not None or overlay is not None:
+            raise usage_error("--track takes --features only (no images, --pairs or --overlay)")
+        if features is None:
+            raise usage_error("--track needs --features (from elsd detect VIDEO --descriptors)")
+        from elsd_cli.commands._track import run_tracking
+
+        run_tracking(features, output or Path("tracks.h5"), video_key, opts, max_displacement)
+        return
+    if video_key is not None or max_displacement is not None:
+        raise usage_error("--video-key and --max-displacement go with --track")
     if pairs is not None:
         if images:
             raise usage_error("give either two images or --pairs, not both")
