@@ -103,3 +103,15 @@ def test_york_hawp_form_and_errors(tmp_path):
     empty.mkdir()
     with pytest.raises(DatasetError, match="LinesAndVP.mat"):
         load_york(empty)
+
+
+def test_reads_the_synthetic_engine_output(tmp_path):
+    from elsd_core.data.synthetic.writers import write_wireframe
+
+    counts = write_wireframe(tmp_path, 3, size=64, seed=1, val_fraction=0.34)
+    samples = load_wireframe(tmp_path)  # valid split
+    assert len(samples) == counts["valid"] == 1
+    s = samples[0]
+    assert s.image_size == (64, 64) and s.load_image().shape == (64, 64, 3)
+    assert s.lines.ndim == 3 and s.lines.shape[1:] == (2, 2)
+    assert len(load_wireframe(tmp_path, "train")) == 2
