@@ -1,0 +1,120 @@
+"""onnxruntime backend: same lines, scores and descriptors as the PyTorch backend."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
+from image_factory import scene, write_scene  # noqa: E402
+
+SETTINGS = dict(input_size=64, threshold=0.0, max_lines=1000)  # every NMS peak: no top-K cut
+
+
+@pytest.fixture(scope="module")
+def onnx_path(tmp_path_factory):
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    from elsd_core.export import export_onnx
+    from elsd_core.inference import Detector
+
+    det = Detector("random:tiny", device="cpu", input_size=64)
+    return export_onnx(det, tmp_path_factory.mktemp("m") / "tiny.onnx", dynamic=True)["path"]
+
+
+def _pair_up(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """For each segment of ``a`` (N, 2, 2), the index of the closest one of ``b``; asserts
+    both hold the same segments (order may differ where scores tie to ~1e-9)."""
+    assert a.shape == b.shape
+    d = np.abs(a.reshape(-1, 1, 4) - b.reshape(1, -1, 4)).max(-1)
+    j = d.argmin(1)
+    assert d[np.arange(len(a)), j].max() < 1e-3
+    assert len(set(j.tolist())) == len(a)
+    return j
+
+
+def test_lines_scores_descriptors_match_torch(onnx_path):
+    from elsd_core.backends.onnx import OnnxDetector
+    from elsd_core.inference import Detector
+
+    tdet = Detector("random:tiny", device="cpu", **SETTINGS)
+    odet = OnnxDetector(onnx_path, **SETTINGS)
+    assert odet.config == tdet.config and odet.has_descriptors
+    images = [scene(100, 80, 0), scene(64, 64, 1), scene(50, 90, 2)]
+    for a, b in zip(tdet.detect_batch(images, descriptors=True),
+                    odet.detect_batch(images, descriptors=True)):
+        assert len(a["lines"]) > 20
+        j = _pair_up(a["lines"], b["lines"])
+        np.testing.assert_allclose(b["scores"][j], a["scores"], atol=1e-5)
+        np.testing.assert_allclose(b["descriptors"][j], a["descriptors"], atol=1e-4)
+    lines = tdet.detect(images[0])["lines"]
+    np.testing.assert_allclose(odet.describe(images[0], lines), tdet.describe(images[0], lines),
+                               atol=1e-4)
+    assert set(odet.detect(images[1])) == {"lines", "scores"}
+
+
+def test_other_input_size_on_dynamic_export(onnx_path):
+    from elsd_core.backends.onnx import OnnxDetector
+    from elsd_core.inference import Detector
+
+    kw = {**SETTINGS, "input_size": 96}
+    a = Detector("random:tiny", device="cpu", **kw).detect(scene(90, 70, 3))
+    b = OnnxDetector(onnx_path, **kw).detect(scene(90, 70, 3))
+    _pair_up(a["lines"], b["lines"])
+
+
+def test_cli_detect_backends_agree(onnx_path, tmp_path):
+    from typer.testing import CliRunner
+
+    from elsd_cli.app import app
+    from elsd_core.io.h5 import read_all_features
+
+    write_scene(tmp_path / "imgs" / "a.png", 80, 60, 0)
+    write_scene(tmp_path / "imgs" / "b.jpg", 64, 90, 1)
+    common = ["--input-size", "64", "--threshold", "0", "--max-lines", "1000", "--workers", "0",
+              "--descriptors", "--device", "cpu"]
+    runner = CliRunner()
+    r = runner.invoke(app, ["detect", str(tmp_path / "imgs"), "-o", str(tmp_path / "t.h5"),
+                            "-m", "random:tiny", *common])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["detect", str(tmp_path / "imgs"), "-o", str(tmp_path / "o.h5"),
+                            "-m", str(onnx_path), "--backend", "onnxruntime", *common])
+    assert r.exit_code == 0, r.output
+    t, o = read_all_features(tmp_path / "t.h5"), read_all_features(tmp_path / "o.h5")
+    assert set(t) == set(o) == {"a.png", "b.jpg"}
+    for k in t:
+        j = _pair_up(t[k]["lines"], o[k]["lines"])
+        np.testing.assert_allclose(o[k]["descriptors"][j], t[k]["descriptors"], atol=1e-4)
+    assert o["a.png"]["model"] == "random:tiny (onnxruntime)"
+
+
+def test_cli_backend_usage_errors(tmp_path):
+    from typer.testing import CliRunner
+
+    from elsd_cli.app import app
+
+    write_scene(tmp_path / "a.png", 64, 64, 0)
+    runner = CliRunner()
+    r = runner.invoke(app, ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "x.h5"),
+                            "-m", "random:tiny", "--backend", "onnxruntime"])
+    assert r.exit_code == 2 and ".onnx" in r.output
+    r = runner.invoke(app, ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "x.h5"),
+                            "-m", "m.onnx", "--backend", "torch"])
+    assert r.exit_code == 2 and "--backend onnxruntime" in r.output
+
+
+def test_missing_onnxruntime_is_one_line(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from elsd_cli.app import app
+
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import fails as if not installed
+    model = tmp_path / "m.onnx"
+    model.write_bytes(b"not used")
+    write_scene(tmp_path / "a.png", 64, 64, 0)
+    r = CliRunner().invoke(app, ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "x.h5"),
+                                 "-m", str(model)])
+    assert r.exit_code == 2
+    assert "pip install 'elsd[onnx]'" in r.output and len(r.output.strip().splitlines()) == 1

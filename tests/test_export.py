@@ -1,0 +1,104 @@
+"""ONNX export of the tiny preset: metadata, parity with PyTorch, the check gate, the CLI."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+
+
+@pytest.fixture(scope="module")
+def det():
+    from elsd_core.inference import Detector
+
+    return Detector("random:tiny", device="cpu", input_size=64, threshold=0.0, max_lines=50)
+
+
+@pytest.fixture(scope="module")
+def exported(det, tmp_path_factory):
+    from elsd_core.export import export_onnx
+
+    path = tmp_path_factory.mktemp("onnx") / "tiny.onnx"
+    return export_onnx(det, path, dynamic=True)
+
+
+def test_export_metadata_and_check(det, exported):
+    from elsd_core.config import to_dict
+    from elsd_core.export import decode_state
+
+    assert exported["path"].is_file()
+    assert set(exported["check"]) == {"random", "synthetic", "random_64x96"}
+    for diffs in exported["check"].values():
+        assert max(v for k, v in diffs.items() if k != "scale") < 1e-4
+    sess = ort.InferenceSession(str(exported["path"]), providers=["CPUExecutionProvider"])
+    meta = sess.get_modelmeta().custom_metadata_map
+    assert meta["elsd.format"] == "elsd-onnx"
+    assert json.loads(meta["elsd.model_config"]) == json.loads(json.dumps(to_dict(det.config)))
+    assert json.loads(meta["elsd.outputs"])[-1] == "desc_map"
+    state = decode_state(meta["elsd.pooling_state"])
+    for k, v in det.net.pooling.state_dict().items():
+        np.testing.assert_array_equal(state[k], v.numpy())
+
+
+def test_dynamic_export_takes_other_sizes(det, exported):
+    import torch
+
+    sess = ort.InferenceSession(str(exported["path"]), providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(3).random((2, 3, 96, 64), dtype=np.float32)
+    got = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {"image": x})))
+    with torch.inference_mode():
+        ref = det.net(torch.from_numpy(x))
+    assert got["mid_logits"].shape == (2, 1, 48, 32)
+    for k, v in ref.items():
+        np.testing.assert_allclose(got[k], v.numpy(), atol=1e-4)
+
+
+def test_fixed_export_refuses_other_input_size(det, tmp_path):
+    from elsd_core.backends.onnx import OnnxDetector, OnnxModelError
+    from elsd_core.export import export_onnx
+
+    path = export_onnx(det, tmp_path / "fixed.onnx")["path"]
+    assert OnnxDetector(path).config.input_size == 64
+    with pytest.raises(OnnxModelError, match="--dynamic"):
+        OnnxDetector(path, input_size=96)
+
+
+def test_check_beyond_tolerance_writes_nothing(det, tmp_path, monkeypatch):
+    import elsd_core.export as ex
+
+    real = ex.compare
+
+    def worse(*a, **k):  # what a broken conversion would give
+        out = real(*a, **k)
+        out["synthetic"]["mid_logits"] += 0.5
+        return out
+
+    monkeypatch.setattr(ex, "compare", worse)
+    with pytest.raises(ex.ExportError, match="tolerance"):
+        ex.export_onnx(det, tmp_path / "bad.onnx")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_export(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    import elsd_core.export as ex
+    from elsd_cli.app import app
+
+    out = tmp_path / "m.onnx"
+    args = ["export", "-m", "random:tiny", "--input-size", "64", "-o", str(out)]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "check random: max abs diff" in r.output and "check synthetic" in r.output
+    assert out.is_file()
+
+    real = ex.compare
+    monkeypatch.setattr(ex, "compare", lambda *a, **k: {
+        n: {**d, "angle": 1.0} for n, d in real(*a, **k).items()})
+    bad = tmp_path / "bad.onnx"
+    r = CliRunner().invoke(app, args[:-1] + [str(bad)])
+    assert r.exit_code == 1 and not bad.exists()
+    assert "tolerance" in r.output
