@@ -92,8 +92,9 @@ def depth_transfer(points: np.ndarray, depth0: np.ndarray, K0: np.ndarray, Kd0: 
         K0, Kd0: 3x3 colour and depth intrinsics of camera 0; K1: colour intrinsics of 1.
         T_0to1: 4x4 rigid transform from camera-0 to camera-1 coordinates.
     Returns:
-        ``(points1, valid)``: (..., 2) float64 pixels in image 1 and (...) bool, True where
-        the depth was valid and the 3D point lies in front of camera 1.
+        ``(points1, valid)``: (..., 2) float64 pixels in image 1 (NaN where the depth is
+        invalid or the 3D point is behind camera 1) and (...) bool, True where the depth
+        was valid (a point behind camera 1 is valid: known, just not seen).
     """
     p = np.asarray(points, np.float64)
     z = _lookup_depth(p, depth0, K0, Kd0, interpolation)
@@ -102,13 +103,14 @@ def depth_transfer(points: np.ndarray, depth0: np.ndarray, K0: np.ndarray, Kd0: 
     X0 = np.concatenate([ray, np.ones(p.shape[:-1] + (1,))], -1) * z[..., None]
     T = np.asarray(T_0to1, np.float64)
     X1 = X0 @ T[:3, :3].T + T[:3, 3]
-    valid = (z > 0) & (X1[..., 2] > 1e-6)
-    zc = np.where(valid, X1[..., 2], 1.0)
+    valid = z > 0
+    front = valid & (X1[..., 2] > 1e-6)
+    zc = np.where(front, X1[..., 2], 1.0)
     K1 = np.asarray(K1, np.float64)
     x = X1[..., 0] / zc
     y = X1[..., 1] / zc
     out = np.stack([K1[0, 0] * x + K1[0, 1] * y + K1[0, 2], K1[1, 1] * y + K1[1, 2]], -1)
-    out[~valid] = np.nan
+    out[~front] = np.nan
     return out, valid
 
 
@@ -129,7 +131,7 @@ def homography_transfer(points: np.ndarray, H: np.ndarray):
 
 
 def close_counts(points: np.ndarray, visible: np.ndarray, lines: np.ndarray,
-                 dist_th: float = 5.0, chunk: int = 256) -> np.ndarray:
+                 dist_th: float = 5.0, chunk: int = 256, return_closeness: bool = False):
     """How many of each line's mapped points are close to each target segment.
 
     "Close": perpendicular distance to the segment's supporting line < ``dist_th`` and the
@@ -138,34 +140,45 @@ def close_counts(points: np.ndarray, visible: np.ndarray, lines: np.ndarray,
     Args:
         points: (N0, S, 2) mapped points; visible: (N0, S) bool (others never count).
         lines: (N1, 2, 2) target segments.
+        return_closeness: also return the (N0, N1) float64 sum over the close points of
+            ``1 - distance / dist_th`` (used only to break ties between equal counts).
     Returns:
-        (N0, N1) int64 counts.
+        (N0, N1) int64 counts (and the closeness sums).
     """
     points = np.asarray(points, np.float64)
     lines = np.asarray(lines, np.float64).reshape(-1, 2, 2)
     n0, n1 = points.shape[0], lines.shape[0]
     out = np.zeros((n0, n1), np.int64)
-    if n0 == 0 or n1 == 0:
-        return out
-    a = lines[:, 0]                           # (N1, 2)
-    d = lines[:, 1] - a
-    L = np.linalg.norm(d, axis=1)
-    u = d / np.maximum(L, 1e-9)[:, None]      # unit direction (N1, 2)
-    pts = np.where(np.asarray(visible)[..., None], points, np.nan)
-    for s in range(0, n0, chunk):
-        rel = pts[s:s + chunk, :, None, :] - a[None, None]        # (c, S, N1, 2)
-        along = rel[..., 0] * u[:, 0] + rel[..., 1] * u[:, 1]     # (c, S, N1)
-        perp = np.abs(rel[..., 0] * u[:, 1] - rel[..., 1] * u[:, 0])
-        with np.errstate(invalid="ignore"):
-            close = (perp < dist_th) & (along >= 0) & (along <= L)
-        out[s:s + chunk] = close.sum(1)
-    return out
+    closeness = np.zeros((n0, n1), np.float64)
+    if n0 and n1:
+        a = lines[:, 0]                           # (N1, 2)
+        d = lines[:, 1] - a
+        L = np.linalg.norm(d, axis=1)
+        u = d / np.maximum(L, 1e-9)[:, None]      # unit direction (N1, 2)
+        pts = np.where(np.asarray(visible)[..., None], points, np.nan)
+        for s in range(0, n0, chunk):
+            rel = pts[s:s + chunk, :, None, :] - a[None, None]        # (c, S, N1, 2)
+            along = rel[..., 0] * u[:, 0] + rel[..., 1] * u[:, 1]     # (c, S, N1)
+            perp = np.abs(rel[..., 0] * u[:, 1] - rel[..., 1] * u[:, 0])
+            with np.errstate(invalid="ignore"):
+                close = (perp < dist_th) & (along >= 0) & (along <= L)
+            out[s:s + chunk] = close.sum(1)
+            if return_closeness:
+                closeness[s:s + chunk] = np.where(close, 1.0 - perp / dist_th, 0.0).sum(1)
+    return (out, closeness) if return_closeness else out
 
 
 def assign_correspondences(c01: np.ndarray, vis0: np.ndarray, c10: np.ndarray,
                            vis1: np.ndarray, ignore0: np.ndarray, ignore1: np.ndarray,
-                           min_ratio: float = 0.2):
+                           min_ratio: float = 0.2, tie01: np.ndarray | None = None,
+                           tie10: np.ndarray | None = None):
     """Candidates by the close-point ratio both ways, then a one-to-one max-weight assignment.
+
+    The weight of a candidate is its close-point count A->B plus B->A. Equal counts (common
+    with near-duplicate lines) are broken by the closeness sums ``tie01`` (N0, N1) and
+    ``tie10`` (N1, N0), scaled so that all tie-break terms together stay below one point:
+    the assignment still maximises the total count, and swapping A and B gives the
+    transposed result.
 
     Args:
         c01: (N0, N1) close counts of A's points on B's lines; c10: (N1, N0) the reverse.
@@ -189,7 +202,12 @@ def assign_correspondences(c01: np.ndarray, vis0: np.ndarray, c10: np.ndarray,
     cols = np.flatnonzero(cand.any(0))
     if len(rows) == 0:
         return gt0, gt1
-    weight = np.where(cand, c01 + c10.T, 0)[np.ix_(rows, cols)].astype(np.float64)
+    count = (c01 + c10.T).astype(np.float64)
+    weight = count.copy()
+    if tie01 is not None and tie10 is not None:
+        frac = (tie01 + tie10.T) / np.maximum(count, 1.0)  # mean closeness in [0, 1]
+        weight += frac / (min(len(rows), len(cols)) + 1.0)
+    weight = np.where(cand, weight, 0.0)[np.ix_(rows, cols)]
     r, c = linear_sum_assignment(weight, maximize=True)
     ok = cand[rows[r], cols[c]]
     gt0[rows[r[ok]]] = cols[c[ok]]
@@ -207,12 +225,12 @@ def _inside(points: np.ndarray, size) -> np.ndarray:
 
 def _finish(lines0, lines1, p01, v01, p10, v10, vis0, vis1, n_samples, dist_th, min_ratio,
             min_valid) -> dict:
-    c01 = close_counts(p01, vis0, lines1, dist_th)
-    c10 = close_counts(p10, vis1, lines0, dist_th)
+    c01, t01 = close_counts(p01, vis0, lines1, dist_th, return_closeness=True)
+    c10, t10 = close_counts(p10, vis1, lines0, dist_th, return_closeness=True)
     ignore0 = v01.sum(1) < min_valid * n_samples
     ignore1 = v10.sum(1) < min_valid * n_samples
     gt0, gt1 = assign_correspondences(c01, vis0.sum(1), c10, vis1.sum(1), ignore0, ignore1,
-                                      min_ratio)
+                                      min_ratio, t01, t10)
     return {"gt0": gt0, "gt1": gt1, "counts01": c01, "counts10": c10}
 
 

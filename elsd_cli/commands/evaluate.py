@@ -10,16 +10,25 @@ import typer
 from elsd_cli.errors import fail
 
 
+class TaskName(str, Enum):
+    detection = "detection"
+    matching = "matching"
+
+
 class DatasetName(str, Enum):
     wireframe = "wireframe"
     york = "york"
     synthetic = "synthetic"
+    scannet = "scannet"  # --task matching (elsd_cli/commands/eval_matching.py)
+    homography = "homography"  # --task matching
 
 
 class MethodName(str, Enum):
     elsd = "elsd"
     lsd = "lsd"
     fld = "fld"
+    lbd = "lbd"  # --task matching
+    lbd_lsd = "lbd-lsd"  # --task matching
 
 
 _WHERE = {
@@ -68,6 +77,7 @@ def _print_table(result, console) -> None:
 
 
 def evaluate(
+    task: TaskName = typer.Option(TaskName.detection, "--task", help="detection, or matching (line matching P/R/F; see docs/matching.md)."),
     dataset: DatasetName = typer.Option(..., "--dataset", help="Benchmark to score on."),
     data_root: Path = typer.Option(None, "--data-root", help="Dataset folder (default: data/<dataset>)."),
     method: MethodName = typer.Option(MethodName.elsd, "--method", help="Detector to evaluate."),
@@ -78,8 +88,22 @@ def evaluate(
     json_out: Path = typer.Option(None, "--json", help="Write the scores to this JSON file."),
     plot_dir: Path = typer.Option(None, "--plot-dir", help="Write PR-curve PNGs here."),
     cache: Path = typer.Option(None, "--cache", help="HDF5 predictions cache (re-scoring skips the detector)."),
+    pairs: Path = typer.Option(None, "--pairs", help="Matching on scannet: SuperGlue/LoFTR pair list to read (written there if missing)."),
 ) -> None:
-    """Score a detector with sAP^5/10/15, sF^10, AP^H/F^H and FPS (L-CNN / HAWP protocol)."""
+    """Score a detector with sAP^5/10/15, sF^10, AP^H/F^H and FPS (L-CNN / HAWP protocol).
+
+    With --task matching: line matching precision/recall/F/AP on --dataset scannet or
+    homography with --method elsd, lbd or lbd-lsd (docs/matching.md).
+    """
+    if task is TaskName.matching:
+        from elsd_cli.commands.eval_matching import run_matching
+
+        if cache is not None:
+            raise fail("--cache is for --task detection")
+        return run_matching(dataset.value, data_root, method.value, model, input_size, device,
+                            pairs, limit, json_out, plot_dir)
+    if dataset.value in ("scannet", "homography") or method.value in ("lbd", "lbd-lsd") or pairs:
+        raise fail("--dataset scannet/homography, --method lbd/lbd-lsd and --pairs need --task matching")
     from rich.console import Console
 
     from elsd_core.data.wireframe import DatasetError

@@ -1,0 +1,97 @@
+"""`elsd eval --task matching`: line matching precision / recall / F / AP on ScanNet-format
+RGB-D pairs or on homography pairs of any images (logic in elsd_core.eval_matching;
+protocol in docs/matching.md). Called from elsd_cli/commands/evaluate.py."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from elsd_cli.commands._common import usage_error as fail
+
+DATASETS = ("scannet", "homography")
+DEFAULT_ROOTS = {"scannet": "data/scannet", "homography": "data/homography"}
+
+
+def _root(dataset: str, data_root: Path | None) -> Path:
+    root = Path(data_root) if data_root is not None else Path(DEFAULT_ROOTS[dataset])
+    if not root.exists():
+        what = ("ScanNet scenes (scene*/color, depth, pose, intrinsic) or one scene"
+                if dataset == "scannet" else "a folder of images (searched recursively)")
+        where = "" if data_root is not None else " (the default); pass --data-root PATH"
+        raise fail(f"no {dataset} data at {root}{where}; expected {what}")
+    return root
+
+
+def _scannet_pairs(root: Path, pairs: Path | None, limit: int | None):
+    from elsd_core.data.scannet_pairs import find_scenes, read_pairs, select_pairs, write_pairs
+
+    if pairs is not None and pairs.is_file():
+        try:
+            specs = read_pairs(pairs)
+        except (ValueError, OSError, UnicodeDecodeError) as e:
+            raise fail(f"bad pair list: {e}") from None
+        if limit is not None:
+            specs = specs[:limit]
+    else:
+        if not find_scenes(root):
+            raise fail(f"no ScanNet scene under {root} (a scene has color/ and intrinsic/ folders)")
+        specs = select_pairs(root, max_pairs=limit or 1000)
+        if pairs is not None and specs:
+            write_pairs(pairs, specs)
+    if not specs:
+        raise fail(f"no pairs found in {pairs if pairs is not None and pairs.is_file() else root}"
+                   " (selection: rotation 10-60 deg, camera distance 0.05-3 m, overlap 0.3-0.8)")
+    return specs
+
+
+def _print(result, console) -> None:
+    from rich.table import Table
+
+    s = result.summary()
+    t = Table(title=f"{result.method} matching on {result.dataset}")
+    for c in ("precision", "recall", "F", "AP", "pairs", "matches", "correct", "GT"):
+        t.add_column(c, justify="right")
+    t.add_row(f"{s['precision']:.1f}", f"{s['recall']:.1f}", f"{s['f_score']:.1f}", f"{s['ap']:.1f}",
+              str(s["n_pairs"]), str(s["n_pred"]), str(s["n_correct"]), str(s["n_gt"]))
+    console.print(t)
+    console.print(result.description, highlight=False)
+
+
+def run_matching(dataset: str, data_root: Path | None, method: str, model: str | None,
+                 input_size: int | None, device: str, pairs: Path | None, limit: int | None,
+                 json_out: Path | None, plot_dir: Path | None) -> None:
+    """Evaluate line matching; see docs/matching.md. Exit 2 with one line on bad usage."""
+    from rich.console import Console
+
+    from elsd_cli.commands._common import make_progress
+    from elsd_core.eval_matching import (
+        METHODS, MatchingEvalError, evaluate_matching, homography_samples, make_matching_method,
+        scannet_samples,
+    )
+
+    if dataset not in DATASETS:
+        raise fail(f"--task matching needs --dataset {' or '.join(DATASETS)} (got {dataset!r})")
+    if method not in METHODS:
+        raise fail(f"--task matching needs --method {', '.join(METHODS)} (got {method!r})")
+    if input_size is not None and (input_size < 32 or input_size % 32):
+        raise fail(f"--input-size must be a positive multiple of 32, got {input_size}")
+    root = _root(dataset, data_root)
+    try:
+        if dataset == "scannet":
+            specs = _scannet_pairs(root, pairs, limit)
+            n, samples = len(specs), scannet_samples(root, specs)
+        else:
+            if pairs is not None:
+                raise fail("--pairs is for --dataset scannet (homography pairs come from a seed)")
+            n, samples = homography_samples(root, limit)
+        m = make_matching_method(method, model, input_size, device)
+        with make_progress("pair") as progress:
+            task = progress.add_task(f"{method} {dataset}", total=n)
+            result = evaluate_matching(samples, m, method, dataset, plot_dir,
+                                       on_pair=lambda: progress.advance(task))
+    except MatchingEvalError as e:
+        raise fail(str(e)) from None
+    _print(result, Console())
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(result.summary(), indent=2) + "\n")
