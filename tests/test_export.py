@@ -102,3 +102,24 @@ def test_cli_export(tmp_path, monkeypatch):
     r = CliRunner().invoke(app, args[:-1] + [str(bad)])
     assert r.exit_code == 1 and not bad.exists()
     assert "tolerance" in r.output
+
+
+def test_dynamic_refused_for_deformable_models(tmp_path):
+    from typer.testing import CliRunner
+
+    from elsd_cli.app import app
+
+    r = CliRunner().invoke(app, ["export", "-m", "random:lite", "--input-size", "64",
+                                 "--dynamic", "-o", str(tmp_path / "m.onnx")])
+    assert r.exit_code == 2 and "deformable" in r.output
+    assert not (tmp_path / "m.onnx").exists()
+
+
+@pytest.mark.slow
+def test_fixed_export_of_deformable_model(tmp_path):
+    from elsd_core.export import export_onnx
+    from elsd_core.inference import Detector
+
+    det = Detector("random:lite", device="cpu", input_size=64)
+    result = export_onnx(det, tmp_path / "lite.onnx")
+    assert result["worst"] < 1e-4 and (tmp_path / "lite.onnx").is_file()
