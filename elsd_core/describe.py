@@ -39,8 +39,10 @@ class LinePooling(nn.Module):
         if cfg.samples_along % cfg.pool_stride:
             raise ValueError("samples_along must be a multiple of pool_stride")
         self.cfg = cfg
-        self.depthwise = nn.Conv2d(channels, channels, (1, cfg.samples_across), groups=channels)
-        self.fc = nn.Linear(channels * cfg.samples_along // cfg.pool_stride, dim)
+        # No biases: a constant offset would pull every descriptor towards one direction.
+        self.depthwise = nn.Conv2d(channels, channels, (1, cfg.samples_across), groups=channels,
+                                   bias=False)
+        self.fc = nn.Linear(channels * cfg.samples_along // cfg.pool_stride, dim, bias=False)
 
     def forward(self, desc_map: torch.Tensor, lines: list[torch.Tensor]) -> list[torch.Tensor]:
         """Descriptors of given segments.

@@ -54,13 +54,17 @@ class RegressionHead(nn.Module):
 
 class DescriptorHead(nn.Module):
     """Two 3x3 stride-1 convolutions, then bilinear resize to the head resolution: the
-    dense descriptor map. (B, C, h, w) -> (B, D_map, 2h, 2w)."""
+    dense descriptor map, centred by BatchNorm and L2-normalised per pixel.
+    (B, C, h, w) -> (B, D_map, 2h, 2w)."""
 
     def __init__(self, cin: int, channels: int) -> None:
         super().__init__()
+        # BatchNorm centres the channels: features after ReLUs share a large common
+        # component that would make every descriptor nearly the same vector.
         self.body = nn.Sequential(nn.Conv2d(cin, channels, 3, padding=1), nn.ReLU(inplace=True),
-                                  nn.Conv2d(channels, channels, 3, padding=1))
+                                  nn.Conv2d(channels, channels, 3, padding=1, bias=False),
+                                  nn.BatchNorm2d(channels))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.body(x)
+        y = F.normalize(self.body(x), dim=1)
         return F.interpolate(y, scale_factor=2.0, mode="bilinear", align_corners=False)

@@ -83,3 +83,15 @@ def test_batchnorm_fusion_keeps_outputs():
         a, b = model(x), fused(x)
     for k in a:
         torch.testing.assert_close(a[k], b[k], atol=1e-4, rtol=1e-4)
+
+
+def test_descriptors_not_collapsed_at_init():
+    """Line pooling on a freshly built network gives distinct descriptors (a collapsed
+    start, all descriptors one vector, gives the triplet loss no gradient)."""
+    torch.manual_seed(0)
+    model = ELSD(preset("tiny")).train()
+    out = model(torch.rand(2, 3, 128, 128))
+    lines = torch.rand(40, 2, 2) * 60
+    d = model.describe(out["desc_map"], [lines])[0].detach()
+    sim = d @ d.T
+    assert (sim.sum() - 40) / (40 * 39) < 0.9
