@@ -19,8 +19,8 @@ PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
 class DataConfig:
     """Where training images and lines come from, and how they are augmented."""
 
-    dataset: str = "synthetic"  # synthetic | wireframe | york | folder (L-CNN raw json)
-    root: str = ""  # data root for wireframe / york / folder
+    dataset: str = "synthetic"  # synthetic (on the fly) | wireframe (L-CNN raw or HAWP json)
+    root: str = ""  # data root for wireframe (also any `elsd synth wireframe` output)
     train_length: int = 2000  # samples per epoch (synthetic: fresh scenes every epoch)
     val_length: int = 64  # held-out validation images (synthetic: another seed)
     families: tuple[str, ...] = ()  # synthetic scene families; () = all

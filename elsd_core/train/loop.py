@@ -52,9 +52,14 @@ def build_datasets(cfg: TrainConfig) -> tuple[TrainSamples, TrainSamples]:
                            augment=False, pairs=False)
         val.fresh_per_epoch = False
         return train, val
-    from elsd_core.data import datasets
+    if d.dataset != "wireframe":
+        raise ValueError(f"unknown training dataset {d.dataset!r}: use synthetic, or wireframe "
+                         f"(any folder in the Wireframe L-CNN or HAWP json form, such as "
+                         f"`elsd synth wireframe` output)")
+    from elsd_core.evaluate import load_dataset
 
-    train_samples, val_samples = datasets.load_split(d.dataset, d.root)
+    train_samples = load_dataset("wireframe", d.root, "train")
+    val_samples = load_dataset("wireframe", d.root, "test")
     train = TrainSamples(annotated_source(train_samples), len(train_samples), s, d, True, pairs,
                          head)
     train.fresh_per_epoch = False

@@ -85,3 +85,19 @@ def test_two_processes_with_gloo(tmp_path):
     model, _, blob = load_model(tmp_path / "ddp" / "last.pt")
     assert blob["state"]["global_step"] == 2
     assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_train_on_wireframe_format_folder(tmp_path):
+    """A Wireframe-format folder (here written by the synthetic engine) trains and resumes."""
+    from elsd_core.data.synthetic.writers import write_wireframe
+
+    write_wireframe(tmp_path / "wf", n=6, size=64, seed=1, val_fraction=0.34)
+    cfg = load_train_config("synthetic-tiny", TINY + ["data.dataset=wireframe",
+                                                      f"data.root={tmp_path / 'wf'}",
+                                                      "optim.epochs=1"])
+    tr = Trainer(cfg, tmp_path / "run", progress=False)
+    st = tr.fit()
+    assert st.epoch == 1 and st.global_step == len(tr.train_set) // 2
+    with pytest.raises(ValueError, match="unknown training dataset"):
+        Trainer(load_train_config("synthetic-tiny", TINY + ["data.dataset=york"]),
+                tmp_path / "bad", progress=False)
