@@ -35,7 +35,7 @@ def wireframe(
     n: int = typer.Option(5000, "--n", help="Number of images."),
     size: int = typer.Option(512, "--size", help="Square image size in pixels."),
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same data)."),
-    val_fraction: float = typer.Option(0.1, "--val-fraction", help="Fraction of images in valid.json."),
+    val_fraction: float = typer.Option(0.1, "--val-fraction", help="Fraction of images in valid.json (1 = a test set only)."),
     families: str = typer.Option("", "--families", help="Comma-separated subset of families (default: all)."),
 ) -> None:
     """Write a Wireframe-format dataset (L-CNN raw layout)."""
@@ -46,8 +46,8 @@ def wireframe(
         raise fail(f"--n must be at least 1, got {n}")
     if size < 16:
         raise fail(f"--size must be at least 16, got {size}")
-    if not 0.0 <= val_fraction < 1.0:
-        raise fail(f"--val-fraction must be in [0, 1), got {val_fraction}")
+    if not 0.0 <= val_fraction <= 1.0:
+        raise fail(f"--val-fraction must be in [0, 1], got {val_fraction}")
     fams = [f.strip() for f in families.split(",") if f.strip()] or None
     bad = [f for f in fams or [] if f not in FAMILIES]
     if bad:

@@ -1,0 +1,93 @@
+"""The bundled default model against OpenCV LSD and FLD, side by side on the same images:
+detection accuracy (sAP^10 and the rest of `elsd eval`'s table) on a synthetic test set the
+model never saw, and time per 512x512 image on this CPU (network + decoding; and end to end,
+image decoding and HDF5 writing included, as `elsd detect` runs it), with peak memory.
+
+    elsd synth wireframe data/synth-test-512 --n 200 --size 512 --seed 777 --val-fraction 1
+    python benchmarks/default_model.py data/synth-test-512 [--limit 200] [--model default]
+
+Matching F against LBD is measured by `elsd eval --task matching` (see docs/matching.md).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _end_to_end(images: list[Path], args: list[str]) -> tuple[float, float]:
+    """Seconds per image and peak RSS (MB) of `elsd detect` over ``images`` in a child."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "imgs"
+        folder.mkdir()
+        for p in images:
+            (folder / p.name).symlink_to(p.resolve())
+        code = ("import resource, sys, time; from elsd_cli.app import app; t=time.perf_counter()\n"
+                "try:\n    app(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+                "print('ELAPSED', time.perf_counter()-t, 'RSS', "
+                "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)")
+        out = subprocess.run([sys.executable, "-c", code, "detect", str(folder), "-o",
+                              str(Path(tmp) / "out.h5"), "--batch-size", "1", *args],
+                             capture_output=True, text=True)
+        line = next(l for l in out.stdout.splitlines() if l.startswith("ELAPSED"))
+        _, elapsed, _, rss = line.split()
+        return float(elapsed) / len(images), float(rss)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("data_root", help="Wireframe-format test set (its valid split is used)")
+    ap.add_argument("--limit", type=int, default=200)
+    ap.add_argument("--model", default="default")
+    ap.add_argument("--input-size", type=int, default=None)
+    ap.add_argument("--timing-images", type=int, default=30)
+    ap.add_argument("--json", default=None, help="also write the results here")
+    args = ap.parse_args()
+
+    import torch
+
+    from elsd_core.evaluate import evaluate, load_dataset, make_method
+
+    samples = load_dataset("synthetic", args.data_root, "test")[: args.limit]
+    print(f"{len(samples)} test images from {args.data_root}; torch {torch.get_num_threads()} "
+          f"threads; peak RSS of this process is reported at the end")
+    rows = {}
+    for name in ("elsd", "lsd", "fld"):
+        model = args.model if name == "elsd" else None
+        size = args.input_size if name == "elsd" else None
+        method = make_method(name, model=model, input_size=size)
+        t = time.perf_counter()
+        res = evaluate(samples, method, dataset="synthetic", progress=False)
+        rows[name] = dict(res.summary(), wall_s=time.perf_counter() - t,
+                          ms_per_image=1000.0 / res.fps if res.fps else None)
+    timing = [Path(s.image) for s in samples[: args.timing_images]]
+    e2e = {
+        "elsd": _end_to_end(timing, ["--model", args.model, "--no-descriptors"]
+                            + (["--input-size", str(args.input_size)] if args.input_size else [])),
+    }
+    print(f"{'method':6s} {'sAP5':>6s} {'sAP10':>6s} {'sAP15':>6s} {'msAP':>6s} {'sF10':>6s} "
+          f"{'APH':>6s} {'FH':>6s} {'ms/img':>7s}")
+    for name, r in rows.items():
+        ms = f"{r['ms_per_image']:7.1f}" if r["ms_per_image"] else "      -"
+        print(f"{name:6s} {r['sAP5']:6.1f} {r['sAP10']:6.1f} {r['sAP15']:6.1f} {r['msAP']:6.1f} "
+              f"{r['sF10']:6.1f} {r['APH']:6.1f} {r['FH']:6.1f} {ms}")
+    ratio = rows["elsd"]["sAP10"] / max(rows["lsd"]["sAP10"], 1e-9)
+    print(f"sAP10 ELSD / LSD = {ratio:.2f}x (target >= 3x); detection time ELSD / LSD = "
+          f"{rows['elsd']['ms_per_image'] / rows['lsd']['ms_per_image']:.2f} (target <= 1)")
+    sec, rss = e2e["elsd"]
+    print(f"end to end `elsd detect` (decode + network + decoding + HDF5), batch 1, "
+          f"{len(timing)} images: {1000 * sec:.1f} ms/image, peak RSS {rss:.0f} MB")
+    print(f"peak RSS of this benchmark process: "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"detection": rows, "end_to_end_ms": 1000 * sec,
+                                               "end_to_end_peak_rss_mb": rss}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
