@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from elsd_core.config import DecodeConfig
 from elsd_core.decode import decode, split_valid
@@ -110,3 +111,23 @@ def test_empty_targets():
     assert t["mid"].shape == (16, 32) and t["num_lines"] == 0 and not t["mask"].any()
     out = split_valid(decode(targets_as_maps(t), DecodeConfig(threshold=0.5)))[0]
     assert len(out["lines"]) == 0
+
+
+def test_round_trip_scores_sap_100(rng):
+    """GT -> targets -> decoded as a perfect prediction -> back in image pixels: the
+    project's own sAP gives 100 at every threshold."""
+    from elsd_core.lines import rescale_segments
+    from elsd_core.metrics.sap import SAPAccumulator
+
+    size, head = (640, 480), 128
+    acc = SAPAccumulator()
+    for _ in range(4):
+        gt_head = random_lines(rng, 40, head)
+        gt_head, _ = clip_segments(gt_head, (head, head))
+        pred_head, scores = round_trip(gt_head, head)
+        gt = rescale_segments(gt_head, (head, head), size)
+        pred = rescale_segments(pred_head, (head, head), size)
+        acc.add(pred, scores, gt, size)
+    res = acc.compute()
+    for key in ("sAP5", "sAP10", "sAP15"):
+        assert res[key] == pytest.approx(100.0), key
