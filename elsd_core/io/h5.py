@@ -107,7 +107,9 @@ def write_features(
     g.attrs["elsd_version"] = __version__
     g.create_dataset("scores", data=scores)
     if descriptors is not None:
-        descriptors = np.asarray(descriptors, np.float32).reshape(len(lines), -1)
+        descriptors = np.asarray(descriptors, np.float32)
+        # (0, D) stays (0, D): numpy cannot infer -1 from zero elements.
+        descriptors = descriptors.reshape(len(lines), descriptors.shape[-1] if descriptors.ndim == 2 else -1)
         g.create_dataset("descriptors", data=descriptors)
     g.create_dataset(IMAGE_MARKER, data=lines)
 

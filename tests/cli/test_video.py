@@ -230,3 +230,17 @@ def test_moving_camera_end_to_end(tmp_path, runner, fast_args):
             lengths[tid] = lengths.get(tid, 0) + 1
         prev = (k, ids)
     assert max(lengths.values()) >= 3
+
+
+def test_frames_without_lines_with_descriptors(tmp_path, runner, fast_args):
+    """A frame with no line still gets its (empty) groups, descriptors (0, D) included."""
+    from elsd_cli.app import app
+    from elsd_core.io.h5 import read_all_features
+
+    clip = tmp_path / "dark.mp4"
+    write_video(clip, [np.zeros((H, W, 3), np.uint8)] * 2)
+    args = [a for a in fast_args if a not in ("--threshold", "0")] + ["--threshold", "1"]
+    r = runner.invoke(app, ["detect", str(clip), "-o", str(tmp_path / "o.h5"), "--descriptors", *args])
+    assert r.exit_code == 0, r.output
+    f = read_all_features(tmp_path / "o.h5")
+    assert [v["descriptors"].shape for v in f.values()] == [(0, 64), (0, 64)]
