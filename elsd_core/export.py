@@ -14,8 +14,8 @@ The file's ``metadata_props`` carry what the runtime needs besides the graph:
 - ``elsd.dynamic`` ``"1"`` when height and width are dynamic (else the graph takes only
   ``input_size`` x ``input_size``; the batch axis is always dynamic);
 - ``elsd.outputs`` JSON list of the graph's output names, in order;
-- ``elsd.pooling_state`` the line-pooling weights (``depthwise.weight``, ``depthwise.bias``,
-  ``fc.weight``, ``fc.bias``) as base64 of an ``.npz`` (absent without a descriptor branch);
+- ``elsd.pooling_state`` the line-pooling weights (the ``LinePooling`` state dict) as
+  base64 of an ``.npz`` (absent without a descriptor branch);
 - ``elsd.check`` JSON of the export check (max abs difference per output and input).
 """
 from __future__ import annotations
