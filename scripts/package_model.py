@@ -1,0 +1,34 @@
+"""Package a training checkpoint as a shippable model: fp16 weights, the model config, and
+the training provenance (train config, epoch, step, best validation sAP), without the
+optimizer state.
+
+    python scripts/package_model.py runs/default-v1/best.pt elsd_core/weights/default.pt \
+        --note "CPU run, 2 cores"
+"""
+from __future__ import annotations
+
+import argparse
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("src")
+    ap.add_argument("dst")
+    ap.add_argument("--note", default="", help="free text stored as provenance.note")
+    args = ap.parse_args()
+
+    from elsd_core.checkpoint import load_model, save_checkpoint
+
+    model, config, blob = load_model(args.src)
+    state = blob.get("state", {})
+    provenance = {"source": str(args.src), "note": args.note,
+                  "epoch": state.get("epoch"), "global_step": state.get("global_step"),
+                  "best_val_sAP10": state.get("best_sap10")}
+    path = save_checkpoint(args.dst, model, config, half=True,
+                           train_config=blob.get("train_config", {}),
+                           provenance={k: v for k, v in provenance.items() if v is not None})
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB): {provenance}")
+
+
+if __name__ == "__main__":
+    main()
