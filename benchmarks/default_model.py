@@ -21,7 +21,14 @@ from pathlib import Path
 
 
 def _end_to_end(images: list[Path], args: list[str]) -> tuple[float, float]:
-    """Seconds per image and peak RSS (MB) of `elsd detect` over ``images`` in a child."""
+    """Seconds per image and peak RSS (MB) of `elsd detect` over ``images`` in a child
+    process; start-up (imports, model loading) is removed by also timing one image."""
+    n_sec, rss = _run_detect(images, args)
+    one_sec, _ = _run_detect(images[:1], args)
+    return (n_sec - one_sec) / max(len(images) - 1, 1), rss
+
+
+def _run_detect(images: list[Path], args: list[str]) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "imgs"
         folder.mkdir()
@@ -36,7 +43,30 @@ def _end_to_end(images: list[Path], args: list[str]) -> tuple[float, float]:
                              capture_output=True, text=True)
         line = next(l for l in out.stdout.splitlines() if l.startswith("ELAPSED"))
         _, elapsed, _, rss = line.split()
-        return float(elapsed) / len(images), float(rss)
+        return float(elapsed), float(rss)
+
+
+def sweep(samples, model: str, sizes: list[int]) -> list[dict]:
+    """sAP10, the best score threshold (max sF10) and ms/image per input size; predictions
+    with threshold 0 so the whole PR curve is seen."""
+    from elsd_core.inference import Detector
+    from elsd_core.metrics.sap import SAPAccumulator
+
+    images = [s.load_image() for s in samples]
+    rows = []
+    for size in sizes:
+        det = Detector(model, device="cpu", input_size=size, threshold=0.0)
+        det.detect(images[0])
+        acc, t = SAPAccumulator(), 0.0
+        for s, img in zip(samples, images):
+            t0 = time.perf_counter()
+            out = det.detect(img)
+            t += time.perf_counter() - t0
+            acc.add(out["lines"], out["scores"], s.lines, (img.shape[1], img.shape[0]))
+        score, f = acc.best_threshold(10)
+        rows.append({"input_size": size, "sAP10": acc.compute()["sAP10"], "best_threshold": score,
+                     "sF10": f, "ms_per_image": 1000 * t / len(samples)})
+    return rows
 
 
 def main() -> None:
@@ -46,6 +76,8 @@ def main() -> None:
     ap.add_argument("--model", default="default")
     ap.add_argument("--input-size", type=int, default=None)
     ap.add_argument("--timing-images", type=int, default=30)
+    ap.add_argument("--sweep-sizes", default="192,256,320",
+                    help="input sizes of the speed / sAP / threshold sweep ('' to skip)")
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
 
@@ -56,6 +88,13 @@ def main() -> None:
     samples = load_dataset("synthetic", args.data_root, "test")[: args.limit]
     print(f"{len(samples)} test images from {args.data_root}; torch {torch.get_num_threads()} "
           f"threads; peak RSS of this process is reported at the end")
+    sizes = [int(v) for v in args.sweep_sizes.split(",") if v]
+    sweep_rows = sweep(samples, args.model, sizes) if sizes else []
+    if sweep_rows:
+        print(f"{'input':>6s} {'sAP10':>6s} {'sF10':>6s} {'best thr':>8s} {'ms/img':>7s}")
+        for r in sweep_rows:
+            print(f"{r['input_size']:6d} {r['sAP10']:6.1f} {r['sF10']:6.1f} "
+                  f"{r['best_threshold']:8.3f} {r['ms_per_image']:7.1f}")
     rows = {}
     for name in ("elsd", "lsd", "fld"):
         model = args.model if name == "elsd" else None
@@ -85,7 +124,8 @@ def main() -> None:
     print(f"peak RSS of this benchmark process: "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     if args.json:
-        Path(args.json).write_text(json.dumps({"detection": rows, "end_to_end_ms": 1000 * sec,
+        Path(args.json).write_text(json.dumps({"detection": rows, "sweep": sweep_rows,
+                                               "end_to_end_ms": 1000 * sec,
                                                "end_to_end_peak_rss_mb": rss}, indent=2))
 
 

@@ -166,6 +166,20 @@ class GreedyAPAccumulator:
         )
         return {t: pr_curve(tps[k], scores, self.n_gt) for k, t in enumerate(self.thresholds)}
 
+    def best_threshold(self, threshold: float) -> tuple[float, float]:
+        """``(score, F x100)``: the score cut-off where the pooled PR curve at this distance
+        threshold reaches its largest F (what the paper uses to pick its 0.22)."""
+        k = self.thresholds.index(float(threshold))
+        scores = np.concatenate(self._scores) if self._scores else np.zeros(0)
+        if scores.size == 0 or self.n_gt == 0:
+            return 0.0, 0.0
+        tp = np.concatenate(self._tp, 1)[k]
+        order = np.argsort(-scores, kind="stable")
+        r, p = pr_curve(tp, scores, self.n_gt)
+        f = np.divide(2 * p * r, p + r, out=np.zeros_like(r), where=(p + r) > 0)
+        i = int(f.argmax())
+        return float(scores[order][i]), 100.0 * float(f[i])
+
     def ap(self) -> dict[float, float]:
         """``{threshold: AP x100}``. 0 when the dataset has no GT."""
         if self.n_gt == 0:

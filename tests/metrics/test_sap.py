@@ -112,3 +112,17 @@ def test_sf_is_max_f_on_curve():
     out = run(pred, [0.9, 0.8, 0.7], gt)
     # curve: (R, P) = (.5, 1), (.5, .5), (1, 2/3); F = .667, .5, .8
     assert out["sF10"] == pytest.approx(80.0)
+
+
+def test_best_threshold_is_the_score_at_max_f():
+    from elsd_core.metrics.sap import SAPAccumulator
+
+    gt = np.array([[[0, 0], [100, 0]], [[0, 50], [100, 50]]], float)
+    far = np.array([[[0, 100], [10, 110]]], float)
+    pred = np.concatenate([gt, far])
+    acc = SAPAccumulator()
+    # Two TPs scored 0.9 and 0.3, an FP in between at 0.5: F is best keeping both TPs
+    # (P = 2/3, R = 1, F = 0.8) versus stopping at 0.9 (P = 1, R = 0.5, F = 0.667).
+    acc.add(pred, np.array([0.9, 0.3, 0.5]), gt, (128, 128))
+    score, f = acc.best_threshold(10)
+    assert score == pytest.approx(0.3) and f == pytest.approx(80.0)
