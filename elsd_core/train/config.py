@@ -55,6 +55,8 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     descriptor_from_epoch: int = 0  # joint training starts here (detector alone before)
+    init_from: str = ""  # start from this checkpoint's weights (not its training state)
+    train_parts: str = "all"  # all | descriptor (backbone and detector heads frozen)
     dynamic_max_distance: float = 10.0  # squared endpoint distance (128 frame) to a GT line
     val_every: int = 1  # epochs between validations (0 = never)
     log_every: int = 10  # steps between JSONL log lines

@@ -87,8 +87,23 @@ class Trainer:
         self.model = ELSD(cfg.model).to(self.device)
         if cfg.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.optim.lr,
-                                          weight_decay=cfg.optim.weight_decay)
+        if cfg.init_from and ckpt is None:
+            from elsd_core.checkpoint import load_model
+
+            init, init_cfg, _ = load_model(cfg.init_from)
+            if init_cfg != cfg.model:
+                raise ValueError(f"init_from {cfg.init_from}: its model config differs from "
+                                 f"this run's")
+            self.model.load_state_dict(init.state_dict())
+        if cfg.train_parts not in ("all", "descriptor"):
+            raise ValueError(f"train_parts must be 'all' or 'descriptor', not {cfg.train_parts!r}")
+        if cfg.train_parts == "descriptor":
+            if not cfg.model.descriptor:
+                raise ValueError("train_parts=descriptor needs a model with the descriptor branch")
+            for name, p in self.model.named_parameters():
+                p.requires_grad_(name.startswith(("descriptor.", "pooling.")))
+        self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad],
+                                          lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
         if ckpt is not None:
             self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
                                         for k, v in ckpt["model"].items()})
@@ -139,7 +154,7 @@ class Trainer:
                     lr = learning_rate(cfg, st.epoch)
                     for g in self.optimizer.param_groups:
                         g["lr"] = lr
-                    self.model.train()
+                    self._train_mode()
                     bar.start_epoch(st.epoch, st.step_in_epoch)
                     t0, epoch_steps = time.perf_counter(), 0
                     for batch in self._loader(st.epoch, st.step_in_epoch):
@@ -207,9 +222,17 @@ class Trainer:
             if metrics["sAP10"] > self.state.best_sap10:
                 self.state.best_sap10 = metrics["sAP10"]
                 self.save("best")
-            self.model.train()
+            self._train_mode()
         dist.barrier(self.ctx)
         return metrics
+
+    def _train_mode(self) -> None:
+        """Train mode, except frozen parts, whose BatchNorm statistics must not move."""
+        self.model.train()
+        if self.cfg.train_parts == "descriptor":
+            for name, module in self.model.named_children():
+                if name not in ("descriptor", "pooling"):
+                    module.eval()
 
     # ---------------------------------------------------------------- files
     def save(self, name: str) -> Path | None:

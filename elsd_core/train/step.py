@@ -43,7 +43,10 @@ class TrainStep(nn.Module):
         if use_desc:
             desc = self._descriptor_losses(batch, maps, epoch)
             out.update(desc_static=desc["static"].detach(), desc_dynamic=desc["dynamic"].detach())
-        out["total"] = total_loss(det_total, None, desc, cfg.loss)
+        if cfg.train_parts == "descriptor":  # the detector is frozen: its loss is only logged
+            out["total"] = desc["total"] if desc is not None else det_total["total"] * 0
+        else:
+            out["total"] = total_loss(det_total, None, desc, cfg.loss)
         return out
 
     def _descriptor_losses(self, batch: dict, maps: dict, epoch: int) -> dict:

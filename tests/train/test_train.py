@@ -101,3 +101,19 @@ def test_train_on_wireframe_format_folder(tmp_path):
     with pytest.raises(ValueError, match="unknown training dataset"):
         Trainer(load_train_config("synthetic-tiny", TINY + ["data.dataset=york"]),
                 tmp_path / "bad", progress=False)
+
+
+def test_descriptor_phase_trains_only_the_descriptor_branch(tmp_path):
+    cfg = load_train_config("synthetic-tiny", TINY + ["optim.epochs=1"])
+    first = Trainer(cfg, tmp_path / "a", progress=False)
+    first.fit(max_steps=1)
+    cfg2 = load_train_config("synthetic-tiny", TINY + [
+        "optim.epochs=1", "train_parts=descriptor", f"init_from={tmp_path / 'a' / 'last.pt'}"])
+    second = Trainer(cfg2, tmp_path / "b", progress=False)
+    before = {k: v.clone() for k, v in second.model.state_dict().items()}
+    second.fit(max_steps=2)
+    after = second.model.state_dict()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert changed and all(k.startswith(("descriptor.", "pooling.")) for k in changed), changed
+    # It started from the first run's weights.
+    torch.testing.assert_close(before["midpoint.up.weight"], first.model.state_dict()["midpoint.up.weight"])
