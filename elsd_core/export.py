@@ -41,10 +41,6 @@ class ExportError(RuntimeError):
     """An export that failed or did not pass its check; ``str(e)`` is one line."""
 
 
-class UnsupportedExport(ExportError):
-    """An export this model cannot have (e.g. ``dynamic`` with deformable convolutions)."""
-
-
 def _dense_maps_module(net, names: tuple[str, ...]):
     """``net`` wrapped to return its dense maps as a tuple in ``names`` order."""
     from torch import nn
@@ -59,12 +55,6 @@ def _dense_maps_module(net, names: tuple[str, ...]):
             return tuple(maps[k] for k in names)
 
     return DenseMaps().eval()
-
-
-def _has_deformable(net) -> bool:
-    from elsd_core.model.deform_conv import DeformConv2d
-
-    return any(isinstance(m, DeformConv2d) for m in net.modules())
 
 
 def encode_state(state: dict) -> str:
@@ -140,9 +130,7 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
             and its config, with the input size and decoding settings to store).
         path: the ``.onnx`` file; written only if the check passes (atomically).
         dynamic: dynamic height and width (any multiple of 32); else fixed at
-            ``detector.config.input_size``. The batch axis is always dynamic. Not for
-            models with deformable convolutions (res34, hg, lite presets): their
-            sampling-grid normalisation is traced as a constant of the export size.
+            ``detector.config.input_size``. The batch axis is always dynamic.
         opset: ONNX opset.
         tolerance: bound on :func:`worst_ratio` of the check.
         check_sizes: also check random inputs of these sides (dynamic graphs only). The
@@ -151,8 +139,7 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
     Returns:
         dict with ``path``, ``check`` (see :func:`compare`), ``worst`` and ``outputs``.
     Raises:
-        ExportError: the export failed or its check exceeded ``tolerance`` (nothing written);
-            UnsupportedExport (a subclass) for options the model cannot have.
+        ExportError: the export failed or its check exceeded ``tolerance`` (nothing written).
     """
     import warnings
 
@@ -168,10 +155,6 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
     net = detector.net.eval()
     if next(net.parameters()).device.type != "cpu":
         raise ExportError("export runs on the CPU: load the model with device='cpu'")
-    if dynamic and _has_deformable(net):
-        raise UnsupportedExport("--dynamic needs a model without deformable convolutions (this one "
-                          f"has them: preset {config.name!r}): their sampling-grid scale is "
-                          "fixed when traced; export at a fixed --input-size instead")
     names = tuple(n for n in MAP_NAMES if n != "desc_map" or net.descriptor is not None)
     s = config.input_size
     module = _dense_maps_module(net, names)

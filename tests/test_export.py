@@ -104,15 +104,17 @@ def test_cli_export(tmp_path, monkeypatch):
     assert "tolerance" in r.output
 
 
-def test_dynamic_refused_for_deformable_models(tmp_path):
-    from typer.testing import CliRunner
+@pytest.mark.slow
+def test_dynamic_export_of_deformable_model(tmp_path):
+    """The deformable convolution's grid scale follows the input size in the graph: the
+    export's built-in check covers a non-square input of another size."""
+    from elsd_core.export import export_onnx
+    from elsd_core.inference import Detector
 
-    from elsd_cli.app import app
-
-    r = CliRunner().invoke(app, ["export", "-m", "random:lite", "--input-size", "64",
-                                 "--dynamic", "-o", str(tmp_path / "m.onnx")])
-    assert r.exit_code == 2 and "deformable" in r.output
-    assert not (tmp_path / "m.onnx").exists()
+    det = Detector("random:lite", device="cpu", input_size=64)
+    result = export_onnx(det, tmp_path / "lite.onnx", dynamic=True)
+    assert any(k != "random" and k != "synthetic" for k in result["check"]), result["check"]
+    assert result["worst"] < 1e-4
 
 
 @pytest.mark.slow

@@ -37,8 +37,6 @@ def export(
     (and, with --dynamic, a non-square batch) before the file is written; the max abs
     difference of each is printed.
 
-    --dynamic is for models without deformable convolutions (the tiny preset).
-
     Exit codes: 0 written, 1 the check exceeded --tolerance (nothing written), 2 bad usage.
     """
     try:
@@ -49,14 +47,12 @@ def export(
     if output.is_dir():
         raise usage_error(f"{str(output)!r} is a folder; give a .onnx file path")
     from elsd_cli.commands._common import load_detector
-    from elsd_core.export import ExportError, UnsupportedExport, export_onnx
+    from elsd_core.export import ExportError, export_onnx
 
     det = load_detector(model, "cpu", input_size)
     con = out_console()
     try:
         result = export_onnx(det, output, dynamic=dynamic, opset=opset, tolerance=tolerance)
-    except UnsupportedExport as e:
-        raise usage_error(str(e)) from None
     except ExportError as e:
         from elsd_cli.commands._common import say
 

@@ -50,8 +50,9 @@ class DeformConv2d(nn.Module):
                                 torch.arange(w, device=x.device, dtype=x.dtype), indexing="ij")
         base = torch.stack([xs, ys], -1)  # (H, W, 2)
         pos = base[None, None] + self.kernel_xy.to(x.dtype)[None, :, None, None] + off
-        scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], device=x.device,
-                             dtype=x.dtype)
+        # (W-1, H-1) taken from the grid itself rather than Python ints, so an ONNX export
+        # with dynamic height and width does not freeze the export size into the graph.
+        scale = 2.0 / torch.stack([xs[0, -1], ys[-1, 0]]).clamp_min(1.0)
         grid = (pos * scale - 1).reshape(b, kk * h, w, 2)
         cols = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
         cols = cols.reshape(b, c * kk, h * w)  # index c * K + k, as in weight.view(cout, -1)
