@@ -56,6 +56,7 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     descriptor_from_epoch: int = 0  # joint training starts here (detector alone before)
     init_from: str = ""  # start from this checkpoint's weights (not its training state)
+    init_skip: tuple[str, ...] = ()  # parameter-name prefixes left freshly initialised
     train_parts: str = "all"  # all | descriptor (backbone and detector heads frozen)
     dynamic_max_distance: float = 10.0  # squared endpoint distance (128 frame) to a GT line
     val_every: int = 1  # epochs between validations (0 = never)

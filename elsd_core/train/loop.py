@@ -94,7 +94,9 @@ class Trainer:
             if init_cfg != cfg.model:
                 raise ValueError(f"init_from {cfg.init_from}: its model config differs from "
                                  f"this run's")
-            self.model.load_state_dict(init.state_dict())
+            keep = {k: v for k, v in init.state_dict().items()
+                    if not k.startswith(tuple(cfg.init_skip))}
+            self.model.load_state_dict(keep, strict=not cfg.init_skip)
         if cfg.train_parts not in ("all", "descriptor"):
             raise ValueError(f"train_parts must be 'all' or 'descriptor', not {cfg.train_parts!r}")
         if cfg.train_parts == "descriptor":

@@ -117,3 +117,10 @@ def test_descriptor_phase_trains_only_the_descriptor_branch(tmp_path):
     assert changed and all(k.startswith(("descriptor.", "pooling.")) for k in changed), changed
     # It started from the first run's weights.
     torch.testing.assert_close(before["midpoint.up.weight"], first.model.state_dict()["midpoint.up.weight"])
+    # init_skip leaves the named parts freshly initialised.
+    cfg3 = load_train_config("synthetic-tiny", TINY + [
+        f"init_from={tmp_path / 'a' / 'last.pt'}", "init_skip=[pooling.]", "data.seed=5"])
+    third = Trainer(cfg3, tmp_path / "c", progress=False)
+    first_state = first.model.state_dict()
+    assert not torch.equal(third.model.state_dict()["pooling.fc.weight"], first_state["pooling.fc.weight"])
+    torch.testing.assert_close(third.model.state_dict()["midpoint.up.weight"], first_state["midpoint.up.weight"])
