@@ -17,21 +17,14 @@ Decoding runs with threshold 0 and top-K 1000, the slowest case.
 from __future__ import annotations
 
 import argparse
-import statistics
+import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-
-def median_ms(fn, n: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t) * 1000)
-    return statistics.median(times)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import median_ms  # noqa: E402
 
 
 def main() -> None:

@@ -13,19 +13,11 @@ and the full top-K (the slowest case).
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
+import os
+import sys
 
-
-def _median_ms(fn, n: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t) * 1000)
-    return statistics.median(times)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import median_ms  # noqa: E402
 
 
 def main() -> None:
@@ -62,14 +54,14 @@ def main() -> None:
         x = torch.rand(1, 3, s, s).contiguous(memory_format=torch.channels_last)
         n = args.n if name == "tiny" else max(3, args.n // 3)
         with torch.inference_mode():
-            net_ms = _median_ms(lambda: det.net(x, descriptors=False), n)
-        det_ms = _median_ms(lambda: det.detect(pick(images)), n)
+            net_ms = median_ms(lambda: det.net(x, descriptors=False), n)
+        det_ms = median_ms(lambda: det.detect(pick(images)), n)
         print(f"{name:10s} {s:6d} {cfg.head_size:6d} {net_ms:11.1f} {det_ms:10.1f}")
     lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_ADV)
-    lsd_ms = _median_ms(lambda: lsd.detect(pick(grays)), args.n)
+    lsd_ms = median_ms(lambda: lsd.detect(pick(grays)), args.n)
     print(f"{'lsd':10s} {512:6d} {'-':>6s} {'-':>11s} {lsd_ms:10.1f}")
     fld = cv2.ximgproc.createFastLineDetector()
-    fld_ms = _median_ms(lambda: fld.detect(pick(grays)), args.n)
+    fld_ms = median_ms(lambda: fld.detect(pick(grays)), args.n)
     print(f"{'fld':10s} {512:6d} {'-':>6s} {'-':>11s} {fld_ms:10.1f}")
 
 
