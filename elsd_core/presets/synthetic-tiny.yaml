@@ -1,5 +1,6 @@
-# The bundled default model's recipe: the CPU-sized network on the synthetic engine,
-# detector and descriptor trained jointly on homography pairs.
+# The default model's recipe: the CPU-sized network on the synthetic engine, detector
+# and descriptor trained jointly on homography pairs. The bundled preliminary checkpoint
+# ran a shortened version of it (docs/model-card.md gives the exact commands).
 model:
   preset: tiny
 data:
