@@ -140,9 +140,9 @@ class Detector:
             scores = dec["scores"][b][valid]
             lines = rescale_segments(lines_h.float().cpu().numpy(), (head, head), (w, h))
             lines, keep = clip_segments(lines, (w, h), min_length=1.0)
-            # Descriptors are pooled on the clipped segments, exactly as describe() does.
-            head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), (head, head)))
-                              .to(self.device))
+            if descriptors:  # pooled on the clipped segments, exactly as describe() does
+                head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), (head, head)))
+                                  .to(self.device))
             results.append({"lines": lines.astype(np.float32),
                             "scores": scores.cpu().numpy()[keep].astype(np.float32)})
         if descriptors:

@@ -14,9 +14,6 @@ import math
 
 import numpy as np
 
-Array = "np.ndarray | torch.Tensor"
-
-
 def _lib(x):
     """numpy or torch module matching ``x``."""
     if isinstance(x, np.ndarray):

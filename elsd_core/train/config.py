@@ -2,7 +2,6 @@
 ``key=value`` overrides (dotted keys for nested fields). Unknown keys are errors."""
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -138,8 +137,3 @@ def _plain(x):
     if isinstance(x, (list, tuple)):
         return [_plain(v) for v in x]
     return x
-
-
-def replace(config, **changes):
-    """``dataclasses.replace`` re-exported for callers of this module."""
-    return dataclasses.replace(config, **changes)
