@@ -46,7 +46,7 @@ def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) ->
 
     offset = gather("offset")
     centers = torch.stack([(index % w).to(score.dtype), (index // w).to(score.dtype)], -1)
-    centers = centers + offset.clamp(-1, 1)
+    centers = centers + offset.clamp(-1.5, 1.5)  # reg_radius 1 trains up to 1.5
     angles = gather("angle")[..., 0] * math.pi
     lengths = gather("length")[..., 0] * max(h, w)
     lines = cal_to_segments(centers, angles, lengths)

@@ -21,6 +21,10 @@ class LossConfig:
     w_off: float = 3.0  # lambda_off
     w_angle: float = 300.0  # lambda_ang, on theta / pi
     w_length: float = 10.0  # lambda_len, on rho / head size
+    # Denser regression supervision (not in the paper; 0 = paper): targets on the
+    # (2r+1)^2 pixels around each midpoint, and an angle target on every line pixel.
+    reg_radius: int = 0
+    w_angle_line: float = 0.0  # weight of the line-pixel angle L1 (theta / pi units)
     length_beta: float = 0.02  # smooth-L1 transition, in head-size units (~2.5 px at 128)
     focal_alpha: float = 2.0
     focal_beta: float = 4.0
@@ -74,7 +78,8 @@ def angle_l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor],
                   cfg: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
     """L_p (Eq. 4) of a batch. ``maps`` from ``ELSD.forward``; ``targets`` from
-    ``elsd_core.targets.batch_targets``. Returns ``mid, cen, angle, length, geo, off, total``."""
+    ``elsd_core.targets.batch_targets``. Returns ``mid, cen, angle, length, geo, off, total``
+    (and ``angle_line`` when ``cfg.w_angle_line`` > 0)."""
     mask = targets["mask"]
     mid = focal_loss(maps["mid_logits"], targets["mid"], cfg.focal_alpha, cfg.focal_beta)
     cen = balanced_bce(maps["cen_logits"], targets["cen"])
@@ -82,10 +87,15 @@ def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor
     length = _per_sample_mean(F.smooth_l1_loss(maps["length"], targets["length"],
                                                reduction="none", beta=cfg.length_beta), mask)
     geo = cfg.w_angle * ang + cfg.w_length * length
+    out = {"mid": mid, "cen": cen, "angle": ang, "length": length}
+    if cfg.w_angle_line > 0:
+        ang_line = _per_sample_mean(angle_l1(maps["angle"], targets["angle"]),
+                                    targets["line_mask"])
+        geo = geo + cfg.w_angle_line * ang_line
+        out["angle_line"] = ang_line
     off = _per_sample_mean((maps["offset"] - targets["offset"]).abs().sum(1, keepdim=True), mask)
     total = cfg.w_mid * mid + cfg.w_cen * cen + cfg.w_geo * geo + cfg.w_off * off
-    return {"mid": mid, "cen": cen, "angle": ang, "length": length, "geo": geo, "off": off,
-            "total": total}
+    return {**out, "geo": geo, "off": off, "total": total}
 
 
 def triplet_loss(desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tensor,

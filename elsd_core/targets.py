@@ -12,20 +12,29 @@ import numpy as np
 from elsd_core.lines import clip_segments, rescale_segments, segments_to_cal
 
 
-def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 1.0) -> dict:
+def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 1.0,
+                 reg_radius: int = 0, line_angles: bool = False) -> dict:
     """Training targets of one image.
 
     Args:
         lines: (N, 2, 2) GT segments in head-map coordinates.
         size: head map side, or (width, height).
         sigma: std of the Gaussian on the four pixels around each midpoint.
+        reg_radius: 0 = regression targets at the midpoint pixel only (the paper); r > 0
+            also writes them on the (2r+1)^2 pixels around it (offsets relative to each
+            pixel), so a peak one pixel off still decodes the right segment.
+        line_angles: also write each line's angle on every pixel it crosses (``line_mask``),
+            an auxiliary dense orientation target.
     Returns:
         dict of numpy arrays, H x W = head size:
         ``mid`` (H, W) midpoint confidence in [0, 1], 1 at the pixel nearest each midpoint;
         ``cen`` (H, W) line-centerness (Eq. 2), max over overlapping lines;
         ``angle`` (H, W) theta / pi in [0, 1); ``length`` (H, W) rho / max(W, H);
         ``offset`` (2, H, W) sub-pixel midpoint minus pixel, in head pixels;
-        ``mask`` (H, W) bool, where mid == 1 (regression losses apply there only);
+        ``mask`` (H, W) bool, where the regression losses apply (the mid == 1 pixels, and
+        their neighbours when ``reg_radius`` > 0);
+        ``line_mask`` (H, W) bool, on-line pixels carrying an angle target (all False
+        unless ``line_angles``);
         ``num_lines`` int.
     """
     w, h = (size, size) if isinstance(size, int) else size
@@ -37,8 +46,9 @@ def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 
     length = np.zeros((h, w), np.float32)
     offset = np.zeros((2, h, w), np.float32)
     mask = np.zeros((h, w), bool)
+    line_mask = np.zeros((h, w), bool)
     out = dict(mid=mid, cen=cen, angle=angle, length=length, offset=offset, mask=mask,
-               num_lines=len(lines))
+               line_mask=line_mask, num_lines=len(lines))
     if len(lines) == 0:
         return out
 
@@ -46,15 +56,27 @@ def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 
     _draw_centerness(cen, lines.astype(np.float64))
     ix, iy = _draw_midpoints(mid, centers, sigma)
 
-    # Regression targets at each midpoint's confidence-1 pixel. Longer lines are written
-    # last, so they win a pixel two midpoints share.
+    # Regression targets. Writes go from the weakest claim to the strongest, later ones
+    # winning a shared pixel: line pixels, then midpoint neighbours, then the midpoint
+    # pixels themselves; within each, longer lines last.
     order = np.argsort(lengths, kind="stable")
     ix, iy, c = ix[order], iy[order], centers[order]
-    angle[iy, ix] = angles[order] / math.pi
-    length[iy, ix] = lengths[order] / max(w, h)
-    offset[0, iy, ix] = c[:, 0] - ix
-    offset[1, iy, ix] = c[:, 1] - iy
-    mask[iy, ix] = True
+    a, rho = angles[order] / math.pi, lengths[order] / max(w, h)
+    if line_angles:
+        _draw_line_angles(angle, line_mask, lines[order].astype(np.float64), a)
+    shifts = [(dx, dy) for dy in range(-reg_radius, reg_radius + 1)
+              for dx in range(-reg_radius, reg_radius + 1) if (dx, dy) != (0, 0)]
+    for dx, dy in shifts + [(0, 0)]:
+        px, py = ix + dx, iy + dy
+        ok = (px >= 0) & (px < w) & (py >= 0) & (py < h)
+        px, py = px[ok], py[ok]
+        angle[py, px] = a[ok]
+        length[py, px] = rho[ok]
+        offset[0, py, px] = c[ok, 0] - px
+        offset[1, py, px] = c[ok, 1] - py
+        mask[py, px] = True
+    if line_angles:
+        line_mask |= mask
     cen[iy, ix] = 1.0  # the pixel of the midpoint itself is fully central
     return out
 
@@ -83,37 +105,53 @@ def _draw_midpoints(mid: np.ndarray, centers: np.ndarray, sigma: float):
     return cand_x[rows, best].astype(np.int64), cand_y[rows, best].astype(np.int64)
 
 
-def _draw_centerness(cen: np.ndarray, lines: np.ndarray) -> None:
-    """Rasterise sqrt(min(d1, d2) / max(d1, d2)) along every segment (Eq. 2)."""
-    h, w = cen.shape
+def _line_pixels(lines: np.ndarray, shape: tuple[int, int]):
+    """Two samples per pixel along every segment, rounded to pixels inside the map.
+    Returns (line index, t in [0, 1], ix, iy) of the kept samples, in line order."""
+    h, w = shape
     lengths = np.linalg.norm(lines[:, 1] - lines[:, 0], axis=-1)
-    counts = np.ceil(lengths * 2).astype(np.int64) + 2  # two samples per pixel
+    counts = np.ceil(lengths * 2).astype(np.int64) + 2
     line_idx = np.repeat(np.arange(len(lines)), counts)
     starts = np.cumsum(counts) - counts
     t = (np.arange(counts.sum()) - starts[line_idx]) / (counts[line_idx] - 1)
     pts = lines[line_idx, 0] * (1 - t)[:, None] + lines[line_idx, 1] * t[:, None]
-    value = np.sqrt(np.minimum(t, 1 - t) / np.maximum(np.maximum(t, 1 - t), 1e-12))
-    ix = np.rint(pts[:, 0]).astype(np.int64)
-    iy = np.rint(pts[:, 1]).astype(np.int64)
+    ix, iy = np.rint(pts[:, 0]).astype(np.int64), np.rint(pts[:, 1]).astype(np.int64)
     ok = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
-    np.maximum.at(cen, (iy[ok], ix[ok]), value[ok].astype(np.float32))
+    return line_idx[ok], t[ok], ix[ok], iy[ok]
+
+
+def _draw_centerness(cen: np.ndarray, lines: np.ndarray) -> None:
+    """Rasterise sqrt(min(d1, d2) / max(d1, d2)) along every segment (Eq. 2)."""
+    _, t, ix, iy = _line_pixels(lines, cen.shape)
+    value = np.sqrt(np.minimum(t, 1 - t) / np.maximum(np.maximum(t, 1 - t), 1e-12))
+    np.maximum.at(cen, (iy, ix), value.astype(np.float32))
+
+
+def _draw_line_angles(angle: np.ndarray, line_mask: np.ndarray, lines: np.ndarray,
+                      values: np.ndarray) -> None:
+    """Write ``values[i]`` (theta / pi) on every pixel segment i crosses; later lines win
+    (fancy assignment with repeated indices keeps the last write)."""
+    line_idx, _, ix, iy = _line_pixels(lines, angle.shape)
+    angle[iy, ix] = values[line_idx]
+    line_mask[iy, ix] = True
 
 
 def targets_for_image(lines: np.ndarray, image_size: tuple[int, int], head_size: int,
-                      sigma: float = 1.0) -> dict:
+                      sigma: float = 1.0, reg_radius: int = 0,
+                      line_angles: bool = False) -> dict:
     """``make_targets`` for GT given in image pixels of an image of size (w, h)."""
     head = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), image_size,
                             (head_size, head_size))
-    return make_targets(head, head_size, sigma)
+    return make_targets(head, head_size, sigma, reg_radius, line_angles)
 
 
 def batch_targets(targets: list[dict]):
     """Stack per-image targets into torch tensors: ``mid``, ``cen``, ``angle``, ``length``,
-    ``mask`` (B, 1, H, W); ``offset`` (B, 2, H, W); ``num_lines`` (B,)."""
+    ``mask``, ``line_mask`` (B, 1, H, W); ``offset`` (B, 2, H, W); ``num_lines`` (B,)."""
     import torch
 
     out = {}
-    for key in ("mid", "cen", "angle", "length", "mask"):
+    for key in ("mid", "cen", "angle", "length", "mask", "line_mask"):
         out[key] = torch.from_numpy(np.stack([t[key] for t in targets]))[:, None]
     out["offset"] = torch.from_numpy(np.stack([t["offset"] for t in targets]))
     out["num_lines"] = torch.tensor([t["num_lines"] for t in targets])

@@ -96,3 +96,19 @@ def test_model_trains_on_one_image(rng):
         losses.append(float(loss.detach()))
     assert np.isfinite(losses).all()
     assert np.mean(losses[-3:]) < 0.5 * np.mean(losses[:3]), losses
+
+
+def test_line_angle_loss_term(rng):
+    lines = rng.uniform(0, 63, (12, 2, 2)).astype(np.float32)
+    t = make_targets(lines, 64, reg_radius=1, line_angles=True)
+    maps, targets = targets_as_maps(t), batch_targets([t])
+    cfg = LossConfig(reg_radius=1, w_angle_line=50.0)
+    perfect = detector_loss(maps, targets, cfg)
+    assert abs(float(perfect["angle_line"])) < 1e-6
+    wrong = dict(maps, angle=torch.where(targets["line_mask"] & ~targets["mask"],
+                                         (maps["angle"] + 0.25) % 1.0, maps["angle"]))
+    worse = detector_loss(wrong, targets, cfg)
+    assert abs(float(worse["angle"])) < 1e-6  # the midpoint blocks are untouched
+    assert float(worse["angle_line"]) > 0.1
+    assert float(worse["geo"]) > float(perfect["geo"]) + 5.0
+    assert "angle_line" not in detector_loss(maps, targets)

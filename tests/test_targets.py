@@ -131,3 +131,39 @@ def test_round_trip_scores_sap_100(rng):
     res = acc.compute()
     for key in ("sAP5", "sAP10", "sAP15"):
         assert res[key] == pytest.approx(100.0), key
+
+
+def test_dense_regression_targets_decode_from_neighbours(rng):
+    """reg_radius=1: every pixel of the 3x3 block around a midpoint decodes that segment
+    (offsets are relative to each pixel); the midpoint pixel keeps the paper's targets."""
+    size = 64
+    gt = random_lines(rng, 6, size, min_len=8.0, min_mid_gap=6.0)
+    gt, _ = clip_segments(gt, (size, size))
+    paper = make_targets(gt, size)
+    dense = make_targets(gt, size, reg_radius=1)
+    m = paper["mask"]
+    assert dense["mask"].sum() > 4 * m.sum() and dense["mask"][m].all()
+    for key in ("angle", "length"):
+        assert np.array_equal(dense[key][m], paper[key][m]), key
+    assert np.array_equal(dense["offset"][:, m], paper["offset"][:, m])
+    centers, _, _ = segments_to_cal(gt.astype(np.float64))
+    for c in centers:
+        ix, iy = np.clip(np.floor(c), 1, size - 2).astype(int) + 1
+        for dx, dy in [(-1, -1), (1, 0), (0, 1)]:
+            x, y = ix + dx, iy + dy
+            if dense["mask"][y, x] and np.hypot(*(np.array([x, y]) - c)) < 1.0:
+                got = np.array([x, y]) + dense["offset"][:, y, x]
+                near = np.linalg.norm(centers - got, axis=1).min()
+                assert near < 1e-4
+
+
+def test_line_angle_targets_cover_line_pixels():
+    size = 32
+    lines = np.array([[[2, 5], [28, 5]], [[16, 2], [16, 30]]], np.float32)  # a cross
+    t = make_targets(lines, size, line_angles=True)
+    assert t["line_mask"][5, 2:29].all() and t["line_mask"][2:31, 16].all()
+    assert t["line_mask"].sum() == (t["cen"] > 0).sum()
+    assert np.allclose(t["angle"][5, 3:10], 0.0)  # horizontal: theta = 0
+    assert np.allclose(t["angle"][20:28, 16], 0.5)  # vertical: theta = pi / 2
+    assert t["angle"][5, 16] == 0.5  # the longer (vertical) line wins the crossing
+    assert not make_targets(lines, size)["line_mask"].any()

@@ -59,9 +59,11 @@ class TrainSamples(torch.utils.data.Dataset):
     """
 
     def __init__(self, source: Source, length: int, size: int, cfg: DataConfig,
-                 augment: bool = True, pairs: bool = True, head_size: int | None = None) -> None:
+                 augment: bool = True, pairs: bool = True, head_size: int | None = None,
+                 reg_radius: int = 0, line_angles: bool = False) -> None:
         self.source, self.length, self.size, self.cfg = source, length, size, cfg
         self.augment, self.pairs, self.head_size = augment, pairs, head_size
+        self.target_kw = dict(reg_radius=reg_radius, line_angles=line_angles)
         self.epoch = 0
         self.fresh_per_epoch = True
 
@@ -95,8 +97,9 @@ class TrainSamples(torch.utils.data.Dataset):
 
             for k in ("0", "1"):
                 if "lines" + k in item:
-                    item["targets" + k] = targets_for_image(item["lines" + k],
-                                                            (self.size, self.size), self.head_size)
+                    item["targets" + k] = targets_for_image(
+                        item["lines" + k], (self.size, self.size), self.head_size,
+                        **self.target_kw)
         return item
 
 

@@ -46,8 +46,10 @@ def build_datasets(cfg: TrainConfig) -> tuple[TrainSamples, TrainSamples]:
     """Training and validation samples for ``cfg.data``."""
     d, s, head = cfg.data, cfg.model.input_size, cfg.model.head_size
     pairs = d.pairs and cfg.model.descriptor
+    kw = dict(reg_radius=cfg.loss.reg_radius, line_angles=cfg.loss.w_angle_line > 0)
     if d.dataset == "synthetic":
-        train = TrainSamples(synthetic_source(d, s), d.train_length, s, d, True, pairs, head)
+        train = TrainSamples(synthetic_source(d, s), d.train_length, s, d, True, pairs, head,
+                             **kw)
         val = TrainSamples(synthetic_source(d, s, seed_offset=1_000_003), d.val_length, s, d,
                            augment=False, pairs=False)
         val.fresh_per_epoch = False
@@ -61,7 +63,7 @@ def build_datasets(cfg: TrainConfig) -> tuple[TrainSamples, TrainSamples]:
     train_samples = load_dataset("wireframe", d.root, "train")
     val_samples = load_dataset("wireframe", d.root, "test")
     train = TrainSamples(annotated_source(train_samples), len(train_samples), s, d, True, pairs,
-                         head)
+                         head, **kw)
     train.fresh_per_epoch = False
     val = TrainSamples(annotated_source(val_samples), min(d.val_length, len(val_samples)), s, d,
                        augment=False, pairs=False)
