@@ -47,6 +47,9 @@ class ModelConfig:
     feature_channels: int = 128  # channels of the shared feature
     head_channels: int = 128  # channels inside the detector heads
     deformable: bool = True  # deformable first convolution in the localization heads
+    # How the geometry head encodes theta: "direct" = sigmoid(x) = theta / pi (the paper);
+    # "doubled" = the vector (cos 2 theta, sin 2 theta), continuous across theta = 0 = pi.
+    angle_encoding: str = "direct"
     descriptor: bool = True  # build the descriptor branch
     descriptor_map_channels: int = 128  # channels of the dense descriptor map
     descriptor_dim: int = 64  # d: final descriptor length
@@ -78,12 +81,14 @@ PRESETS: dict[str, ModelConfig] = {
     # Designed for a 2-core CPU: depth-wise separable encoder and decoder, 16-channel
     # heads with a plain first convolution (the grid_sample deformable convolution cost
     # more than the rest of the heads together), 256 input with 128x128 heads (the sAP
-    # frame is 128x128 anyway).
+    # frame is 128x128 anyway), and the doubled-angle encoding, which trained faster
+    # (docs/model-card.md).
     "tiny": ModelConfig(
         name="tiny",
         backbone="tiny",
         input_size=256,
         deformable=False,
+        angle_encoding="doubled",
         feature_channels=32,
         head_channels=16,
         descriptor_map_channels=32,

@@ -106,10 +106,19 @@ def compare(session, net, images: dict[str, np.ndarray], names: tuple[str, ...])
         got = session.run(list(names), {INPUT_NAME: x})
         with torch.inference_mode():
             ref = net(torch.from_numpy(x), descriptors="desc_map" in names)
-        diffs = {n: float(np.abs(g - ref[n].float().numpy()).max()) for n, g in zip(names, got)}
+        diffs = {n: _max_diff(n, g, ref[n].float().numpy()) for n, g in zip(names, got)}
         diffs["scale"] = max(float(ref[n].abs().max()) for n in names)
         result[key] = diffs
     return result
+
+
+def _max_diff(name: str, a: np.ndarray, b: np.ndarray) -> float:
+    """Max abs difference; ``angle`` (theta / pi) is periodic, so 0.9999 and 0.0001 differ
+    by 0.0002 (the doubled encoding's atan2 may land on either side of the wrap)."""
+    d = np.abs(a - b)
+    if name == "angle":
+        d = np.minimum(d % 1.0, 1.0 - d % 1.0)
+    return float(d.max())
 
 
 def worst_ratio(check: dict) -> float:

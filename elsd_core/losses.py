@@ -5,6 +5,7 @@ perfect prediction.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -75,6 +76,18 @@ def angle_l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return torch.minimum(d, 1 - d)
 
 
+def angle_error(maps: dict[str, torch.Tensor], target: torch.Tensor) -> torch.Tensor:
+    """Per-pixel angle loss in units of pi: the wrapped L1 of ``angle`` (paper), or, for a
+    model with ``angle_vec``, the L1 between (cos 2 theta, sin 2 theta) vectors divided by
+    2 pi (about the wrapped L1 for small errors, and smooth across theta = 0 = pi).
+    target: (B, 1, H, W) theta / pi. Returns (B, 1, H, W)."""
+    if "angle_vec" not in maps:
+        return angle_l1(maps["angle"], target)
+    two_theta = 2 * math.pi * target
+    vec = torch.cat([two_theta.cos(), two_theta.sin()], 1)
+    return (maps["angle_vec"] - vec).abs().sum(1, keepdim=True) / (2 * math.pi)
+
+
 def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor],
                   cfg: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
     """L_p (Eq. 4) of a batch. ``maps`` from ``ELSD.forward``; ``targets`` from
@@ -83,14 +96,13 @@ def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor
     mask = targets["mask"]
     mid = focal_loss(maps["mid_logits"], targets["mid"], cfg.focal_alpha, cfg.focal_beta)
     cen = balanced_bce(maps["cen_logits"], targets["cen"])
-    ang = _per_sample_mean(angle_l1(maps["angle"], targets["angle"]), mask)
+    ang = _per_sample_mean(angle_error(maps, targets["angle"]), mask)
     length = _per_sample_mean(F.smooth_l1_loss(maps["length"], targets["length"],
                                                reduction="none", beta=cfg.length_beta), mask)
     geo = cfg.w_angle * ang + cfg.w_length * length
     out = {"mid": mid, "cen": cen, "angle": ang, "length": length}
     if cfg.w_angle_line > 0:
-        ang_line = _per_sample_mean(angle_l1(maps["angle"], targets["angle"]),
-                                    targets["line_mask"])
+        ang_line = _per_sample_mean(angle_error(maps, targets["angle"]), targets["line_mask"])
         geo = geo + cfg.w_angle_line * ang_line
         out["angle_line"] = ang_line
     off = _per_sample_mean((maps["offset"] - targets["offset"]).abs().sum(1, keepdim=True), mask)

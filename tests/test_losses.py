@@ -112,3 +112,26 @@ def test_line_angle_loss_term(rng):
     assert float(worse["angle_line"]) > 0.1
     assert float(worse["geo"]) > float(perfect["geo"]) + 5.0
     assert "angle_line" not in detector_loss(maps, targets)
+
+
+def test_doubled_angle_loss_is_periodic():
+    """The vector angle loss is 0 for the exact vector, the same for theta and theta + pi
+    targets, and about the wrapped L1 (in units of pi) for a small error."""
+    import math
+
+    from elsd_core.losses import angle_error
+
+    target = torch.tensor([0.01, 0.3, 0.99]).view(1, 3, 1, 1).permute(0, 2, 1, 3)  # (1,1,3,1)
+
+    def maps_for(theta_over_pi):
+        t = 2 * math.pi * theta_over_pi
+        return {"angle_vec": torch.cat([t.cos(), t.sin()], 1), "angle": theta_over_pi}
+
+    assert angle_error(maps_for(target), target).abs().max() < 1e-6
+    torch.testing.assert_close(angle_error(maps_for(target), target),
+                               angle_error(maps_for(target), target + 1.0), atol=1e-5, rtol=0)
+    err = angle_error(maps_for((target + 0.002) % 1.0), target)
+    assert torch.all((err > 0.0015) & (err < 0.004))
+    # Across the wrap (0.995 vs 0.005) it is as small as anywhere else.
+    across = angle_error(maps_for(torch.full_like(target, 0.995)), torch.full_like(target, 0.005))
+    assert across.max() < 0.02

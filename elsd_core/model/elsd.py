@@ -1,6 +1,8 @@
 """The one ELSD network, used by training, evaluation, detection and export."""
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -28,7 +30,12 @@ class ELSD(nn.Module):
         self.backbone = build_backbone(config)
         self.midpoint = LocalizationHead(c, ch, config.deformable)
         self.centerness = LocalizationHead(c, ch, config.deformable)
-        self.geometry = RegressionHead(c, ch, 2)  # angle, length
+        if config.angle_encoding not in ("direct", "doubled"):
+            raise ValueError(f"angle_encoding must be 'direct' or 'doubled', "
+                             f"not {config.angle_encoding!r}")
+        self.doubled = config.angle_encoding == "doubled"
+        # angle (1 channel, or cos 2 theta and sin 2 theta), then length
+        self.geometry = RegressionHead(c, ch, 3 if self.doubled else 2)
         self.offset = RegressionHead(c, ch, 2)  # dx, dy
         self.descriptor = None
         self.pooling = None
@@ -50,6 +57,8 @@ class ELSD(nn.Module):
             ``mid_logits`` (B, 1, Hh, Wh): midpoint logits;
             ``cen_logits`` (B, 1, Hh, Wh): line-centerness logits;
             ``angle`` (B, 1, Hh, Wh): theta / pi in [0, 1];
+            ``angle_vec`` (B, 2, Hh, Wh): (cos 2 theta, sin 2 theta), only with
+            ``angle_encoding="doubled"``;
             ``length`` (B, 1, Hh, Wh): rho / Wh, >= 0;
             ``offset`` (B, 2, Hh, Wh): sub-pixel midpoint offset (dx, dy) in head pixels;
             ``desc_map`` (B, D_map, Hh, Wh): dense descriptor map (if the branch exists and
@@ -60,10 +69,16 @@ class ELSD(nn.Module):
         out = {
             "mid_logits": self.midpoint(feat),
             "cen_logits": self.centerness(feat),
-            "angle": torch.sigmoid(geo[:, :1]),
-            "length": nn.functional.softplus(geo[:, 1:]),
+            "length": nn.functional.softplus(geo[:, -1:]),
             "offset": self.offset(feat),
         }
+        if self.doubled:
+            vec = geo[:, :2]
+            two_theta = torch.atan2(vec[:, 1:], vec[:, :1])  # (-pi, pi]
+            out["angle"] = torch.remainder(two_theta / (2 * math.pi), 1.0)
+            out["angle_vec"] = vec
+        else:
+            out["angle"] = torch.sigmoid(geo[:, :1])
         if self.descriptor is not None and descriptors:
             out["desc_map"] = self.descriptor(feat)
         return out

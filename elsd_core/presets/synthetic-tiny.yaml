@@ -1,6 +1,7 @@
-# The default model's recipe: the CPU-sized network on the synthetic engine, detector
-# and descriptor trained jointly on homography pairs. The bundled preliminary checkpoint
-# ran a shortened version of it (docs/model-card.md gives the exact commands).
+# The default model's recipe: the CPU-sized network on synthetic scenes, with the denser
+# regression supervision (3x3 midpoint blocks, line-pixel angles). The bundled checkpoint
+# trained the detector first on a pre-rendered set of scenes, then the descriptor branch
+# alone; docs/model-card.md gives the exact commands.
 model:
   preset: tiny
 data:
@@ -13,4 +14,7 @@ optim:
   batch_size: 16
   epochs: 60
   milestones: [40, 52]
+loss:
+  reg_radius: 1
+  w_angle_line: 100.0
 descriptor_from_epoch: 0

@@ -6,8 +6,11 @@ Run folder layout: ``config.yaml``, ``metrics.jsonl``, ``last.pt``, ``best.pt``,
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -69,6 +72,24 @@ def build_datasets(cfg: TrainConfig) -> tuple[TrainSamples, TrainSamples]:
                        augment=False, pairs=False)
     val.fresh_per_epoch = False
     return train, val
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """Inside the block SIGTERM raises KeyboardInterrupt (main thread only; elsewhere a
+    no-op), so a killed run saves its state like a Ctrl-C."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class Trainer:
@@ -145,8 +166,13 @@ class Trainer:
         return len(self.train_set) // self.ctx.world_size // self.cfg.optim.batch_size
 
     def fit(self, max_steps: int | None = None) -> TrainState:
-        """Train until ``cfg.optim.epochs`` (or ``max_steps`` more steps). Ctrl-C saves
-        ``last.pt`` and re-raises KeyboardInterrupt."""
+        """Train until ``cfg.optim.epochs`` (or ``max_steps`` more steps). Ctrl-C or SIGTERM
+        (what job schedulers and ``kill`` send) saves ``last.pt`` and raises
+        KeyboardInterrupt."""
+        with _sigterm_as_interrupt():
+            return self._fit(max_steps)
+
+    def _fit(self, max_steps: int | None) -> TrainState:
         from elsd_core.train.progress import TrainProgress
 
         cfg, st = self.cfg, self.state

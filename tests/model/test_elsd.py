@@ -95,3 +95,22 @@ def test_descriptors_not_collapsed_at_init():
     d = model.describe(out["desc_map"], [lines])[0].detach()
     sim = d @ d.T
     assert (sim.sum() - 40) / (40 * 39) < 0.9
+
+
+def test_doubled_angle_encoding():
+    """angle_encoding="doubled": ``angle`` is theta / pi of the (cos 2t, sin 2t) output,
+    and an unknown encoding is refused."""
+    import math
+
+    torch.manual_seed(0)
+    model = ELSD(preset("tiny", angle_encoding="doubled")).eval()
+    with torch.no_grad():
+        out = model(torch.rand(1, 3, 64, 64), descriptors=False)
+    vec, theta = out["angle_vec"], out["angle"] * math.pi
+    assert vec.shape == (1, 2, 32, 32) and 0 <= out["angle"].min() and out["angle"].max() < 1
+    unit = vec / vec.norm(dim=1, keepdim=True)
+    torch.testing.assert_close(unit, torch.cat([(2 * theta).cos(), (2 * theta).sin()], 1),
+                               atol=1e-5, rtol=0)
+    assert "angle_vec" not in ELSD(preset("tiny", angle_encoding="direct"))(torch.rand(1, 3, 64, 64), descriptors=False)
+    with pytest.raises(ValueError, match="angle_encoding"):
+        ELSD(preset("tiny", angle_encoding="polar"))

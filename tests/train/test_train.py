@@ -124,3 +124,26 @@ def test_descriptor_phase_trains_only_the_descriptor_branch(tmp_path):
     first_state = first.model.state_dict()
     assert not torch.equal(third.model.state_dict()["pooling.fc.weight"], first_state["pooling.fc.weight"])
     torch.testing.assert_close(third.model.state_dict()["midpoint.up.weight"], first_state["midpoint.up.weight"])
+
+
+def test_sigterm_saves_last_and_resumes(tmp_path, monkeypatch):
+    """A SIGTERM mid-epoch (a scheduler or `kill`) saves last.pt where the run stood."""
+    import signal
+
+    cfg = load_train_config("synthetic-tiny", TINY)
+    trainer = Trainer(cfg, tmp_path / "r", progress=False)
+    real, calls = trainer.step_losses, []
+
+    def step_then_kill(batch, epoch):
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(batch, epoch)
+
+    monkeypatch.setattr(trainer, "step_losses", step_then_kill)
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.fit()
+    assert signal.getsignal(signal.SIGTERM) is before  # the handler is restored
+    resumed = Trainer(cfg, tmp_path / "r", resume=True, progress=False)
+    assert resumed.state.global_step == 2 and resumed.state.step_in_epoch == 2
