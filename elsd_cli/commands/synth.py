@@ -37,6 +37,7 @@ def wireframe(
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same data)."),
     val_fraction: float = typer.Option(0.1, "--val-fraction", help="Fraction of images in valid.json (1 = a test set only)."),
     families: str = typer.Option("", "--families", help="Comma-separated subset of families (default: all)."),
+    held_out: bool = typer.Option(False, "--held-out", help="Test set with held-out camera parameters: 3D scenes seen with a roll of 0.15-0.35 rad and a 35-48 degree field of view, ranges training never draws."),
 ) -> None:
     """Write a Wireframe-format dataset (L-CNN raw layout)."""
     from elsd_core.data.synthetic.families import FAMILIES
@@ -56,7 +57,8 @@ def wireframe(
         raise fail(f"{out} exists and is not a directory")
     prog, task = _progress(n, "wireframe")
     with prog:
-        counts = write_wireframe(out, n, size, seed, val_fraction, fams, progress=lambda k: prog.advance(task, k))
+        counts = write_wireframe(out, n, size, seed, val_fraction, fams,
+                                 progress=lambda k: prog.advance(task, k), held_out=held_out)
     typer.echo(f"wrote {counts['train']} train and {counts['valid']} valid images to {out}")
 
 

@@ -16,9 +16,27 @@ def _size(size) -> tuple[int, int]:
     return (int(size), int(size)) if np.isscalar(size) else (int(size[0]), int(size[1]))
 
 
-def render_view(layout, size, rng, effects: float = 1.0, T_wc=None, hfov=None, tries: int = 6):
+# Held-out camera parameters: ranges the training scenes never draw (every family samples a
+# horizontal field of view of at least 50 degrees and a roll of N(0, <= 0.04 rad)).
+HELD_OUT_HFOV = (35.0, 48.0)  # degrees
+HELD_OUT_ROLL = (0.15, 0.35)  # |roll| in radians, either sign
+
+
+def held_out_camera(T_wc: np.ndarray, rng) -> tuple[np.ndarray, float]:
+    """A view's pose rolled about its optical axis by +-U(HELD_OUT_ROLL), and a field of
+    view drawn from HELD_OUT_HFOV. (4, 4) -> ((4, 4), degrees)."""
+    roll = rng.uniform(*HELD_OUT_ROLL) * rng.choice([-1.0, 1.0])
+    c, s = np.cos(roll), np.sin(roll)
+    T = T_wc.copy()
+    T[:3, :3] = T_wc[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return T, float(rng.uniform(*HELD_OUT_HFOV))
+
+
+def render_view(layout, size, rng, effects: float = 1.0, T_wc=None, hfov=None, tries: int = 6,
+                held_out: bool = False):
     """Render one view of a layout; without ``T_wc`` draw views until one shows at least
-    8 lines (up to ``tries``). Returns a :class:`~.render.Frame`."""
+    8 lines (up to ``tries``); ``held_out`` draws the camera's roll and field of view from
+    the held-out ranges. Returns a :class:`~.render.Frame`."""
     from .camera import intrinsics
     from .render import render
 
@@ -26,6 +44,8 @@ def render_view(layout, size, rng, effects: float = 1.0, T_wc=None, hfov=None, t
     for _ in range(tries if T_wc is None else 1):
         if T_wc is None:
             T, fov = layout.sample_view(rng)
+            if held_out:
+                T, fov = held_out_camera(T, rng)
         else:
             T, fov = T_wc, hfov
         fr = render(layout.scene, intrinsics(size, fov), T, size, rng, effects)
@@ -36,9 +56,11 @@ def render_view(layout, size, rng, effects: float = 1.0, T_wc=None, hfov=None, t
     return best
 
 
-def generate(family: str, size=256, seed: int = 0, effects: float = 1.0) -> dict:
+def generate(family: str, size=256, seed: int = 0, effects: float = 1.0,
+             held_out: bool = False) -> dict:
     """One sample of ``family`` ('room', 'corridor', 'stairs', 'facade', 'street' or
-    'shapes2d').
+    'shapes2d'). ``held_out``: 3D families use the held-out camera ranges (roll and field
+    of view never drawn for training; 2D shapes are unaffected).
 
     Returns:
         dict with image (H, W, 3) uint8 RGB and lines (N, 2, 2) float32 pixels; 3D families
@@ -54,7 +76,7 @@ def generate(family: str, size=256, seed: int = 0, effects: float = 1.0) -> dict
     if family not in SCENES_3D:
         raise ValueError(f"unknown family {family!r}; choose from {', '.join(FAMILIES)}")
     layout = SCENES_3D[family](rng)
-    fr = render_view(layout, size, rng, effects)
+    fr = render_view(layout, size, rng, effects, held_out=held_out)
     return {"image": fr.image, "lines": fr.lines, "edge_id": fr.edge_id, "edge_t": fr.edge_t,
             "depth": fr.depth, "K": fr.K, "T_wc": fr.T_wc}
 
@@ -122,7 +144,7 @@ class SyntheticLines(_torch_dataset_base()):
     """
 
     def __init__(self, length: int, size=256, families=None, seed: int = 0, pairs: str | None = None,
-                 effects: float = 1.0):
+                 effects: float = 1.0, held_out: bool = False):
         fams = tuple(families or FAMILIES)
         if pairs == "multiview":
             fams = tuple(f for f in fams if f in SCENES_3D)
@@ -133,6 +155,9 @@ class SyntheticLines(_torch_dataset_base()):
             raise ValueError(f"unknown pairs mode {pairs!r}")
         self.length, self.size, self.families, self.seed = int(length), _size(size), fams, int(seed)
         self.pairs, self.effects = pairs, float(effects)
+        if held_out and pairs:
+            raise ValueError("held_out applies to single images, not pairs")
+        self.held_out = bool(held_out)
 
     def __len__(self) -> int:
         return self.length
@@ -146,7 +171,7 @@ class SyntheticLines(_torch_dataset_base()):
             d = generate_pair(fam, self.size, seed, self.pairs, self.effects)
             keys = ("image0", "lines0", "image1", "lines1", "matches")
         else:
-            d = generate(fam, self.size, seed, self.effects)
+            d = generate(fam, self.size, seed, self.effects, self.held_out)
             keys = ("image", "lines")
         out = {k: d[k] for k in keys}
         out["family"] = fam

@@ -16,19 +16,21 @@ def _lines_json(lines: np.ndarray) -> list:
 
 
 def write_wireframe(out, n: int, size: int = 512, seed: int = 0, val_fraction: float = 0.1,
-                    families=None, effects: float = 1.0, progress=None) -> dict:
+                    families=None, effects: float = 1.0, progress=None,
+                    held_out: bool = False) -> dict:
     """Render ``n`` images into ``out`` in the Wireframe raw layout.
 
     Writes ``out/images/00000.png`` ... and ``out/train.json`` / ``out/valid.json``: JSON lists
     of ``{"filename", "lines": [[x1, y1, x2, y2], ...]}`` in pixels of the image. The last
     ``round(n * val_fraction)`` images form the validation split. ``progress(k)`` is called
-    after each image. Returns {"train": n_train, "valid": n_valid}.
+    after each image. ``held_out`` renders 3D scenes with the held-out camera ranges (a test
+    set whose camera roll and field of view training never drew). Returns {"train": n_train, "valid": n_valid}.
     """
     from .dataset import SyntheticLines
 
     out = Path(out)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    ds = SyntheticLines(n, size, families, seed)
+    ds = SyntheticLines(n, size, families, seed, held_out=held_out)
     n_val = int(round(n * val_fraction))
     splits = {"train": [], "valid": []}
     for i in range(n):

@@ -276,3 +276,25 @@ def test_no_gt_line_floats_in_empty_sky(family):
         ras = rasterize(layout.scene, fr.K, fr.T_wc, (SIZE, SIZE))
         nb = _neighbours(ras.face, fr.lines.mean(1))
         assert ((nb >= 0).any(1)).all()
+
+
+def test_held_out_camera_ranges():
+    """--held-out scenes are seen with a roll and a field of view outside the training
+    ranges, and their ground truth still lies on image edges."""
+    from elsd_core.data.synthetic.dataset import HELD_OUT_HFOV, HELD_OUT_ROLL
+
+    for seed in range(3):
+        d = generate("room", SIZE, seed, effects=0.0, held_out=True)
+        K, R = d["K"], d["T_wc"][:3, :3]
+        hfov = np.degrees(2 * np.arctan(SIZE / 2 / K[0, 0]))
+        assert HELD_OUT_HFOV[0] - 1e-6 <= hfov <= HELD_OUT_HFOV[1] + 1e-6
+        # Roll: the angle of the camera's x axis out of the world's horizontal plane.
+        roll = abs(np.arcsin(np.clip(R[2, 0] / np.linalg.norm(R[:, 0]), -1, 1)))
+        assert roll > 0.1, roll
+        g = _grad(d["image"])
+        pts = sample_points(d["lines"], 9)[:, 1:-1].reshape(-1, 2)
+        on = g[np.round(pts[:, 1]).astype(int), np.round(pts[:, 0]).astype(int)].mean()
+        assert on / (np.median(g) + 1e-3) > 4.0
+        normal = generate("room", SIZE, seed, effects=0.0)
+        assert np.degrees(2 * np.arctan(SIZE / 2 / normal["K"][0, 0])) >= 50 - 1e-6
+    assert HELD_OUT_ROLL[0] > 3 * 0.04  # well outside the training roll N(0, 0.04)
