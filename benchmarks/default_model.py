@@ -5,6 +5,7 @@ image decoding and HDF5 writing included, as `elsd detect` runs it), with peak m
 
     elsd synth wireframe data/synth-test-512 --n 200 --size 512 --seed 777 --val-fraction 1
     python benchmarks/default_model.py data/synth-test-512 [--limit 200] [--model default]
+        [--photos ../shared/photos]   # also time the three on real photos resized to 512
 
 Matching F against LBD is measured by `elsd eval --task matching` (see docs/matching.md).
 """
@@ -69,6 +70,37 @@ def sweep(samples, model: str, sizes: list[int]) -> list[dict]:
     return rows
 
 
+def photo_timing(folder: str, model: str, input_size: int | None, n: int) -> dict:
+    """Median ms per image of ELSD (network + decoding), LSD and FLD on up to ``n`` real
+    photos (searched recursively) resized to 512x512; images already decoded."""
+    import statistics
+
+    import cv2
+
+    from elsd_core.evaluate import make_method
+
+    paths = sorted(p for p in Path(folder).rglob("*")
+                   if p.suffix.lower() in (".jpg", ".jpeg", ".png"))[:n]
+    images = []
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is not None:
+            images.append(cv2.resize(img, (512, 512), interpolation=cv2.INTER_AREA)[..., ::-1].copy())
+    out = {"n_images": len(images)}
+    for name in ("elsd", "lsd", "fld"):
+        method = make_method(name, model=model if name == "elsd" else None,
+                             input_size=input_size if name == "elsd" else None)
+        for img in images[:2]:
+            method.fn(img)  # warm-up
+        times = []
+        for img in images:
+            t = time.perf_counter()
+            method.fn(img)
+            times.append(1000 * (time.perf_counter() - t))
+        out[name] = statistics.median(times) if times else None
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("data_root", help="Wireframe-format test set (its valid split is used)")
@@ -78,6 +110,9 @@ def main() -> None:
     ap.add_argument("--timing-images", type=int, default=30)
     ap.add_argument("--sweep-sizes", default="192,256,320",
                     help="input sizes of the speed / sAP / threshold sweep ('' to skip)")
+    ap.add_argument("--photos", default=None,
+                    help="also time ELSD, LSD and FLD on the real photos of this folder")
+    ap.add_argument("--photo-limit", type=int, default=40)
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
 
@@ -121,10 +156,16 @@ def main() -> None:
     sec, rss = e2e["elsd"]
     print(f"end to end `elsd detect` (decode + network + decoding + HDF5), batch 1, "
           f"{len(timing)} images: {1000 * sec:.1f} ms/image, peak RSS {rss:.0f} MB")
+    photos = None
+    if args.photos:
+        photos = photo_timing(args.photos, args.model, args.input_size, args.photo_limit)
+        print(f"{photos['n_images']} real photos at 512x512, median ms/image: ELSD "
+              f"{photos['elsd']:.1f}, LSD {photos['lsd']:.1f}, FLD {photos['fld']:.1f}")
     print(f"peak RSS of this benchmark process: "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     if args.json:
         Path(args.json).write_text(json.dumps({"detection": rows, "sweep": sweep_rows,
+                                               "photos": photos,
                                                "end_to_end_ms": 1000 * sec,
                                                "end_to_end_peak_rss_mb": rss}, indent=2))
 
