@@ -15,11 +15,22 @@ def main() -> None:
     ap.add_argument("src")
     ap.add_argument("dst")
     ap.add_argument("--note", default="", help="free text stored as provenance.note")
+    ap.add_argument("--threshold", type=float, default=None,
+                    help="default score threshold of the packaged model (its decode config)")
+    ap.add_argument("--input-size", type=int, default=None,
+                    help="default network input side of the packaged model")
     args = ap.parse_args()
+
+    import dataclasses
 
     from elsd_core.checkpoint import load_model, save_checkpoint
 
     model, config, blob = load_model(args.src)
+    if args.threshold is not None:
+        config = dataclasses.replace(
+            config, decode=dataclasses.replace(config.decode, threshold=args.threshold))
+    if args.input_size is not None:
+        config = dataclasses.replace(config, input_size=args.input_size)
     state = blob.get("state", {})
     provenance = {"source": str(args.src), "note": args.note,
                   "epoch": state.get("epoch"), "global_step": state.get("global_step"),
