@@ -110,7 +110,7 @@ def _line_pixels(lines: np.ndarray, shape: tuple[int, int]):
     Returns (line index, t in [0, 1], ix, iy) of the kept samples, in line order."""
     h, w = shape
     lengths = np.linalg.norm(lines[:, 1] - lines[:, 0], axis=-1)
-    counts = np.ceil(lengths * 2).astype(np.int64) + 2
+    counts = np.ceil(lengths * 2).astype(np.int64) + 2  # two samples per pixel
     line_idx = np.repeat(np.arange(len(lines)), counts)
     starts = np.cumsum(counts) - counts
     t = (np.arange(counts.sum()) - starts[line_idx]) / (counts[line_idx] - 1)

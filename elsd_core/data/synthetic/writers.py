@@ -24,7 +24,8 @@ def write_wireframe(out, n: int, size: int = 512, seed: int = 0, val_fraction: f
     of ``{"filename", "lines": [[x1, y1, x2, y2], ...]}`` in pixels of the image. The last
     ``round(n * val_fraction)`` images form the validation split. ``progress(k)`` is called
     after each image. ``held_out`` renders 3D scenes with the held-out camera ranges (a test
-    set whose camera roll and field of view training never drew). Returns {"train": n_train, "valid": n_valid}.
+    set whose camera roll and field of view training never drew).
+    Returns {"train": n_train, "valid": n_valid}.
     """
     from .dataset import SyntheticLines
 
