@@ -12,13 +12,18 @@ Matching F against LBD is measured by `elsd eval --task matching` (see docs/matc
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
+import os
 import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import median_ms  # noqa: E402
 
 
 def _end_to_end(images: list[Path], args: list[str]) -> tuple[float, float]:
@@ -73,8 +78,6 @@ def sweep(samples, model: str, sizes: list[int]) -> list[dict]:
 def photo_timing(folder: str, model: str, input_size: int | None, n: int) -> dict:
     """Median ms per image of ELSD (network + decoding), LSD and FLD on up to ``n`` real
     photos (searched recursively) resized to 512x512; images already decoded."""
-    import statistics
-
     import cv2
 
     from elsd_core.evaluate import make_method
@@ -90,14 +93,8 @@ def photo_timing(folder: str, model: str, input_size: int | None, n: int) -> dic
     for name in ("elsd", "lsd", "fld"):
         method = make_method(name, model=model if name == "elsd" else None,
                              input_size=input_size if name == "elsd" else None)
-        for img in images[:2]:
-            method.fn(img)  # warm-up
-        times = []
-        for img in images:
-            t = time.perf_counter()
-            method.fn(img)
-            times.append(1000 * (time.perf_counter() - t))
-        out[name] = statistics.median(times) if times else None
+        cycle = itertools.cycle(images)
+        out[name] = median_ms(lambda: method.fn(next(cycle)), len(images)) if images else None
     return out
 
 

@@ -146,15 +146,17 @@ def test_dense_regression_targets_decode_from_neighbours(rng):
     for key in ("angle", "length"):
         assert np.array_equal(dense[key][m], paper[key][m]), key
     assert np.array_equal(dense["offset"][:, m], paper["offset"][:, m])
-    centers, _, _ = segments_to_cal(gt.astype(np.float64))
-    for c in centers:
-        ix, iy = np.clip(np.floor(c), 1, size - 2).astype(int) + 1
-        for dx, dy in [(-1, -1), (1, 0), (0, 1)]:
-            x, y = ix + dx, iy + dy
-            if dense["mask"][y, x] and np.hypot(*(np.array([x, y]) - c)) < 1.0:
-                got = np.array([x, y]) + dense["offset"][:, y, x]
-                near = np.linalg.norm(centers - got, axis=1).min()
-                assert near < 1e-4
+    # Every supervised pixel decodes (pixel + offset, angle, length) exactly to one GT line.
+    centers, angles, lengths = segments_to_cal(gt.astype(np.float64))
+    ys, xs = np.nonzero(dense["mask"])
+    assert len(ys) > 0
+    for x, y in zip(xs, ys):
+        got = np.array([x, y]) + dense["offset"][:, y, x]
+        k = np.linalg.norm(centers - got, axis=1).argmin()
+        assert np.linalg.norm(centers[k] - got) < 1e-4
+        assert abs(dense["offset"][:, y, x]).max() <= 1.5 + 1e-6
+        assert dense["angle"][y, x] == pytest.approx(angles[k] / math.pi, abs=1e-5)
+        assert dense["length"][y, x] == pytest.approx(lengths[k] / size, abs=1e-5)
 
 
 def test_line_angle_targets_cover_line_pixels():

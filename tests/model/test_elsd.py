@@ -111,6 +111,7 @@ def test_doubled_angle_encoding():
     unit = vec / vec.norm(dim=1, keepdim=True)
     torch.testing.assert_close(unit, torch.cat([(2 * theta).cos(), (2 * theta).sin()], 1),
                                atol=1e-5, rtol=0)
-    assert "angle_vec" not in ELSD(preset("tiny", angle_encoding="direct"))(torch.rand(1, 3, 64, 64), descriptors=False)
+    direct = ELSD(preset("tiny", angle_encoding="direct")).eval()
+    assert "angle_vec" not in direct(torch.rand(1, 3, 64, 64), descriptors=False)
     with pytest.raises(ValueError, match="angle_encoding"):
         ELSD(preset("tiny", angle_encoding="polar"))
