@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import (
-    BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
+    BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
     ThresholdOpt, WorkersOpt,
 )
 
@@ -34,6 +34,7 @@ def describe(
         Optional[Path], typer.Option(help="Write an overlay PNG per image here.")
     ] = None,
     overwrite: OverwriteOpt = False,
+    backend: BackendOpt = "auto",
 ) -> None:
     """Compute line descriptors and write lines, scores and descriptors to an HDF5 file.
 
@@ -49,5 +50,5 @@ def describe(
         command="describe", inputs=inputs, output=output, recursive=recursive, model=model,
         device=device, batch_size=batch_size, workers=workers, input_size=input_size,
         threshold=threshold, max_lines=max_lines, descriptors=True,
-        overlay_dir=overlay_dir, overwrite=overwrite, lines_from=lines,
+        overlay_dir=overlay_dir, overwrite=overwrite, lines_from=lines, backend=backend,
     )

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
+    EXIT_INTERRUPTED, EXIT_SOME_FAILED, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
     OverwriteOpt, ThresholdOpt, load_detector, make_progress, out_console, say,
     sigterm_as_interrupt, usage_error,
 )
@@ -46,6 +46,7 @@ def match(
     threshold: ThresholdOpt = None,
     max_lines: MaxLinesOpt = None,
     overwrite: OverwriteOpt = False,
+    backend: BackendOpt = "auto",
     track: Annotated[
         bool, typer.Option("--track", help="Track lines through the frames of a video in --features (from elsd detect VIDEO --descriptors): ids persist along matches of consecutive frames. Output default: tracks.h5.")
     ] = False,
@@ -96,10 +97,12 @@ def match(
         raise usage_error("--features goes with --pairs")
     if not images or len(images) != 2:
         raise usage_error(f"give exactly two images (got {len(images or [])}), or --pairs and --features")
-    _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines)
+    _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
+               backend)
 
 
-def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines):
+def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
+               backend):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
     from elsd_core.io.h5 import ResultsFile, ResultsFileError
     from elsd_core.lines import rescale_segments
@@ -122,7 +125,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
             results = ResultsFile(output)
         except ResultsFileError as e:
             raise usage_error(str(e)) from None
-    det = load_detector(model, device, input_size, threshold, max_lines)
+    det = load_detector(model, device, input_size, threshold, max_lines, backend)
     if not getattr(det, "has_descriptors", True):
         raise usage_error(f"model {det.name!r} has no descriptor branch")
     res = det.detect_batch([img for img, _ in loaded], descriptors=True)

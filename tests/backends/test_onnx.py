@@ -90,6 +90,39 @@ def test_cli_detect_backends_agree(onnx_path, tmp_path):
     assert o["a.png"]["model"] == "random:tiny (onnxruntime)"
 
 
+def test_cli_describe_and_match_take_the_backend(onnx_path, tmp_path):
+    from typer.testing import CliRunner
+
+    from elsd_cli.app import app
+    from elsd_core.io.h5 import open_results, read_all_features, read_matches
+
+    write_scene(tmp_path / "a.png", 80, 60, 0)
+    write_scene(tmp_path / "b.png", 80, 60, 1)
+    common = ["--input-size", "64", "--threshold", "0", "--max-lines", "1000", "--device", "cpu"]
+    runner = CliRunner()
+    out = {}
+    for tag, model, backend in [("t", "random:tiny", "torch"), ("o", str(onnx_path), "onnxruntime")]:
+        r = runner.invoke(app, ["describe", str(tmp_path / "a.png"),
+                                "-o", str(tmp_path / f"d{tag}.h5"), "-m", model, "--backend", backend, "--workers", "0", *common])
+        assert r.exit_code == 0, r.output
+        r = runner.invoke(app, ["match", str(tmp_path / "a.png"), str(tmp_path / "b.png"),
+                                "-o", str(tmp_path / f"m{tag}.h5"), "-m", model, "--backend", backend,
+                                *common])
+        assert r.exit_code == 0, r.output
+        with open_results(tmp_path / f"m{tag}.h5") as f:
+            out[tag] = (read_all_features(tmp_path / f"d{tag}.h5")["a.png"],
+                        read_all_features(tmp_path / f"m{tag}.h5"), read_matches(f, "a.png", "b.png")[0])
+    (dt, ft, mt), (do, fo, mo) = out["t"], out["o"]
+    assert do["model"] == "random:tiny (onnxruntime)"
+    j = _pair_up(dt["lines"], do["lines"])
+    np.testing.assert_allclose(do["descriptors"][j], dt["descriptors"], atol=1e-4)
+    # Same matches up to the order of lines: image b's index maps through its own pairing.
+    ja = _pair_up(ft["a.png"]["lines"], fo["a.png"]["lines"])
+    jb = _pair_up(ft["b.png"]["lines"], fo["b.png"]["lines"])
+    assert (mt >= 0).sum() > 0
+    np.testing.assert_array_equal(np.where(mt >= 0, jb[np.maximum(mt, 0)], -1), mo[ja])
+
+
 def test_cli_backend_usage_errors(tmp_path):
     from typer.testing import CliRunner
 
