@@ -5,7 +5,9 @@ import logging
 
 import typer
 
-from elsd_cli.commands import describe, detect, evaluate, export, info, match, synth, train
+from elsd_cli.commands import (
+    describe, detect, evaluate, export, info, match, pseudo_label, synth, train,
+)
 
 app = typer.Typer(
     name="elsd",
@@ -34,6 +36,7 @@ app.command("info")(info.info)
 app.command("train")(train.train)
 app.command("eval")(evaluate.evaluate)
 app.command("export")(export.export)
+app.command("pseudo-label")(pseudo_label.pseudo_label)
 app.add_typer(synth.app, name="synth")
 
 

@@ -124,6 +124,16 @@ def clip_segments(segments, size, min_length: float = 0.0):
     return out[keep], keep
 
 
+def inside_frame(points: np.ndarray, size, margin: float = 0.0) -> np.ndarray:
+    """(..., 2) xy points -> (...) bool: inside [margin, W-1-margin] x [margin, H-1-margin].
+
+    size: (width, height).
+    """
+    w, h = size
+    x, y = points[..., 0], points[..., 1]
+    return (x >= margin) & (y >= margin) & (x <= w - 1 - margin) & (y <= h - 1 - margin)
+
+
 def segment_lengths(segments):
     """(N, 2, 2) -> (N,) Euclidean lengths."""
     xp = _lib(segments)

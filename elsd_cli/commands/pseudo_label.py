@@ -1,0 +1,86 @@
+"""`elsd pseudo-label`: label unlabeled images by homographic adaptation, as a Wireframe-format
+training set (library code in elsd_core.adaptation and elsd_core.pseudo_labels)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from elsd_cli.commands._common import (
+    EXIT_INTERRUPTED, EXIT_SOME_FAILED, DeviceOpt, InputSizeOpt, ModelOpt, RecursiveOpt,
+    ThresholdOpt, WorkersOpt, load_detector, make_progress, out_console, say,
+    sigterm_as_interrupt, usage_error,
+)
+
+
+def pseudo_label(
+    inputs: Annotated[
+        list[str],
+        typer.Argument(help="Image files, folders or glob patterns to label (keep test images out).", show_default=False),
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Dataset folder: images/, labels/, train.json, valid.json.")],
+    recursive: RecursiveOpt = False,
+    model: ModelOpt = "default",
+    device: DeviceOpt = "auto",
+    input_size: InputSizeOpt = None,
+    threshold: ThresholdOpt = None,
+    workers: WorkersOpt = 2,
+    homographies: Annotated[int, typer.Option(min=1, help="Random homographic views per image (besides the image itself).")] = 20,
+    tolerance: Annotated[float, typer.Option(min=0.0, help="Pixels: views agree on a line when the root of the summed squared endpoint distances is below this.")] = 10.0,
+    min_support: Annotated[float, typer.Option(min=0.0, max=1.0, help="Keep lines found in at least this fraction of the views that contain them.")] = 0.4,
+    max_side: Annotated[int, typer.Option(min=32, help="Reduce larger images to this longer side (pixels) before labelling.")] = 512,
+    seed: Annotated[int, typer.Option(help="Seeds the homographies (with each image's name).")] = 0,
+) -> None:
+    """Pseudo-label lines of unlabeled images by homographic adaptation (SOLD2/HAWPv3 style).
+
+    Each image is detected in itself and in --homographies random warps; every view's lines
+    are mapped back and a line is kept when at least --min-support of the views containing
+    it found it too. The result is a Wireframe-format folder: train on it with
+    `elsd train ... data.dataset=wireframe data.root=DIR` (mix it with synthetic scenes
+    using scripts/merge_wireframe.py). Images already labelled are skipped, so an
+    interrupted run is resumed by running the same command again.
+
+    Exit codes: 0 all images labelled, 1 some failed, 2 bad usage, 130 interrupted.
+    """
+    from elsd_core.adaptation import AdaptationConfig
+    from elsd_core.data.images import InputError, list_images
+    from elsd_core.pseudo_labels import write_pseudo_labels
+
+    try:
+        items = list_images(inputs, recursive=recursive)
+    except InputError as e:
+        raise usage_error(str(e)) from None
+    if not items:
+        raise usage_error(f"no images found in {', '.join(map(repr, inputs))}")
+    if output.exists() and not output.is_dir():
+        raise usage_error(f"{str(output)!r} exists and is not a folder")
+    detector = load_detector(model, device, input_size, threshold, None)
+    cfg = AdaptationConfig(homographies=homographies, tolerance=tolerance, min_support=min_support)
+
+    progress = make_progress("img")
+    state = {"task": None}
+
+    def on_start(n: int) -> None:
+        state["task"] = progress.add_task("pseudo-label", total=n)
+
+    try:
+        with sigterm_as_interrupt(), progress:
+            s = write_pseudo_labels(
+                detector, items, output, cfg, max_side=max_side, seed=seed, workers=workers,
+                on_start=on_start, on_image=lambda key, n: progress.advance(state["task"]),
+                on_error=lambda key, reason: say(f"skipped {key!r}: {reason}"),
+            )
+    except OSError as e:
+        raise usage_error(f"cannot write to {str(output)!r}: {e.strerror or e}") from None
+    except KeyboardInterrupt:
+        say(f"interrupted: labelled images are saved in {str(output)!r}; "
+            "run the same command again to continue")
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    mean = s.lines / s.labelled if s.labelled else 0.0
+    out_console().print(
+        f"pseudo-label: {s.labelled} images labelled, {s.skipped} already labelled, "
+        f"{len(s.failed)} failed; {s.lines} lines ({mean:.1f}/image) -> {output}/train.json"
+    )
+    if s.failed:
+        raise typer.Exit(EXIT_SOME_FAILED)

@@ -1,0 +1,153 @@
+"""Homographic adaptation (SuperPoint; SOLD2 and HAWPv3 for lines): pseudo-label the lines
+of an unlabeled image by detecting them in many random homographic views of it and keeping
+the lines that the views agree on.
+
+    >>> from elsd_core.adaptation import AdaptationConfig, homographic_adaptation
+    >>> out = homographic_adaptation(detector, rgb, AdaptationConfig(homographies=20))
+    >>> out["lines"], out["support"]    # (N, 2, 2) pixels of rgb, (N,) in (0, 1]
+
+Every view's lines are mapped back into the image. A candidate line's *support* is the
+fraction of the views that contain it (both endpoints inside the view) in which some
+detected line lies within ``tolerance`` pixels (root of the summed squared endpoint
+distances, as in sAP). Candidates are taken by descending support (ties: mean score), each
+suppressing the candidates within ``tolerance`` of it, and a kept line is the average of
+its matches in the supporting views. Lines with support below ``min_support`` are dropped.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from elsd_core.data.synthetic.pairs import sample_homography, warp_points
+from elsd_core.lines import clip_segments, inside_frame
+from elsd_core.metrics.sap import segment_distances
+
+
+@dataclass(frozen=True)
+class AdaptationConfig:
+    """Settings of :func:`homographic_adaptation`.
+
+    Attributes:
+        homographies: random views besides the image itself.
+        tolerance: pixels; two segments agree when the root of their summed squared
+            endpoint distances is below this.
+        min_support: keep lines found in at least this fraction of the views containing them.
+        min_views: a candidate must lie fully inside at least this many views (at most all).
+        batch_size: views per network call.
+        patch, perspective, scale, rotation: passed to
+            :func:`~elsd_core.data.synthetic.pairs.sample_homography`.
+    """
+
+    homographies: int = 20
+    tolerance: float = 10.0
+    min_support: float = 0.4
+    min_views: int = 4
+    batch_size: int = 8
+    patch: float = 0.85
+    perspective: float = 0.1
+    scale: float = 0.15
+    rotation: float = float(np.pi / 8)
+
+
+def detect_views(detector, image: np.ndarray, cfg: AdaptationConfig,
+                 rng: np.random.Generator) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """Detect lines in the image and in ``cfg.homographies`` random warps of it.
+
+    Args:
+        detector: anything with ``detect_batch(images) -> [{"lines", "scores"}]``.
+        image: (H, W, 3) uint8.
+    Returns:
+        lines: V arrays (N_v, 2, 2) mapped back to pixels of ``image``; scores: V arrays
+        (N_v,); Hs: (V, 3, 3) homographies image -> view (Hs[0] is the identity).
+    """
+    h, w = image.shape[:2]
+    Hs = [np.eye(3)] + [sample_homography((w, h), rng, cfg.patch, cfg.perspective, cfg.scale,
+                                          cfg.rotation) for _ in range(cfg.homographies)]
+    lines, scores = [], []
+    for start in range(0, len(Hs), cfg.batch_size):
+        chunk = Hs[start:start + cfg.batch_size]
+        views = [image if k == 0 and start == 0 else
+                 cv2.warpPerspective(image, H, (w, h), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REFLECT)
+                 for k, H in enumerate(chunk)]
+        for H, res in zip(chunk, detector.detect_batch(views)):
+            back = warp_points(res["lines"].reshape(-1, 2, 2), np.linalg.inv(H))
+            back, keep = clip_segments(back.astype(np.float32), (w, h), min_length=1.0)
+            lines.append(back.reshape(-1, 2, 2).astype(np.float32))
+            scores.append(np.asarray(res["scores"], np.float32)[keep])
+    return lines, scores, np.stack(Hs)
+
+
+def aggregate_views(lines: list[np.ndarray], scores: list[np.ndarray], Hs: np.ndarray,
+                    size: tuple[int, int], cfg: AdaptationConfig) -> dict:
+    """Vote over the views of :func:`detect_views`.
+
+    Args:
+        lines: V arrays (N_v, 2, 2), scores: V arrays (N_v,), all in image pixels.
+        Hs: (V, 3, 3) image -> view homographies; size: (W, H) of the image and the views.
+    Returns:
+        dict: ``lines`` (N, 2, 2) float32, ``support`` (N,) float32 (descending),
+        ``views`` (N,) int (views containing the line).
+    """
+    empty = {"lines": np.zeros((0, 2, 2), np.float32), "support": np.zeros(0, np.float32),
+             "views": np.zeros(0, np.int64)}
+    cand = np.concatenate(lines) if lines else np.zeros((0, 2, 2), np.float32)
+    if len(cand) == 0:
+        return empty
+    cand_score = np.concatenate(scores)
+    tol2 = cfg.tolerance ** 2
+    n_cand, n_views = len(cand), len(lines)
+    hit = np.zeros((n_cand, n_views), bool)
+    visible = np.zeros((n_cand, n_views), bool)
+    nearest = np.zeros((n_cand, n_views), np.int64)
+    for v, (lv, H) in enumerate(zip(lines, Hs)):
+        visible[:, v] = inside_frame(warp_points(cand, H), size, margin=1.0).all(-1)
+        if len(lv):
+            d = segment_distances(cand.astype(np.float64), lv.astype(np.float64))
+            nearest[:, v] = d.argmin(1)
+            hit[:, v] = d[np.arange(n_cand), nearest[:, v]] < tol2
+    hit &= visible
+    n_vis = visible.sum(1)
+    support = hit.sum(1) / np.maximum(n_vis, 1)
+    ok = (n_vis >= min(cfg.min_views, n_views)) & (support >= cfg.min_support)
+    order = np.lexsort((-cand_score, -support))  # support first, then score
+    order = order[ok[order]]
+    kept: list[int] = []
+    kept_lines: list[np.ndarray] = []
+    for i in order:
+        if kept_lines and segment_distances(cand[i:i + 1].astype(np.float64),
+                                            np.stack(kept_lines)).min() < tol2:
+            continue
+        kept.append(i)
+        members = [lines[v][nearest[i, v]] for v in np.flatnonzero(hit[i])]
+        kept_lines.append(_average(cand[i], members))
+    if not kept:
+        return empty
+    return {"lines": np.stack(kept_lines).astype(np.float32),
+            "support": support[kept].astype(np.float32), "views": n_vis[kept]}
+
+
+def _average(ref: np.ndarray, members: list[np.ndarray]) -> np.ndarray:
+    """Mean of segments (2, 2) after flipping each to the endpoint order of ``ref``."""
+    aligned = [m if ((m - ref) ** 2).sum() <= ((m[::-1] - ref) ** 2).sum() else m[::-1]
+               for m in members]
+    return np.mean(aligned, 0) if aligned else ref.astype(np.float64)
+
+
+def homographic_adaptation(detector, image: np.ndarray, cfg: AdaptationConfig = AdaptationConfig(),
+                           rng: np.random.Generator | None = None) -> dict:
+    """Pseudo-label lines of one image: :func:`detect_views` then :func:`aggregate_views`.
+
+    Args:
+        detector: a :class:`~elsd_core.inference.Detector` (or anything with ``detect_batch``).
+        image: (H, W, 3) uint8 RGB.
+        rng: draws the homographies (default: seed 0, so a result is reproducible).
+    Returns:
+        dict ``lines`` (N, 2, 2) float32 pixels of ``image``, ``support`` (N,), ``views`` (N,).
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    lines, scores, Hs = detect_views(detector, image, cfg, rng)
+    h, w = image.shape[:2]
+    return aggregate_views(lines, scores, Hs, (w, h), cfg)
