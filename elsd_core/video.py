@@ -41,6 +41,23 @@ def is_video_file(path: str | Path) -> bool:
     return Path(str(path)).suffix.lower() in VIDEO_EXTENSIONS
 
 
+def expand_video_inputs(inputs: list[str]) -> list[str]:
+    """Video inputs with glob patterns (``'clips/*.mp4'``) expanded, sorted; other inputs
+    are kept as given. Raises FileNotFoundError (one line) for a pattern matching nothing."""
+    import glob
+
+    out = []
+    for p in inputs:
+        if glob.has_magic(p):
+            found = sorted(glob.glob(p))
+            if not found:
+                raise FileNotFoundError(f"no videos match {p!r}")
+            out += found
+        else:
+            out.append(p)
+    return out
+
+
 def frame_key(video_key: str, index: int) -> str:
     """``("clip.mp4", 123) -> "clip.mp4/000123"``."""
     return f"{video_key}/{index:0{FRAME_DIGITS}d}"

@@ -15,7 +15,7 @@ from elsd_cli.commands._common import (
 def detect(
     inputs: Annotated[
         list[str],
-        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg'); or video files (one group per frame).", show_default=False),
+        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg'); or video files or patterns ('clips/*.mp4'; one group per frame).", show_default=False),
     ],
     output: Annotated[Path, typer.Option("--output", "-o", help="Results file (HDF5); added to if it exists.")] = Path("lines.h5"),
     recursive: RecursiveOpt = False,
@@ -52,12 +52,16 @@ def detect(
     Exit codes: 0 all images written, 1 some failed, 2 bad usage, 130 interrupted.
     """
     from elsd_cli.commands._common import usage_error
-    from elsd_core.video import is_video_file
+    from elsd_core.video import expand_video_inputs, is_video_file
 
     videos = [p for p in inputs if is_video_file(p)]
     if videos:
         if len(videos) != len(inputs):
             raise usage_error("give videos and images in separate runs")
+        try:
+            videos = expand_video_inputs(videos)
+        except FileNotFoundError as e:
+            raise usage_error(str(e)) from None
         from elsd_cli.commands._video import run_videos
 
         run_videos(

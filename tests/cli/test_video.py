@@ -80,6 +80,23 @@ def test_video_usage_errors(tmp_path, runner, fast_args, folder):
     assert r.exit_code == 2 and "bad.mp4" in r.output
     r = runner.invoke(app, ["detect", str(folder), "-o", str(tmp_path / "x.h5"), "--every", "2"])
     assert r.exit_code == 2 and "video" in r.output
+    r = runner.invoke(app, ["detect", str(tmp_path / "none*.mp4"), "-o", str(tmp_path / "x.h5")])
+    assert r.exit_code == 2 and "no videos match" in r.output
+
+
+def test_video_glob_pattern(tmp_path, runner, fast_args):
+    from elsd_cli.app import app
+    from elsd_core.io.h5 import list_images, open_results
+
+    (tmp_path / "clips").mkdir()
+    for name in ("b.mp4", "a.mp4"):
+        write_video(tmp_path / "clips" / name, moving_rectangles(2))
+    out = tmp_path / "out.h5"
+    r = runner.invoke(app, ["detect", str(tmp_path / "clips" / "*.mp4"), "-o", str(out), *fast_args])
+    assert r.exit_code == 0, r.output
+    assert "2 video(s), 4 frames processed" in r.output
+    with open_results(out) as f:
+        assert sorted(list_images(f)) == [f"{v}.mp4/00000{i}" for v in "ab" for i in (0, 1)]
 
 
 # ----------------------------------------------------------------------------- tracks
