@@ -2,11 +2,14 @@
 ids carried along the matches.
 
 Frame ``t`` gets ``track_ids`` (N_t,) int64: a line matched to line ``i`` of frame ``t-1``
-keeps that line's id; an unmatched line starts a new id (never reused). A track that
-misses one frame ends; its line gets a new id when it comes back.
+keeps that line's id; an unmatched line starts a new id (never reused). By default a track
+that misses one frame ends and its line gets a new id when it comes back; with
+``bridge=K`` the lines still unmatched in frame ``t`` are also matched (same options)
+against the last appearance of the tracks lost 1 to K frames before ``t-1`` (descriptors
+also within ``bridge_max_distance``), and resume their ids.
 
     >>> from elsd_core.tracking import track_lines
-    >>> ids, links = track_lines([feats0, feats1, feats2], max_displacement=20)
+    >>> ids, links = track_lines([feats0, feats1, feats2], max_displacement=20, bridge=2)
 
 Tracks files (``elsd match --track``) hold, per video (docs/conventions.md): one group per
 frame ``<video key>/<frame>`` with ``track_ids``, and one hloc-style pair group per pair of
@@ -92,20 +95,26 @@ def propagate_ids(prev_ids: np.ndarray, matches0: np.ndarray, n1: int, next_id: 
     return ids, next_id + int(new.sum())
 
 
-def track_lines(frames: Sequence[dict], **link_opts) -> tuple[list[np.ndarray], list[tuple]]:
+def track_lines(frames: Sequence[dict], bridge: int = 0, bridge_max_distance: float = 0.8,
+                **link_opts) -> tuple[list[np.ndarray], list[tuple]]:
     """Track lines through frames in order.
 
     Args:
         frames: per frame a dict with ``descriptors`` (N_t, D) (and ``lines`` (N_t, 2, 2)
             for ``max_displacement``).
+        bridge: resume tracks that were lost for up to this many frames (0: never).
+        bridge_max_distance: a bridged match also needs descriptors at most this L2
+            distance apart (0.8: cosine 0.68), so a new line does not take a lost id for
+            want of a better candidate.
         link_opts: options of :func:`link_frames`.
     Returns:
         ``(track_ids, links)``: per frame (N_t,) int64 ids; per consecutive pair
-        ``(matches0, scores0)`` of :func:`link_frames`.
+        ``(matches0, scores0)`` of :func:`link_frames` (bridged matches are in the ids only).
     """
     ids_all: list[np.ndarray] = []
     links: list[tuple] = []
     next_id = 0
+    last_seen: dict[int, tuple[int, int]] = {}  # track id -> (frame, line) where last seen
     for t, feats in enumerate(frames):
         n = len(feats["descriptors"])
         if t == 0:
@@ -113,9 +122,37 @@ def track_lines(frames: Sequence[dict], **link_opts) -> tuple[list[np.ndarray], 
         else:
             m, s = link_frames(frames[t - 1], feats, **link_opts)
             links.append((m, s))
-            ids, next_id = propagate_ids(ids_all[-1], m, n, next_id)
+            ids = np.full(n, -1, np.int64)
+            ok = m >= 0
+            ids[m[ok]] = ids_all[-1][ok]
+            if bridge > 0:
+                opts = {**link_opts, "max_distance": min(link_opts.get("max_distance") or 2.0,
+                                                         bridge_max_distance)}
+                _bridge(frames, feats, ids, last_seen, t, bridge, opts)
+            new = ids < 0
+            ids[new] = np.arange(next_id, next_id + int(new.sum()))
+            next_id += int(new.sum())
+        if bridge > 0:
+            last_seen = {k: v for k, v in last_seen.items() if v[0] >= t - bridge}
+            last_seen.update((tid, (t, i)) for i, tid in enumerate(ids.tolist()))
         ids_all.append(ids)
     return ids_all, links
+
+
+def _bridge(frames, feats: dict, ids: np.ndarray, last_seen: dict, t: int, bridge: int,
+            link_opts: dict) -> None:
+    """Give the unmatched lines of frame ``t`` (``ids`` -1) the ids of tracks last seen in
+    frames ``t-1-bridge .. t-2`` they match, in place."""
+    lost = [(tid, f, i) for tid, (f, i) in last_seen.items() if t - 1 - bridge <= f <= t - 2]
+    free = np.flatnonzero(ids < 0)
+    if not lost or not len(free):
+        return
+    pick = {k: np.asarray(feats[k])[free] for k in ("descriptors", "lines") if k in feats}
+    old = {k: np.stack([np.asarray(frames[f][k])[i] for _, f, i in lost])
+           for k in ("descriptors", "lines") if k in feats}
+    m, _ = link_frames(old, pick, **link_opts)
+    for j in np.flatnonzero(m >= 0):
+        ids[free[m[j]]] = lost[j][0]
 
 
 def track_stats(track_ids: Sequence[np.ndarray]) -> dict:

@@ -7,7 +7,7 @@ from elsd_cli.commands._common import out_console, usage_error
 
 
 def run_tracking(features: Path, output: Path, video_key: str | None, opts: dict,
-                 max_displacement: float | None) -> None:
+                 max_displacement: float | None, bridge: int = 0) -> None:
     """Read the video's frames from ``features``, track, write ``output``, report."""
     import time
 
@@ -40,11 +40,11 @@ def run_tracking(features: Path, output: Path, video_key: str | None, opts: dict
     if any("descriptors" not in x for x in feats):
         raise usage_error(f"{str(features)!r} has frames without descriptors: run "
                           "elsd detect VIDEO --descriptors")
-    ids, links = track_lines(feats, max_displacement=max_displacement, **opts)
+    ids, links = track_lines(feats, max_displacement=max_displacement, bridge=bridge, **opts)
     try:
         write_tracks(output, video_key, frames, ids, links, created_by="elsd match --track",
                      features=features.name,
-                     matching={**opts, "max_displacement": max_displacement})
+                     matching={**opts, "max_displacement": max_displacement, "bridge": bridge})
     except (ResultsFileError, OSError) as e:
         raise usage_error(f"cannot write {str(output)!r}: {e}") from None
     st = track_stats(ids)

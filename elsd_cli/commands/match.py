@@ -53,6 +53,9 @@ def match(
     video_key: Annotated[
         Optional[str], typer.Option(help="With --track: the video's key in --features (its file name); needed when the file holds several videos.")
     ] = None,
+    bridge: Annotated[
+        int, typer.Option(min=0, help="With --track: resume tracks lost for up to this many frames (0: a missed frame ends a track).")
+    ] = 0,
     max_displacement: Annotated[
         Optional[float], typer.Option(min=0.0, help="With --track: only match lines whose midpoints moved at most this many pixels between frames.")
     ] = None,
@@ -80,10 +83,11 @@ def match(
             raise usage_error("--track needs --features (from elsd detect VIDEO --descriptors)")
         from elsd_cli.commands._track import run_tracking
 
-        run_tracking(features, output or Path("tracks.h5"), video_key, opts, max_displacement)
+        run_tracking(features, output or Path("tracks.h5"), video_key, opts, max_displacement,
+                     bridge)
         return
-    if video_key is not None or max_displacement is not None:
-        raise usage_error("--video-key and --max-displacement go with --track")
+    if video_key is not None or max_displacement is not None or bridge:
+        raise usage_error("--video-key, --max-displacement and --bridge go with --track")
     if pairs is not None:
         if images:
             raise usage_error("give either two images or --pairs, not both")

@@ -147,6 +147,34 @@ def test_track_lines_known_tracks():
     assert st == {"tracks": 9, "mean_length": pytest.approx((7 * 6 + 2 + 3) / 9), "max_length": 6}
 
 
+def tracks_with_a_gap():
+    """known_tracks(7) with line 2 missed in frames 2 and 3 (occluded, or below the
+    threshold) and back in frame 4."""
+    frames, truth = known_tracks(n_frames=7)
+    for t in (2, 3):
+        keep = truth[t] != 2
+        frames[t] = {k: v[keep] for k, v in frames[t].items()}
+        truth[t] = truth[t][keep]
+    return frames, truth
+
+
+def test_bridge_resumes_a_track_that_missed_frames():
+    from elsd_core.tracking import track_lines
+
+    frames, truth = tracks_with_a_gap()
+    def id_of_line2(ids, t):
+        return int(ids[t][truth[t] == 2][0])
+
+    ids, _ = track_lines(frames)
+    assert id_of_line2(ids, 1) != id_of_line2(ids, 4)  # without bridging: a new track
+    ids, _ = track_lines(frames, bridge=1)
+    assert id_of_line2(ids, 1) != id_of_line2(ids, 4)  # a 2-frame gap is too long for 1
+    ids, _ = track_lines(frames, bridge=2, max_displacement=30)
+    assert_tracks_follow(ids, truth)  # one id per true line over the whole sequence
+    ids, _ = track_lines(frames, bridge=2)
+    assert_tracks_follow(ids, truth)
+
+
 def test_max_displacement_resolves_repeated_structure():
     from elsd_core.tracking import link_frames
 
@@ -198,6 +226,25 @@ def test_cli_track_hand_built_features(tmp_path, runner):
     r = runner.invoke(app, ["match", "--track", "--features", str(feats), "--video-key", "x.mp4",
                             "-o", str(out)])
     assert r.exit_code == 2 and "cam.mp4" in r.output
+
+
+def test_cli_track_bridge(tmp_path, runner):
+    from elsd_cli.app import app
+    from elsd_core.io.h5 import ResultsFile
+    from elsd_core.tracking import read_tracks
+
+    frames, truth = tracks_with_a_gap()
+    feats = tmp_path / "feats.h5"
+    ResultsFile(feats).write_images([{"key": f"cam.mp4/{t:06d}", "image_size": (W, H), **fr}
+                                     for t, fr in enumerate(frames)])
+    out = tmp_path / "tracks.h5"
+    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(out),
+                            "--bridge", "2"])
+    assert r.exit_code == 0, r.output
+    assert "9 tracks" in r.output
+    assert_tracks_follow(list(read_tracks(out, "cam.mp4").values()), truth)
+    r = runner.invoke(app, ["match", "a.png", "b.png", "--bridge", "2"])
+    assert r.exit_code == 2 and "--bridge" in r.output
 
 
 def test_cli_track_without_descriptors_is_usage_error(tmp_path, runner):
