@@ -17,6 +17,8 @@ def main() -> None:
     ap.add_argument("--note", default="", help="free text stored as provenance.note")
     ap.add_argument("--threshold", type=float, default=None,
                     help="default score threshold of the packaged model (its decode config)")
+    ap.add_argument("--centerness-power", type=float, default=None,
+                    help="exponent of the centerness in the NCS score (0 disables NCS)")
     ap.add_argument("--input-size", type=int, default=None,
                     help="default network input side of the packaged model")
     args = ap.parse_args()
@@ -26,9 +28,9 @@ def main() -> None:
     from elsd_core.checkpoint import load_model, save_checkpoint
 
     model, config, blob = load_model(args.src)
-    if args.threshold is not None:
-        config = dataclasses.replace(
-            config, decode=dataclasses.replace(config.decode, threshold=args.threshold))
+    decode = {k: v for k, v in (("threshold", args.threshold),
+                                ("centerness_power", args.centerness_power)) if v is not None}
+    config = dataclasses.replace(config, decode=dataclasses.replace(config.decode, **decode))
     if args.input_size is not None:
         config = dataclasses.replace(config, input_size=args.input_size)
     state = blob.get("state", {})
