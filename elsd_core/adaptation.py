@@ -22,7 +22,6 @@ import numpy as np
 
 from elsd_core.data.synthetic.pairs import sample_homography, warp_points
 from elsd_core.lines import clip_segments, inside_frame
-from elsd_core.metrics.sap import segment_distances
 
 
 @dataclass(frozen=True)
@@ -105,7 +104,7 @@ def aggregate_views(lines: list[np.ndarray], scores: list[np.ndarray], Hs: np.nd
     for v, (lv, H) in enumerate(zip(lines, Hs)):
         visible[:, v] = inside_frame(warp_points(cand, H), size, margin=1.0).all(-1)
         if len(lv):
-            d = segment_distances(cand.astype(np.float64), lv.astype(np.float64))
+            d = _squared_distances(cand, lv)
             nearest[:, v] = d.argmin(1)
             hit[:, v] = d[np.arange(n_cand), nearest[:, v]] < tol2
     hit &= visible
@@ -116,17 +115,33 @@ def aggregate_views(lines: list[np.ndarray], scores: list[np.ndarray], Hs: np.nd
     order = order[ok[order]]
     kept: list[int] = []
     kept_lines: list[np.ndarray] = []
+    suppressed = np.zeros(n_cand, bool)  # within tolerance of a line already kept
+    cand64 = cand.astype(np.float64)
     for i in order:
-        if kept_lines and segment_distances(cand[i:i + 1].astype(np.float64),
-                                            np.stack(kept_lines)).min() < tol2:
+        if suppressed[i]:
             continue
-        kept.append(i)
         members = [lines[v][nearest[i, v]] for v in np.flatnonzero(hit[i])]
-        kept_lines.append(_average(cand[i], members))
+        line = _average(cand[i], members)
+        kept.append(i)
+        kept_lines.append(line)
+        suppressed |= _squared_distances(line[None], cand64)[0] < tol2
     if not kept:
         return empty
     return {"lines": np.stack(kept_lines).astype(np.float32),
             "support": support[kept].astype(np.float32), "views": n_vis[kept]}
+
+
+def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`~elsd_core.metrics.sap.segment_distances` ((P, 2, 2), (G, 2, 2) -> (P, G)
+    summed squared endpoint distances, better endpoint order) by matrix products: the
+    views of one image give ~10^4 x 10^3 pairs, too many for the broadcast version."""
+    a4 = np.asarray(a, np.float64).reshape(-1, 4)
+    b4 = np.asarray(b, np.float64).reshape(-1, 4)
+    b4_swapped = b4[:, [2, 3, 0, 1]]
+    norms = (a4 ** 2).sum(1)[:, None] + (b4 ** 2).sum(1)[None]
+    same = norms - 2.0 * a4 @ b4.T
+    swapped = norms - 2.0 * a4 @ b4_swapped.T
+    return np.maximum(np.minimum(same, swapped), 0.0)
 
 
 def _average(ref: np.ndarray, members: list[np.ndarray]) -> np.ndarray:

@@ -85,3 +85,13 @@ def test_nothing_detected_gives_empty_arrays():
     black = np.zeros((64, 64, 3), np.uint8)
     out = homographic_adaptation(Blind(), black, AdaptationConfig(homographies=2))
     assert out["lines"].shape == (0, 2, 2) and out["support"].shape == (0,)
+
+
+def test_fast_distances_equal_the_sap_ones():
+    from elsd_core.adaptation import _squared_distances
+
+    rng = np.random.default_rng(3)
+    a, b = rng.uniform(0, 512, (50, 2, 2)), rng.uniform(0, 512, (40, 2, 2))
+    b[:5] = a[:5, ::-1]  # exact matches, swapped endpoint order
+    np.testing.assert_allclose(_squared_distances(a, b), segment_distances(a, b), atol=1e-6)
+    assert (_squared_distances(a, b)[np.arange(5), np.arange(5)] < 1e-6).all()
