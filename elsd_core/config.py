@@ -127,8 +127,37 @@ def from_dict(cls: type[T], data: dict) -> T:
         elif isinstance(value, list) and "tuple" in str(hints[key]):
             kwargs[key] = tuple(value)
         else:
-            kwargs[key] = value
+            kwargs[key] = _scalar(cls, key, str(hints[key]), value)
     return cls(**kwargs)
+
+
+def _scalar(cls: type, key: str, hint: str, value):
+    """``value`` checked against a float / int / bool field (other fields: as given).
+
+    YAML reads ``1e-4`` (no dot) as a string; a float field takes it as the number it is.
+    Raises TypeError (one line) for a value of the wrong kind.
+    """
+    def bad(kind: str) -> TypeError:
+        return TypeError(f"{cls.__name__}.{key}: expected {kind}, got {value!r}")
+
+    if hint == "bool":
+        if not isinstance(value, bool):
+            raise bad("true or false")
+    elif hint == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("an integer")
+    elif hint == "float":
+        if isinstance(value, bool):
+            raise bad("a number")
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                raise bad("a number") from None
+        if not isinstance(value, (int, float)):
+            raise bad("a number")
+        return float(value)
+    return value
 
 
 def _dataclass_of(cls: type, key: str) -> type | None:

@@ -29,6 +29,21 @@ def test_config_overrides_and_errors():
         load_train_config("no-such-preset")
 
 
+def test_config_values_are_typed(tmp_path):
+    # YAML reads 1e-4 (no dot) as a string: a float field takes it as a number, from an
+    # override as from a file.
+    cfg = load_train_config("synthetic-tiny", ["optim.lr=1e-4", "optim.epochs=3"])
+    assert cfg.optim.lr == 1e-4 and isinstance(cfg.optim.lr, float)
+    (tmp_path / "c.yaml").write_text("model: {preset: tiny}\noptim: {lr: 3e-4, weight_decay: 0}\n")
+    cfg = load_train_config(tmp_path / "c.yaml")
+    assert cfg.optim.lr == 3e-4 and cfg.optim.weight_decay == 0.0
+    for bad, what in [("optim.lr=fast", "expected a number"),
+                      ("optim.epochs=2.5", "expected an integer"),
+                      ("data.flips=1", "expected true or false")]:
+        with pytest.raises(ValueError, match=what):
+            load_train_config("synthetic-tiny", [bad])
+
+
 def test_resume_continues_exactly(tmp_path):
     cfg = load_train_config("synthetic-tiny", TINY)
     full = Trainer(cfg, tmp_path / "full", progress=False)
