@@ -9,7 +9,7 @@ the lines that the views agree on.
 Every view's lines are mapped back into the image. A candidate line's *support* is the
 fraction of the views that contain it (both endpoints inside the view) in which some
 detected line lies within ``tolerance`` pixels (root of the summed squared endpoint
-distances, as in sAP). Candidates are taken by descending support (ties: mean score), each
+distances, as in sAP). Candidates are taken by descending support (ties: their score), each
 suppressing the candidates within ``tolerance`` of it, and a kept line is the average of
 its matches in the supporting views. Lines with support below ``min_support`` are dropped.
 """

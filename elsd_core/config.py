@@ -127,7 +127,8 @@ def from_dict(cls: type[T], data: dict) -> T:
         elif isinstance(value, list) and "tuple" in str(hints[key]):
             kwargs[key] = tuple(value)
         else:
-            kwargs[key] = _scalar(cls, key, str(hints[key]), value)
+            hint = hints[key]
+            kwargs[key] = _scalar(cls, key, getattr(hint, "__name__", str(hint)), value)
     return cls(**kwargs)
 
 
