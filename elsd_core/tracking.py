@@ -76,25 +76,6 @@ def link_frames(feats0: dict, feats1: dict, *, cross_check: bool = True,
     return matches, scores
 
 
-def propagate_ids(prev_ids: np.ndarray, matches0: np.ndarray, n1: int, next_id: int
-                  ) -> tuple[np.ndarray, int]:
-    """Ids of frame ``t`` from those of frame ``t-1`` and their matches.
-
-    Args:
-        prev_ids: (N0,) ids of frame t-1; matches0: (N0,) index into frame t or -1.
-        n1: number of lines in frame t; next_id: the first unused id.
-    Returns:
-        ``((n1,) int64 ids, the next unused id)``.
-    """
-    ids = np.full(n1, -1, np.int64)
-    m = np.asarray(matches0)
-    ok = m >= 0
-    ids[m[ok]] = np.asarray(prev_ids)[ok]
-    new = ids < 0
-    ids[new] = np.arange(next_id, next_id + int(new.sum()))
-    return ids, next_id + int(new.sum())
-
-
 def track_lines(frames: Sequence[dict], bridge: int = 0, bridge_max_distance: float = 0.8,
                 **link_opts) -> tuple[list[np.ndarray], list[tuple]]:
     """Track lines through frames in order.
