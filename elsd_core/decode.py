@@ -20,10 +20,28 @@ def ncs_score(mid_logits: torch.Tensor, cen_logits: torch.Tensor, power: float =
     return p
 
 
+def max_filter(x: torch.Tensor, kernel: int = 3) -> torch.Tensor:
+    """Maximum over each kernel x kernel window (odd kernel, borders padded with -inf):
+    exactly ``F.max_pool2d(x, kernel, 1, kernel // 2)``, computed separably with shifted
+    maxima, which is several times faster than max_pool2d's stride-1 CPU kernel.
+    (B, C, H, W) -> same."""
+    r = kernel // 2
+    if kernel % 2 == 0 or kernel < 1:
+        raise ValueError(f"NMS kernel must be odd and positive, got {kernel}")
+    h, w = x.shape[-2:]
+    padded = F.pad(x, (r, r, r, r), value=float("-inf"))
+    rows = padded[..., :, :w]
+    for dx in range(1, kernel):
+        rows = torch.maximum(rows, padded[..., :, dx:dx + w])
+    out = rows[..., :h, :]
+    for dy in range(1, kernel):
+        out = torch.maximum(out, rows[..., dy:dy + h, :])
+    return out
+
+
 def nms(score: torch.Tensor, kernel: int = 3) -> torch.Tensor:
     """Keep only local maxima of ``score`` (B, 1, H, W) in a kernel x kernel window."""
-    peak = F.max_pool2d(score, kernel, stride=1, padding=kernel // 2)
-    return score * (score == peak)
+    return score * (score == max_filter(score, kernel))
 
 
 def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) -> dict[str, torch.Tensor]:

@@ -17,6 +17,7 @@ from elsd_core.checkpoint import load_model, resolve_model
 from elsd_core.config import ModelConfig, preset
 from elsd_core.decode import decode
 from elsd_core.lines import clip_segments, rescale_segments
+from elsd_core.model.frozen import FrozenForward
 
 
 def pick_device(device: str = "auto") -> torch.device:
@@ -53,11 +54,14 @@ class Detector:
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
         input_size: network input side (a multiple of 32); default: the model's.
         threshold, max_lines: override the decoding config stored in the model.
+        freeze: run the network as frozen TorchScript graphs (``elsd_core.model.frozen``,
+            same outputs, faster); ``None`` (default): on CPU only.
     """
 
     def __init__(self, model: str | Path = "default", device: str = "auto",
                  input_size: int | None = None, threshold: float | None = None,
-                 max_lines: int | None = None, seed: int = 0) -> None:
+                 max_lines: int | None = None, seed: int = 0,
+                 freeze: bool | None = None) -> None:
         self.device = pick_device(device)
         model_str = str(model)
         if model_str.startswith("random:"):
@@ -83,11 +87,18 @@ class Detector:
         config = dataclasses.replace(config, decode=decode_cfg,
                                      input_size=input_size or config.input_size)
         self.config: ModelConfig = config
-        from elsd_core.model.fuse import fuse_batchnorm
+        from elsd_core.model.fuse import fuse_for_inference
 
-        self.net = fuse_batchnorm(net.eval())
+        self.net = fuse_for_inference(net.eval())
         if self.device.type == "cpu":
             self.net = self.net.to(memory_format=torch.channels_last)
+        if freeze is None:
+            freeze = self.device.type == "cpu"
+        self._forward = FrozenForward(self.net) if freeze else self.net
+
+    def forward_maps(self, x: torch.Tensor, descriptors: bool = False) -> dict[str, torch.Tensor]:
+        """The network's dense maps (``ELSD.forward``) of a prepared batch (B, 3, S, S)."""
+        return self._forward(x, descriptors=descriptors)
 
     @classmethod
     def random(cls, preset: str = "tiny", seed: int = 0, **kwargs) -> "Detector":
@@ -130,7 +141,7 @@ class Detector:
         if descriptors and not self.has_descriptors:
             raise ValueError("this model has no descriptor branch")
         x, sizes = self._prepare(images)
-        maps = self.net(x, descriptors=descriptors)
+        maps = self.forward_maps(x, descriptors)
         dec = decode(maps, self.config.decode)
         head = maps["mid_logits"].shape[-1]
         results, head_lines = [], []
@@ -167,7 +178,7 @@ class Detector:
         if not self.has_descriptors:
             raise ValueError("this model has no descriptor branch")
         x, [(w, h)] = self._prepare([image])
-        maps = self.net(x)
+        maps = self.forward_maps(x, descriptors=True)
         head = maps["desc_map"].shape[-1]
         lines_h = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), (w, h),
                                    (head, head))

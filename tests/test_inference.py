@@ -50,3 +50,14 @@ def test_to_rgb_uint8():
     assert to_rgb_uint8(np.full((4, 5, 3), 65535, np.uint16)).max() == 255
     with pytest.raises(ValueError):
         to_rgb_uint8(np.zeros((4, 5, 2), np.uint8))
+
+
+def test_frozen_and_eager_detectors_agree(rng):
+    """The default CPU path (frozen TorchScript graphs) gives the eager network's lines."""
+    kw = dict(device="cpu", input_size=64, threshold=0.0, max_lines=40)
+    frozen, eager = Detector.random("tiny", **kw), Detector.random("tiny", freeze=False, **kw)
+    assert frozen._forward is not frozen.net and eager._forward is eager.net
+    img = rng.integers(0, 255, (80, 100, 3), dtype=np.uint8)
+    a, b = frozen.detect(img, descriptors=True), eager.detect(img, descriptors=True)
+    np.testing.assert_allclose(a["lines"], b["lines"], atol=1e-3)
+    np.testing.assert_allclose(a["descriptors"], b["descriptors"], atol=1e-4)

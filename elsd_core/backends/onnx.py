@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +52,17 @@ def read_metadata(session) -> dict[str, str]:
         raise OnnxModelError(f"written by a newer elsd ({meta.get('elsd.elsd_version')}); "
                              "upgrade elsd to read it")
     return meta
+
+
+@contextmanager
+def torch_threads(n: int):
+    """Run the block with ``torch.set_num_threads(n)``, then restore the previous count."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class OnnxNetwork:
@@ -145,10 +157,24 @@ class OnnxDetector(Detector):
             pooling.load_state_dict(state)
             pooling.eval()
         self.net = OnnxNetwork(session, json.loads(meta["elsd.outputs"]), pooling)
+        self._forward = self.net
         self.device = torch.device("cpu")
         self.path = path
         self.source_name = meta.get("elsd.model", path.stem)
         self.name = f"{self.source_name} (onnxruntime)"
+
+    # PyTorch's OpenMP workers keep spinning for a while after each multi-threaded torch
+    # operation and then compete with onnxruntime's own threads: measured, detect() took
+    # 22.6 ms per image with torch on 2 threads against 13.3 ms with torch on 1 thread.
+    # The torch work around the network (resize, decoding, pooling) is small, so it runs
+    # on one thread here.
+    def detect_batch(self, images: list[np.ndarray], descriptors: bool = False) -> list[dict]:
+        with torch_threads(1):
+            return super().detect_batch(images, descriptors)
+
+    def describe(self, image: np.ndarray, lines: np.ndarray) -> np.ndarray:
+        with torch_threads(1):
+            return super().describe(image, lines)
 
     @classmethod
     def random(cls, *args, **kwargs):  # pragma: no cover - not meaningful here

@@ -43,6 +43,8 @@ class ELSD(nn.Module):
             self.descriptor = DescriptorHead(c, config.descriptor_map_channels)
             self.pooling = LinePooling(config.descriptor_map_channels, config.descriptor_dim,
                                        config.pooling)
+        # Set by elsd_core.model.fuse.fuse_for_inference: the four detector heads as one.
+        self.fused_heads: nn.Module | None = None
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
 
@@ -65,12 +67,16 @@ class ELSD(nn.Module):
             ``descriptors`` is true).
         """
         feat = self.backbone((image - self.mean) / self.std)
-        geo = self.geometry(feat)
+        if self.fused_heads is not None:
+            mid, cen, geo, offset = self.fused_heads(feat)
+        else:
+            mid, cen, offset = self.midpoint(feat), self.centerness(feat), self.offset(feat)
+            geo = self.geometry(feat).contiguous()  # vectorised element-wise ops below
         out = {
-            "mid_logits": self.midpoint(feat),
-            "cen_logits": self.centerness(feat),
+            "mid_logits": mid,
+            "cen_logits": cen,
             "length": nn.functional.softplus(geo[:, -1:]),
-            "offset": self.offset(feat),
+            "offset": offset,
         }
         if self.doubled:
             vec = geo[:, :2]

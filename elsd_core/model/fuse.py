@@ -1,8 +1,14 @@
-"""Inference-time folding of BatchNorm into the preceding convolution."""
+"""Inference-time rewrites of a network that keep its outputs: BatchNorm folded into the
+preceding convolution, and the four detector heads merged into one."""
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+if TYPE_CHECKING:
+    from elsd_core.model.elsd import ELSD
 
 
 def fuse_batchnorm(module: nn.Module) -> nn.Module:
@@ -24,3 +30,16 @@ def fuse_batchnorm(module: nn.Module) -> nn.Module:
             setattr(module, name, child)
         fuse_batchnorm(child)
     return module
+
+
+def fuse_for_inference(net: "ELSD") -> "ELSD":
+    """BatchNorm folding plus, for plain (non-deformable) heads, the merged detector heads
+    (:class:`elsd_core.model.fuse_heads.FusedDetectorHeads`), in place; eval mode only.
+    The result cannot be trained or saved as a training checkpoint. Returns ``net``."""
+    from elsd_core.model.fuse_heads import FusedDetectorHeads
+
+    fuse_batchnorm(net.eval())
+    if isinstance(net.midpoint.first, nn.Conv2d) and isinstance(net.centerness.first, nn.Conv2d):
+        net.fused_heads = FusedDetectorHeads(net.midpoint, net.centerness, net.geometry,
+                                             net.offset).eval()
+    return net

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
 from image_factory import scene, write_scene  # noqa: E402
@@ -151,3 +152,14 @@ def test_missing_onnxruntime_is_one_line(tmp_path, monkeypatch):
                                  "-m", str(model)])
     assert r.exit_code == 2
     assert "pip install 'elsd[onnx]'" in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def test_torch_threads_restores_the_thread_count():
+    from elsd_core.backends.onnx import torch_threads
+
+    before = torch.get_num_threads()
+    with pytest.raises(KeyError):
+        with torch_threads(1):
+            assert torch.get_num_threads() == 1
+            raise KeyError
+    assert torch.get_num_threads() == before

@@ -1,0 +1,76 @@
+"""``ELSD.forward`` as frozen TorchScript graphs, for inference.
+
+``torch.jit.trace`` + ``torch.jit.freeze`` fold the weights into the graph as constants and
+fuse each convolution with the ReLU or addition after it (oneDNN post-ops), which the
+eager network cannot do. On the 2-core development CPU this runs the ``tiny`` network in
+about three quarters of the eager time (docs/model-card.md). The outputs are those of the
+eager network up to float rounding (tests/model/test_frozen.py).
+
+A graph is traced on first use for each input shape, dtype, device and ``descriptors``
+flag (tracing the ``tiny`` network takes well under a second) and kept.
+
+TorchScript is deprecated in recent PyTorch releases (in favour of ``torch.compile``, which
+needs a C++ compiler and tens of seconds of compilation, too slow for a command-line run).
+Its deprecation warnings are silenced here, and if tracing or freezing fails (a PyTorch
+that no longer has them) the eager network is used, with one warning.
+"""
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch import nn
+
+from elsd_core.model.elsd import ELSD
+
+
+class _TupleForward(nn.Module):
+    """``ELSD.forward`` with a fixed ``descriptors`` flag and a tuple output (traceable)."""
+
+    def __init__(self, net: ELSD, descriptors: bool, names: tuple[str, ...]) -> None:
+        super().__init__()
+        self.net, self.descriptors, self.names = net, descriptors, names
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        maps = self.net(image, descriptors=self.descriptors)
+        return tuple(maps[n] for n in self.names)
+
+
+class FrozenForward:
+    """Callable like ``ELSD.forward``: ``(image (B, 3, S, S), descriptors) -> dict of maps``.
+
+    Args:
+        net: an ELSD network in eval mode; it must not change afterwards (its weights are
+            copied into the graphs).
+    """
+
+    def __init__(self, net: ELSD) -> None:
+        if net.training:
+            raise ValueError("FrozenForward needs a network in eval mode")
+        self.net = net
+        self._graphs: dict[tuple, tuple[torch.jit.ScriptModule, tuple[str, ...]]] = {}
+
+    def __call__(self, image: torch.Tensor, descriptors: bool = True) -> dict[str, torch.Tensor]:
+        key = (tuple(image.shape), image.dtype, image.device, bool(descriptors),
+               image.is_contiguous(memory_format=torch.channels_last))
+        if key not in self._graphs:
+            self._graphs[key] = self._trace(image, descriptors)
+        graph, names = self._graphs[key]
+        if graph is None:  # tracing failed: eager
+            return self.net(image, descriptors=descriptors)
+        return dict(zip(names, graph(image)))
+
+    def _trace(self, image: torch.Tensor, descriptors: bool):
+        # Traced outside inference mode on a normal tensor: freezing needs ordinary tensors.
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            example = image.clone()
+            names = tuple(self.net(example, descriptors=descriptors))
+            wrapper = _TupleForward(self.net, descriptors, names).eval()
+            try:
+                graph = torch.jit.freeze(torch.jit.trace(wrapper, example, check_trace=False))
+            except Exception as e:  # noqa: BLE001 - any failure: fall back to eager
+                warnings.warn(f"TorchScript tracing failed ({type(e).__name__}: {e}); "
+                              "running the eager network", RuntimeWarning, stacklevel=3)
+                graph = None
+        return graph, names

@@ -1,0 +1,95 @@
+"""Inference-time merging of the four detector heads into one wider head.
+
+The midpoint, centerness, geometry and offset heads (``elsd_core.model.heads``) each run
+a few 16-channel convolutions on the same shared feature; on a CPU such narrow layers are
+bound by per-layer overhead, not arithmetic. :class:`FusedDetectorHeads` computes exactly
+the same maps with fewer, wider layers:
+
+- the four first 3x3 convolutions become one convolution with their filters stacked;
+- the localization bodies (midpoint + centerness) and the regression bodies (geometry +
+  offset) each become one grouped convolution per layer (groups = 2);
+- the four 4x4 deconvolutions become one deconvolution with block-diagonal weights, padded
+  to a multiple of 4 output channels (faster in oneDNN); its output is made contiguous
+  so the element-wise operations on the maps run vectorised.
+
+Only for heads with plain (non-deformable) first convolutions. Outputs match the separate
+heads up to float rounding (tests/model/test_fuse_heads.py).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from elsd_core.model.heads import LocalizationHead, RegressionHead
+
+
+def _convs(seq: nn.Sequential) -> list[nn.Conv2d]:
+    return [m for m in seq if isinstance(m, nn.Conv2d)]
+
+
+def _grouped(a: nn.Conv2d, b: nn.Conv2d) -> nn.Conv2d:
+    """Two convolutions of the same shape -> one with groups=2: (B, 2C, H, W) -> (B, 2C', H, W)."""
+    conv = nn.Conv2d(a.in_channels * 2, a.out_channels * 2, a.kernel_size, a.stride,
+                     a.padding, a.dilation, groups=2)
+    with torch.no_grad():
+        conv.weight.copy_(torch.cat([a.weight, b.weight]))
+        conv.bias.copy_(torch.cat([a.bias, b.bias]))
+    return conv
+
+
+def _same_shape(convs: list[nn.Conv2d]) -> bool:
+    keys = {(c.in_channels, c.out_channels, c.kernel_size, c.stride, c.padding, c.dilation,
+             c.groups, c.bias is not None) for c in convs}
+    return len(keys) == 1
+
+
+class FusedDetectorHeads(nn.Module):
+    """The four detector heads as one module: shared feature (B, C, h, w) ->
+    ``(mid_logits (B,1,2h,2w), cen_logits (B,1,2h,2w), geometry (B,G,2h,2w),
+    offset (B,2,2h,2w))``, G = 2 (direct angle) or 3 (doubled angle)."""
+
+    def __init__(self, midpoint: LocalizationHead, centerness: LocalizationHead,
+                 geometry: RegressionHead, offset: RegressionHead) -> None:
+        super().__init__()
+        if not (isinstance(midpoint.first, nn.Conv2d) and isinstance(centerness.first, nn.Conv2d)):
+            raise ValueError("only heads with a plain first convolution can be fused")
+        loc = [[midpoint.first, *_convs(midpoint.body)],
+               [centerness.first, *_convs(centerness.body)]]
+        reg = [_convs(geometry.body), _convs(offset.body)]
+        firsts = [loc[0][0], loc[1][0], reg[0][0], reg[1][0]]
+        if not _same_shape(firsts) or firsts[0].groups != 1:
+            raise ValueError("the heads' first convolutions differ in shape")
+        self.split = [c.out_channels for c in firsts]
+        self.first = nn.Conv2d(firsts[0].in_channels, sum(self.split), firsts[0].kernel_size,
+                               firsts[0].stride, firsts[0].padding, firsts[0].dilation)
+        with torch.no_grad():
+            self.first.weight.copy_(torch.cat([c.weight for c in firsts]))
+            self.first.bias.copy_(torch.cat([c.bias for c in firsts]))
+        layers = []
+        for a, b in zip(loc[0][1:], loc[1][1:]):
+            layers += [_grouped(a, b), nn.ReLU(inplace=True)]
+        self.loc_body = nn.Sequential(*layers)
+        layers = []
+        for a, b in zip(reg[0][1:], reg[1][1:]):
+            layers += [_grouped(a, b), nn.ReLU(inplace=True)]
+        self.reg_body = nn.Sequential(*layers)
+        ups = [midpoint.up, centerness.up, geometry.up, offset.up]
+        self.outs = [u.out_channels for u in ups]
+        n_out = -(-sum(self.outs) // 4) * 4
+        self.up = nn.ConvTranspose2d(sum(u.in_channels for u in ups), n_out,
+                                     ups[0].kernel_size, ups[0].stride, ups[0].padding)
+        with torch.no_grad():
+            self.up.weight.zero_()  # (C_in, C_out, k, k), block-diagonal
+            i = o = 0
+            for u in ups:
+                self.up.weight[i:i + u.in_channels, o:o + u.out_channels] = u.weight
+                i, o = i + u.in_channels, o + u.out_channels
+            self.up.bias.zero_()
+            self.up.bias[:o] = torch.cat([u.bias for u in ups])
+        self.n_loc = self.split[0] + self.split[1]
+
+    def forward(self, feat: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        x = torch.relu(self.first(feat))
+        x = torch.cat([self.loc_body(x[:, :self.n_loc]), self.reg_body(x[:, self.n_loc:])], 1)
+        maps = self.up(x).contiguous()
+        return tuple(maps[:, :sum(self.outs)].split(self.outs, dim=1))

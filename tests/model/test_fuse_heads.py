@@ -1,0 +1,43 @@
+import copy
+
+import pytest
+import torch
+
+from elsd_core.config import preset
+from elsd_core.model.elsd import ELSD
+from elsd_core.model.fuse import fuse_for_inference
+from elsd_core.model.fuse_heads import FusedDetectorHeads
+
+
+def _trained_like(config):
+    """A network whose heads have non-trivial weights and biases (not the init's)."""
+    torch.manual_seed(0)
+    net = ELSD(config).eval()
+    with torch.no_grad():
+        for name, p in net.named_parameters():
+            if name.startswith(("midpoint", "centerness", "geometry", "offset")):
+                p.add_(torch.randn_like(p) * 0.05)
+    return net
+
+
+@pytest.mark.parametrize("encoding", ["doubled", "direct"])
+def test_fused_heads_give_the_separate_heads_maps(encoding):
+    net = _trained_like(preset("tiny", input_size=64, angle_encoding=encoding))
+    fused = fuse_for_inference(copy.deepcopy(net))
+    assert isinstance(fused.fused_heads, FusedDetectorHeads)
+    x = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        a, b = net(x), fused(x)
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(b[k], a[k], atol=1e-5, rtol=1e-4)
+    # The separate heads stay (unused), with their original keys.
+    heads = ("midpoint.", "centerness.", "geometry.", "offset.")
+    assert {k for k in net.state_dict() if k.startswith(heads)} <= set(fused.state_dict())
+
+
+def test_deformable_heads_are_left_separate():
+    net = ELSD(preset("tiny", input_size=64, deformable=True)).eval()
+    assert fuse_for_inference(net).fused_heads is None
+    with pytest.raises(ValueError, match="plain first convolution"):
+        FusedDetectorHeads(net.midpoint, net.centerness, net.geometry, net.offset)
