@@ -1,6 +1,7 @@
 """The bundled default model against OpenCV LSD and FLD, side by side on the same images:
 detection accuracy (sAP^10 and the rest of `elsd eval`'s table) on a synthetic test set the
-model never saw, and time per 512x512 image on this CPU (network + decoding; and end to end,
+model never saw, with and without the gradient refinement of the lines, and time per
+512x512 image on this CPU (network + decoding + refinement; and end to end,
 image decoding and HDF5 writing included, as `elsd detect` runs it), with peak memory.
 
     elsd synth wireframe data/synth-test-512 --n 200 --size 512 --seed 777 --val-fraction 1
@@ -53,25 +54,28 @@ def _run_detect(images: list[Path], args: list[str]) -> tuple[float, float]:
 
 
 def sweep(samples, model: str, sizes: list[int]) -> list[dict]:
-    """sAP10, the best score threshold (max sF10) and ms/image per input size; predictions
-    with threshold 0 so the whole PR curve is seen."""
+    """sAP10, sAP5, lines per image and ms/image (network + decoding + refinement, images
+    already decoded) per input size, with the gradient refinement on and off, at the
+    model's own score threshold."""
     from elsd_core.inference import Detector
     from elsd_core.metrics.sap import SAPAccumulator
 
     images = [s.load_image() for s in samples]
     rows = []
-    for size in sizes:
-        det = Detector(model, device="cpu", input_size=size, threshold=0.0)
+    for size, refine in itertools.product(sizes, (True, False)):
+        det = Detector(model, device="cpu", input_size=size, refine=refine)
         det.detect(images[0])
-        acc, t = SAPAccumulator(), 0.0
+        acc, t, n = SAPAccumulator(), 0.0, 0
         for s, img in zip(samples, images):
             t0 = time.perf_counter()
             out = det.detect(img)
             t += time.perf_counter() - t0
+            n += len(out["lines"])
             acc.add(out["lines"], out["scores"], s.lines, (img.shape[1], img.shape[0]))
-        score, f = acc.best_threshold(10)
-        rows.append({"input_size": size, "sAP10": acc.compute()["sAP10"], "best_threshold": score,
-                     "sF10": f, "ms_per_image": 1000 * t / len(samples)})
+        r = acc.compute()
+        rows.append({"input_size": size, "refine": refine, "sAP10": r["sAP10"], "sAP5": r["sAP5"],
+                     "lines_per_image": n / len(samples),
+                     "ms_per_image": 1000 * t / len(samples)})
     return rows
 
 
@@ -90,9 +94,11 @@ def photo_timing(folder: str, model: str, input_size: int | None, n: int) -> dic
         if img is not None:
             images.append(cv2.resize(img, (512, 512), interpolation=cv2.INTER_AREA)[..., ::-1].copy())
     out = {"n_images": len(images)}
-    for name in ("elsd", "lsd", "fld"):
-        method = make_method(name, model=model if name == "elsd" else None,
-                             input_size=input_size if name == "elsd" else None)
+    for name in ("elsd", "elsd-noref", "lsd", "fld"):
+        elsd = name.startswith("elsd")
+        method = make_method("elsd" if elsd else name, model=model if elsd else None,
+                             input_size=input_size if elsd else None,
+                             refine=False if name == "elsd-noref" else None)
         cycle = itertools.cycle(images)
         out[name] = median_ms(lambda: method.fn(next(cycle)), len(images)) if images else None
     return out
@@ -123,15 +129,16 @@ def main() -> None:
     sizes = [int(v) for v in args.sweep_sizes.split(",") if v]
     sweep_rows = sweep(samples, args.model, sizes) if sizes else []
     if sweep_rows:
-        print(f"{'input':>6s} {'sAP10':>6s} {'sF10':>6s} {'best thr':>8s} {'ms/img':>7s}")
+        print(f"{'input':>6s} {'refine':>6s} {'sAP5':>6s} {'sAP10':>6s} {'lines':>6s} {'ms/img':>7s}")
         for r in sweep_rows:
-            print(f"{r['input_size']:6d} {r['sAP10']:6.1f} {r['sF10']:6.1f} "
-                  f"{r['best_threshold']:8.3f} {r['ms_per_image']:7.1f}")
+            print(f"{r['input_size']:6d} {'on' if r['refine'] else 'off':>6s} {r['sAP5']:6.1f} "
+                  f"{r['sAP10']:6.1f} {r['lines_per_image']:6.0f} {r['ms_per_image']:7.1f}")
     rows = {}
-    for name in ("elsd", "lsd", "fld"):
-        model = args.model if name == "elsd" else None
-        size = args.input_size if name == "elsd" else None
-        method = make_method(name, model=model, input_size=size)
+    for name in ("elsd", "elsd-noref", "lsd", "fld"):
+        elsd = name.startswith("elsd")
+        method = make_method("elsd" if elsd else name, model=args.model if elsd else None,
+                             input_size=args.input_size if elsd else None,
+                             refine=False if name == "elsd-noref" else None)
         t = time.perf_counter()
         res = evaluate(samples, method, dataset="synthetic", progress=False)
         rows[name] = dict(res.summary(), wall_s=time.perf_counter() - t,
@@ -141,15 +148,17 @@ def main() -> None:
         "elsd": _end_to_end(timing, ["--model", args.model, "--no-descriptors"]
                             + (["--input-size", str(args.input_size)] if args.input_size else [])),
     }
-    print(f"{'method':6s} {'sAP5':>6s} {'sAP10':>6s} {'sAP15':>6s} {'msAP':>6s} {'sF10':>6s} "
+    print(f"{'method':10s} {'sAP5':>6s} {'sAP10':>6s} {'sAP15':>6s} {'msAP':>6s} {'sF10':>6s} "
           f"{'APH':>6s} {'FH':>6s} {'ms/img':>7s}")
     for name, r in rows.items():
         ms = f"{r['ms_per_image']:7.1f}" if r["ms_per_image"] else "      -"
-        print(f"{name:6s} {r['sAP5']:6.1f} {r['sAP10']:6.1f} {r['sAP15']:6.1f} {r['msAP']:6.1f} "
+        print(f"{name:10s} {r['sAP5']:6.1f} {r['sAP10']:6.1f} {r['sAP15']:6.1f} {r['msAP']:6.1f} "
               f"{r['sF10']:6.1f} {r['APH']:6.1f} {r['FH']:6.1f} {ms}")
     ratio = rows["elsd"]["sAP10"] / max(rows["lsd"]["sAP10"], 1e-9)
     print(f"sAP10 ELSD / LSD = {ratio:.2f}x (target >= 3x); detection time ELSD / LSD = "
-          f"{rows['elsd']['ms_per_image'] / rows['lsd']['ms_per_image']:.2f} (target <= 1)")
+          f"{rows['elsd']['ms_per_image'] / rows['lsd']['ms_per_image']:.2f} (target <= 1); "
+          f"without refinement {rows['elsd-noref']['sAP10'] / max(rows['lsd']['sAP10'], 1e-9):.2f}x"
+          f" and {rows['elsd-noref']['ms_per_image'] / rows['lsd']['ms_per_image']:.2f}")
     sec, rss = e2e["elsd"]
     print(f"end to end `elsd detect` (decode + network + decoding + HDF5), batch 1, "
           f"{len(timing)} images: {1000 * sec:.1f} ms/image, peak RSS {rss:.0f} MB")
@@ -157,7 +166,8 @@ def main() -> None:
     if args.photos:
         photos = photo_timing(args.photos, args.model, args.input_size, args.photo_limit)
         print(f"{photos['n_images']} real photos at 512x512, median ms/image: ELSD "
-              f"{photos['elsd']:.1f}, LSD {photos['lsd']:.1f}, FLD {photos['fld']:.1f}")
+              f"{photos['elsd']:.1f} ({photos['elsd-noref']:.1f} without refinement), "
+              f"LSD {photos['lsd']:.1f}, FLD {photos['fld']:.1f}")
     print(f"peak RSS of this benchmark process: "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     if args.json:

@@ -25,14 +25,35 @@ class LinePoolingConfig:
 
 
 @dataclass(frozen=True)
+class RefineConfig:
+    """Refinement of decoded segments against the image gradient (``elsd_core.refine``):
+    position and angle, then endpoints, in original image pixels."""
+
+    enabled: bool = False  # off for models packaged before it existed; on in the default
+    samples: int = 16  # points along a segment that look for the edge across it
+    radius: float = 3.0  # px: how far across the segment they look
+    radius_step: float = 0.5  # px between the offsets they try
+    max_turn_deg: float = 5.0  # refits that turn a segment more than this are discarded
+    extend: float = 0.6  # endpoints search +-extend x length along the line ...
+    min_extend: float = 6.0  # ... and at least this many px
+    end_samples: int = 96  # samples of that search, spread over its whole range
+    support: float = 0.5  # a sample supports the line at >= support x the interior median
+    gap: int = 3  # an endpoint stops before this many unsupported samples in a row
+    band: float = 0.0  # px: endpoint samples take the strongest response within +-band
+    passes: int = 1  # position + endpoint rounds
+    duplicate_distance: float = 4.0  # px: drop a refined segment this close to a better one
+
+
+@dataclass(frozen=True)
 class DecodeConfig:
-    """Dense maps -> segments (paper Sec. 3.3, Eq. 3)."""
+    """Dense maps -> segments (paper Sec. 3.3, Eq. 3), then optional refinement."""
 
     threshold: float = 0.1  # minimum NCS score P = P_mid * P_cen ** centerness_power
     max_lines: int = 1000  # top-K candidates per image (sAP caps at 1000 too)
     nms_kernel: int = 3  # max-pooling window of the midpoint NMS
     centerness_power: float = 0.5  # exponent of the centerness in NCS; 0 disables NCS
     min_length: float = 1.0  # drop segments shorter than this, in head-map pixels
+    refine: RefineConfig = field(default_factory=RefineConfig)
 
 
 @dataclass(frozen=True)

@@ -186,7 +186,7 @@ class _LbdMethod:
 
 
 def make_matching_method(name: str, model: str | None = None, input_size: int | None = None,
-                         device: str = "cpu"):
+                         device: str = "cpu", refine: bool | None = None):
     """A method object with ``features(image) -> {lines (N,2,2), descriptors (N,D)}`` and
     ``match(f0, f1) -> (matches0, scores0)``; ``.description`` says what it is."""
     if name not in METHODS:
@@ -198,7 +198,7 @@ def make_matching_method(name: str, model: str | None = None, input_size: int | 
     from elsd_core.inference import Detector
 
     try:
-        det = Detector(model or "default", device=device, input_size=input_size)
+        det = Detector(model or "default", device=device, input_size=input_size, refine=refine)
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise MatchingEvalError(f"cannot load model {model or 'default'!r}: {reason}") from None

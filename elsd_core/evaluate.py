@@ -75,7 +75,7 @@ def _torch_threads() -> int:
 
 
 def make_method(name: str, model: str | None = None, input_size: int | None = None,
-                device: str = "cpu", detector=None) -> Method:
+                device: str = "cpu", detector=None, refine: bool | None = None) -> Method:
     """Build a :class:`Method`.
 
     Args:
@@ -84,10 +84,11 @@ def make_method(name: str, model: str | None = None, input_size: int | None = No
         input_size: ELSD network input side; default: the model's.
         device: ELSD device.
         detector: an already built ``elsd_core.inference.Detector`` (for tests).
+        refine: ELSD gradient refinement on/off; default: the model's setting.
     """
     if name in ("lsd", "fld"):
-        if model is not None or input_size is not None:
-            raise EvalError(f"--model and --input-size apply to --method elsd, not {name}")
+        if model is not None or input_size is not None or refine is not None:
+            raise EvalError(f"--model, --input-size and --refine apply to --method elsd, not {name}")
         import cv2
 
         from elsd_core.baselines import make_baseline
@@ -99,7 +100,8 @@ def make_method(name: str, model: str | None = None, input_size: int | None = No
         from elsd_core.inference import Detector
 
         try:
-            detector = Detector(model or "default", device=device, input_size=input_size)
+            detector = Detector(model or "default", device=device, input_size=input_size,
+                                refine=refine)
         except (FileNotFoundError, ValueError, KeyError) as e:
             raise EvalError(f"cannot load model {model or 'default'!r}: {e}") from None
 
@@ -108,7 +110,10 @@ def make_method(name: str, model: str | None = None, input_size: int | None = No
         return out["lines"], out["scores"]
 
     size = int(detector.config.input_size)
-    tag = f"elsd:{detector.name}@{size}"
+    dec = detector.config.decode
+    tag = f"elsd:{detector.name}@{size}:threshold={dec.threshold:g}"
+    if dec.refine.enabled:
+        tag += "+refine"
     return Method("elsd", tag, run, str(detector.device), _torch_threads(), size)
 
 

@@ -14,10 +14,11 @@ import numpy as np
 import torch
 
 from elsd_core.checkpoint import load_model, resolve_model
-from elsd_core.config import ModelConfig, preset
+from elsd_core.config import DecodeConfig, ModelConfig, preset
 from elsd_core.decode import decode
 from elsd_core.lines import clip_segments, rescale_segments
 from elsd_core.model.frozen import FrozenForward
+from elsd_core.refine import refine_segments, suppress_duplicates
 
 
 def pick_device(device: str = "auto") -> torch.device:
@@ -45,6 +46,18 @@ def to_rgb_uint8(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img[..., :3])
 
 
+def override_decoding(cfg: DecodeConfig, threshold: float | None = None,
+                      max_lines: int | None = None, refine: bool | None = None) -> DecodeConfig:
+    """``cfg`` with the given (non-None) settings replaced."""
+    if threshold is not None:
+        cfg = dataclasses.replace(cfg, threshold=threshold)
+    if max_lines is not None:
+        cfg = dataclasses.replace(cfg, max_lines=max_lines)
+    if refine is not None:
+        cfg = dataclasses.replace(cfg, refine=dataclasses.replace(cfg.refine, enabled=refine))
+    return cfg
+
+
 class Detector:
     """An ELSD network with its decoding, ready for images.
 
@@ -54,6 +67,8 @@ class Detector:
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
         input_size: network input side (a multiple of 32); default: the model's.
         threshold, max_lines: override the decoding config stored in the model.
+        refine: turn the gradient refinement of the segments (``elsd_core.refine``) on or
+            off; default: as the model's decoding config says.
         freeze: run the network as frozen TorchScript graphs (``elsd_core.model.frozen``,
             same outputs, faster); ``None`` (default): on CPU only.
     """
@@ -61,7 +76,7 @@ class Detector:
     def __init__(self, model: str | Path = "default", device: str = "auto",
                  input_size: int | None = None, threshold: float | None = None,
                  max_lines: int | None = None, seed: int = 0,
-                 freeze: bool | None = None) -> None:
+                 freeze: bool | None = None, refine: bool | None = None) -> None:
         self.device = pick_device(device)
         model_str = str(model)
         if model_str.startswith("random:"):
@@ -76,11 +91,7 @@ class Detector:
             path = resolve_model(model)
             net, config, _ = load_model(path, self.device)
             self.name = path.stem if path.parent.name == "weights" else str(path)
-        decode_cfg = config.decode
-        if threshold is not None:
-            decode_cfg = dataclasses.replace(decode_cfg, threshold=threshold)
-        if max_lines is not None:
-            decode_cfg = dataclasses.replace(decode_cfg, max_lines=max_lines)
+        decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
         if input_size is not None:
             if input_size < 32 or input_size % 32:
                 raise ValueError(f"input size must be a positive multiple of 32, got {input_size}")
@@ -133,7 +144,8 @@ class Detector:
             descriptors: also return descriptors of the detected lines.
         Returns:
             one dict per image: ``lines`` (N, 2, 2) float32 xy in original pixels, clipped
-            to the image; ``scores`` (N,) float32, descending; ``descriptors`` (N, D)
+            to the image (and refined against the image gradient if the decoding config's
+            ``refine.enabled``); ``scores`` (N,) float32, descending; ``descriptors`` (N, D)
             float32 unit rows if asked.
         """
         if not images:
@@ -144,6 +156,7 @@ class Detector:
         maps = self.forward_maps(x, descriptors)
         dec = decode(maps, self.config.decode)
         head = maps["mid_logits"].shape[-1]
+        refine = self.config.decode.refine
         results, head_lines = [], []
         for b, (w, h) in enumerate(sizes):
             valid = dec["valid"][b]
@@ -151,11 +164,17 @@ class Detector:
             scores = dec["scores"][b][valid]
             lines = rescale_segments(lines_h.float().cpu().numpy(), (head, head), (w, h))
             lines, keep = clip_segments(lines, (w, h), min_length=1.0)
+            scores = scores.cpu().numpy()[keep]
+            if refine.enabled and len(lines):
+                lines = refine_segments(to_rgb_uint8(images[b]), lines, refine)
+                lines, keep = clip_segments(lines, (w, h), min_length=1.0)
+                scores = scores[keep]
+                unique = suppress_duplicates(lines, refine.duplicate_distance)
+                lines, scores = lines[unique], scores[unique]
             if descriptors:  # pooled on the clipped segments, exactly as describe() does
                 head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), (head, head)))
                                   .to(self.device))
-            results.append({"lines": lines.astype(np.float32),
-                            "scores": scores.cpu().numpy()[keep].astype(np.float32)})
+            results.append({"lines": lines.astype(np.float32), "scores": scores.astype(np.float32)})
         if descriptors:
             for res, desc in zip(results, self.net.describe(maps["desc_map"], head_lines)):
                 res["descriptors"] = desc.float().cpu().numpy()

@@ -19,6 +19,8 @@ def main() -> None:
                     help="default score threshold of the packaged model (its decode config)")
     ap.add_argument("--centerness-power", type=float, default=None,
                     help="exponent of the centerness in the NCS score (0 disables NCS)")
+    ap.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
+                    help="turn the gradient refinement of the lines on (or off) by default")
     ap.add_argument("--input-size", type=int, default=None,
                     help="default network input side of the packaged model")
     args = ap.parse_args()
@@ -30,6 +32,8 @@ def main() -> None:
     model, config, blob = load_model(args.src)
     decode = {k: v for k, v in (("threshold", args.threshold),
                                 ("centerness_power", args.centerness_power)) if v is not None}
+    if args.refine is not None:
+        decode["refine"] = dataclasses.replace(config.decode.refine, enabled=args.refine)
     config = dataclasses.replace(config, decode=dataclasses.replace(config.decode, **decode))
     if args.input_size is not None:
         config = dataclasses.replace(config, input_size=args.input_size)

@@ -61,3 +61,25 @@ def test_frozen_and_eager_detectors_agree(rng):
     a, b = frozen.detect(img, descriptors=True), eager.detect(img, descriptors=True)
     np.testing.assert_allclose(a["lines"], b["lines"], atol=1e-3)
     np.testing.assert_allclose(a["descriptors"], b["descriptors"], atol=1e-4)
+
+
+def test_refine_override(rng, monkeypatch):
+    import elsd_core.inference as inference
+
+    calls = []
+    real = inference.refine_segments
+    monkeypatch.setattr(inference, "refine_segments",
+                        lambda image, lines, cfg: calls.append(len(lines)) or real(image, lines, cfg))
+    kw = dict(device="cpu", input_size=64, threshold=0.0, max_lines=30)
+    plain = Detector.random("tiny", **kw)
+    refined = Detector.random("tiny", refine=True, **kw)
+    assert not plain.config.decode.refine.enabled and refined.config.decode.refine.enabled
+    img = np.zeros((70, 90, 3), np.uint8)
+    img[20:50, 30:70] = 220  # edges to refine onto
+    a = plain.detect(img)
+    assert calls == []
+    b = refined.detect(img)
+    assert calls == [len(a["lines"])]  # every detected line went through refinement
+    assert len(b["lines"]) <= len(a["lines"]) and np.all(np.diff(b["scores"]) <= 0)
+    xy = b["lines"].reshape(-1, 2)
+    assert xy.min() >= 0 and xy[:, 0].max() <= 89 and xy[:, 1].max() <= 69

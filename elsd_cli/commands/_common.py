@@ -35,6 +35,16 @@ InputSizeOpt = Annotated[
 ThresholdOpt = Annotated[
     Optional[float], typer.Option(min=0.0, max=1.0, help="Keep lines scoring at least this.")
 ]
+RefineOpt = Annotated[
+    Optional[bool],
+    typer.Option(
+        "--refine/--no-refine",
+        help="Snap each line onto the image edge that supports it (position, angle, "
+        "endpoints; about 3 ms per 512x512 image) and drop duplicates; default: as the "
+        "model says (on for the bundled default model).",
+        show_default=False,
+    ),
+]
 MaxLinesOpt = Annotated[Optional[int], typer.Option(min=1, help="Keep at most this many lines per image.")]
 WorkersOpt = Annotated[int, typer.Option(min=0, help="Image-decoding threads (0: decode in the main thread).")]
 BatchOpt = Annotated[int, typer.Option(min=1, help="Images per network forward pass.")]
@@ -64,13 +74,13 @@ BackendOpt = Annotated[
 
 
 def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None,
-                  backend: str = "auto"):
+                  backend: str = "auto", refine: bool | None = None):
     """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
     (exit 2) with a one-line reason."""
     if backend == "auto":
         backend = "onnxruntime" if str(model).lower().endswith(".onnx") else "torch"
     if backend == "onnxruntime":
-        return _load_onnx(model, device, input_size, threshold, max_lines)
+        return _load_onnx(model, device, input_size, threshold, max_lines, refine)
     if backend != "torch":
         raise usage_error(f"unknown backend {backend!r}; choose torch, onnxruntime or auto")
     if str(model).lower().endswith(".onnx"):
@@ -82,14 +92,14 @@ def load_detector(model: str, device: str, input_size=None, threshold=None, max_
     try:
         return Detector(
             model=model, device=device, input_size=input_size,
-            threshold=threshold, max_lines=max_lines,
+            threshold=threshold, max_lines=max_lines, refine=refine,
         )
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise usage_error(f"cannot load model {model!r}: {reason}") from None
 
 
-def _load_onnx(model, device, input_size, threshold, max_lines):
+def _load_onnx(model, device, input_size, threshold, max_lines, refine=None):
     if device not in ("auto", "cpu"):
         raise usage_error("the onnxruntime backend runs on the CPU: use --device cpu")
     if not str(model).lower().endswith(".onnx"):
@@ -99,7 +109,7 @@ def _load_onnx(model, device, input_size, threshold, max_lines):
         from elsd_core.backends.onnx import OnnxDetector
 
         return OnnxDetector(model, input_size=input_size, threshold=threshold,
-                            max_lines=max_lines)
+                            max_lines=max_lines, refine=refine)
     except ImportError as e:
         raise usage_error(str(e).splitlines()[0]) from None
     except (ValueError, FileNotFoundError, KeyError, OSError) as e:

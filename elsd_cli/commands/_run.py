@@ -15,7 +15,7 @@ def run_images(
     *, command: str, inputs: list[str], output: Path, recursive: bool, model: str,
     device: str, batch_size: int, workers: int, input_size, threshold, max_lines,
     descriptors: bool, overlay_dir: Path | None, overwrite: bool, lines_from: Path | None = None,
-    backend: str = "torch",
+    backend: str = "torch", refine: bool | None = None,
 ) -> None:
     """List images, load the model, run :func:`elsd_core.pipeline.run_detection`, report."""
     from elsd_core.data.images import InputError, list_images
@@ -41,7 +41,7 @@ def run_images(
         except OSError as e:
             raise usage_error(f"cannot create overlay folder {str(overlay_dir)!r}: {e.strerror}") from None
 
-    detector = load_detector(model, device, input_size, threshold, max_lines, backend)
+    detector = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if descriptors and not getattr(detector, "has_descriptors", True):
         raise usage_error(f"model {detector.name!r} has no descriptor branch")
 

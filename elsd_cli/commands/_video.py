@@ -15,6 +15,7 @@ def run_videos(
     *, videos: list[str], output: Path, model: str, device: str, backend: str,
     batch_size: int, input_size, threshold, max_lines, descriptors: bool,
     overlay_dir: Path | None, overlay_video: Path | None, overwrite: bool, every: int,
+    refine: bool | None = None,
 ) -> None:
     """Check the videos, load the model, run :func:`elsd_core.video.run_video` on each,
     write the overlay video, report."""
@@ -36,7 +37,7 @@ def run_videos(
         ResultsFile(output)
     except ResultsFileError as e:
         raise usage_error(str(e)) from None
-    detector = load_detector(model, device, input_size, threshold, max_lines, backend)
+    detector = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if descriptors and not getattr(detector, "has_descriptors", True):
         raise usage_error(f"model {detector.name!r} has no descriptor branch")
 

@@ -8,7 +8,7 @@ import typer
 
 from elsd_cli.commands._common import (
     BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
-    ThresholdOpt, WorkersOpt,
+    RefineOpt, ThresholdOpt, WorkersOpt,
 )
 
 
@@ -30,6 +30,7 @@ def describe(
     input_size: InputSizeOpt = None,
     threshold: ThresholdOpt = None,
     max_lines: MaxLinesOpt = None,
+    refine: RefineOpt = None,
     overlay_dir: Annotated[
         Optional[Path], typer.Option(help="Write an overlay PNG per image here.")
     ] = None,
@@ -51,4 +52,5 @@ def describe(
         device=device, batch_size=batch_size, workers=workers, input_size=input_size,
         threshold=threshold, max_lines=max_lines, descriptors=True,
         overlay_dir=overlay_dir, overwrite=overwrite, lines_from=lines, backend=backend,
+        refine=refine,
     )

@@ -8,7 +8,7 @@ import typer
 
 from elsd_cli.commands._common import (
     BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
-    ThresholdOpt, WorkersOpt,
+    RefineOpt, ThresholdOpt, WorkersOpt,
 )
 
 
@@ -26,6 +26,7 @@ def detect(
     input_size: InputSizeOpt = None,
     threshold: ThresholdOpt = None,
     max_lines: MaxLinesOpt = None,
+    refine: RefineOpt = None,
     descriptors: Annotated[
         bool, typer.Option("--descriptors/--no-descriptors", help="Also store a descriptor per line.")
     ] = False,
@@ -68,7 +69,7 @@ def detect(
             videos=videos, output=output, model=model, device=device, backend=backend,
             batch_size=batch_size, input_size=input_size, threshold=threshold,
             max_lines=max_lines, descriptors=descriptors, overlay_dir=overlay_dir,
-            overlay_video=overlay_video, overwrite=overwrite, every=every,
+            overlay_video=overlay_video, overwrite=overwrite, every=every, refine=refine,
         )
         return
     if every != 1 or overlay_video is not None:
@@ -79,5 +80,5 @@ def detect(
         command="detect", inputs=inputs, output=output, recursive=recursive, model=model,
         device=device, batch_size=batch_size, workers=workers, input_size=input_size,
         threshold=threshold, max_lines=max_lines, descriptors=descriptors,
-        overlay_dir=overlay_dir, overwrite=overwrite, backend=backend,
+        overlay_dir=overlay_dir, overwrite=overwrite, backend=backend, refine=refine,
     )

@@ -59,7 +59,7 @@ def _print(result, console) -> None:
 
 def run_matching(dataset: str, data_root: Path | None, method: str, model: str | None,
                  input_size: int | None, device: str, pairs: Path | None, limit: int | None,
-                 json_out: Path | None, plot_dir: Path | None) -> None:
+                 json_out: Path | None, plot_dir: Path | None, refine: bool | None = None) -> None:
     """Evaluate line matching; see docs/matching.md. Exit 2 with one line on bad usage."""
     from rich.console import Console
 
@@ -84,7 +84,7 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
             if pairs is not None:
                 raise fail("--pairs is for --dataset scannet (homography pairs come from a seed)")
             n, samples = homography_samples(root, limit)
-        m = make_matching_method(method, model, input_size, device)
+        m = make_matching_method(method, model, input_size, device, refine)
         with make_progress("pair") as progress:
             task = progress.add_task(f"{method} {dataset}", total=n)
             result = evaluate_matching(samples, m, method, dataset, plot_dir,

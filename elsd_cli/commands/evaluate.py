@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 from enum import Enum
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -84,6 +85,7 @@ def evaluate(
     model: str = typer.Option(None, "--model", help="ELSD model name or checkpoint path."),
     input_size: int = typer.Option(None, "--input-size", help="ELSD network input side."),
     device: str = typer.Option("cpu", "--device", help="ELSD device: cpu, cuda, cuda:N, auto."),
+    refine: Optional[bool] = typer.Option(None, "--refine/--no-refine", show_default=False, help="ELSD: gradient refinement of the lines on or off (default: as the model says)."),
     limit: int = typer.Option(None, "--limit", min=1, help="Only the first N images."),
     json_out: Path = typer.Option(None, "--json", help="Write the scores to this JSON file."),
     plot_dir: Path = typer.Option(None, "--plot-dir", help="Write PR-curve PNGs here."),
@@ -101,7 +103,7 @@ def evaluate(
         if cache is not None:
             raise fail("--cache is for --task detection")
         return run_matching(dataset.value, data_root, method.value, model, input_size, device,
-                            pairs, limit, json_out, plot_dir)
+                            pairs, limit, json_out, plot_dir, refine)
     if dataset.value in ("scannet", "homography") or method.value in ("lbd", "lbd-lsd") or pairs:
         raise fail("--dataset scannet/homography, --method lbd/lbd-lsd and --pairs need --task matching")
     from rich.console import Console
@@ -119,7 +121,7 @@ def evaluate(
     if not samples:
         raise fail(f"no images in {root}")
     try:
-        m = make_method(method.value, model, input_size, device)
+        m = make_method(method.value, model, input_size, device, refine=refine)
         result = run_eval(samples, m, dataset.value, cache)
     except (EvalError, DatasetError) as e:
         raise fail(str(e)) from None

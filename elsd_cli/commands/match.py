@@ -8,7 +8,7 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
-    OverwriteOpt, ThresholdOpt, load_detector, make_progress, out_console, say,
+    OverwriteOpt, RefineOpt, ThresholdOpt, load_detector, make_progress, out_console, say,
     sigterm_as_interrupt, usage_error,
 )
 
@@ -45,6 +45,7 @@ def match(
     input_size: InputSizeOpt = None,
     threshold: ThresholdOpt = None,
     max_lines: MaxLinesOpt = None,
+    refine: RefineOpt = None,
     overwrite: OverwriteOpt = False,
     backend: BackendOpt = "auto",
     track: Annotated[
@@ -102,11 +103,11 @@ def match(
     if not images or len(images) != 2:
         raise usage_error(f"give exactly two images (got {len(images or [])}), or --pairs and --features")
     _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
-               backend)
+               backend, refine)
 
 
 def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
-               backend):
+               backend, refine=None):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
     from elsd_core.io.h5 import ResultsFile, ResultsFileError
     from elsd_core.lines import rescale_segments
@@ -129,7 +130,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
             results = ResultsFile(output)
         except ResultsFileError as e:
             raise usage_error(str(e)) from None
-    det = load_detector(model, device, input_size, threshold, max_lines, backend)
+    det = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if not getattr(det, "has_descriptors", True):
         raise usage_error(f"model {det.name!r} has no descriptor branch")
     res = det.detect_batch([img for img, _ in loaded], descriptors=True)

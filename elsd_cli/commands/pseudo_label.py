@@ -9,7 +9,7 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, DeviceOpt, InputSizeOpt, ModelOpt, RecursiveOpt,
-    ThresholdOpt, WorkersOpt, load_detector, make_progress, out_console, say,
+    RefineOpt, ThresholdOpt, WorkersOpt, load_detector, make_progress, out_console, say,
     sigterm_as_interrupt, usage_error,
 )
 
@@ -25,6 +25,7 @@ def pseudo_label(
     device: DeviceOpt = "auto",
     input_size: InputSizeOpt = None,
     threshold: ThresholdOpt = None,
+    refine: RefineOpt = None,
     workers: WorkersOpt = 2,
     homographies: Annotated[int, typer.Option(min=1, help="Random homographic views per image (besides the image itself).")] = 20,
     tolerance: Annotated[float, typer.Option(min=0.0, help="Pixels: views agree on a line when the root of the summed squared endpoint distances is below this.")] = 10.0,
@@ -55,7 +56,7 @@ def pseudo_label(
         raise usage_error(f"no images found in {', '.join(map(repr, inputs))}")
     if output.exists() and not output.is_dir():
         raise usage_error(f"{str(output)!r} exists and is not a folder")
-    detector = load_detector(model, device, input_size, threshold, None)
+    detector = load_detector(model, device, input_size, threshold, None, refine=refine)
     cfg = AdaptationConfig(homographies=homographies, tolerance=tolerance, min_support=min_support)
 
     progress = make_progress("img")

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from elsd_core.inference import Detector
+from elsd_core.inference import Detector, override_decoding
 
 INSTALL_HINT = "the onnxruntime backend needs onnxruntime: pip install 'elsd[onnx]'"
 
@@ -102,7 +102,7 @@ class OnnxDetector(Detector):
         path: the ``.onnx`` file.
         input_size: network input side; default the exported one. A fixed-size export
             accepts only its own size; a ``--dynamic`` one any multiple of 32.
-        threshold, max_lines: override the decoding config stored in the file.
+        threshold, max_lines, refine: override the decoding config stored in the file.
         threads: onnxruntime intra-op threads (default: ``torch.get_num_threads()``, so
             both backends use the same number of cores).
     Raises:
@@ -113,7 +113,7 @@ class OnnxDetector(Detector):
 
     def __init__(self, path: str | Path, input_size: int | None = None,
                  threshold: float | None = None, max_lines: int | None = None,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, refine: bool | None = None) -> None:
         ort = import_onnxruntime()
         from elsd_core.config import LinePoolingConfig, ModelConfig, from_dict
         from elsd_core.describe import LinePooling
@@ -140,11 +140,7 @@ class OnnxDetector(Detector):
                 raise OnnxModelError(
                     f"{path.name} was exported for input size {config.input_size} only; "
                     f"export with --dynamic to use --input-size {input_size}")
-        decode_cfg = config.decode
-        if threshold is not None:
-            decode_cfg = dataclasses.replace(decode_cfg, threshold=threshold)
-        if max_lines is not None:
-            decode_cfg = dataclasses.replace(decode_cfg, max_lines=max_lines)
+        decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
         self.config = dataclasses.replace(config, decode=decode_cfg,
                                           input_size=input_size or config.input_size)
         pooling = None

@@ -196,3 +196,16 @@ def test_help_explains(runner):
     assert r.exit_code == 0
     for word in ("--overlay-dir", "--recursive", "--overwrite", "Exit codes"):
         assert word in r.stdout
+
+
+def test_refine_option_is_recorded_and_checked(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "lines.h5"
+    r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args, "--refine"])
+    assert r.exit_code == 0, r.output
+    with h5py.File(out, "r") as f:
+        assert read_file_attrs(f)["config"]["decode"]["refine"]["enabled"] is True
+        lines = read_features(f, "a.png")["lines"]
+        assert 0 < len(lines) <= 12  # duplicates may be dropped after refinement
+    # The random model's own setting is off: a run without --refine is another setting.
+    r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args])
+    assert r.exit_code == 2 and "other settings" in r.stderr and "refine" in r.stderr
