@@ -3,7 +3,7 @@
 (`elsd pseudo-label`) helps on real images, which have no ground truth here.
 
     python benchmarks/repeatability.py PHOTOS... [--model default --model runs/x/best.pt]
-        [--baselines lsd,fld] [--pairs-per-image 5] [--max-side 512] [--seed 0]
+        [--no-refine-too] [--baselines lsd,fld] [--pairs-per-image 5] [--max-side 512] [--seed 0]
 
 Every image (reduced to --max-side) is paired with --pairs-per-image random warps of itself
 (the same warps for every method); each method detects lines in both. Reported per method,
@@ -77,6 +77,8 @@ def main() -> None:
     ap.add_argument("photos", nargs="+", help="image files or folders (searched recursively)")
     ap.add_argument("--model", action="append", default=None,
                     help="ELSD model name or checkpoint (repeatable; default: default)")
+    ap.add_argument("--no-refine-too", action="store_true",
+                    help="also score each model with its gradient refinement turned off")
     ap.add_argument("--baselines", default="lsd,fld", help="comma-separated; '' for none")
     ap.add_argument("--pairs-per-image", type=int, default=5)
     ap.add_argument("--max-side", type=int, default=512)
@@ -92,8 +94,10 @@ def main() -> None:
     print(f"{len(photos)} photos, {len(pairs)} homography pairs, max side {args.max_side}")
     methods = {}
     for m in args.model or ["default"]:
-        det = Detector(m, device="cpu")
-        methods[f"elsd:{m}"] = lambda img, det=det: (det.detect(img)["lines"], None)
+        for refine in (None, False) if args.no_refine_too else (None,):
+            det = Detector(m, device="cpu", refine=refine)
+            name = f"elsd:{m}" + (" --no-refine" if refine is False else "")
+            methods[name] = lambda img, det=det: (det.detect(img)["lines"], None)
     for b in filter(None, args.baselines.split(",")):
         methods[b] = make_baseline(b)
     rows = {name: score_method(fn, photos, pairs) for name, fn in methods.items()}

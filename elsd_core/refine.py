@@ -42,72 +42,84 @@ def image_gradients(image: np.ndarray) -> np.ndarray:
     return cv2.merge(list(cv2.spatialGradient(np.ascontiguousarray(gray, np.uint8))))
 
 
-def sample_bilinear(image: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Bilinear samples of a (H, W[, C]) image at (..., 2) xy points; 0 outside.
-    Returns (...[, C]) float32 (rounded to the image's type first, as cv2.remap does)."""
-    shape = points.shape[:-1] + image.shape[2:]
-    p = points.reshape(-1, 2).astype(np.float32)
-    m, width = len(p), 1024  # cv2.remap maps must be narrower than 32767 pixels
-    p = np.concatenate([p, np.zeros(((-m) % width, 2), np.float32)]).reshape(-1, width, 2)
-    out = cv2.remap(image, p, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                    borderValue=0)
-    return out.reshape((-1,) + image.shape[2:])[:m].reshape(shape).astype(np.float32)
+def sample_bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a (H, W[, C]) image at points with coordinates ``x``, ``y``
+    (arrays of one shape); 0 outside. Returns (shape[, C]) float32 (rounded to the image's
+    type first, as cv2.remap does)."""
+    shape = x.shape + image.shape[2:]
+    m, width = x.size, 1024  # cv2.remap maps must be narrower than 32767 pixels
+    pad = (-m) % width
+    maps = [np.concatenate([c.reshape(-1).astype(np.float32), np.zeros(pad, np.float32)])
+            .reshape(-1, width) for c in (x, y)]
+    out = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out.reshape((-1,) + image.shape[2:])[:m].astype(np.float32).reshape(shape)
 
 
-def normal_response(grads: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """``|grad I . n|`` at (..., 2) points, with normals (..., 2) broadcast to them.
-    ``grads``: (H, W, 2) from :func:`image_gradients`. Returns (...) float32."""
-    normals = normals.astype(np.float32)
-    g = sample_bilinear(grads, points)
-    return np.abs(g[..., 0] * normals[..., 0] + g[..., 1] * normals[..., 1])
+def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx: np.ndarray,
+                    ny: np.ndarray) -> np.ndarray:
+    """``|grad I . n|`` at the points (x, y), with normal components ``nx``, ``ny``
+    broadcast to them. ``grads``: (H, W, 2) from :func:`image_gradients`.
+    Returns x.shape float32."""
+    g = sample_bilinear(grads, x, y)
+    return np.abs(g[..., 0] * nx + g[..., 1] * ny)
+
+
+# The functions below keep the segment index as the *last* axis of every array: NumPy's
+# broadcasting is slow when the innermost axis is short (an xy pair), fast when it is long.
+
+def _median0(x: np.ndarray) -> np.ndarray:
+    """Median over the (short) first axis: (M, N) -> (N,); a sort beats np.median here."""
+    x = np.sort(x, 0)
+    m = len(x)
+    return 0.5 * (x[(m - 1) // 2] + x[m // 2])
 
 
 def _frames(lines: np.ndarray):
-    """(N, 2, 2) -> lengths (N,), unit directions (N, 2), unit normals (N, 2)."""
-    v = lines[:, 1] - lines[:, 0]
-    length = np.linalg.norm(v, axis=1)
-    d = v / np.maximum(length, 1e-9)[:, None]
-    return length, d, np.stack([-d[:, 1], d[:, 0]], 1)
+    """(N, 2, 2) -> lengths (N,), unit direction (dx, dy) and unit normal (nx, ny), each (N,)."""
+    vx, vy = lines[:, 1, 0] - lines[:, 0, 0], lines[:, 1, 1] - lines[:, 0, 1]
+    length = np.hypot(vx, vy)
+    inv = 1.0 / np.maximum(length, 1e-9)
+    dx, dy = vx * inv, vy * inv
+    return length, dx, dy, -dy, dx
 
 
 def refine_position(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 1 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
-    p0, p1 = lines[:, 0], lines[:, 1]
-    _, d, n = _frames(lines)
-    t = np.linspace(0.1, 0.9, cfg.samples, dtype=np.float32)
-    pts = p0[:, None] + t[None, :, None] * (p1 - p0)[:, None]  # (N, M, 2)
+    x0, y0, x1, y1 = lines[:, 0, 0], lines[:, 0, 1], lines[:, 1, 0], lines[:, 1, 1]
+    _, dx, dy, nx, ny = _frames(lines)
+    t = np.linspace(0.1, 0.9, cfg.samples, dtype=np.float32)[:, None]  # (M, 1)
+    px, py = x0 + t * (x1 - x0), y0 + t * (y1 - y0)  # (M, N)
     offsets = np.arange(-cfg.radius, cfg.radius + 1e-6, cfg.radius_step, dtype=np.float32)
-    probe = pts[:, :, None] + offsets[None, None, :, None] * n[:, None, None]  # (N, M, K, 2)
-    resp = normal_response(grads, probe, n[:, None, None])  # (N, M, K)
-    k = resp.argmax(2)
-    weight = np.take_along_axis(resp, k[..., None], 2)[..., 0]  # (N, M)
+    o = offsets[None, :, None]  # (1, K, 1)
+    resp = normal_response(grads, px[:, None] + o * nx, py[:, None] + o * ny, nx, ny)  # (M, K, N)
+    k = resp.argmax(1)  # (M, N)
+    weight = np.take_along_axis(resp, k[:, None], 1)[:, 0]
     # Sub-pixel peak: a parabola through the best offset and its two neighbours.
     kc = np.clip(k, 1, len(offsets) - 2)
-    a, b, c = (np.take_along_axis(resp, (kc + s)[..., None], 2)[..., 0] for s in (-1, 0, 1))
+    a, b, c = (np.take_along_axis(resp, (kc + s)[:, None], 1)[:, 0] for s in (-1, 0, 1))
     curv = a - 2 * b + c
     inner = (k == kc) & (curv < -1e-6)
     sub = np.where(inner, 0.5 * (a - c) / np.where(inner, curv, -1.0), 0.0)
-    shift = offsets[k] + np.clip(sub, -0.5, 0.5) * cfg.radius_step  # (N, M)
+    shift = offsets[k] + np.clip(sub, -0.5, 0.5) * cfg.radius_step  # (M, N)
     # Points that agree with the segment's median offset and have some edge response.
-    agree = np.abs(shift - np.median(shift, 1, keepdims=True)) <= 1.0
-    strong = weight > 0.3 * np.median(weight, 1, keepdims=True)
-    w = np.where(agree & strong, weight, 0.0)  # (N, M)
-    q = pts + shift[..., None] * n[:, None]  # (N, M, 2)
-    wsum = w.sum(1)
-    ok = ((agree & strong).sum(1) >= max(3, cfg.samples // 3)) & (wsum > 0)
-    wn = w / np.maximum(wsum, 1e-12)[:, None]
-    centre = (q * wn[..., None]).sum(1)  # (N, 2)
-    r = q - centre[:, None]
-    cxx = (wn * r[..., 0] ** 2).sum(1)
-    cyy = (wn * r[..., 1] ** 2).sum(1)
-    cxy = (wn * r[..., 0] * r[..., 1]).sum(1)
-    theta = 0.5 * np.arctan2(2 * cxy, cxx - cyy)  # principal axis of the weighted points
-    new_d = np.stack([np.cos(theta), np.sin(theta)], 1)
-    new_d *= np.sign((new_d * d).sum(1, keepdims=True) + 1e-12)
-    ok &= (new_d * d).sum(1) >= np.cos(np.deg2rad(cfg.max_turn_deg))
-    t0 = ((p0 - centre) * new_d).sum(1, keepdims=True)
-    t1 = ((p1 - centre) * new_d).sum(1, keepdims=True)
-    moved = np.stack([centre + t0 * new_d, centre + t1 * new_d], 1)
+    good = (np.abs(shift - _median0(shift)) <= 1.0) & (weight > 0.3 * _median0(weight))
+    w = np.where(good, weight, 0.0)
+    qx, qy = px + shift * nx, py + shift * ny  # (M, N)
+    wsum = w.sum(0)
+    ok = (good.sum(0) >= max(3, cfg.samples // 3)) & (wsum > 0)
+    w = w / np.maximum(wsum, 1e-12)
+    cx, cy = (qx * w).sum(0), (qy * w).sum(0)  # weighted centre (N,)
+    rx, ry = qx - cx, qy - cy
+    theta = 0.5 * np.arctan2(2 * (w * rx * ry).sum(0), (w * rx * rx).sum(0) - (w * ry * ry).sum(0))
+    ex, ey = np.cos(theta), np.sin(theta)  # principal axis of the weighted points
+    flip = np.where(ex * dx + ey * dy < 0, -1.0, 1.0)
+    ex, ey = ex * flip, ey * flip
+    ok &= ex * dx + ey * dy >= np.cos(np.deg2rad(cfg.max_turn_deg))
+    t0 = (x0 - cx) * ex + (y0 - cy) * ey
+    t1 = (x1 - cx) * ex + (y1 - cy) * ey
+    moved = np.stack([np.stack([cx + t0 * ex, cy + t0 * ey], 1),
+                      np.stack([cx + t1 * ex, cy + t1 * ey], 1)], 1).astype(np.float32)
     return np.where(ok[:, None, None], moved, lines)
 
 
@@ -117,7 +129,7 @@ def _last_supported(ok: np.ndarray, gap: int) -> np.ndarray:
     run); -1 for rows without any True."""
     n, s = ok.shape
     first = np.where(ok.any(1), ok.argmax(1), s)
-    misses = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(~ok, 1)], 1)
+    misses = np.concatenate([np.zeros((n, 1), np.int32), np.cumsum(~ok, 1, dtype=np.int32)], 1)
     if s >= gap:
         run = (misses[:, gap:] - misses[:, :-gap]) == gap  # (N, S - gap + 1): window at j
         run &= np.arange(s - gap + 1)[None] > first[:, None]
@@ -132,25 +144,31 @@ def _last_supported(ok: np.ndarray, gap: int) -> np.ndarray:
 
 def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 2 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
-    length, d, n = _frames(lines)
-    across = np.array([-cfg.band, 0.0, cfg.band] if cfg.band > 0 else [0.0], np.float32)
+    length, dx, dy, nx, ny = _frames(lines)
+    across = np.array([-cfg.band, 0.0, cfg.band] if cfg.band > 0 else [0.0],
+                      np.float32)[:, None, None]  # (B, 1, 1)
+
+    def response(px: np.ndarray, py: np.ndarray) -> np.ndarray:  # (S, N) -> (S, N)
+        return normal_response(grads, px + across * nx, py + across * ny, nx, ny).max(0)
+
     # Interior reference: median response over the inner 60 % of each segment.
-    t = np.linspace(0.2, 0.8, 16, dtype=np.float32)
-    inner = lines[:, None, 0] + t[None, :, None] * (lines[:, 1] - lines[:, 0])[:, None]
-    probe = inner[:, :, None] + across[None, None, :, None] * n[:, None, None]
-    ref = np.median(normal_response(grads, probe, n[:, None, None]).max(2), 1)  # (N,)
+    t = np.linspace(0.2, 0.8, 16, dtype=np.float32)[:, None]
+    x0, y0 = lines[:, 0, 0], lines[:, 0, 1]
+    vx, vy = lines[:, 1, 0] - x0, lines[:, 1, 1] - y0
+    ref = _median0(response(x0 + t * vx, y0 + t * vy))  # (N,)
     reach = np.maximum(cfg.min_extend, cfg.extend * length)  # (N,) px on each side
     # s: signed distance from the endpoint, outwards positive, from -reach to +reach.
-    s = np.linspace(-1.0, 1.0, cfg.end_samples, dtype=np.float32)[None] * reach[:, None]
+    s = np.linspace(-1.0, 1.0, cfg.end_samples, dtype=np.float32)[:, None] * reach  # (S, N)
     out = lines.copy()
+    idx = np.arange(len(lines))
     for end, sign in ((0, -1.0), (1, 1.0)):
-        pts = lines[:, end, None] + (sign * s)[..., None] * d[:, None]  # (N, S, 2)
-        probe = pts[:, :, None] + across[None, None, :, None] * n[:, None, None]
-        resp = normal_response(grads, probe, n[:, None, None]).max(2)  # (N, S)
-        ok = (resp >= cfg.support * ref[:, None]) & (ref[:, None] > 0)
-        j = _last_supported(ok, cfg.gap)
-        moved = np.where(j >= 0, s[np.arange(len(s)), np.maximum(j, 0)], 0.0)
-        out[:, end] = lines[:, end] + (sign * moved)[:, None] * d
+        ex, ey = lines[:, end, 0], lines[:, end, 1]
+        resp = response(ex + sign * s * dx, ey + sign * s * dy)  # (S, N)
+        ok = (resp >= cfg.support * ref) & (ref > 0)
+        j = _last_supported(np.ascontiguousarray(ok.T), cfg.gap)
+        moved = np.where(j >= 0, s[np.maximum(j, 0), idx], 0.0) * sign
+        out[:, end, 0] = ex + moved * dx
+        out[:, end, 1] = ey + moved * dy
     return out
 
 
@@ -184,17 +202,25 @@ def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
     Returns:
         (N,) bool, True for the segments to keep (the first one always).
     """
-    lines = np.asarray(lines, np.float32).reshape(-1, 2, 2)
+    from scipy.spatial import cKDTree
+
+    lines = np.asarray(lines, np.float64).reshape(-1, 2, 2)
     n = len(lines)
+    keep = np.ones(n, bool)
     if n < 2 or distance <= 0:
-        return np.ones(n, bool)
-    p, q = lines[:, 0], lines[:, 1]
+        return keep
+    # Candidates: both orders of every segment as 4-D points; two segments whose endpoints
+    # are each within `distance` are within distance * sqrt(2) there.
+    points = np.concatenate([lines.reshape(n, 4), lines[:, ::-1].reshape(n, 4)])
+    pairs = cKDTree(points).query_pairs(distance * np.sqrt(2) + 1e-9, output_type="ndarray")
+    a, b = pairs[:, 0] % n, pairs[:, 1] % n
+    a, b = np.minimum(a, b)[a != b], np.maximum(a, b)[a != b]  # b ranks below a
 
-    def sq(u: np.ndarray, v: np.ndarray) -> np.ndarray:  # (N, 2), (N, 2) -> (N, N)
-        return (u[:, None, 0] - v[None, :, 0]) ** 2 + (u[:, None, 1] - v[None, :, 1]) ** 2
+    def sq(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return ((u - v) ** 2).sum(-1)
 
-    same = np.maximum(sq(p, p), sq(q, q))  # the farther endpoint pair decides
-    swapped = np.maximum(sq(p, q), sq(q, p))
-    close = np.minimum(same, swapped) < distance ** 2  # (N, N)
-    earlier = np.tri(n, k=-1, dtype=bool)  # [i, j]: j ranks above i
-    return ~(close & earlier).any(1)
+    p, q = lines[a], lines[b]
+    same = np.maximum(sq(p[:, 0], q[:, 0]), sq(p[:, 1], q[:, 1]))
+    swapped = np.maximum(sq(p[:, 0], q[:, 1]), sq(p[:, 1], q[:, 0]))
+    keep[b[np.minimum(same, swapped) < distance ** 2]] = False
+    return keep

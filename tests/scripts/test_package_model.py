@@ -1,0 +1,34 @@
+"""scripts/package_model.py: fp16 weights, decoding options stored in the config."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from elsd_core.checkpoint import load_model, save_checkpoint
+from elsd_core.config import preset
+from elsd_core.model.elsd import ELSD
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "package_model.py"
+
+
+def test_package_sets_decoding_and_halves_weights(tmp_path):
+    config = preset("tiny", input_size=64)
+    src = save_checkpoint(tmp_path / "last.pt", ELSD(config), config)
+    dst = tmp_path / "shipped.pt"
+    r = subprocess.run([sys.executable, str(SCRIPT), str(src), str(dst), "--threshold", "0.15",
+                        "--centerness-power", "0", "--refine", "--note", "test"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    blob = torch.load(dst, weights_only=True)
+    assert all(v.dtype == torch.float16 for v in blob["model"].values() if v.is_floating_point())
+    assert blob["provenance"]["note"] == "test"
+    _, cfg, _ = load_model(dst)
+    assert cfg.decode.threshold == 0.15 and cfg.decode.centerness_power == 0
+    assert cfg.decode.refine.enabled and not config.decode.refine.enabled
+    r = subprocess.run([sys.executable, str(SCRIPT), str(dst), str(tmp_path / "off.pt"),
+                        "--no-refine"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert not load_model(tmp_path / "off.pt")[1].decode.refine.enabled
