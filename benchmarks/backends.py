@@ -6,8 +6,9 @@ the post-processing both share (decoding, line pooling).
 For each preset (untrained weights; speed does not depend on them), at its input size,
 batch 1, on decoded 512x512 synthetic images, medians over ``--n`` runs:
 
-- ``net``: the network alone (torch forward with BatchNorm folded, channels-last; or
-  ``InferenceSession.run``), with / without the descriptor map;
+- ``net``: the network alone (``Detector.forward_maps``: on the CPU a frozen TorchScript
+  graph of the network with BatchNorm folded and the detector heads merged, channels-last;
+  or ``InferenceSession.run``), with / without the descriptor map;
 - ``decode``: :func:`elsd_core.decode.decode` on the maps (NCS, NMS, top-K, endpoints);
 - ``pool``: line pooling of the decoded lines (``describe``);
 - ``detect``: ``detect_batch(descriptors=True)``: resize, network, decode, clip, pool.
@@ -65,9 +66,9 @@ def main() -> None:
                 return images[next(it) % len(images)]
 
             with torch.inference_mode():
-                net = median_ms(lambda: det.net(x, descriptors=True), args.n)
-                net_nodesc = median_ms(lambda: det.net(x, descriptors=False), args.n)
-                maps = det.net(x, descriptors=True)
+                net = median_ms(lambda: det.forward_maps(x, descriptors=True), args.n)
+                net_nodesc = median_ms(lambda: det.forward_maps(x, descriptors=False), args.n)
+                maps = det.forward_maps(x, descriptors=True)
                 dec_ms = median_ms(lambda: decode(maps, det.config.decode), args.n)
                 dec = decode(maps, det.config.decode)
                 lines = [dec["lines"][0][dec["valid"][0]]]

@@ -54,7 +54,7 @@ def main() -> None:
         x = torch.rand(1, 3, s, s).contiguous(memory_format=torch.channels_last)
         n = args.n if name == "tiny" else max(3, args.n // 3)
         with torch.inference_mode():
-            net_ms = median_ms(lambda: det.net(x, descriptors=False), n)
+            net_ms = median_ms(lambda: det.forward_maps(x, descriptors=False), n)
         det_ms = median_ms(lambda: det.detect(pick(images)), n)
         print(f"{name:10s} {s:6d} {cfg.head_size:6d} {net_ms:11.1f} {det_ms:10.1f}")
     lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_ADV)
