@@ -83,7 +83,9 @@ class OnnxNetwork:
     def __call__(self, image: torch.Tensor, descriptors: bool = True) -> dict[str, torch.Tensor]:
         """(B, 3, H, W) RGB in [0, 1] -> the dense maps of ``ELSD.forward`` (CPU tensors)."""
         names = [n for n in self.outputs if descriptors or n != "desc_map"]
-        x = image.detach().cpu().float().contiguous().numpy()
+        # The NCHW copy in NumPy: a multi-threaded torch copy here would leave PyTorch's
+        # OpenMP workers spinning while onnxruntime runs (see OnnxDetector.detect_batch).
+        x = np.ascontiguousarray(image.detach().cpu().float().numpy())
         got = self.session.run(names, {self.session.get_inputs()[0].name: x})
         return {n: torch.from_numpy(np.asarray(a)) for n, a in zip(names, got)}
 
