@@ -41,6 +41,7 @@ class RefineConfig:
     gap: int = 3  # an endpoint stops before this many unsupported samples in a row
     band: float = 0.0  # px: endpoint samples take the strongest response within +-band
     passes: int = 1  # position + endpoint rounds
+    max_side: int = 640  # px: larger images are refined reduced to this longer side (0: never)
     duplicate_distance: float = 4.0  # px: drop a refined segment this close to a better one
 
 

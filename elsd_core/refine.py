@@ -24,7 +24,8 @@ edge that supports it:
    whose two endpoints both lie within ``duplicate_distance`` px of a higher-scored
    segment's endpoints is dropped (:func:`suppress_duplicates`).
 
-Scores are unchanged. Vectorised over segments with OpenCV bilinear sampling; measured
+Images larger than ``max_side`` are refined reduced to it (the distances above are meant
+at that scale) and the segments mapped back. Scores are unchanged. Vectorised over segments with OpenCV bilinear sampling; measured
 cost and effect on sAP in docs/model-card.md.
 """
 from __future__ import annotations
@@ -33,6 +34,7 @@ import cv2
 import numpy as np
 
 from elsd_core.config import RefineConfig
+from elsd_core.lines import rescale_segments
 
 
 def image_gradients(image: np.ndarray) -> np.ndarray:
@@ -172,23 +174,44 @@ def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     return out
 
 
+def refine_scale(size: tuple[int, int], cfg: RefineConfig) -> float:
+    """The factor (<= 1) from image pixels to the frame the refinement works in: images
+    whose longer side exceeds ``cfg.max_side`` are refined reduced to it, so the search
+    radii keep their meaning relative to the network's head pixels. ``size``: (w, h)."""
+    longer = max(size)
+    return min(1.0, cfg.max_side / longer) if cfg.max_side > 0 and longer > 0 else 1.0
+
+
 def refine_segments(image: np.ndarray, lines: np.ndarray, cfg: RefineConfig = RefineConfig(),
                     grads=None) -> np.ndarray:
     """Move segments onto the image edges that support them (module docstring).
 
     Args:
-        image: (H, W, 3) uint8 RGB or (H, W) grey, in the segments' pixel frame.
+        image: (H, W, 3) uint8 RGB or (H, W) grey, in the segments' pixel frame. Larger
+            than ``cfg.max_side`` it is refined reduced (:func:`refine_scale`) and the
+            segments are mapped back.
         lines: (N, 2, 2) xy segments.
-        grads: precomputed :func:`image_gradients` of ``image`` (optional).
+        grads: precomputed :func:`image_gradients` of ``image`` (optional; then the image
+            is used at its own size).
     Returns:
         (N, 2, 2) float32 refined segments, same order (not clipped to the image).
     """
     lines = np.asarray(lines, np.float32).reshape(-1, 2, 2)
     if len(lines) == 0:
         return lines.astype(np.float32)
-    grads = grads if grads is not None else image_gradients(image)
+    size = small = None
+    if grads is None:
+        h, w = image.shape[:2]
+        scale = refine_scale((w, h), cfg)
+        if scale < 1.0:
+            size, small = (w, h), (max(1, round(w * scale)), max(1, round(h * scale)))
+            image = cv2.resize(image, small, interpolation=cv2.INTER_AREA)
+            lines = rescale_segments(lines, size, small).astype(np.float32)
+        grads = image_gradients(image)
     for _ in range(cfg.passes):
         lines = refine_endpoints(refine_position(lines, grads, cfg), grads, cfg)
+    if size is not None:
+        lines = rescale_segments(lines, small, size)
     return lines.astype(np.float32)
 
 

@@ -74,3 +74,21 @@ def test_refine_config_in_decode_config_round_trip():
     old = {k: v for k, v in to_dict(DecodeConfig()).items() if k != "refine"}
     assert from_dict(DecodeConfig, old).refine.enabled is False
     assert dataclasses.replace(cfg.refine, enabled=False) != cfg.refine
+
+
+def test_large_images_are_refined_reduced():
+    """At 4x the box image's size, a segment 8 px off its edge (2 px in the reduced
+    frame) still lands on it: the search radius is meant in the reduced frame."""
+    from elsd_core.refine import refine_scale
+
+    img = np.full((1280, 1600), 40, np.uint8)
+    img[600:1080, 400:1200] = 200
+    img = cv2.GaussianBlur(img, (9, 9), 2.0)
+    assert refine_scale((1600, 1280), CFG) == 640 / 1600
+    rough = np.array([[[560.0, 608.0], [1080.0, 608.0]]])  # edge at y = 599.5
+    (p, q), = refine_segments(img, rough, CFG)
+    assert abs(p[1] - 599.5) < 2.0 and abs(q[1] - 599.5) < 2.0
+    assert abs(p[0] - 400) < 10 and abs(q[0] - 1199) < 10
+    # Refined at full size (max_side 0), the edge is beyond the 3 px search radius.
+    (p, q), = refine_segments(img, rough, dataclasses.replace(CFG, max_side=0))
+    assert abs(p[1] - 599.5) > 4.0
