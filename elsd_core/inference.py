@@ -160,11 +160,14 @@ class Detector:
         results, head_lines = [], []
         for b, (w, h) in enumerate(sizes):
             valid = dec["valid"][b]
-            lines_h = dec["lines"][b][valid]
-            scores = dec["scores"][b][valid]
-            lines = rescale_segments(lines_h.float().cpu().numpy(), (head, head), (w, h))
+            lines_h = dec["lines"][b][valid].float().cpu().numpy()
+            scores = dec["scores"][b][valid].float().cpu().numpy()
+            if self.config.decode.line_nms > 0:
+                unique = suppress_duplicates(lines_h, self.config.decode.line_nms)
+                lines_h, scores = lines_h[unique], scores[unique]
+            lines = rescale_segments(lines_h, (head, head), (w, h))
             lines, keep = clip_segments(lines, (w, h), min_length=1.0)
-            scores = scores.cpu().numpy()[keep]
+            scores = scores[keep]
             if refine.enabled and len(lines):
                 lines = refine_segments(to_rgb_uint8(images[b]), lines, refine)
                 lines, keep = clip_segments(lines, (w, h), min_length=1.0)

@@ -19,6 +19,12 @@ def main() -> None:
                     help="default score threshold of the packaged model (its decode config)")
     ap.add_argument("--centerness-power", type=float, default=None,
                     help="exponent of the centerness in the NCS score (0 disables NCS)")
+    ap.add_argument("--nms-kernel", type=int, default=None,
+                    help="midpoint NMS window (1: no pixel NMS, e.g. with --line-nms)")
+    ap.add_argument("--line-nms", type=float, default=None,
+                    help="line NMS distance in head-map pixels (0: off)")
+    ap.add_argument("--duplicate-distance", type=float, default=None,
+                    help="px: refined segments this close to a better one are dropped")
     ap.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
                     help="turn the gradient refinement of the lines on (or off) by default")
     ap.add_argument("--input-size", type=int, default=None,
@@ -31,9 +37,13 @@ def main() -> None:
 
     model, config, blob = load_model(args.src)
     decode = {k: v for k, v in (("threshold", args.threshold),
-                                ("centerness_power", args.centerness_power)) if v is not None}
-    if args.refine is not None:
-        decode["refine"] = dataclasses.replace(config.decode.refine, enabled=args.refine)
+                                ("centerness_power", args.centerness_power),
+                                ("nms_kernel", args.nms_kernel),
+                                ("line_nms", args.line_nms)) if v is not None}
+    refine = {k: v for k, v in (("enabled", args.refine),
+                                ("duplicate_distance", args.duplicate_distance)) if v is not None}
+    if refine:
+        decode["refine"] = dataclasses.replace(config.decode.refine, **refine)
     config = dataclasses.replace(config, decode=dataclasses.replace(config.decode, **decode))
     if args.input_size is not None:
         config = dataclasses.replace(config, input_size=args.input_size)

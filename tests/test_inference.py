@@ -83,3 +83,31 @@ def test_refine_override(rng, monkeypatch):
     assert len(b["lines"]) <= len(a["lines"]) and np.all(np.diff(b["scores"]) <= 0)
     xy = b["lines"].reshape(-1, 2)
     assert xy.min() >= 0 and xy[:, 0].max() <= 89 and xy[:, 1].max() <= 69
+
+
+def test_line_nms_drops_near_duplicate_segments(monkeypatch):
+    """Without pixel NMS, the 3x3 block around a midpoint decodes 9 copies of one segment
+    (dense regression targets); line NMS keeps the best-scored copy."""
+    import dataclasses
+
+    import torch
+
+    det = Detector.random("tiny", device="cpu", input_size=64, threshold=0.5)
+    h = w = 32  # head maps of a 64 input
+    mid = torch.full((1, 1, h, w), -10.0)
+    mid[0, 0, 9:12, 19:22] = torch.tensor([[1.0, 2, 1], [2, 4, 2], [1, 2, 1]])
+    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    offset = torch.stack([20.0 - xx, 10.0 - yy]).float()[None].clamp(-1.5, 1.5)
+    maps = {"mid_logits": mid, "cen_logits": torch.zeros(1, 1, h, w),
+            "angle": torch.full((1, 1, h, w), 0.25), "length": torch.full((1, 1, h, w), 0.3),
+            "offset": offset}
+    monkeypatch.setattr(det, "forward_maps", lambda x, descriptors=False: maps)
+    img = np.zeros((64, 64, 3), np.uint8)
+    d = det.config.decode
+    for nms_kernel, line_nms, expected in ((1, 0.0, 9), (1, 1.0, 1), (3, 0.0, 1)):
+        det.config = dataclasses.replace(det.config, decode=dataclasses.replace(
+            d, nms_kernel=nms_kernel, line_nms=line_nms))
+        out = det.detect(img)
+        assert len(out["lines"]) == expected, (nms_kernel, line_nms)
+    peak = 1 / (1 + np.exp(-4.0)) * 0.5 ** d.centerness_power  # NCS with P_cen = 0.5
+    assert out["scores"][0] == pytest.approx(peak, rel=1e-5)
