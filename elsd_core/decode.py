@@ -1,5 +1,5 @@
-"""Dense maps -> scored segments (paper Sec. 3.3): NCS (Eq. 3), max-pool NMS, top-K, score
-threshold, sub-pixel offsets, endpoints by Eq. 1. Vectorised over pixels, lines and the
+"""Dense maps -> scored segments (paper Sec. 3.3): NCS (Eq. 3), line NMS (optional, not in
+the paper), max-pool NMS, top-K, score threshold, sub-pixel offsets, endpoints by Eq. 1. Vectorised over pixels, lines and the
 batch; shared by evaluation, detection and training's dynamic lines."""
 from __future__ import annotations
 
@@ -44,6 +44,51 @@ def nms(score: torch.Tensor, kernel: int = 3) -> torch.Tensor:
     return score * (score == max_filter(score, kernel))
 
 
+def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float) -> torch.Tensor:
+    """Line NMS on the dense maps (not in the paper): zero the score of every pixel whose
+    decoded segment nearly repeats the segment of a better-scored 8-neighbour, i.e. both
+    endpoints within ``distance`` head pixels (either endpoint order). The dense
+    regression targets train the 3x3 block around a midpoint to decode its segment, so
+    such near-copies are common, while a max-pooling NMS also removes *different*
+    segments whose midpoints are neighbours (parallel edges, crossings).
+
+    Ties go to the neighbour earlier in raster order. (B, 1, H, W) -> (B, 1, H, W).
+    """
+    b, _, h, w = score.shape
+    ys, xs = torch.meshgrid(torch.arange(h, device=score.device, dtype=score.dtype),
+                            torch.arange(w, device=score.device, dtype=score.dtype), indexing="ij")
+    offset = maps["offset"].clamp(-1.5, 1.5).to(score.dtype)
+    theta = maps["angle"][:, 0].to(score.dtype) * math.pi
+    half = maps["length"][:, 0].to(score.dtype) * (max(h, w) / 2)
+    # Per pixel: centre (cx, cy) and half-vector (ux, uy); endpoints are c +- u.
+    geo = torch.stack([xs + offset[:, 0], ys + offset[:, 1], half * torch.cos(theta),
+                       half * torch.sin(theta)], 1)  # (B, 4, H, W)
+    geo_pad = F.pad(geo, (1, 1, 1, 1))
+    score_pad = F.pad(score, (1, 1, 1, 1), value=float("-inf"))
+    cx, cy, ux, uy = geo.unbind(1)
+    d2 = distance * distance
+    suppressed = torch.zeros_like(score[:, 0], dtype=torch.bool)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy == 0 and dx == 0:
+                continue
+            n_geo = geo_pad[:, :, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+            n_score = score_pad[:, 0, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+            dcx, dcy = cx - n_geo[:, 0], cy - n_geo[:, 1]
+            same = worse_pair(dcx, dcy, ux - n_geo[:, 2], uy - n_geo[:, 3])
+            swapped = worse_pair(dcx, dcy, ux + n_geo[:, 2], uy + n_geo[:, 3])
+            earlier = dy < 0 or (dy == 0 and dx < 0)
+            better = (n_score > score[:, 0]) | ((n_score == score[:, 0]) & earlier)
+            suppressed |= better & (torch.minimum(same, swapped) < d2)
+    return score * ~suppressed[:, None]
+
+
+def worse_pair(dcx, dcy, dux, duy):
+    """max(|dc + du|^2, |dc - du|^2): the farther of two endpoint pairs of segments
+    c +- u and c' +- u', given dc = c - c' and du = u - u' (same endpoint order)."""
+    return torch.maximum((dcx + dux) ** 2 + (dcy + duy) ** 2, (dcx - dux) ** 2 + (dcy - duy) ** 2)
+
+
 def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) -> dict[str, torch.Tensor]:
     """Segments from a batch of dense maps (the keys of ``ELSD.forward``).
 
@@ -53,6 +98,8 @@ def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) ->
         ``index`` (B, K) flat index of each midpoint pixel.
     """
     score = ncs_score(maps["mid_logits"], maps["cen_logits"], cfg.centerness_power)
+    if cfg.line_nms > 0:
+        score = line_nms(score, maps, cfg.line_nms)
     score = nms(score, cfg.nms_kernel)
     b, _, h, w = score.shape
     k = min(cfg.max_lines, h * w)

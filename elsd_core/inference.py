@@ -162,9 +162,6 @@ class Detector:
             valid = dec["valid"][b]
             lines_h = dec["lines"][b][valid].float().cpu().numpy()
             scores = dec["scores"][b][valid].float().cpu().numpy()
-            if self.config.decode.line_nms > 0:
-                unique = suppress_duplicates(lines_h, self.config.decode.line_nms)
-                lines_h, scores = lines_h[unique], scores[unique]
             lines = rescale_segments(lines_h, (head, head), (w, h))
             lines, keep = clip_segments(lines, (w, h), min_length=1.0)
             scores = scores[keep]
