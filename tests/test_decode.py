@@ -25,3 +25,37 @@ def test_nms_keeps_only_local_maxima():
     kept = nms(s, 3)
     assert torch.equal(kept.nonzero()[:, 2:], torch.tensor([[2, 2], [7, 7]]))
     assert torch.equal(nms(s, 1), s)  # kernel 1: no suppression
+
+
+def _maps(h=16, w=16):
+    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    return {"offset": torch.zeros(1, 2, h, w), "angle": torch.zeros(1, 1, h, w),
+            "length": torch.full((1, 1, h, w), 0.25)}  # 4 head px long, horizontal
+
+
+def test_line_nms_keeps_the_best_of_near_copies():
+    from elsd_core.decode import line_nms
+
+    maps = _maps()
+    # A 3x3 block decoding one segment: every pixel's offset points at the centre (8, 8).
+    yy, xx = torch.meshgrid(torch.arange(16), torch.arange(16), indexing="ij")
+    maps["offset"] = torch.stack([8.0 - xx, 8.0 - yy]).float()[None].clamp(-1.5, 1.5)
+    score = torch.zeros(1, 1, 16, 16)
+    score[0, 0, 7:10, 7:10] = torch.tensor([[0.5, 0.6, 0.5], [0.6, 0.9, 0.6], [0.5, 0.6, 0.5]])
+    kept = line_nms(score, maps, 1.0)
+    assert torch.equal(kept.nonzero()[:, 2:], torch.tensor([[8, 8]]))
+    assert kept[0, 0, 8, 8] == 0.9
+
+
+def test_line_nms_keeps_different_segments_at_neighbouring_pixels():
+    from elsd_core.decode import line_nms
+
+    maps = _maps()
+    score = torch.zeros(1, 1, 16, 16)
+    score[0, 0, 8, 8], score[0, 0, 9, 8] = 0.9, 0.8  # parallel, 1 px apart
+    assert (line_nms(score, maps, 0.5) > 0).sum() == 2  # 1 px apart: not within 0.5
+    assert (line_nms(score, maps, 1.5) > 0).sum() == 1
+    maps["angle"][0, 0, 9, 8] = 0.5  # the neighbour vertical: a different segment
+    assert (line_nms(score, maps, 1.5) > 0).sum() == 2
+    maps["angle"][0, 0, 9, 8] = 1.0  # theta = pi: the same line, endpoints swapped
+    assert (line_nms(score, maps, 1.5) > 0).sum() == 1
