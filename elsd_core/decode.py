@@ -1,6 +1,7 @@
 """Dense maps -> scored segments (paper Sec. 3.3): NCS (Eq. 3), line NMS (optional, not in
-the paper), max-pool NMS, top-K, score threshold, sub-pixel offsets, endpoints by Eq. 1. Vectorised over pixels, lines and the
-batch; shared by evaluation, detection and training's dynamic lines."""
+the paper), max-pool NMS, top-K, score threshold, sub-pixel offsets, endpoints by Eq. 1.
+Vectorised over pixels, lines and the batch; shared by evaluation, detection and
+training's dynamic lines."""
 from __future__ import annotations
 
 import math
@@ -54,7 +55,7 @@ def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float
 
     Ties go to the neighbour earlier in raster order. (B, 1, H, W) -> (B, 1, H, W).
     """
-    b, _, h, w = score.shape
+    h, w = score.shape[-2:]
     ys, xs = torch.meshgrid(torch.arange(h, device=score.device, dtype=score.dtype),
                             torch.arange(w, device=score.device, dtype=score.dtype), indexing="ij")
     offset = maps["offset"].clamp(-1.5, 1.5).to(score.dtype)
@@ -75,15 +76,15 @@ def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float
             n_geo = geo_pad[:, :, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
             n_score = score_pad[:, 0, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
             dcx, dcy = cx - n_geo[:, 0], cy - n_geo[:, 1]
-            same = worse_pair(dcx, dcy, ux - n_geo[:, 2], uy - n_geo[:, 3])
-            swapped = worse_pair(dcx, dcy, ux + n_geo[:, 2], uy + n_geo[:, 3])
+            same = _worse_pair(dcx, dcy, ux - n_geo[:, 2], uy - n_geo[:, 3])
+            swapped = _worse_pair(dcx, dcy, ux + n_geo[:, 2], uy + n_geo[:, 3])
             earlier = dy < 0 or (dy == 0 and dx < 0)
             better = (n_score > score[:, 0]) | ((n_score == score[:, 0]) & earlier)
             suppressed |= better & (torch.minimum(same, swapped) < d2)
     return score * ~suppressed[:, None]
 
 
-def worse_pair(dcx, dcy, dux, duy):
+def _worse_pair(dcx, dcy, dux, duy):
     """max(|dc + du|^2, |dc - du|^2): the farther of two endpoint pairs of segments
     c +- u and c' +- u', given dc = c - c' and du = u - u' (same endpoint order)."""
     return torch.maximum((dcx + dux) ** 2 + (dcy + duy) ** 2, (dcx - dux) ** 2 + (dcy - duy) ** 2)

@@ -18,7 +18,7 @@ from elsd_core.config import DecodeConfig, ModelConfig, preset
 from elsd_core.decode import decode
 from elsd_core.lines import clip_segments, rescale_segments
 from elsd_core.model.frozen import FrozenForward
-from elsd_core.refine import refine_scale, refine_segments, suppress_duplicates
+from elsd_core.refine import refine_detections
 
 
 def pick_device(device: str = "auto") -> torch.device:
@@ -166,12 +166,7 @@ class Detector:
             lines, keep = clip_segments(lines, (w, h), min_length=1.0)
             scores = scores[keep]
             if refine.enabled and len(lines):
-                lines = refine_segments(to_rgb_uint8(images[b]), lines, refine)
-                lines, keep = clip_segments(lines, (w, h), min_length=1.0)
-                scores = scores[keep]
-                unique = suppress_duplicates(  # in the refinement frame's pixels
-                    lines, refine.duplicate_distance / refine_scale((w, h), refine))
-                lines, scores = lines[unique], scores[unique]
+                lines, scores = refine_detections(to_rgb_uint8(images[b]), lines, scores, refine)
             if descriptors:  # pooled on the clipped segments, exactly as describe() does
                 head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), (head, head)))
                                   .to(self.device))

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from elsd_core.config import RefineConfig
-from elsd_core.lines import rescale_segments
+from elsd_core.lines import clip_segments, rescale_segments
 
 
 def image_gradients(image: np.ndarray) -> np.ndarray:
@@ -247,3 +247,21 @@ def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
     swapped = np.maximum(sq(p[:, 0], q[:, 1]), sq(p[:, 1], q[:, 0]))
     keep[b[np.minimum(same, swapped) < distance ** 2]] = False
     return keep
+
+
+def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
+                      cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """What ``Detector`` does after decoding when ``cfg.enabled``: refine, clip to the
+    image, drop duplicates (``cfg.duplicate_distance`` in the refinement frame's pixels).
+
+    Args:
+        image: (H, W, 3) uint8 RGB, the original image; lines: (N, 2, 2) in its pixels,
+            in descending score order; scores: (N,).
+    Returns:
+        ``(lines (M, 2, 2) float32, scores (M,))``, M <= N, order kept.
+    """
+    h, w = image.shape[:2]
+    lines, keep = clip_segments(refine_segments(image, lines, cfg), (w, h), min_length=1.0)
+    scores = np.asarray(scores)[keep]
+    unique = suppress_duplicates(lines, cfg.duplicate_distance / refine_scale((w, h), cfg))
+    return lines[unique].astype(np.float32), scores[unique]

@@ -67,9 +67,9 @@ def test_refine_override(rng, monkeypatch):
     import elsd_core.inference as inference
 
     calls = []
-    real = inference.refine_segments
-    monkeypatch.setattr(inference, "refine_segments",
-                        lambda image, lines, cfg: calls.append(len(lines)) or real(image, lines, cfg))
+    real = inference.refine_detections
+    monkeypatch.setattr(inference, "refine_detections", lambda image, lines, scores, cfg:
+                        calls.append(len(lines)) or real(image, lines, scores, cfg))
     kw = dict(device="cpu", input_size=64, threshold=0.0, max_lines=30)
     plain = Detector.random("tiny", **kw)
     refined = Detector.random("tiny", refine=True, **kw)

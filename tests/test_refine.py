@@ -92,3 +92,15 @@ def test_large_images_are_refined_reduced():
     # Refined at full size (max_side 0), the edge is beyond the 3 px search radius.
     (p, q), = refine_segments(img, rough, dataclasses.replace(CFG, max_side=0))
     assert abs(p[1] - 599.5) > 4.0
+
+
+def test_refine_detections_clips_and_drops_duplicates(box_image):
+    from elsd_core.refine import refine_detections
+
+    rough = np.array([[[140.0, 151.0], [270.0, 153.0]],  # two rough copies of the top edge
+                      [[150.0, 152.0], [260.0, 150.0]],
+                      [[100.5, 200.0], [100.5, 400.0]]])  # left edge, running off the image
+    lines, scores = refine_detections(np.dstack([box_image] * 3), rough,
+                                      np.array([0.9, 0.8, 0.7]), CFG)
+    np.testing.assert_array_equal(scores, [0.9, 0.7])  # the second copy is a duplicate
+    assert lines[:, :, 1].max() <= 319 and lines.dtype == np.float32
