@@ -1,9 +1,10 @@
 """Inference-time merging of the four detector heads into one wider head.
 
 The midpoint, centerness, geometry and offset heads (``elsd_core.model.heads``) each run
-a few 16-channel convolutions on the same shared feature; on a CPU such narrow layers are
-bound by per-layer overhead, not arithmetic. :class:`FusedDetectorHeads` computes exactly
-the same maps with fewer, wider layers:
+a few 16-channel convolutions on the same shared feature; on a CPU such narrow layers run
+far below the arithmetic peak (measured: the merged heads took the eager tiny network from
+16.0 to 13.2 ms). :class:`FusedDetectorHeads` computes the same maps with fewer, wider
+layers:
 
 - the four first 3x3 convolutions become one convolution with their filters stacked;
 - the localization bodies (midpoint + centerness) and the regression bodies (geometry +
