@@ -78,9 +78,11 @@ def info(
         t.add_row(k, escape(str(v)))
     if isinstance(cfg, dict):
         dec = cfg.get("decode") or {}
+        refine = "on" if (dec.get("refine") or {}).get("enabled") else "off"
         t.add_row("config", escape(
             f"{cfg.get('name', '?')} input {cfg.get('input_size', '?')}, "
-            f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}"
+            f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}, "
+            f"refinement {refine}"
         ))
     con.print(t)
     if per_image:

@@ -119,6 +119,7 @@ def test_info(runner, feats, tmp_path):
     r = runner.invoke(app, ["info", str(feats)])
     assert r.exit_code == 0, r.output
     assert "images" in r.stdout and "random:tiny" in r.stdout
+    assert "refinement off" in " ".join(r.stdout.split())  # the random model's setting
     r = runner.invoke(app, ["info", str(feats), "--json", "--images"])
     s = json.loads(r.stdout)
     assert s["images"] == 3 and s["lines_total"] == 36 and s["descriptor_dim"] == 64
