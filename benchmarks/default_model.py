@@ -79,12 +79,23 @@ def sweep(samples, model: str, sizes: list[int]) -> list[dict]:
     return rows
 
 
+METHODS = ("elsd", "elsd-noref", "lsd", "fld")  # elsd-noref: ELSD with --no-refine
+
+
+def make_benchmark_method(name: str, model: str, input_size: int | None):
+    """One of :data:`METHODS` as an ``elsd_core.evaluate.Method``."""
+    from elsd_core.evaluate import make_method
+
+    if not name.startswith("elsd"):
+        return make_method(name)
+    return make_method("elsd", model=model, input_size=input_size,
+                       refine=False if name == "elsd-noref" else None)
+
+
 def photo_timing(folder: str, model: str, input_size: int | None, n: int) -> dict:
     """Median ms per image of ELSD (network + decoding), LSD and FLD on up to ``n`` real
     photos (searched recursively) resized to 512x512; images already decoded."""
     import cv2
-
-    from elsd_core.evaluate import make_method
 
     paths = sorted(p for p in Path(folder).rglob("*")
                    if p.suffix.lower() in (".jpg", ".jpeg", ".png"))[:n]
@@ -94,11 +105,8 @@ def photo_timing(folder: str, model: str, input_size: int | None, n: int) -> dic
         if img is not None:
             images.append(cv2.resize(img, (512, 512), interpolation=cv2.INTER_AREA)[..., ::-1].copy())
     out = {"n_images": len(images)}
-    for name in ("elsd", "elsd-noref", "lsd", "fld"):
-        elsd = name.startswith("elsd")
-        method = make_method("elsd" if elsd else name, model=model if elsd else None,
-                             input_size=input_size if elsd else None,
-                             refine=False if name == "elsd-noref" else None)
+    for name in METHODS:
+        method = make_benchmark_method(name, model, input_size)
         cycle = itertools.cycle(images)
         out[name] = median_ms(lambda: method.fn(next(cycle)), len(images)) if images else None
     return out
@@ -121,7 +129,7 @@ def main() -> None:
 
     import torch
 
-    from elsd_core.evaluate import evaluate, load_dataset, make_method
+    from elsd_core.evaluate import evaluate, load_dataset
 
     samples = load_dataset("synthetic", args.data_root, "test")[: args.limit]
     print(f"{len(samples)} test images from {args.data_root}; torch {torch.get_num_threads()} "
@@ -134,11 +142,8 @@ def main() -> None:
             print(f"{r['input_size']:6d} {'on' if r['refine'] else 'off':>6s} {r['sAP5']:6.1f} "
                   f"{r['sAP10']:6.1f} {r['lines_per_image']:6.0f} {r['ms_per_image']:7.1f}")
     rows = {}
-    for name in ("elsd", "elsd-noref", "lsd", "fld"):
-        elsd = name.startswith("elsd")
-        method = make_method("elsd" if elsd else name, model=args.model if elsd else None,
-                             input_size=args.input_size if elsd else None,
-                             refine=False if name == "elsd-noref" else None)
+    for name in METHODS:
+        method = make_benchmark_method(name, args.model, args.input_size)
         t = time.perf_counter()
         res = evaluate(samples, method, dataset="synthetic", progress=False)
         rows[name] = dict(res.summary(), wall_s=time.perf_counter() - t,

@@ -13,6 +13,10 @@ from elsd_core.config import DecodeConfig
 from elsd_core.lines import cal_to_segments
 
 
+# Sub-pixel offsets are clamped to this many head pixels (reg_radius 1 trains up to 1.5).
+OFFSET_LIMIT = 1.5
+
+
 def ncs_score(mid_logits: torch.Tensor, cen_logits: torch.Tensor, power: float = 0.5) -> torch.Tensor:
     """Non-centerness suppression: P = sigmoid(mid) * sigmoid(cen) ** power. (B,1,H,W) -> same."""
     p = torch.sigmoid(mid_logits)
@@ -58,7 +62,7 @@ def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float
     h, w = score.shape[-2:]
     ys, xs = torch.meshgrid(torch.arange(h, device=score.device, dtype=score.dtype),
                             torch.arange(w, device=score.device, dtype=score.dtype), indexing="ij")
-    offset = maps["offset"].clamp(-1.5, 1.5).to(score.dtype)
+    offset = maps["offset"].clamp(-OFFSET_LIMIT, OFFSET_LIMIT).to(score.dtype)
     theta = maps["angle"][:, 0].to(score.dtype) * math.pi
     half = maps["length"][:, 0].to(score.dtype) * (max(h, w) / 2)
     # Per pixel: centre (cx, cy) and half-vector (ux, uy); endpoints are c +- u.
@@ -112,7 +116,7 @@ def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) ->
 
     offset = gather("offset")
     centers = torch.stack([(index % w).to(score.dtype), (index // w).to(score.dtype)], -1)
-    centers = centers + offset.clamp(-1.5, 1.5)  # reg_radius 1 trains up to 1.5
+    centers = centers + offset.clamp(-OFFSET_LIMIT, OFFSET_LIMIT)
     angles = gather("angle")[..., 0] * math.pi
     lengths = gather("length")[..., 0] * max(h, w)
     lines = cal_to_segments(centers, angles, lengths)

@@ -73,7 +73,8 @@ def test_refine_config_in_decode_config_round_trip():
     # A decoding config saved before refinement existed loads with it off.
     old = {k: v for k, v in to_dict(DecodeConfig()).items() if k != "refine"}
     assert from_dict(DecodeConfig, old).refine.enabled is False
-    assert dataclasses.replace(cfg.refine, enabled=False) != cfg.refine
+    with pytest.raises(TypeError, match="enabled"):  # wrong kinds are one-line errors
+        from_dict(DecodeConfig, {"refine": {"enabled": "yes"}})
 
 
 def test_large_images_are_refined_reduced():
