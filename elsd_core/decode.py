@@ -17,10 +17,15 @@ from elsd_core.lines import cal_to_segments
 OFFSET_LIMIT = 1.5
 
 
-def ncs_score(mid_logits: torch.Tensor, cen_logits: torch.Tensor, power: float = 0.5) -> torch.Tensor:
-    """Non-centerness suppression: P = sigmoid(mid) * sigmoid(cen) ** power. (B,1,H,W) -> same."""
+def ncs_score(mid_logits: torch.Tensor, cen_logits: torch.Tensor | None,
+              power: float = 0.5) -> torch.Tensor:
+    """Non-centerness suppression: P = sigmoid(mid) * sigmoid(cen) ** power. (B,1,H,W) -> same.
+    ``cen_logits`` may be None when ``power`` is 0."""
     p = torch.sigmoid(mid_logits)
     if power:
+        if cen_logits is None:
+            raise ValueError("NCS (centerness_power > 0) needs the centerness map, but the "
+                             "network was fused without its centerness head")
         p = p * torch.sigmoid(cen_logits).pow(power)
     return p
 
@@ -102,7 +107,7 @@ def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) ->
         ``valid`` (B, K) bool (score > threshold and length >= min_length),
         ``index`` (B, K) flat index of each midpoint pixel.
     """
-    score = ncs_score(maps["mid_logits"], maps["cen_logits"], cfg.centerness_power)
+    score = ncs_score(maps["mid_logits"], maps.get("cen_logits"), cfg.centerness_power)
     if cfg.line_nms > 0:
         score = line_nms(score, maps, cfg.line_nms)
     score = nms(score, cfg.nms_kernel)

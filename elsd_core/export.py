@@ -164,8 +164,10 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
     net = detector.net.eval()
     if next(net.parameters()).device.type != "cpu":
         raise ExportError("export runs on the CPU: load the model with device='cpu'")
-    names = tuple(n for n in MAP_NAMES if n != "desc_map" or net.descriptor is not None)
     s = config.input_size
+    with torch.no_grad():  # the maps this network gives (no cen_logits if fused without NCS)
+        given = net(torch.zeros(1, 3, s, s), descriptors=net.descriptor is not None)
+    names = tuple(n for n in MAP_NAMES if n in given)
     module = _dense_maps_module(net, names)
     axes = {INPUT_NAME: {0: "batch"}}
     if dynamic:

@@ -100,7 +100,8 @@ class Detector:
         self.config: ModelConfig = config
         from elsd_core.model.fuse import fuse_for_inference
 
-        self.net = fuse_for_inference(net.eval())
+        # Without NCS the centerness map is never read: leave its head out (faster).
+        self.net = fuse_for_inference(net.eval(), centerness=decode_cfg.centerness_power != 0)
         if self.device.type == "cpu":
             self.net = self.net.to(memory_format=torch.channels_last)
         if freeze is None:

@@ -59,3 +59,12 @@ def test_line_nms_keeps_different_segments_at_neighbouring_pixels():
     assert (line_nms(score, maps, 1.5) > 0).sum() == 2
     maps["angle"][0, 0, 9, 8] = 1.0  # theta = pi: the same line, endpoints swapped
     assert (line_nms(score, maps, 1.5) > 0).sum() == 1
+
+
+def test_ncs_without_a_centerness_map():
+    from elsd_core.decode import ncs_score
+
+    mid = torch.randn(1, 1, 4, 4)
+    torch.testing.assert_close(ncs_score(mid, None, power=0.0), torch.sigmoid(mid))
+    with pytest.raises(ValueError, match="centerness"):
+        ncs_score(mid, None, power=0.5)

@@ -129,3 +129,27 @@ def test_fixed_export_of_deformable_model(tmp_path):
     det = Detector("random:lite", device="cpu", input_size=64)
     result = export_onnx(det, tmp_path / "lite.onnx")
     assert result["worst"] < 1e-4 and (tmp_path / "lite.onnx").is_file()
+
+
+def test_export_without_ncs_leaves_the_centerness_map_out(tmp_path, rng):
+    """A decoding without NCS (the default model's) fuses the network without its
+    centerness head; the export has no cen_logits output and still detects the same lines."""
+    import dataclasses
+
+    from elsd_core.backends.onnx import OnnxDetector
+    from elsd_core.checkpoint import save_checkpoint
+    from elsd_core.config import preset
+    from elsd_core.export import export_onnx
+    from elsd_core.inference import Detector
+    from elsd_core.model.elsd import ELSD
+
+    config = preset("tiny", input_size=64)
+    config = dataclasses.replace(config, decode=dataclasses.replace(
+        config.decode, centerness_power=0.0, threshold=0.0, max_lines=50))
+    ckpt = save_checkpoint(tmp_path / "m.pt", ELSD(config), config)
+    det = Detector(ckpt, device="cpu")
+    result = export_onnx(det, tmp_path / "m.onnx")
+    onnx_det = OnnxDetector(result["path"])
+    assert "cen_logits" not in onnx_det.net.outputs and "mid_logits" in onnx_det.net.outputs
+    img = rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    np.testing.assert_allclose(onnx_det.detect(img)["lines"], det.detect(img)["lines"], atol=1e-2)

@@ -111,3 +111,21 @@ def test_line_nms_drops_near_duplicate_segments(monkeypatch):
         assert len(out["lines"]) == expected, (nms_kernel, line_nms)
     peak = 1 / (1 + np.exp(-4.0)) * 0.5 ** d.centerness_power  # NCS with P_cen = 0.5
     assert out["scores"][0] == pytest.approx(peak, rel=1e-5)
+
+
+@pytest.mark.parametrize("power", [0.0, 0.5])
+def test_centerness_head_runs_only_when_the_decoding_reads_it(tmp_path, rng, power):
+    import dataclasses
+
+    from elsd_core.config import preset
+    from elsd_core.model.elsd import ELSD
+
+    config = preset("tiny", input_size=64)
+    config = dataclasses.replace(config, decode=dataclasses.replace(config.decode,
+                                                                    centerness_power=power))
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, ELSD(config), config)
+    det = Detector(path, device="cpu")
+    x, _ = det._prepare([rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)])
+    assert ("cen_logits" in det.forward_maps(x)) == (power != 0)
+    det.detect(rng.integers(0, 255, (50, 70, 3), dtype=np.uint8))

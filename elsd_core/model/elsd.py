@@ -43,7 +43,7 @@ class ELSD(nn.Module):
             self.descriptor = DescriptorHead(c, config.descriptor_map_channels)
             self.pooling = LinePooling(config.descriptor_map_channels, config.descriptor_dim,
                                        config.pooling)
-        # Set by elsd_core.model.fuse.fuse_for_inference: the four detector heads as one.
+        # Set by elsd_core.model.fuse.fuse_for_inference: the detector heads as one.
         self.fused_heads: nn.Module | None = None
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
@@ -57,7 +57,8 @@ class ELSD(nn.Module):
         Returns:
             dict, with Hh = Wh = S * 2 / feature_stride (the head resolution):
             ``mid_logits`` (B, 1, Hh, Wh): midpoint logits;
-            ``cen_logits`` (B, 1, Hh, Wh): line-centerness logits;
+            ``cen_logits`` (B, 1, Hh, Wh): line-centerness logits (absent when the network
+            was fused for inference without its centerness head);
             ``angle`` (B, 1, Hh, Wh): theta / pi in [0, 1];
             ``angle_vec`` (B, 2, Hh, Wh): (cos 2 theta, sin 2 theta), only with
             ``angle_encoding="doubled"``;
@@ -68,16 +69,17 @@ class ELSD(nn.Module):
         """
         feat = self.backbone((image - self.mean) / self.std)
         if self.fused_heads is not None:
-            mid, cen, geo, offset = self.fused_heads(feat)
+            heads = self.fused_heads(feat)
         else:
-            mid, cen, offset = self.midpoint(feat), self.centerness(feat), self.offset(feat)
-            geo = self.geometry(feat).contiguous()  # vectorised element-wise ops below
-        out = {
-            "mid_logits": mid,
-            "cen_logits": cen,
-            "length": nn.functional.softplus(geo[:, -1:]),
-            "offset": offset,
-        }
+            heads = {"mid": self.midpoint(feat), "cen": self.centerness(feat),
+                     "geo": self.geometry(feat).contiguous(),  # vectorised element-wise ops
+                     "offset": self.offset(feat)}
+        geo = heads["geo"]
+        out = {"mid_logits": heads["mid"]}
+        if "cen" in heads:
+            out["cen_logits"] = heads["cen"]
+        out["length"] = nn.functional.softplus(geo[:, -1:])
+        out["offset"] = heads["offset"]
         if self.doubled:
             vec = geo[:, :2]
             two_theta = torch.atan2(vec[:, 1:], vec[:, :1])  # (-pi, pi]

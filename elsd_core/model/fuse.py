@@ -1,5 +1,5 @@
 """Inference-time rewrites of a network that keep its outputs: BatchNorm folded into the
-preceding convolution, and the four detector heads merged into one."""
+preceding convolution, and the detector heads merged into one."""
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -32,14 +32,16 @@ def fuse_batchnorm(module: nn.Module) -> nn.Module:
     return module
 
 
-def fuse_for_inference(net: "ELSD") -> "ELSD":
+def fuse_for_inference(net: "ELSD", centerness: bool = True) -> "ELSD":
     """BatchNorm folding plus, for plain (non-deformable) heads, the merged detector heads
     (:class:`elsd_core.model.fuse_heads.FusedDetectorHeads`), in place; eval mode only.
+    ``centerness=False`` leaves the centerness head out of the merged heads: the outputs
+    then have no ``cen_logits`` (for decodings without NCS, ``centerness_power == 0``).
     The result cannot be trained or saved as a training checkpoint. Returns ``net``."""
     from elsd_core.model.fuse_heads import FusedDetectorHeads
 
     fuse_batchnorm(net.eval())
     if isinstance(net.midpoint.first, nn.Conv2d) and isinstance(net.centerness.first, nn.Conv2d):
-        net.fused_heads = FusedDetectorHeads(net.midpoint, net.centerness, net.geometry,
-                                             net.offset).eval()
+        net.fused_heads = FusedDetectorHeads(net.midpoint, net.centerness if centerness else None,
+                                             net.geometry, net.offset).eval()
     return net

@@ -9,6 +9,9 @@ layers:
 - the four first 3x3 convolutions become one convolution with their filters stacked;
 - the localization bodies (midpoint + centerness) and the regression bodies (geometry +
   offset) each become one grouped convolution per layer (groups = 2);
+- the centerness head can be left out (``centerness=None``) when the decoding does not use
+  it (``DecodeConfig.centerness_power == 0``, as in the default model): measured on the
+  default model (frozen, 256 input, 2 threads), the network went from 11.3 to 9.7 ms;
 - the four 4x4 deconvolutions become one deconvolution with block-diagonal weights, padded
   to a multiple of 4 output channels (faster in oneDNN); its output is made contiguous
   so the element-wise operations on the maps run vectorised.
@@ -28,14 +31,24 @@ def _convs(seq: nn.Sequential) -> list[nn.Conv2d]:
     return [m for m in seq if isinstance(m, nn.Conv2d)]
 
 
-def _grouped(a: nn.Conv2d, b: nn.Conv2d) -> nn.Conv2d:
-    """Two convolutions of the same shape -> one with groups=2: (B, 2C, H, W) -> (B, 2C', H, W)."""
-    conv = nn.Conv2d(a.in_channels * 2, a.out_channels * 2, a.kernel_size, a.stride,
-                     a.padding, a.dilation, groups=2)
+def _grouped(convs: list[nn.Conv2d]) -> nn.Conv2d:
+    """k convolutions of the same shape -> one with groups=k: (B, kC, H, W) -> (B, kC', H, W)."""
+    a, k = convs[0], len(convs)
+    conv = nn.Conv2d(a.in_channels * k, a.out_channels * k, a.kernel_size, a.stride,
+                     a.padding, a.dilation, groups=k)
     with torch.no_grad():
-        conv.weight.copy_(torch.cat([a.weight, b.weight]))
-        conv.bias.copy_(torch.cat([a.bias, b.bias]))
+        conv.weight.copy_(torch.cat([c.weight for c in convs]))
+        conv.bias.copy_(torch.cat([c.bias for c in convs]))
     return conv
+
+
+def _grouped_body(bodies: list[list[nn.Conv2d]]) -> nn.Sequential:
+    """Parallel conv + ReLU stacks (one list of convolutions per head) -> one stack of
+    grouped convolutions: (B, k C, H, W) -> (B, k C', H, W)."""
+    layers = []
+    for convs in zip(*bodies):
+        layers += [_grouped(list(convs)), nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
 
 
 def _same_shape(convs: list[nn.Conv2d]) -> bool:
@@ -45,19 +58,20 @@ def _same_shape(convs: list[nn.Conv2d]) -> bool:
 
 
 class FusedDetectorHeads(nn.Module):
-    """The four detector heads as one module: shared feature (B, C, h, w) ->
-    ``(mid_logits (B,1,2h,2w), cen_logits (B,1,2h,2w), geometry (B,G,2h,2w),
-    offset (B,2,2h,2w))``, G = 2 (direct angle) or 3 (doubled angle)."""
+    """The detector heads as one module: shared feature (B, C, h, w) -> dict with
+    ``mid`` (B,1,2h,2w), ``cen`` (B,1,2h,2w; absent when built with ``centerness=None``),
+    ``geo`` (B,G,2h,2w), G = 2 (direct angle) or 3 (doubled angle), and ``offset``
+    (B,2,2h,2w)."""
 
-    def __init__(self, midpoint: LocalizationHead, centerness: LocalizationHead,
+    def __init__(self, midpoint: LocalizationHead, centerness: LocalizationHead | None,
                  geometry: RegressionHead, offset: RegressionHead) -> None:
         super().__init__()
-        if not (isinstance(midpoint.first, nn.Conv2d) and isinstance(centerness.first, nn.Conv2d)):
+        local = [midpoint] if centerness is None else [midpoint, centerness]
+        if not all(isinstance(h.first, nn.Conv2d) for h in local):
             raise ValueError("only heads with a plain first convolution can be fused")
-        loc = [[midpoint.first, *_convs(midpoint.body)],
-               [centerness.first, *_convs(centerness.body)]]
+        loc = [[h.first, *_convs(h.body)] for h in local]
         reg = [_convs(geometry.body), _convs(offset.body)]
-        firsts = [loc[0][0], loc[1][0], reg[0][0], reg[1][0]]
+        firsts = [body[0] for body in loc] + [reg[0][0], reg[1][0]]
         if not _same_shape(firsts) or firsts[0].groups != 1:
             raise ValueError("the heads' first convolutions differ in shape")
         self.split = [c.out_channels for c in firsts]
@@ -66,15 +80,10 @@ class FusedDetectorHeads(nn.Module):
         with torch.no_grad():
             self.first.weight.copy_(torch.cat([c.weight for c in firsts]))
             self.first.bias.copy_(torch.cat([c.bias for c in firsts]))
-        layers = []
-        for a, b in zip(loc[0][1:], loc[1][1:]):
-            layers += [_grouped(a, b), nn.ReLU(inplace=True)]
-        self.loc_body = nn.Sequential(*layers)
-        layers = []
-        for a, b in zip(reg[0][1:], reg[1][1:]):
-            layers += [_grouped(a, b), nn.ReLU(inplace=True)]
-        self.reg_body = nn.Sequential(*layers)
-        ups = [midpoint.up, centerness.up, geometry.up, offset.up]
+        self.loc_body = _grouped_body([body[1:] for body in loc])
+        self.reg_body = _grouped_body([body[1:] for body in reg])
+        ups = [h.up for h in local] + [geometry.up, offset.up]
+        self.names = ["mid", "cen"][:len(local)] + ["geo", "offset"]
         self.outs = [u.out_channels for u in ups]
         n_out = -(-sum(self.outs) // 4) * 4
         self.up = nn.ConvTranspose2d(sum(u.in_channels for u in ups), n_out,
@@ -87,10 +96,10 @@ class FusedDetectorHeads(nn.Module):
                 i, o = i + u.in_channels, o + u.out_channels
             self.up.bias.zero_()
             self.up.bias[:o] = torch.cat([u.bias for u in ups])
-        self.n_loc = self.split[0] + self.split[1]
+        self.n_loc = sum(self.split[:len(local)])
 
-    def forward(self, feat: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def forward(self, feat: torch.Tensor) -> dict[str, torch.Tensor]:
         x = torch.relu(self.first(feat))
         x = torch.cat([self.loc_body(x[:, :self.n_loc]), self.reg_body(x[:, self.n_loc:])], 1)
         maps = self.up(x).contiguous()
-        return tuple(maps[:, :sum(self.outs)].split(self.outs, dim=1))
+        return dict(zip(self.names, maps[:, :sum(self.outs)].split(self.outs, dim=1)))

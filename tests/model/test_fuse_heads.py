@@ -41,3 +41,15 @@ def test_deformable_heads_are_left_separate():
     assert fuse_for_inference(net).fused_heads is None
     with pytest.raises(ValueError, match="plain first convolution"):
         FusedDetectorHeads(net.midpoint, net.centerness, net.geometry, net.offset)
+
+
+def test_heads_fused_without_centerness_give_the_other_maps():
+    net = _trained_like(preset("tiny", input_size=64))
+    fused = fuse_for_inference(copy.deepcopy(net), centerness=False)
+    x = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        a, b = net(x), fused(x)
+    assert "cen_logits" in a and "cen_logits" not in b
+    assert set(b) == set(a) - {"cen_logits"}
+    for k in b:
+        torch.testing.assert_close(b[k], a[k], atol=1e-5, rtol=1e-4)
