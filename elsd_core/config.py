@@ -54,9 +54,11 @@ class DecodeConfig:
     nms_kernel: int = 3  # max-pooling window of the midpoint NMS
     centerness_power: float = 0.5  # exponent of the centerness in NCS; 0 disables NCS
     min_length: float = 1.0  # drop segments shorter than this, in head-map pixels
-    # Line NMS (before top-K, in head-map pixels): drop a pixel's segment when both its
-    # endpoints lie within this distance of a better-scored 8-neighbour's; 0 disables it.
+    # Line NMS (before top-K, in head-map pixels): drop a pixel's segment when a
+    # better-scored 8-neighbour's segment is parallel to it (within line_nms_angle degrees)
+    # and that neighbour's midpoint lies within line_nms of its line; 0 disables it.
     line_nms: float = 0.0
+    line_nms_angle: float = 10.0
     refine: RefineConfig = field(default_factory=RefineConfig)
 
 

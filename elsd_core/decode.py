@@ -54,13 +54,15 @@ def nms(score: torch.Tensor, kernel: int = 3) -> torch.Tensor:
     return score * (score == max_filter(score, kernel))
 
 
-def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float) -> torch.Tensor:
+def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float,
+             angle_deg: float = 10.0) -> torch.Tensor:
     """Line NMS on the dense maps (not in the paper): zero the score of every pixel whose
-    decoded segment nearly repeats the segment of a better-scored 8-neighbour, i.e. both
-    endpoints within ``distance`` head pixels (either endpoint order). The dense
-    regression targets train the 3x3 block around a midpoint to decode its segment, so
-    such near-copies are common, while a max-pooling NMS also removes *different*
-    segments whose midpoints are neighbours (parallel edges, crossings).
+    decoded segment lies on the line of a better-scored 8-neighbour's segment: directions
+    within ``angle_deg`` and the neighbour's midpoint within ``distance`` head pixels of
+    the pixel's line (measured along its normal). The dense regression targets train the
+    3x3 block around a midpoint to decode its segment, so such near-copies are common,
+    while a max-pooling NMS also removes *different* segments whose midpoints are
+    neighbours (parallel edges, crossings, short segments side by side).
 
     Ties go to the neighbour earlier in raster order. (B, 1, H, W) -> (B, 1, H, W).
     """
@@ -69,14 +71,13 @@ def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float
                             torch.arange(w, device=score.device, dtype=score.dtype), indexing="ij")
     offset = maps["offset"].clamp(-OFFSET_LIMIT, OFFSET_LIMIT).to(score.dtype)
     theta = maps["angle"][:, 0].to(score.dtype) * math.pi
-    half = maps["length"][:, 0].to(score.dtype) * (max(h, w) / 2)
-    # Per pixel: centre (cx, cy) and half-vector (ux, uy); endpoints are c +- u.
-    geo = torch.stack([xs + offset[:, 0], ys + offset[:, 1], half * torch.cos(theta),
-                       half * torch.sin(theta)], 1)  # (B, 4, H, W)
+    # Per pixel: midpoint (cx, cy) and direction (ux, uy).
+    geo = torch.stack([xs + offset[:, 0], ys + offset[:, 1], torch.cos(theta),
+                       torch.sin(theta)], 1)  # (B, 4, H, W)
     geo_pad = F.pad(geo, (1, 1, 1, 1))
     score_pad = F.pad(score, (1, 1, 1, 1), value=float("-inf"))
     cx, cy, ux, uy = geo.unbind(1)
-    d2 = distance * distance
+    min_cos = math.cos(math.radians(angle_deg))
     suppressed = torch.zeros_like(score[:, 0], dtype=torch.bool)
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
@@ -84,19 +85,12 @@ def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float
                 continue
             n_geo = geo_pad[:, :, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
             n_score = score_pad[:, 0, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-            dcx, dcy = cx - n_geo[:, 0], cy - n_geo[:, 1]
-            same = _worse_pair(dcx, dcy, ux - n_geo[:, 2], uy - n_geo[:, 3])
-            swapped = _worse_pair(dcx, dcy, ux + n_geo[:, 2], uy + n_geo[:, 3])
+            parallel = (ux * n_geo[:, 2] + uy * n_geo[:, 3]).abs() >= min_cos
+            across = ((n_geo[:, 0] - cx) * -uy + (n_geo[:, 1] - cy) * ux).abs() < distance
             earlier = dy < 0 or (dy == 0 and dx < 0)
             better = (n_score > score[:, 0]) | ((n_score == score[:, 0]) & earlier)
-            suppressed |= better & (torch.minimum(same, swapped) < d2)
+            suppressed |= better & parallel & across
     return score * ~suppressed[:, None]
-
-
-def _worse_pair(dcx, dcy, dux, duy):
-    """max(|dc + du|^2, |dc - du|^2): the farther of two endpoint pairs of segments
-    c +- u and c' +- u', given dc = c - c' and du = u - u' (same endpoint order)."""
-    return torch.maximum((dcx + dux) ** 2 + (dcy + duy) ** 2, (dcx - dux) ** 2 + (dcy - duy) ** 2)
 
 
 def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) -> dict[str, torch.Tensor]:
@@ -109,7 +103,7 @@ def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) ->
     """
     score = ncs_score(maps["mid_logits"], maps.get("cen_logits"), cfg.centerness_power)
     if cfg.line_nms > 0:
-        score = line_nms(score, maps, cfg.line_nms)
+        score = line_nms(score, maps, cfg.line_nms, cfg.line_nms_angle)
     score = nms(score, cfg.nms_kernel)
     b, _, h, w = score.shape
     k = min(cfg.max_lines, h * w)

@@ -68,3 +68,16 @@ def test_ncs_without_a_centerness_map():
     torch.testing.assert_close(ncs_score(mid, None, power=0.0), torch.sigmoid(mid))
     with pytest.raises(ValueError, match="centerness"):
         ncs_score(mid, None, power=0.5)
+
+
+def test_line_nms_angle_tolerance_and_lengths():
+    from elsd_core.decode import line_nms
+
+    maps = _maps()
+    score = torch.zeros(1, 1, 16, 16)
+    score[0, 0, 8, 8], score[0, 0, 8, 9] = 0.9, 0.8  # collinear neighbours
+    maps["length"][0, 0, 8, 9] = 0.05  # much shorter: still the same line
+    assert (line_nms(score, maps, 0.5) > 0).sum() == 1
+    maps["angle"][0, 0, 8, 9] = 5 / 180  # turned by 5 degrees
+    assert (line_nms(score, maps, 0.5, angle_deg=10) > 0).sum() == 1
+    assert (line_nms(score, maps, 0.5, angle_deg=2) > 0).sum() == 2

@@ -27,6 +27,7 @@ class DataConfig:
     flips: bool = True  # random horizontal / vertical flips
     rotate: bool = True  # random 90-degree rotations
     photometric: bool = True  # brightness / contrast / noise jitter
+    clutter: float = 0.0  # probability of curved clutter per image (elsd_core.data.clutter)
     pairs: bool = True  # make homography pairs (needed for the descriptor loss)
     workers: int = 2  # DataLoader worker processes (0 = in the main process)
     seed: int = 0

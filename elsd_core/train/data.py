@@ -1,5 +1,6 @@
-"""Training samples: a source of (image, lines), resized to the network input, augmented,
-and paired with a random homography of itself for the descriptor loss.
+"""Training samples: a source of (image, lines), resized to the network input, augmented
+(flips, rotations, optional curved clutter, photometric jitter), and paired with a random
+homography of itself for the descriptor loss.
 
 Sample ``i`` of epoch ``e`` depends only on (seed, e, i), so any number of DataLoader
 workers or processes, and a resumed run, see the same data.
@@ -12,6 +13,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
+from elsd_core.data.clutter import add_clutter
 from elsd_core.data.transforms import flip_rotate, photometric, resize_sample
 from elsd_core.train.config import DataConfig
 
@@ -82,6 +84,8 @@ class TrainSamples(torch.utils.data.Dataset):
                                      self.size)
         if self.augment:
             image, lines = flip_rotate(image, lines, rng, cfg.flips, cfg.rotate)
+            if cfg.clutter > 0 and rng.random() < cfg.clutter:
+                image, lines = add_clutter(image, lines, rng)
         item = {"image0": image, "lines0": lines}
         if self.pairs:
             from elsd_core.data.synthetic.pairs import homography_pair
