@@ -22,7 +22,10 @@ def main() -> None:
     ap.add_argument("--nms-kernel", type=int, default=None,
                     help="midpoint NMS window (1: no pixel NMS, e.g. with --line-nms)")
     ap.add_argument("--line-nms", type=float, default=None,
-                    help="line NMS distance in head-map pixels (0: off)")
+                    help="line NMS: a segment is dropped when a better-scored neighbour's "
+                         "lies on its line within this many head-map pixels (0: off)")
+    ap.add_argument("--line-nms-angle", type=float, default=None,
+                    help="line NMS: ... and within this many degrees of its direction")
     ap.add_argument("--duplicate-distance", type=float, default=None,
                     help="px: refined segments this close to a better one are dropped")
     ap.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
@@ -39,7 +42,8 @@ def main() -> None:
     decode = {k: v for k, v in (("threshold", args.threshold),
                                 ("centerness_power", args.centerness_power),
                                 ("nms_kernel", args.nms_kernel),
-                                ("line_nms", args.line_nms)) if v is not None}
+                                ("line_nms", args.line_nms),
+                                ("line_nms_angle", args.line_nms_angle)) if v is not None}
     refine = {k: v for k, v in (("enabled", args.refine),
                                 ("duplicate_distance", args.duplicate_distance)) if v is not None}
     if refine:

@@ -20,7 +20,7 @@ def test_package_sets_decoding_and_halves_weights(tmp_path):
     dst = tmp_path / "shipped.pt"
     r = subprocess.run([sys.executable, str(SCRIPT), str(src), str(dst), "--threshold", "0.15",
                         "--centerness-power", "0", "--refine", "--note", "test", "--nms-kernel", "1",
-                        "--line-nms", "1", "--duplicate-distance", "6"],
+                        "--line-nms", "1", "--line-nms-angle", "7", "--duplicate-distance", "6"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     blob = torch.load(dst, weights_only=True)
@@ -30,6 +30,7 @@ def test_package_sets_decoding_and_halves_weights(tmp_path):
     assert cfg.decode.threshold == 0.15 and cfg.decode.centerness_power == 0
     assert cfg.decode.refine.enabled and not config.decode.refine.enabled
     assert cfg.decode.nms_kernel == 1 and cfg.decode.line_nms == 1.0
+    assert cfg.decode.line_nms_angle == 7.0
     assert cfg.decode.refine.duplicate_distance == 6.0
     r = subprocess.run([sys.executable, str(SCRIPT), str(dst), str(tmp_path / "off.pt"),
                         "--no-refine"], capture_output=True, text=True)
