@@ -2,7 +2,7 @@
 
 Every edge of a synthetic scene is straight, so a network trained on them learns that any
 edge is a line; on real photographs it then fires all over foliage, flowers and food
-(docs/model-card.md, "Known limits"). This augmentation pastes shapes whose outlines are
+(docs/model-card.md, "Curved clutter"). This augmentation pastes shapes whose outlines are
 curved, never straight, over a training image, and cuts the ground-truth lines they hide:
 
 - *blobs*: filled star-convex shapes, radius r(phi) = r0 (1 + sum_k a_k cos(k phi + p_k))

@@ -1,4 +1,4 @@
-"""Inference-time merging of the four detector heads into one wider head.
+"""Inference-time merging of the detector heads into one wider head.
 
 The midpoint, centerness, geometry and offset heads (``elsd_core.model.heads``) each run
 a few 16-channel convolutions on the same shared feature; on a CPU such narrow layers run
