@@ -224,6 +224,8 @@ def _open_once(path: Path, mode: str) -> h5py.File:
                 f"{str(path)!r} is open in another program (close it there, or use another file)"
             ) from None
         if path.exists() and not h5py.is_hdf5(path):
+            if mode == "r":
+                raise ResultsFileError(f"{str(path)!r} is not an HDF5 results file") from None
             raise ResultsFileError(
                 f"{str(path)!r} exists and is not an HDF5 file; not touching it "
                 "(delete it or choose another file)"

@@ -128,4 +128,5 @@ def test_info(runner, feats, tmp_path):
     assert r.exit_code == 2 and "no such file" in r.stderr
     (tmp_path / "t.h5").write_text("text")
     r = runner.invoke(app, ["info", str(tmp_path / "t.h5")])
-    assert r.exit_code == 2 and "not an HDF5 file" in r.stderr
+    assert r.exit_code == 2 and "is not an HDF5 results file" in r.stderr
+    assert "not touching it" not in r.stderr  # reading never writes: no advice to delete
