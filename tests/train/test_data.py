@@ -17,6 +17,7 @@ def test_clutter_probability_controls_the_augmentation():
     plain = TrainSamples(_source, 8, 64, cfg, augment=True, pairs=False)
     cluttered = TrainSamples(_source, 8, 64, dataclasses.replace(cfg, clutter=1.0),
                              augment=True, pairs=False)
+    visible = 0.0
     for i in range(8):
         a, b = plain[i], cluttered[i]
         np.testing.assert_array_equal(a["image0"], _source(0)[0])
@@ -24,3 +25,5 @@ def test_clutter_probability_controls_the_augmentation():
         # the visible pieces of the edge stay on it
         assert b["lines0"].shape[1:] == (2, 2)
         np.testing.assert_allclose(b["lines0"][..., 0], 31.5, atol=0.5)
+        visible += np.abs(b["lines0"][:, 1, 1] - b["lines0"][:, 0, 1]).sum()
+    assert 0 < visible < 8 * 63  # some of the edge is hidden, some is not
