@@ -46,16 +46,15 @@ def _fill(mask: np.ndarray, outline: np.ndarray) -> None:
 
 def _paint(image: np.ndarray, alpha: np.ndarray, colors: np.ndarray,
            rng: np.random.Generator) -> np.ndarray:
-    """Blend noise-modulated colours into ``image`` (float32 HxWx3) with ``alpha`` (HxW in
-    [0, 1]); ``colors`` is one RGB triple or an (H, W, 3) colour image."""
+    """Blend a noise-modulated colour image ``colors`` (HxWx3) into ``image`` (float32
+    HxWx3) with ``alpha`` (HxW in [0, 1])."""
     h, w = alpha.shape
     tile = noise_tile()
     ox, oy = rng.integers(0, tile.shape[0], 2)
     reps = (-(-h // tile.shape[0]) + 1, -(-w // tile.shape[1]) + 1)
     tex = np.tile(tile, reps)[oy:oy + h, ox:ox + w]
     shade = 1.0 + rng.uniform(0.1, 0.5) * tex[..., None]
-    colors = np.asarray(colors, np.float32)
-    fill = np.clip((colors if colors.ndim == 3 else colors[None, None]) * shade, 0, 255)
+    fill = np.clip(colors.astype(np.float32) * shade, 0, 255)
     a = alpha[..., None]
     return image * (1 - a) + fill * a
 
