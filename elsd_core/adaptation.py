@@ -12,6 +12,13 @@ detected line lies within ``tolerance`` pixels (root of the summed squared endpo
 distances, as in sAP). Candidates are taken by descending support (ties: their score), each
 suppressing the candidates within ``tolerance`` of it, and a kept line is the average of
 its matches in the supporting views. Lines with support below ``min_support`` are dropped.
+
+With ``agree_lsd`` > 0 the network's lines are also checked against classical geometry
+(after the LSD rectifier of ScaleLSD and DeepLSD's use of LSD): OpenCV LSD runs on the same
+views, its lines are voted on the same way, and a network line is kept only when at least
+``agree_lsd`` of its length lies on those stable LSD lines (within ``agree_distance`` px
+across and ``agree_angle`` degrees), so that texture the network fires on, which LSD does
+not see as a line in most views, is left out of the labels.
 """
 from __future__ import annotations
 
@@ -37,6 +44,11 @@ class AdaptationConfig:
         batch_size: views per network call.
         patch, perspective, scale, rotation: passed to
             :func:`~elsd_core.data.synthetic.pairs.sample_homography`.
+        agree_lsd: 0 = off; else the fraction of a line's length that must lie on the
+            voted LSD lines of the same views (:func:`lsd_coverage`).
+        agree_distance, agree_angle: px across and degrees for that check.
+        min_length: px; shorter kept lines are dropped (short pieces are where curved
+            outlines pass for lines, in the network's and in LSD's eyes alike).
     """
 
     homographies: int = 20
@@ -48,22 +60,36 @@ class AdaptationConfig:
     perspective: float = 0.1
     scale: float = 0.15
     rotation: float = float(np.pi / 8)
+    agree_lsd: float = 0.0
+    agree_distance: float = 2.0
+    agree_angle: float = 5.0
+    min_length: float = 0.0
+
+
+def sample_views(size: tuple[int, int], cfg: AdaptationConfig,
+                 rng: np.random.Generator) -> np.ndarray:
+    """(V, 3, 3) homographies image -> view: the identity, then ``cfg.homographies``
+    random ones for an image of ``size`` (W, H)."""
+    return np.stack([np.eye(3)] + [sample_homography(size, rng, cfg.patch, cfg.perspective,
+                                                     cfg.scale, cfg.rotation)
+                                   for _ in range(cfg.homographies)])
 
 
 def detect_views(detector, image: np.ndarray, cfg: AdaptationConfig,
-                 rng: np.random.Generator) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    """Detect lines in the image and in ``cfg.homographies`` random warps of it.
+                 rng: np.random.Generator | None = None, Hs: np.ndarray | None = None,
+                 ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """Detect lines in the image and in random warps of it.
 
     Args:
         detector: anything with ``detect_batch(images) -> [{"lines", "scores"}]``.
         image: (H, W, 3) uint8.
+        rng: draws the views (:func:`sample_views`) unless ``Hs`` gives them.
     Returns:
         lines: V arrays (N_v, 2, 2) mapped back to pixels of ``image``; scores: V arrays
         (N_v,); Hs: (V, 3, 3) homographies image -> view (Hs[0] is the identity).
     """
     h, w = image.shape[:2]
-    Hs = [np.eye(3)] + [sample_homography((w, h), rng, cfg.patch, cfg.perspective, cfg.scale,
-                                          cfg.rotation) for _ in range(cfg.homographies)]
+    Hs = list(sample_views((w, h), cfg, rng) if Hs is None else Hs)
     lines, scores = [], []
     for start in range(0, len(Hs), cfg.batch_size):
         chunk = Hs[start:start + cfg.batch_size]
@@ -165,4 +191,62 @@ def homographic_adaptation(detector, image: np.ndarray, cfg: AdaptationConfig = 
     rng = np.random.default_rng(0) if rng is None else rng
     lines, scores, Hs = detect_views(detector, image, cfg, rng)
     h, w = image.shape[:2]
-    return aggregate_views(lines, scores, Hs, (w, h), cfg)
+    out = aggregate_views(lines, scores, Hs, (w, h), cfg)
+    if cfg.agree_lsd > 0 and len(out["lines"]):
+        stable = aggregate_views(*detect_views(LsdViews(), image, cfg, Hs=Hs), (w, h), cfg)
+        cover = lsd_coverage(out["lines"], stable["lines"], cfg.agree_distance,
+                             cfg.agree_angle)
+        keep = cover >= cfg.agree_lsd
+        out = {k: v[keep] for k, v in out.items()}
+    if cfg.min_length > 0:
+        keep = np.linalg.norm(out["lines"][:, 1] - out["lines"][:, 0], axis=-1) >= cfg.min_length
+        out = {k: v[keep] for k, v in out.items()}
+    return out
+
+
+class LsdViews:
+    """OpenCV LSD with the ``detect_batch`` interface of a Detector (for :func:`detect_views`)."""
+
+    def __init__(self) -> None:
+        from elsd_core.baselines import lsd_detector
+
+        self._lsd = lsd_detector()
+
+    def detect_batch(self, images: list[np.ndarray]) -> list[dict]:
+        return [dict(zip(("lines", "scores"), self._lsd(img))) for img in images]
+
+
+def lsd_coverage(lines: np.ndarray, reference: np.ndarray, distance: float = 2.0,
+                 angle_deg: float = 5.0, samples: int = 32) -> np.ndarray:
+    """Fraction of each line's length that lies on some reference segment.
+
+    A point of ``lines`` (``samples`` evenly spread per line) is covered when a reference
+    segment within ``angle_deg`` of the line's direction passes within ``distance`` px of
+    it (perpendicular distance, the point's projection inside the segment).
+
+    Args:
+        lines: (N, 2, 2), reference: (M, 2, 2), same pixels.
+    Returns:
+        (N,) float in [0, 1].
+    """
+    lines = np.asarray(lines, np.float64).reshape(-1, 2, 2)
+    ref = np.asarray(reference, np.float64).reshape(-1, 2, 2)
+    if len(lines) == 0 or len(ref) == 0:
+        return np.zeros(len(lines))
+    t = (np.arange(samples) + 0.5) / samples
+    pts = lines[:, :1] + t[None, :, None] * (lines[:, 1:] - lines[:, :1])  # (N, S, 2)
+    d_ref = ref[:, 1] - ref[:, 0]
+    len_ref = np.maximum(np.linalg.norm(d_ref, axis=-1), 1e-9)
+    u_ref = d_ref / len_ref[:, None]  # (M, 2)
+    d_line = lines[:, 1] - lines[:, 0]
+    u_line = d_line / np.maximum(np.linalg.norm(d_line, axis=-1, keepdims=True), 1e-9)
+    parallel = np.abs(u_line @ u_ref.T) >= np.cos(np.radians(angle_deg))  # (N, M)
+    out = np.zeros(len(lines))
+    for start in range(0, len(lines), 64):  # (64, S, M) at a time: bounded memory
+        sl = slice(start, start + 64)
+        rel = pts[sl, :, None] - ref[None, None, :, 0]  # (n, S, M, 2)
+        along = (rel * u_ref).sum(-1)
+        across = np.abs(rel[..., 0] * u_ref[:, 1] - rel[..., 1] * u_ref[:, 0])
+        on = (across <= distance) & (along >= 0) & (along <= len_ref) & parallel[sl, None]
+        out[sl] = on.any(-1).mean(-1)
+    return out

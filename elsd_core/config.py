@@ -69,7 +69,14 @@ class ModelConfig:
 
     name: str = "res34"
     backbone: str = "resnet34"  # "resnet34" | "hourglass" | "tiny"
-    input_size: int = 512  # square network input; images are resized to it
+    # Network input side: images are resized to input_size x input_size, or, with
+    # keep_aspect, so that their longer side is input_size (network_input_shape).
+    input_size: int = 512
+    keep_aspect: bool = False
+    # Head pixels per unit of the length map (the length target is rho / length_norm);
+    # 0 = the longer side of the head map, which is what models trained on whole images
+    # at one square size learnt. Crop training (data.crop) fixes it to the crop's head side.
+    length_norm: float = 0.0
     feature_stride: int = 4  # stride of the shared feature (4, or 2 for the lite preset)
     feature_channels: int = 128  # channels of the shared feature
     head_channels: int = 128  # channels inside the detector heads
@@ -96,6 +103,37 @@ class ModelConfig:
     def head_stride(self) -> float:
         """Input pixels per head-map pixel."""
         return self.feature_stride / 2
+
+    def input_shape(self, width: int, height: int) -> tuple[int, int]:
+        """Network input (W, H) for an image of ``width`` x ``height``: see
+        :func:`network_input_shape`."""
+        return network_input_shape(width, height, self.input_size, self.keep_aspect)
+
+
+ARCHITECTURE_FREE_FIELDS = ("name", "input_size", "keep_aspect", "length_norm", "decode")
+
+
+def same_architecture(a: ModelConfig, b: ModelConfig) -> bool:
+    """True when ``a`` and ``b`` build networks with the same weights (they may differ in
+    input size, aspect handling, length normalisation and decoding)."""
+    strip = dict.fromkeys(ARCHITECTURE_FREE_FIELDS)
+    da, db = to_dict(a), to_dict(b)
+    return {k: v for k, v in da.items() if k not in strip} == \
+        {k: v for k, v in db.items() if k not in strip}
+
+
+def network_input_shape(width: int, height: int, size: int,
+                        keep_aspect: bool = False) -> tuple[int, int]:
+    """(W, H) of the network input for an image of ``width`` x ``height``.
+
+    Square ``size`` x ``size``, or with ``keep_aspect`` the longer side ``size`` and the
+    shorter one scaled with it and rounded to a multiple of 32 (at least 32): a 640x480
+    photo at 384 becomes 384x288, at 320 becomes 320x256.
+    """
+    if not keep_aspect:
+        return size, size
+    short = max(32, int(round(size * min(width, height) / max(width, height) / 32)) * 32)
+    return (size, short) if width >= height else (short, size)
 
 
 PRESETS: dict[str, ModelConfig] = {

@@ -93,8 +93,12 @@ def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float
     return score * ~suppressed[:, None]
 
 
-def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) -> dict[str, torch.Tensor]:
+def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig(),
+           length_norm: float = 0.0) -> dict[str, torch.Tensor]:
     """Segments from a batch of dense maps (the keys of ``ELSD.forward``).
+
+    ``length_norm``: head pixels per unit of the length map (``ModelConfig.length_norm``);
+    0 = the longer side of the maps.
 
     Returns a dict of padded tensors, K = min(cfg.max_lines, H*W):
         ``lines`` (B, K, 2, 2) in head-map pixels, ``scores`` (B, K) descending,
@@ -117,7 +121,7 @@ def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig()) ->
     centers = torch.stack([(index % w).to(score.dtype), (index // w).to(score.dtype)], -1)
     centers = centers + offset.clamp(-OFFSET_LIMIT, OFFSET_LIMIT)
     angles = gather("angle")[..., 0] * math.pi
-    lengths = gather("length")[..., 0] * max(h, w)
+    lengths = gather("length")[..., 0] * (length_norm or max(h, w))
     lines = cal_to_segments(centers, angles, lengths)
     valid = (scores > cfg.threshold) & (lengths >= cfg.min_length)
     return {"lines": lines, "scores": scores, "valid": valid, "index": index}

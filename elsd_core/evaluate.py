@@ -138,8 +138,9 @@ class EvalResult:
     heatmap_curve: tuple = ()
 
     def summary(self) -> dict:
-        """The JSON record: exactly :data:`SUMMARY_KEYS`."""
-        out = {k: float(self.metrics[k]) for k in SUMMARY_KEYS[:7]}
+        """The JSON record: exactly :data:`SUMMARY_KEYS` (metrics not computed are None)."""
+        out = {k: None if self.metrics[k] != self.metrics[k] else float(self.metrics[k])
+               for k in SUMMARY_KEYS[:7]}
         out.update(fps=None if self.fps is None else float(self.fps), n_images=self.n_images,
                    method=self.method, dataset=self.dataset)
         return out
@@ -179,7 +180,7 @@ def _progress(console, enabled: bool = True):
 
 def evaluate(samples: list[Sample], method: Method, dataset: str = "",
              cache: str | Path | None = None, console=None, progress: bool = True,
-             warn: Callable[[str], None] | None = None) -> EvalResult:
+             warn: Callable[[str], None] | None = None, heatmap: bool = True) -> EvalResult:
     """Run ``method`` on every sample (or read it from ``cache``) and score it.
 
     Args:
@@ -189,6 +190,8 @@ def evaluate(samples: list[Sample], method: Method, dataset: str = "",
         cache: HDF5 predictions file (created if missing).
         console: rich console for the progress bar and warnings (default: stderr).
         warn: one-line warning sink (default: print on ``console``).
+        heatmap: compute AP^H / F^H (the slow pixel matching); ``False`` leaves them NaN
+            (``--sap-only``: seconds instead of minutes, for validation loops).
     Returns:
         :class:`EvalResult`. Unreadable images are reported through ``warn`` and skipped
         (neither their predictions nor their GT count).
@@ -229,11 +232,14 @@ def evaluate(samples: list[Sample], method: Method, dataset: str = "",
                     if f is not None:
                         write_features(f, s.key, lines, scores, size, model=method.tag)
                         f.flush()
-                for acc in (sap, heat, mid):
+                for acc in (sap, heat, mid) if heatmap else (sap, mid):
                     acc.add(lines, scores, s.lines, size)
                 bar.advance(task)
-            hm_task = bar.add_task("AP^H pixel matching", total=len(heat))
-            hm = heat.compute(progress=lambda: bar.advance(hm_task))
+            if heatmap:
+                hm_task = bar.add_task("AP^H pixel matching", total=len(heat))
+                hm = heat.compute(progress=lambda: bar.advance(hm_task))
+            else:
+                hm = {"APH": float("nan"), "FH": float("nan"), "curve": ()}
     finally:
         if f is not None:
             f.close()
@@ -248,7 +254,8 @@ def evaluate(samples: list[Sample], method: Method, dataset: str = "",
 
 
 def plot_curves(result: EvalResult, out_dir: str | Path) -> list[Path]:
-    """PR-curve PNGs: ``sap_pr.png`` (sAP^5/10/15) and ``heatmap_pr.png`` (AP^H).
+    """PR-curve PNGs: ``sap_pr.png`` (sAP^5/10/15) and ``heatmap_pr.png`` (AP^H, when it
+    was computed).
 
     Returns the written paths.
     """
@@ -270,11 +277,12 @@ def plot_curves(result: EvalResult, out_dir: str | Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
 
+    if len(result.heatmap_curve) != 3:  # AP^H not computed (--sap-only)
+        return paths
     fig, ax = plt.subplots(figsize=(5, 5))
-    if len(result.heatmap_curve) == 3:
-        _, r, p = result.heatmap_curve
-        ax.plot(r, p, marker=".", label=f"APH = {result.metrics['APH']:.1f}, "
-                                        f"FH = {result.metrics['FH']:.1f}")
+    _, r, p = result.heatmap_curve
+    ax.plot(r, p, marker=".", label=f"APH = {result.metrics['APH']:.1f}, "
+                                    f"FH = {result.metrics['FH']:.1f}")
     _finish(ax, title, "heatmap PR")
     paths.append(out_dir / "heatmap_pr.png")
     fig.savefig(paths[-1], dpi=100)

@@ -139,7 +139,8 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
             and its config, with the input size and decoding settings to store).
         path: the ``.onnx`` file; written only if the check passes (atomically).
         dynamic: dynamic height and width (any multiple of 32); else fixed at
-            ``detector.config.input_size``. The batch axis is always dynamic.
+            ``detector.config.input_size``. Always dynamic for ``keep_aspect`` models,
+            whose input shape follows each image's. The batch axis is always dynamic.
         opset: ONNX opset.
         tolerance: bound on :func:`worst_ratio` of the check.
         check_sizes: also check random inputs of these sides (dynamic graphs only). The
@@ -161,6 +162,7 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
 
     path = Path(path)
     config = detector.config
+    dynamic = dynamic or config.keep_aspect
     net = detector.net.eval()
     if next(net.parameters()).device.type != "cpu":
         raise ExportError("export runs on the CPU: load the model with device='cpu'")
@@ -231,4 +233,4 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
     finally:
         tmp.unlink(missing_ok=True)
     return {"path": path, "check": check, "worst": worst, "outputs": list(names),
-            "config": dataclasses.asdict(config)}
+            "config": dataclasses.asdict(config), "dynamic": dynamic}

@@ -65,7 +65,8 @@ class Detector:
         model: ``"default"`` (the bundled model), another bundled name, a checkpoint path,
             or ``"random:<preset>"`` (an untrained network, for tests and benchmarks).
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
-        input_size: network input side (a multiple of 32); default: the model's.
+        input_size: network input side (a multiple of 32; the longer side for models with
+            ``keep_aspect``); default: the model's.
         threshold, max_lines: override the decoding config stored in the model.
         refine: turn the gradient refinement of the segments (``elsd_core.refine``) on or
             off; default: as the model's decoding config says.
@@ -97,19 +98,37 @@ class Detector:
                 raise ValueError(f"input size must be a positive multiple of 32, got {input_size}")
         config = dataclasses.replace(config, decode=decode_cfg,
                                      input_size=input_size or config.input_size)
+        self._setup(net, config, freeze)
+
+    def _setup(self, net, config: ModelConfig, freeze: bool | None) -> None:
+        """Fuse ``net`` (in place) for inference with ``config``'s decoding."""
         self.config: ModelConfig = config
         from elsd_core.model.fuse import fuse_for_inference
 
         # Without NCS the centerness map is never read: leave its head out (faster).
-        self.net = fuse_for_inference(net.eval(), centerness=decode_cfg.centerness_power != 0)
+        self.net = fuse_for_inference(net.eval(),
+                                      centerness=config.decode.centerness_power != 0)
         if self.device.type == "cpu":
             self.net = self.net.to(memory_format=torch.channels_last)
         if freeze is None:
             freeze = self.device.type == "cpu"
         self._forward = FrozenForward(self.net) if freeze else self.net
 
+    @classmethod
+    def from_network(cls, net, config: ModelConfig, name: str = "network") -> "Detector":
+        """A Detector around a copy of an in-memory network (training's validation: the
+        network itself is left as it is, in its mode and memory format), on its device,
+        not frozen."""
+        import copy
+
+        self = cls.__new__(cls)
+        self.device = next(net.parameters()).device
+        self.name = name
+        self._setup(copy.deepcopy(net), config, freeze=False)
+        return self
+
     def forward_maps(self, x: torch.Tensor, descriptors: bool = False) -> dict[str, torch.Tensor]:
-        """The network's dense maps (``ELSD.forward``) of a prepared batch (B, 3, S, S)."""
+        """The network's dense maps (``ELSD.forward``) of a prepared batch (B, 3, H, W)."""
         return self._forward(x, descriptors=descriptors)
 
     @classmethod
@@ -122,19 +141,29 @@ class Detector:
         return self.net.pooling is not None
 
     def _prepare(self, images: list[np.ndarray]) -> tuple[torch.Tensor, list[tuple[int, int]]]:
-        s = self.config.input_size
+        """Images of one network input shape -> batch (B, 3, H, W) in [0, 1] and the
+        original (w, h) of each."""
         batch, sizes = [], []
         for image in images:
             img = to_rgb_uint8(image)
             h, w = img.shape[:2]
             sizes.append((w, h))
-            interp = cv2.INTER_AREA if max(w, h) > s else cv2.INTER_LINEAR
-            batch.append(cv2.resize(img, (s, s), interpolation=interp))
+            sw, sh = self.config.input_shape(w, h)
+            interp = cv2.INTER_AREA if max(w / sw, h / sh) > 1 else cv2.INTER_LINEAR
+            batch.append(cv2.resize(img, (sw, sh), interpolation=interp))
         x = torch.from_numpy(np.stack(batch)).to(self.device).permute(0, 3, 1, 2)
         x = x.float().div_(255.0)
         if self.device.type == "cpu":
             x = x.contiguous(memory_format=torch.channels_last)
         return x, sizes
+
+    def _shape_groups(self, images: list[np.ndarray]) -> list[list[int]]:
+        """Indices of ``images`` grouped by network input shape (one batch per group)."""
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, image in enumerate(images):
+            h, w = np.asarray(image).shape[:2]
+            groups.setdefault(self.config.input_shape(w, h), []).append(i)
+        return list(groups.values())
 
     @torch.inference_mode()
     def detect_batch(self, images: list[np.ndarray], descriptors: bool = False) -> list[dict]:
@@ -153,23 +182,31 @@ class Detector:
             return []
         if descriptors and not self.has_descriptors:
             raise ValueError("this model has no descriptor branch")
+        groups = self._shape_groups(images)
+        if len(groups) > 1:  # images of several input shapes: one batch per shape
+            results: list[dict] = [{}] * len(images)
+            for group in groups:
+                for i, res in zip(group, self.detect_batch([images[i] for i in group],
+                                                           descriptors)):
+                    results[i] = res
+            return results
         x, sizes = self._prepare(images)
         maps = self.forward_maps(x, descriptors)
-        dec = decode(maps, self.config.decode)
-        head = maps["mid_logits"].shape[-1]
+        dec = decode(maps, self.config.decode, self.config.length_norm)
+        head = (maps["mid_logits"].shape[-1], maps["mid_logits"].shape[-2])  # (w, h)
         refine = self.config.decode.refine
         results, head_lines = [], []
         for b, (w, h) in enumerate(sizes):
             valid = dec["valid"][b]
             lines_h = dec["lines"][b][valid].float().cpu().numpy()
             scores = dec["scores"][b][valid].float().cpu().numpy()
-            lines = rescale_segments(lines_h, (head, head), (w, h))
+            lines = rescale_segments(lines_h, head, (w, h))
             lines, keep = clip_segments(lines, (w, h), min_length=1.0)
             scores = scores[keep]
             if refine.enabled and len(lines):
                 lines, scores = refine_detections(to_rgb_uint8(images[b]), lines, scores, refine)
             if descriptors:  # pooled on the clipped segments, exactly as describe() does
-                head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), (head, head)))
+                head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), head))
                                   .to(self.device))
             results.append({"lines": lines.astype(np.float32), "scores": scores.astype(np.float32)})
         if descriptors:
@@ -195,8 +232,8 @@ class Detector:
             raise ValueError("this model has no descriptor branch")
         x, [(w, h)] = self._prepare([image])
         maps = self.forward_maps(x, descriptors=True)
-        head = maps["desc_map"].shape[-1]
+        head = (maps["desc_map"].shape[-1], maps["desc_map"].shape[-2])  # (w, h)
         lines_h = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), (w, h),
-                                   (head, head))
+                                   head)
         desc = self.net.describe(maps["desc_map"], [torch.from_numpy(lines_h).to(self.device)])
         return desc[0].float().cpu().numpy()

@@ -30,6 +30,8 @@ def main() -> None:
                     help="px: refined segments this close to a better one are dropped")
     ap.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
                     help="turn the gradient refinement of the lines on (or off) by default")
+    ap.add_argument("--refine-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="another RefineConfig field, e.g. samples=12 (repeatable)")
     ap.add_argument("--input-size", type=int, default=None,
                     help="default network input side of the packaged model")
     args = ap.parse_args()
@@ -46,6 +48,11 @@ def main() -> None:
                                 ("line_nms_angle", args.line_nms_angle)) if v is not None}
     refine = {k: v for k, v in (("enabled", args.refine),
                                 ("duplicate_distance", args.duplicate_distance)) if v is not None}
+    for item in args.refine_option:
+        key, _, value = item.partition("=")
+        if not hasattr(config.decode.refine, key) or not value:
+            ap.error(f"--refine-option {item!r}: not KEY=VALUE of a RefineConfig field")
+        refine[key] = type(getattr(config.decode.refine, key))(float(value))
     if refine:
         decode["refine"] = dataclasses.replace(config.decode.refine, **refine)
     config = dataclasses.replace(config, decode=dataclasses.replace(config.decode, **decode))

@@ -2,6 +2,8 @@
 the lines the views agree on and drops the ones a single view saw."""
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 
@@ -95,3 +97,64 @@ def test_fast_distances_equal_the_sap_ones():
     b[:5] = a[:5, ::-1]  # exact matches, swapped endpoint order
     np.testing.assert_allclose(_squared_distances(a, b), segment_distances(a, b), atol=1e-6)
     assert (_squared_distances(a, b)[np.arange(5), np.arange(5)] < 1e-6).all()
+
+
+def test_lsd_coverage_counts_the_length_on_reference_segments():
+    from elsd_core.adaptation import lsd_coverage
+
+    line = np.array([[[0.0, 10.0], [100.0, 10.0]]])
+    half = np.array([[[0.0, 11.0], [50.0, 11.0]]])  # 1 px across, covers the left half
+    np.testing.assert_allclose(lsd_coverage(line, half), [0.5])
+    far = half + [0.0, 5.0]  # 6 px across: not on the line
+    turned = np.array([[[0.0, 10.0], [50.0, 20.0]]])  # 11 degrees off
+    np.testing.assert_allclose(lsd_coverage(line, np.concatenate([far, turned])), [0.0])
+    np.testing.assert_allclose(lsd_coverage(line, np.concatenate([half, half + [50, 0]])), [1.0])
+    assert lsd_coverage(line, np.zeros((0, 2, 2))).tolist() == [0.0]
+
+
+def test_lsd_agreement_drops_lines_lsd_never_sees(rng):
+    """A detector that reports the real edge of a square and a line across a flat region:
+    only the edge survives the LSD check."""
+    img = np.full((120, 160, 3), 40, np.uint8)
+    img[30:90, 40:120] = 220
+    edge = np.array([[40.0, 29.5], [119.0, 29.5]], np.float32)
+    ghost = np.array([[10.0, 105.0], [150.0, 105.0]], np.float32)
+
+    class Fixed:  # finds both lines in every view (mapped into it)
+        def __init__(self):
+            self.calls = 0
+
+        def detect_batch(self, views):
+            out = []
+            for _ in views:
+                H = Hs[self.calls]
+                self.calls += 1
+                from elsd_core.data.synthetic.pairs import warp_points
+
+                lines = warp_points(np.stack([edge, ghost]), H).astype(np.float32)
+                out.append({"lines": lines, "scores": np.ones(2, np.float32)})
+            return out
+
+    from elsd_core.adaptation import sample_views
+
+    cfg = AdaptationConfig(homographies=4, min_views=1)
+    Hs = sample_views((160, 120), cfg, np.random.default_rng(3))
+    plain = homographic_adaptation(Fixed(), img, cfg, np.random.default_rng(3))
+    assert len(plain["lines"]) == 2
+    checked = homographic_adaptation(Fixed(), img, dataclasses.replace(cfg, agree_lsd=0.5),
+                                     np.random.default_rng(3))
+    assert len(checked["lines"]) == 1
+    np.testing.assert_allclose(np.sort(checked["lines"][0][:, 0]), [40, 119], atol=1.5)
+
+
+def test_min_length_drops_short_labels():
+    class Fixed:
+        def detect_batch(self, views):
+            lines = np.array([[[10, 10], [100, 10]], [[10, 50], [25, 50]]], np.float32)
+            return [{"lines": lines, "scores": np.ones(2, np.float32)} for _ in views]
+
+    img = np.zeros((120, 160, 3), np.uint8)
+    cfg = AdaptationConfig(homographies=0, min_views=1)
+    assert len(homographic_adaptation(Fixed(), img, cfg)["lines"]) == 2
+    out = homographic_adaptation(Fixed(), img, dataclasses.replace(cfg, min_length=20))
+    np.testing.assert_allclose(out["lines"], [[[10, 10], [100, 10]]])

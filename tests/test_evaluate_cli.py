@@ -73,6 +73,20 @@ def test_eval_lsd_table_json_plots_cache(dataset, tmp_path):
     assert res.exit_code == 2 and "made by lsd" in res.output
 
 
+def test_sap_only_skips_the_heatmap_metrics(dataset, tmp_path):
+    full, quick = tmp_path / "full.json", tmp_path / "quick.json"
+    base = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "lsd"]
+    assert runner.invoke(app, [*base, "--json", str(full)]).exit_code == 0
+    res = runner.invoke(app, [*base, "--json", str(quick), "--sap-only",
+                              "--plot-dir", str(tmp_path / "plots")])
+    assert res.exit_code == 0, res.output
+    a, b = json.loads(full.read_text()), json.loads(quick.read_text())
+    assert b["APH"] is None and b["FH"] is None and a["APH"] > 0
+    assert [p.name for p in (tmp_path / "plots").iterdir()] == ["sap_pr.png"]
+    assert {k: b[k] for k in ("sAP5", "sAP10", "sAP15", "sF10")} == {
+        k: a[k] for k in ("sAP5", "sAP10", "sAP15", "sF10")}
+
+
 def test_eval_fld_limit(dataset):
     res = runner.invoke(app, ["eval", "--dataset", "synthetic", "--data-root", str(dataset),
                               "--method", "fld", "--limit", "2"])

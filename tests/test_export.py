@@ -70,6 +70,24 @@ def test_fixed_export_refuses_other_input_size(det, tmp_path):
         OnnxDetector(path, input_size=96)
 
 
+def test_keep_aspect_model_exports_dynamic_axes_and_matches_torch(tmp_path, rng):
+    import dataclasses
+
+    from elsd_core.backends.onnx import OnnxDetector
+    from elsd_core.export import export_onnx
+    from elsd_core.inference import Detector
+
+    det = Detector("random:tiny", device="cpu", input_size=64, threshold=0.0, max_lines=50)
+    det.config = dataclasses.replace(det.config, keep_aspect=True, length_norm=32.0)
+    out = export_onnx(det, tmp_path / "aspect.onnx")  # not asked for --dynamic
+    assert out["dynamic"]
+    onnx_det = OnnxDetector(out["path"])
+    assert onnx_det.config.keep_aspect and onnx_det.config.length_norm == 32.0
+    img = rng.integers(0, 255, (48, 96, 3), dtype=np.uint8)  # -> 64x32 input
+    a, b = det.detect(img), onnx_det.detect(img)
+    np.testing.assert_allclose(a["lines"], b["lines"], atol=1e-2)
+
+
 def test_check_beyond_tolerance_writes_nothing(det, tmp_path, monkeypatch):
     import elsd_core.export as ex
 

@@ -129,3 +129,34 @@ def test_centerness_head_runs_only_when_the_decoding_reads_it(tmp_path, rng, pow
     x, _ = det._prepare([rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)])
     assert ("cen_logits" in det.forward_maps(x)) == (power != 0)
     det.detect(rng.integers(0, 255, (50, 70, 3), dtype=np.uint8))
+
+
+def test_network_input_shape_keeps_the_aspect_ratio():
+    from elsd_core.config import network_input_shape
+
+    assert network_input_shape(640, 480, 384) == (384, 384)
+    assert network_input_shape(640, 480, 384, keep_aspect=True) == (384, 288)
+    assert network_input_shape(480, 640, 320, keep_aspect=True) == (256, 320)  # 240 -> 256
+    assert network_input_shape(1000, 10, 256, keep_aspect=True) == (256, 32)
+
+
+def test_keep_aspect_detector_runs_each_shape_and_maps_back(rng):
+    import dataclasses
+
+    det = Detector.random("tiny", device="cpu", input_size=128, threshold=0.0, max_lines=40,
+                          freeze=False)
+    det.config = dataclasses.replace(det.config, keep_aspect=True, length_norm=64.0)
+    shapes = []
+    forward = det._forward
+    det._forward = lambda x, descriptors=False: (shapes.append(tuple(x.shape[-2:])),
+                                                 forward(x, descriptors=descriptors))[1]
+    wide = rng.integers(0, 255, (96, 192, 3), dtype=np.uint8)
+    tall = rng.integers(0, 255, (160, 80, 3), dtype=np.uint8)
+    both = det.detect_batch([wide, tall, wide], descriptors=True)
+    assert sorted(shapes) == [(64, 128), (128, 64)]  # (H, W): one batch per input shape
+    for img, out in zip([wide, tall, wide], both):
+        h, w = img.shape[:2]
+        assert len(out["lines"]) and out["descriptors"].shape == (len(out["lines"]), 64)
+        assert out["lines"][..., 0].max() <= w - 1 and out["lines"][..., 1].max() <= h - 1
+    np.testing.assert_allclose(both[0]["lines"], both[2]["lines"])
+    np.testing.assert_allclose(both[1]["lines"], det.detect(tall)["lines"], atol=1e-3)

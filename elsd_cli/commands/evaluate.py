@@ -52,7 +52,7 @@ def _data_root(dataset: str, root: Path | None) -> Path:
 
 
 def _fmt(v) -> str:
-    return "-" if v is None else f"{v:.1f}"
+    return "-" if v is None or v != v else f"{v:.1f}"
 
 
 def _print_table(result, console) -> None:
@@ -90,6 +90,7 @@ def evaluate(
     json_out: Path = typer.Option(None, "--json", help="Write the scores to this JSON file."),
     plot_dir: Path = typer.Option(None, "--plot-dir", help="Write PR-curve PNGs here."),
     cache: Path = typer.Option(None, "--cache", help="HDF5 predictions cache (re-scoring skips the detector)."),
+    sap_only: bool = typer.Option(False, "--sap-only", help="Skip AP^H / F^H (the slow pixel matching): sAP, sF and FPS in seconds."),
     pairs: Path = typer.Option(None, "--pairs", help="Matching on scannet: SuperGlue/LoFTR pair list to read (written there if missing)."),
 ) -> None:
     """Score a detector with sAP^5/10/15, sF^10, AP^H/F^H and FPS (L-CNN / HAWP protocol).
@@ -122,7 +123,7 @@ def evaluate(
         raise fail(f"no images in {root}")
     try:
         m = make_method(method.value, model, input_size, device, refine=refine)
-        result = run_eval(samples, m, dataset.value, cache)
+        result = run_eval(samples, m, dataset.value, cache, heatmap=not sap_only)
     except (EvalError, DatasetError) as e:
         raise fail(str(e)) from None
     _print_table(result, Console())

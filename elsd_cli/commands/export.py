@@ -22,7 +22,7 @@ def export(
     model: ModelOpt = "default",
     input_size: InputSizeOpt = None,
     dynamic: Annotated[
-        bool, typer.Option("--dynamic/--fixed", help="Dynamic input height and width (any multiple of 32) instead of the input size only.")
+        bool, typer.Option("--dynamic/--fixed", help="Dynamic input height and width (any multiple of 32) instead of the input size only; always dynamic for models that keep the aspect ratio.")
     ] = False,
     opset: Annotated[int, typer.Option(min=13, help="ONNX opset version.")] = 17,
     tolerance: Annotated[
@@ -61,6 +61,6 @@ def export(
     for name, diffs in result["check"].items():
         worst = max(v for k, v in diffs.items() if k != "scale")
         con.print(f"check {name}: max abs diff {worst:.3g} (outputs up to {diffs['scale']:.3g})")
-    size = "dynamic" if dynamic else f"{det.config.input_size}x{det.config.input_size}"
+    size = "dynamic" if result["dynamic"] else f"{det.config.input_size}x{det.config.input_size}"
     con.print(f"export: {det.name} ({size} input, outputs {', '.join(result['outputs'])}) "
               f"-> {output}")

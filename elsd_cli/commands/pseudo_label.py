@@ -30,6 +30,8 @@ def pseudo_label(
     homographies: Annotated[int, typer.Option(min=1, help="Random homographic views per image (besides the image itself).")] = 20,
     tolerance: Annotated[float, typer.Option(min=0.0, help="Pixels: views agree on a line when the root of the summed squared endpoint distances is below this.")] = 10.0,
     min_support: Annotated[float, typer.Option(min=0.0, max=1.0, help="Keep lines found in at least this fraction of the views that contain them.")] = 0.4,
+    agree_lsd: Annotated[float, typer.Option(min=0.0, max=1.0, help="Also run OpenCV LSD on the same views and keep only lines with at least this fraction of their length on its stable lines (0: off).")] = 0.0,
+    min_length: Annotated[float, typer.Option(min=0.0, help="Pixels (after --max-side): drop shorter lines from the labels.")] = 0.0,
     max_side: Annotated[int, typer.Option(min=32, help="Reduce larger images to this longer side (pixels) before labelling.")] = 512,
     seed: Annotated[int, typer.Option(help="Seeds the homographies (with each image's name).")] = 0,
 ) -> None:
@@ -37,7 +39,9 @@ def pseudo_label(
 
     Each image is detected in itself and in --homographies random warps; every view's lines
     are mapped back and a line is kept when at least --min-support of the views containing
-    it found it too. The result is a Wireframe-format folder: train on it with
+    it found it too. With --agree-lsd, OpenCV LSD votes on the same views and a line
+    must also lie on LSD's stable lines (texture the network fires on is left out).
+    The result is a Wireframe-format folder: train on it with
     `elsd train ... data.dataset=wireframe data.root=DIR` (mix it with synthetic scenes
     using scripts/merge_wireframe.py). Images already labelled are skipped, so an
     interrupted run is resumed by running the same command again.
@@ -57,7 +61,8 @@ def pseudo_label(
     if output.exists() and not output.is_dir():
         raise usage_error(f"{str(output)!r} exists and is not a folder")
     detector = load_detector(model, device, input_size, threshold, None, refine=refine)
-    cfg = AdaptationConfig(homographies=homographies, tolerance=tolerance, min_support=min_support)
+    cfg = AdaptationConfig(homographies=homographies, tolerance=tolerance, min_support=min_support,
+                           agree_lsd=agree_lsd, min_length=min_length)
 
     progress = make_progress("img")
     state = {"task": None}

@@ -54,5 +54,7 @@ def train(
     finally:
         cleanup(trainer.ctx)
     if trainer.ctx.is_main:
-        typer.echo(f"done: epoch {state.epoch}, step {state.global_step}, best val sAP10 "
-                   f"{max(state.best_sap10, 0):.1f}; checkpoints in {run_dir}")
+        best = (f"best val sAP10 {state.best_sap10:.1f}" if state.best_sap10 >= 0
+                else "no validation run")
+        typer.echo(f"done: epoch {state.epoch}, step {state.global_step}, {best}; "
+                   f"checkpoints in {run_dir}")

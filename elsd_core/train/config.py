@@ -18,10 +18,27 @@ PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
 class DataConfig:
     """Where training images and lines come from, and how they are augmented."""
 
-    dataset: str = "synthetic"  # synthetic (on the fly) | wireframe (L-CNN raw or HAWP json)
-    root: str = ""  # data root for wireframe (also any `elsd synth wireframe` output)
+    # synthetic (on the fly) | wireframe (L-CNN raw or HAWP json, also any `elsd synth
+    # wireframe` output) | york (YorkUrban's own NAME/NAME.jpg + NAMELinesAndVP.mat layout)
+    dataset: str = "synthetic"
+    root: str = ""  # data root for wireframe / york
     train_length: int = 2000  # samples per epoch (synthetic: fresh scenes every epoch)
-    val_length: int = 64  # held-out validation images (synthetic: another seed)
+    val_length: int = 64  # at most this many validation images (synthetic: another seed)
+    repeat: int = 1  # wireframe / york: each training image this many times per epoch
+    # Image names (file stems, e.g. P1080091) kept out of training; when validation uses
+    # the training dataset itself, they are its validation images.
+    holdout: tuple[str, ...] = ()
+    val_dataset: str = ""  # validate on this dataset (york | wireframe | synthetic); "" = dataset
+    val_root: str = ""  # its folder; "" = root
+    # A second training source mixed into every epoch (synthetic | wireframe | york): e.g.
+    # synthetic scenes beside a few dozen labelled photos, so that they are not overfitted.
+    mix_dataset: str = ""
+    mix_root: str = ""
+    mix_length: int = 0  # items per epoch from it
+    # > 0: train on random crop x crop windows of each image resized so that its longer
+    # side is model.input_size (aspect kept), the scale a keep_aspect model sees at
+    # inference. Needs model.length_norm = the crop's head side (crop * 2 / feature_stride).
+    crop: int = 0
     families: tuple[str, ...] = ()  # synthetic scene families; () = all
     effects: float = 1.0  # synthetic camera degradations, 0..1
     flips: bool = True  # random horizontal / vertical flips
@@ -60,6 +77,9 @@ class TrainConfig:
     train_parts: str = "all"  # all | descriptor (backbone and detector heads frozen)
     dynamic_max_distance: float = 10.0  # squared endpoint distance (128 frame) to a GT line
     val_every: int = 1  # epochs between validations (0 = never)
+    # Validate with the gradient refinement of the lines (elsd_core.refine, the model's
+    # RefineConfig), as a shipped model decodes; best.pt is then the best refined sAP^10.
+    val_refine: bool = False
     log_every: int = 10  # steps between JSONL log lines
     channels_last: bool = False
     seed: int = 0

@@ -1,21 +1,27 @@
-"""Training samples: a source of (image, lines), resized to the network input, augmented
+"""Training samples: a source of (image, lines), resized to the network input (or cropped
+at the inference scale), augmented
 (flips, rotations, optional curved clutter, photometric jitter), and paired with a random
 homography of itself for the descriptor loss.
 
 Sample ``i`` of epoch ``e`` depends only on (seed, e, i), so any number of DataLoader
-workers or processes, and a resumed run, see the same data.
+workers or processes, and a resumed run, see the same data. :func:`build_datasets` and
+:func:`validation_samples` turn a ``TrainConfig`` into the training items and the
+validation images (synthetic scenes, Wireframe-form or YorkUrban folders, a held-out
+subset, a second source mixed in).
 """
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from elsd_core.data.clutter import add_clutter
-from elsd_core.data.transforms import flip_rotate, photometric, resize_sample
-from elsd_core.train.config import DataConfig
+from elsd_core.data.transforms import (flip_rotate, photometric, random_crop,
+                                       resize_longer_side, resize_sample)
+from elsd_core.train.config import DataConfig, TrainConfig
 
 Source = Callable[[int], tuple[np.ndarray, np.ndarray]]  # index -> (RGB image, lines)
 
@@ -57,15 +63,23 @@ class TrainSamples(torch.utils.data.Dataset):
     """Items: ``image0`` (S, S, 3) uint8, ``lines0`` (N, 2, 2) float32 in input pixels; with
     pairs also ``image1``, ``lines1`` and ``matches`` (M, 2) int64 (index in lines0, in lines1).
 
+    S is ``size``: the whole image squashed to S x S, or, with ``scale_to``, a random S x S
+    crop of the image resized so that its longer side is ``scale_to`` (the inference scale
+    of a ``keep_aspect`` model). ``mix = (source, n)`` appends ``n`` items per epoch drawn
+    from a second source (fresh indices every epoch), e.g. synthetic scenes beside a few
+    dozen real photos.
+
     ``set_epoch`` changes the data of every index (fresh synthetic scenes, new augmentations).
     """
 
     def __init__(self, source: Source, length: int, size: int, cfg: DataConfig,
                  augment: bool = True, pairs: bool = True, head_size: int | None = None,
-                 reg_radius: int = 0, line_angles: bool = False) -> None:
+                 reg_radius: int = 0, line_angles: bool = False, scale_to: int = 0,
+                 mix: tuple[Source, int] | None = None) -> None:
         self.source, self.length, self.size, self.cfg = source, length, size, cfg
         self.augment, self.pairs, self.head_size = augment, pairs, head_size
         self.target_kw = dict(reg_radius=reg_radius, line_angles=line_angles)
+        self.scale_to, self.mix = scale_to, mix
         self.epoch = 0
         self.fresh_per_epoch = True
 
@@ -73,15 +87,27 @@ class TrainSamples(torch.utils.data.Dataset):
         self.epoch = epoch
 
     def __len__(self) -> int:
-        return self.length
+        return self.length + (self.mix[1] if self.mix else 0)
+
+    def _load(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Raw (image, lines) of item ``i`` (from the mix source past ``length``)."""
+        if i >= self.length:
+            source, n = self.mix
+            image, lines = source(self.epoch * n + i - self.length)
+        else:
+            image, lines = self.source(self.epoch * self.length + i if self.fresh_per_epoch
+                                       else i)
+        return image, np.asarray(lines, np.float32).reshape(-1, 2, 2)
 
     def __getitem__(self, i: int) -> dict:
         cfg = self.cfg
-        index = self.epoch * self.length + i if self.fresh_per_epoch else i
         rng = np.random.default_rng([cfg.seed, self.epoch, i, 11])
-        image, lines = self.source(index)
-        image, lines = resize_sample(image, np.asarray(lines, np.float32).reshape(-1, 2, 2),
-                                     self.size)
+        image, lines = self._load(i)
+        if self.scale_to:
+            image, lines = resize_longer_side(image, lines, self.scale_to)
+            image, lines = random_crop(image, lines, self.size, rng if self.augment else None)
+        else:
+            image, lines = resize_sample(image, lines, self.size)
         if self.augment:
             image, lines = flip_rotate(image, lines, rng, cfg.flips, cfg.rotate)
             if cfg.clutter > 0 and rng.random() < cfg.clutter:
@@ -123,3 +149,91 @@ def collate(items: list[dict]) -> dict:
         else:
             out[key] = [torch.from_numpy(np.asarray(v)) for v in values]
     return out
+
+
+DATASETS = ("synthetic", "wireframe", "york")
+
+
+def _annotated_samples(name: str, root: str, split: str) -> list:
+    """Samples of a labelled dataset folder (``split`` for the Wireframe form)."""
+    from elsd_core.data.york import load_york
+    from elsd_core.evaluate import load_dataset
+
+    if name not in DATASETS[1:]:
+        raise ValueError(f"unknown training dataset {name!r}: use {', '.join(DATASETS)} "
+                         f"(wireframe: any folder in the Wireframe L-CNN or HAWP json form, "
+                         f"such as `elsd synth wireframe` output; york: YorkUrban's own layout)")
+    if not root:
+        raise ValueError(f"the {name} dataset needs a folder: set its root")
+    return load_york(root) if name == "york" else load_dataset("wireframe", root, split)
+
+
+def _stem(sample) -> str:
+    return Path(sample.key).stem
+
+
+def _source(cfg: TrainConfig, name: str, root: str, seed_offset: int = 0,
+            shuffle: bool = False):
+    """(source, number of distinct items or None for an unbounded synthetic source).
+    ``shuffle``: a fixed random order of the samples (for the mix source, which is read
+    in consecutive windows of ``mix_length`` items, so that each window mixes all kinds)."""
+    if name == "synthetic":
+        return synthetic_source(cfg.data, cfg.model.input_size, seed_offset), None
+    samples = [s for s in _annotated_samples(name, root, "train")
+               if _stem(s) not in set(cfg.data.holdout)]
+    if not samples:
+        raise ValueError(f"no training images left in {root} after data.holdout")
+    if shuffle:
+        order = np.random.default_rng([cfg.data.seed, seed_offset]).permutation(len(samples))
+        samples = [samples[i] for i in order]
+    return annotated_source(samples), len(samples)
+
+
+def validation_samples(cfg: TrainConfig) -> tuple[Callable, int]:
+    """(source, n): the validation images, ``source(i) -> (RGB image, lines in its
+    pixels)``, chosen by ``data.val_dataset`` / ``val_root`` / ``holdout`` (DataConfig)."""
+    d = cfg.data
+    name, root = d.val_dataset or d.dataset, d.val_root or d.root
+    if name == "synthetic":
+        return synthetic_source(d, cfg.model.input_size, seed_offset=1_000_003), d.val_length
+    same = (name, root) == (d.dataset, d.root) or (name, root) == (d.mix_dataset, d.mix_root)
+    if same and d.holdout:
+        held = set(d.holdout)
+        samples = [s for s in _annotated_samples(name, root, "train") if _stem(s) in held]
+        missing = held - {_stem(s) for s in samples}
+        if missing:
+            raise ValueError(f"data.holdout names not in {root}: {', '.join(sorted(missing))}")
+    elif same and name == "york":
+        raise ValueError("YorkUrban has no validation split: name the validation images in "
+                         "data.holdout, or validate on another set (data.val_dataset)")
+    else:
+        samples = _annotated_samples(name, root, "test")
+    samples = samples[:d.val_length]
+    if not samples:
+        raise ValueError(f"no validation images in {root}")
+    return annotated_source(samples), len(samples)
+
+
+def build_datasets(cfg: TrainConfig) -> TrainSamples:
+    """The training samples for ``cfg.data`` (validation: :func:`validation_samples`)."""
+    d, m = cfg.data, cfg.model
+    pairs = d.pairs and m.descriptor
+    size = d.crop or m.input_size
+    head = size * 2 // m.feature_stride
+    if d.crop and m.length_norm != head:
+        raise ValueError(f"data.crop={d.crop} trains lengths in units of the crop's head side: "
+                         f"set model.length_norm={head} (and model.keep_aspect=true to infer "
+                         f"at the training scale)")
+    source, n = _source(cfg, d.dataset, d.root)
+    mix = None
+    if d.mix_dataset:
+        if d.mix_length <= 0:
+            raise ValueError("data.mix_dataset needs data.mix_length > 0 (items per epoch)")
+        mix = (_source(cfg, d.mix_dataset, d.mix_root, seed_offset=2_000_003, shuffle=True)[0],
+               d.mix_length)
+    length = d.train_length if n is None else n * max(d.repeat, 1)
+    train = TrainSamples(source, length, size, d, True, pairs, head,
+                         reg_radius=cfg.loss.reg_radius, line_angles=cfg.loss.w_angle_line > 0,
+                         scale_to=m.input_size if d.crop else 0, mix=mix)
+    train.fresh_per_epoch = n is None
+    return train

@@ -7,6 +7,7 @@ Run folder layout: ``config.yaml``, ``metrics.jsonl``, ``last.pt``, ``best.pt``,
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import signal
@@ -19,13 +20,11 @@ import numpy as np
 import torch
 
 from elsd_core.checkpoint import read_checkpoint, save_checkpoint
-from elsd_core.config import to_dict
-from elsd_core.decode import decode
-from elsd_core.lines import rescale_segments
+from elsd_core.config import same_architecture, to_dict
 from elsd_core.model.elsd import ELSD
 from elsd_core.train import distributed as dist
 from elsd_core.train.config import TrainConfig, config_from_dict, save_train_config
-from elsd_core.train.data import TrainSamples, annotated_source, collate, synthetic_source
+from elsd_core.train.data import build_datasets, collate, validation_samples
 from elsd_core.train.step import TrainStep
 
 
@@ -43,35 +42,6 @@ class TrainState:
 def learning_rate(cfg: TrainConfig, epoch: int) -> float:
     """Step decay: lr x gamma^(number of milestones reached)."""
     return cfg.optim.lr * cfg.optim.gamma ** sum(epoch >= m for m in cfg.optim.milestones)
-
-
-def build_datasets(cfg: TrainConfig) -> tuple[TrainSamples, TrainSamples]:
-    """Training and validation samples for ``cfg.data``."""
-    d, s, head = cfg.data, cfg.model.input_size, cfg.model.head_size
-    pairs = d.pairs and cfg.model.descriptor
-    kw = dict(reg_radius=cfg.loss.reg_radius, line_angles=cfg.loss.w_angle_line > 0)
-    if d.dataset == "synthetic":
-        train = TrainSamples(synthetic_source(d, s), d.train_length, s, d, True, pairs, head,
-                             **kw)
-        val = TrainSamples(synthetic_source(d, s, seed_offset=1_000_003), d.val_length, s, d,
-                           augment=False, pairs=False)
-        val.fresh_per_epoch = False
-        return train, val
-    if d.dataset != "wireframe":
-        raise ValueError(f"unknown training dataset {d.dataset!r}: use synthetic, or wireframe "
-                         f"(any folder in the Wireframe L-CNN or HAWP json form, such as "
-                         f"`elsd synth wireframe` output)")
-    from elsd_core.evaluate import load_dataset
-
-    train_samples = load_dataset("wireframe", d.root, "train")
-    val_samples = load_dataset("wireframe", d.root, "test")
-    train = TrainSamples(annotated_source(train_samples), len(train_samples), s, d, True, pairs,
-                         head, **kw)
-    train.fresh_per_epoch = False
-    val = TrainSamples(annotated_source(val_samples), min(d.val_length, len(val_samples)), s, d,
-                       augment=False, pairs=False)
-    val.fresh_per_epoch = False
-    return train, val
 
 
 @contextlib.contextmanager
@@ -111,12 +81,13 @@ class Trainer:
         if cfg.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         if cfg.init_from and ckpt is None:
-            from elsd_core.checkpoint import load_model
+            from elsd_core.checkpoint import load_model, resolve_model
 
-            init, init_cfg, _ = load_model(cfg.init_from)
-            if init_cfg != cfg.model:
-                raise ValueError(f"init_from {cfg.init_from}: its model config differs from "
-                                 f"this run's")
+            init, init_cfg, _ = load_model(resolve_model(cfg.init_from))
+            if not same_architecture(init_cfg, cfg.model):
+                raise ValueError(f"init_from {cfg.init_from}: its network differs from this "
+                                 f"run's (only input size, aspect, length_norm and decoding "
+                                 f"may differ)")
             keep = {k: v for k, v in init.state_dict().items()
                     if not k.startswith(tuple(cfg.init_skip))}
             self.model.load_state_dict(keep, strict=not cfg.init_skip)
@@ -136,7 +107,9 @@ class Trainer:
             self.state = TrainState(**ckpt["state"])
             torch.set_rng_state(ckpt["torch_rng"])
         self.ddp_step = dist.wrap(TrainStep(self.model, cfg, self.device), self.ctx)
-        self.train_set, self.val_set = build_datasets(cfg)
+        self.train_set = build_datasets(cfg)
+        self.val_source, self.val_count = (validation_samples(cfg) if cfg.val_every
+                                           else (None, 0))
         self.progress = progress and self.ctx.is_main
         if self.ctx.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -228,23 +201,24 @@ class Trainer:
 
     @torch.no_grad()
     def validate(self) -> dict:
-        """sAP on the held-out split (main process), in the network's input frame."""
+        """sAP on the validation images, exactly as ``elsd eval`` scores a model: whole
+        images at the model's input size (aspect kept for keep_aspect models), lines in
+        original pixels, refined if ``val_refine``. Main process only."""
+        from elsd_core.inference import Detector
         from elsd_core.metrics.sap import SAPAccumulator
 
         metrics = {}
-        if self.ctx.is_main:
-            self.model.eval()
+        if self.ctx.is_main and self.val_count:
+            m = self.cfg.model
+            config = dataclasses.replace(m, decode=dataclasses.replace(
+                m.decode, refine=dataclasses.replace(m.decode.refine,
+                                                     enabled=self.cfg.val_refine)))
+            detector = Detector.from_network(self.model, config)
             acc = SAPAccumulator()
-            s = self.cfg.model.input_size
-            for i in range(len(self.val_set)):
-                item = self.val_set[i]
-                x = torch.from_numpy(item["image0"]).permute(2, 0, 1)[None].float() / 255
-                maps = self.model(x.to(self.device), descriptors=False)
-                dec = decode(maps, self.cfg.model.decode)
-                head = maps["mid_logits"].shape[-1]
-                v = dec["valid"][0]
-                lines = rescale_segments(dec["lines"][0][v].cpu().numpy(), (head, head), (s, s))
-                acc.add(lines, dec["scores"][0][v].cpu().numpy(), item["lines0"], (s, s))
+            for i in range(self.val_count):
+                image, lines = self.val_source(i)
+                out = detector.detect(image)
+                acc.add(out["lines"], out["scores"], lines, (image.shape[1], image.shape[0]))
             res = acc.compute()
             metrics = {k: res[k] for k in ("sAP5", "sAP10", "sAP15", "msAP")}
             self._log({"step": self.state.global_step, "epoch": self.state.epoch,
@@ -252,7 +226,6 @@ class Trainer:
             if metrics["sAP10"] > self.state.best_sap10:
                 self.state.best_sap10 = metrics["sAP10"]
                 self.save("best")
-            self._train_mode()
         dist.barrier(self.ctx)
         return metrics
 

@@ -52,7 +52,7 @@ class TrainStep(nn.Module):
     def _descriptor_losses(self, batch: dict, maps: dict, epoch: int) -> dict:
         """Static (GT) and dynamic (predicted, close to GT) triplet losses, batch mean."""
         cfg = self.cfg
-        s, head = cfg.model.input_size, maps["desc_map"].shape[-1]
+        s, head = batch["image0"].shape[-1], maps["desc_map"].shape[-1]  # square items
         b = len(batch["lines0"])
 
         def to_head(lines: torch.Tensor) -> torch.Tensor:
@@ -62,7 +62,8 @@ class TrainStep(nn.Module):
         gt = [to_head(l) for l in batch["lines0"]] + [to_head(l) for l in batch["lines1"]]
         static = self.model.describe(maps["desc_map"], gt)
         with torch.no_grad():
-            dec = decode({k: v.detach() for k, v in maps.items()}, cfg.model.decode)
+            dec = decode({k: v.detach() for k, v in maps.items()}, cfg.model.decode,
+                         cfg.model.length_norm)
         dyn_lines, dyn_gt = [], []
         for i in range(2 * b):
             pred = dec["lines"][i][dec["valid"][i]]

@@ -114,7 +114,7 @@ def test_train_on_wireframe_format_folder(tmp_path):
     st = tr.fit()
     assert st.epoch == 1 and st.global_step == len(tr.train_set) // 2
     with pytest.raises(ValueError, match="unknown training dataset"):
-        Trainer(load_train_config("synthetic-tiny", TINY + ["data.dataset=york"]),
+        Trainer(load_train_config("synthetic-tiny", TINY + ["data.dataset=nosuch"]),
                 tmp_path / "bad", progress=False)
 
 

@@ -1,0 +1,59 @@
+"""Regression test of the shipped model (elsd_core/weights/default.pt) on examples/: its
+stored config, and lines that lie on the image's edges (measured against OpenCV LSD)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from elsd_core.adaptation import lsd_coverage
+from elsd_core.baselines import make_baseline
+from elsd_core.data.images import load_image
+from elsd_core.inference import Detector
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.png"))
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return Detector(device="cpu")
+
+
+def test_bundled_model_config(detector):
+    c = detector.config
+    assert c.name == "tiny" and c.keep_aspect and c.length_norm == 128
+    assert c.input_size == 448 and c.input_shape(640, 480) == (448, 320)
+    assert c.decode.refine.enabled and c.decode.centerness_power == 0
+    assert detector.has_descriptors
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
+def test_bundled_model_finds_the_edges_of_the_examples(detector, path):
+    """Measured when model v5 shipped: 53-303 lines per example, 79-89 % of their length
+    on LSD segments (within 2 px and 5 degrees). A broken decoding (lengths off by the
+    input-size ratio, a wrong aspect mapping, an untrained network) falls far below."""
+    image = load_image(path)
+    out = detector.detect(image, descriptors=True)
+    lines = out["lines"]
+    assert 30 <= len(lines) <= 600
+    h, w = image.shape[:2]
+    assert lines[..., 0].max() <= w - 1 and lines[..., 1].max() <= h - 1
+    lsd_lines, _ = make_baseline("lsd")(image)
+    on_edges = lsd_coverage(lines, lsd_lines, 2.0, 5.0)
+    assert on_edges.mean() > 0.7
+    lengths = np.linalg.norm(lines[:, 1] - lines[:, 0], axis=-1)
+    assert np.median(lengths) > 10  # not a cloud of dashes
+
+
+def test_network_alone_puts_its_lines_on_edges():
+    """Without refinement, 78 % of the network's line length lies within 3 px of LSD
+    segments on the examples (measured at v5); lengths decoded in the wrong unit (the
+    map's side instead of length_norm) overshoot the edges and give 66 %."""
+    det = Detector(device="cpu", refine=False)
+    lsd = make_baseline("lsd")
+    shares = []
+    for path in EXAMPLES:
+        image = load_image(path)
+        shares.append(lsd_coverage(det.detect(image)["lines"], lsd(image)[0], 3.0, 5.0).mean())
+    assert np.mean(shares) > 0.72
