@@ -29,7 +29,8 @@ def __getattr__(name: str):
 
 def read_features(path: str | Path, keys=None) -> dict[str, dict]:
     """All (or the given) images of a results file: ``{key: {"lines": (N,2,2),
-    "scores": (N,), "descriptors": (N,D) if stored, "image_size": (w,h), ...}}``."""
+    "scores": (N,), "descriptors": (N,D) if stored, "image_size": (w,h), ...}}``
+    (``scores`` and ``image_size`` are None in files of other programs that have none)."""
     return read_all_features(path, keys)
 
 

@@ -182,7 +182,8 @@ def run_video(detector, path: str | Path, output: str | Path, *, key: str | None
         path: the video file; ``key`` its key (default: the file name).
         info: :func:`video_info` of it, if already known.
         kwargs: passed to :func:`elsd_core.pipeline.run_detection` (``batch_size``,
-            ``descriptors``, ``overlay_dir``, ``overwrite``, hooks, ...).
+            ``descriptors``, ``overlay_dir``, hooks, ...; ``overwrite`` starts a new
+            ``output``, dropping what it held, other videos' frames too).
     Returns:
         the :class:`elsd_core.pipeline.RunSummary`; frames already in ``output`` are skipped.
     """

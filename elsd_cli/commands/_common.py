@@ -52,6 +52,14 @@ RecursiveOpt = Annotated[bool, typer.Option("--recursive", "-r", help="Descend i
 OverwriteOpt = Annotated[
     bool, typer.Option(help="Recompute items already in the output file (default: skip them).")
 ]
+NewFileOpt = Annotated[
+    bool,
+    typer.Option(
+        help="Replace the output file: start a new one (everything in the old one is "
+        "dropped) and process every image (default: add to the file, skipping images "
+        "already in it).",
+    ),
+]
 
 
 def say(message: str) -> None:
@@ -62,6 +70,25 @@ def say(message: str) -> None:
 def usage_error(message: str) -> typer.Exit:
     """One-line error, exit code 2."""
     return fail(escape(message), EXIT_USAGE)
+
+
+def check_overlay_dir(path) -> None:
+    """A usage error (exit 2) if overlays cannot be written under ``path``; creates nothing."""
+    from elsd_core.io.paths import folder_reason
+
+    reason = folder_reason(path)
+    if reason is not None:
+        raise usage_error(f"cannot write overlays to {str(path)!r}: {reason}")
+
+
+def check_output(path) -> None:
+    """A usage error (exit 2) if ``path`` cannot be written as a results file; creates nothing."""
+    from elsd_core.io.h5 import ResultsFileError, check_output as _check
+
+    try:
+        _check(path)
+    except ResultsFileError as e:
+        raise usage_error(str(e)) from None
 
 
 BackendOpt = Annotated[

@@ -6,8 +6,8 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, load_detector, make_progress, out_console, say,
-    sigterm_as_interrupt, usage_error,
+    EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_overlay_dir, load_detector,
+    make_progress, out_console, say, sigterm_as_interrupt, usage_error,
 )
 
 
@@ -17,9 +17,10 @@ def run_images(
     descriptors: bool, overlay_dir: Path | None, overwrite: bool, lines_from: Path | None = None,
     backend: str = "torch", refine: bool | None = None,
 ) -> None:
-    """List images, load the model, run :func:`elsd_core.pipeline.run_detection`, report."""
+    """List images, check every option, load the model, then (only then: bad usage leaves
+    nothing behind) run :func:`elsd_core.pipeline.run_detection`, report."""
     from elsd_core.data.images import InputError, list_images
-    from elsd_core.io.h5 import ResultsFile, ResultsFileError
+    from elsd_core.io.h5 import ResultsFileError, open_results
 
     try:
         items = list_images(inputs, recursive=recursive)
@@ -28,18 +29,17 @@ def run_images(
     if not items:
         hint = "" if recursive else " (use --recursive for sub-folders)"
         raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
-    if lines_from is not None and not Path(lines_from).is_file():
-        raise usage_error(f"--lines file {str(lines_from)!r} does not exist")
-    # Fail on an unwritable output before loading the model.
-    try:
-        ResultsFile(output)
-    except ResultsFileError as e:
-        raise usage_error(str(e)) from None
-    if overlay_dir is not None:
+    if lines_from is not None:
+        if not Path(lines_from).is_file():
+            raise usage_error(f"--lines file {str(lines_from)!r} does not exist")
         try:
-            Path(overlay_dir).mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise usage_error(f"cannot create overlay folder {str(overlay_dir)!r}: {e.strerror}") from None
+            open_results(lines_from, "r").close()
+        except ResultsFileError as e:
+            raise usage_error(f"--lines: {e}") from None
+    # Fail on an unwritable output before loading the model.
+    check_output(output)
+    if overlay_dir is not None:
+        check_overlay_dir(overlay_dir)
 
     detector = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if descriptors and not getattr(detector, "has_descriptors", True):
@@ -59,6 +59,9 @@ def run_images(
     def on_error(key: str, reason: str) -> None:
         say(f"skipped {key!r}: {reason}")
 
+    def on_overlay_error(key: str, reason: str) -> None:
+        say(f"overlay of {key!r} not written: {reason}")
+
     summary = None
     try:
         with sigterm_as_interrupt(), progress:
@@ -67,12 +70,13 @@ def run_images(
                 descriptors=descriptors, lines_from=lines_from, overlay_dir=overlay_dir,
                 overwrite=overwrite, created_by=f"elsd {command}",
                 on_start=on_start, on_image=on_image, on_error=on_error,
+                on_overlay_error=on_overlay_error,
             )
     except ResultsFileError as e:
         raise usage_error(str(e)) from None
     except KeyboardInterrupt:
         say(f"interrupted: finished images are saved in {str(output)!r}; "
-            "run the same command again to continue")
+            f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
         raise typer.Exit(EXIT_INTERRUPTED) from None
 
     con = out_console()
@@ -83,5 +87,13 @@ def run_images(
         f"{len(s.failed)} failed; {s.lines} lines ({mean:.1f}/image); "
         f"{s.seconds:.1f} s ({s.images_per_second:.1f} images/s) -> {output}"
     )
-    if s.failed:
+    if overlay_dir is not None:
+        con.print(overlay_report(s, overlay_dir))
+    if s.failed or s.overlay_failed:
         raise typer.Exit(EXIT_SOME_FAILED)
+
+
+def overlay_report(s, overlay_dir: Path) -> str:
+    """The summary line of a run's overlays."""
+    return (f"overlays: {s.overlays} written ({s.overlays_from_file} of images already in "
+            f"the file), {len(s.overlay_failed)} not written -> {overlay_dir}")

@@ -6,8 +6,8 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, load_detector, make_progress, out_console, say,
-    sigterm_as_interrupt, usage_error,
+    EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_overlay_dir, load_detector,
+    make_progress, out_console, say, sigterm_as_interrupt, usage_error,
 )
 
 
@@ -19,7 +19,7 @@ def run_videos(
 ) -> None:
     """Check the videos, load the model, run :func:`elsd_core.video.run_video` on each,
     write the overlay video, report."""
-    from elsd_core.io.h5 import ResultsFile, ResultsFileError
+    from elsd_core.io.h5 import ResultsFileError
     from elsd_core.video import VideoError, run_video, video_info, write_overlay_video
 
     keys = [Path(v).name for v in videos]
@@ -33,36 +33,40 @@ def run_videos(
             infos.append(video_info(v))
         except VideoError as e:
             raise usage_error(str(e)) from None
-    try:
-        ResultsFile(output)
-    except ResultsFileError as e:
-        raise usage_error(str(e)) from None
+    check_output(output)
+    if overlay_dir is not None:
+        check_overlay_dir(overlay_dir)
     detector = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if descriptors and not getattr(detector, "has_descriptors", True):
         raise usage_error(f"model {detector.name!r} has no descriptor branch")
 
     progress = make_progress("frame")
-    totals = {"processed": 0, "skipped": 0, "failed": 0, "lines": 0, "seconds": 0.0}
+    totals = {"processed": 0, "skipped": 0, "failed": 0, "lines": 0, "seconds": 0.0,
+              "overlays": 0, "overlays_from_file": 0, "overlay_failed": 0}
     try:
         with sigterm_as_interrupt(), progress:
-            for path, key, info in zip(videos, keys, infos):
+            for i, (path, key, info) in enumerate(zip(videos, keys, infos)):
                 task = progress.add_task(key, total=None)
                 summary = run_video(
                     detector, path, output, key=key, every=every, info=info,
                     batch_size=batch_size, workers=0, descriptors=descriptors,
-                    overlay_dir=overlay_dir, overwrite=overwrite, created_by="elsd detect",
+                    # --overwrite starts one new file for all the videos of the run
+                    overlay_dir=overlay_dir, overwrite=overwrite and i == 0,
+                    created_by="elsd detect",
                     on_start=lambda n, t=task: progress.update(t, total=n),
                     on_image=lambda k, n, t=task: progress.advance(t),
                     on_error=lambda k, reason: say(f"skipped {k!r}: {reason}"),
+                    on_overlay_error=lambda k, reason: say(f"overlay of {k!r} not written: {reason}"),
                 )
-                for k in ("processed", "skipped", "lines", "seconds"):
+                for k in ("processed", "skipped", "lines", "seconds", "overlays", "overlays_from_file"):
                     totals[k] += getattr(summary, k)
                 totals["failed"] += len(summary.failed)
+                totals["overlay_failed"] += len(summary.overlay_failed)
     except ResultsFileError as e:
         raise usage_error(str(e)) from None
     except KeyboardInterrupt:
         say(f"interrupted: finished frames are saved in {str(output)!r}; "
-            "run the same command again to continue")
+            f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
         raise typer.Exit(EXIT_INTERRUPTED) from None
 
     con = out_console()
@@ -73,6 +77,9 @@ def run_videos(
         f"already in the file, {t['failed']} failed; {t['lines']} lines; {t['seconds']:.1f} s "
         f"({rate:.1f} frames/s) -> {output}"
     )
+    if overlay_dir is not None:
+        con.print(f"overlays: {t['overlays']} written ({t['overlays_from_file']} of frames "
+                  f"already in the file), {t['overlay_failed']} not written -> {overlay_dir}")
     if overlay_video is not None:
         try:
             n = write_overlay_video(videos[0], output, overlay_video, key=keys[0])
@@ -80,5 +87,5 @@ def run_videos(
             say(f"overlay video not written: {e}")
             raise typer.Exit(EXIT_SOME_FAILED) from None
         con.print(f"overlay video: {n} frames -> {overlay_video}")
-    if t["failed"]:
+    if t["failed"] or t["overlay_failed"]:
         raise typer.Exit(EXIT_SOME_FAILED)

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import (
-    BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
+    BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
     RefineOpt, ThresholdOpt, WorkersOpt,
 )
 
@@ -17,7 +17,7 @@ def describe(
         list[str],
         typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg').", show_default=False),
     ],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Features file (HDF5); added to if it exists.")] = Path("features.h5"),
+    output: Annotated[Path, typer.Option("--output", "-o", help="Features file (HDF5); added to if it exists (see --overwrite).")] = Path("features.h5"),
     lines: Annotated[
         Optional[Path],
         typer.Option("--lines", help="Describe the lines stored in this HDF5 file (from elsd detect or another detector) instead of detecting."),
@@ -32,16 +32,19 @@ def describe(
     max_lines: MaxLinesOpt = None,
     refine: RefineOpt = None,
     overlay_dir: Annotated[
-        Optional[Path], typer.Option(help="Write an overlay PNG per image here.")
+        Optional[Path],
+        typer.Option(help="Write an overlay PNG per image here (named as with elsd detect)."),
     ] = None,
-    overwrite: OverwriteOpt = False,
+    overwrite: NewFileOpt = False,
     backend: BackendOpt = "auto",
 ) -> None:
     """Compute line descriptors and write lines, scores and descriptors to an HDF5 file.
 
     Without --lines the model detects its own lines (like `elsd detect --descriptors`).
     With --lines, each image's lines are read from that file (same keys: paths relative
-    to the input folder) and only described; their scores are copied.
+    to the input folder) and only described. The file may come from any program: each
+    image group needs only lines (N,2,2) xy in original pixels; scores (N,) are copied
+    (1 where there are none). See docs/conventions.md.
 
     Exit codes: 0 all images written, 1 some failed, 2 bad usage, 130 interrupted.
     """

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import (
-    BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, OverwriteOpt, RecursiveOpt,
+    BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
     RefineOpt, ThresholdOpt, WorkersOpt,
 )
 
@@ -17,7 +17,7 @@ def detect(
         list[str],
         typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg'); or video files or patterns ('clips/*.mp4'; one group per frame).", show_default=False),
     ],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Results file (HDF5); added to if it exists.")] = Path("lines.h5"),
+    output: Annotated[Path, typer.Option("--output", "-o", help="Results file (HDF5); added to if it exists (see --overwrite).")] = Path("lines.h5"),
     recursive: RecursiveOpt = False,
     model: ModelOpt = "default",
     device: DeviceOpt = "auto",
@@ -31,9 +31,12 @@ def detect(
         bool, typer.Option("--descriptors/--no-descriptors", help="Also store a descriptor per line.")
     ] = False,
     overlay_dir: Annotated[
-        Optional[Path], typer.Option(help="Write an overlay PNG per image (lines coloured by score) here.")
+        Optional[Path],
+        typer.Option(help="Write an overlay PNG per image (lines coloured by score) here, named "
+                     "by its key plus .png (sub/x.jpg -> sub/x.jpg.png); images already in the "
+                     "file get theirs drawn from their stored lines if missing."),
     ] = None,
-    overwrite: OverwriteOpt = False,
+    overwrite: NewFileOpt = False,
     backend: BackendOpt = "auto",
     every: Annotated[int, typer.Option(min=1, help="Videos: process every N-th frame (0, N, 2N, ...).")] = 1,
     overlay_video: Annotated[
@@ -44,8 +47,9 @@ def detect(
 
     Each image becomes a group named by its path relative to the input folder, holding
     lines (N,2,2) xy in original pixels and scores (N,). Images already in the file are
-    skipped, so an interrupted run is resumed by running the same command again. A bad
-    image is reported on one line and skipped.
+    skipped, so an interrupted run is resumed by running the same command again. A file
+    holds the results of one setting (model, options) only: to change one, use another
+    file or --overwrite (a new file). A bad image is reported on one line and skipped.
 
     A video (clip.mp4) gives one group per frame, "clip.mp4/000123" (frame index);
     frames already in the file are skipped in the same way.

@@ -10,6 +10,8 @@ Layout (documented in docs/conventions.md):
 - one group per image pair, keyed ``pair_key(name0, name1)``, holding ``matches0`` (N0,)
   int32 (-1 = unmatched) and ``matching_scores0`` (N0,) float32;
 - file attributes describe what made the file (e.g. the model config as JSON).
+- files of other programs are read too: an image group needs only ``lines``
+  (:func:`read_features` gives None for a missing ``scores`` or ``image_size``).
 
 Crash safety: :class:`ResultsFile` opens the file, writes one batch and closes it again,
 so between batches the file on disk is always complete and closed; a run killed (even with
@@ -31,6 +33,7 @@ import h5py
 import numpy as np
 
 from elsd_core import __version__
+from elsd_core.io.paths import creatable_reason
 
 IMAGE_MARKER = "lines"
 PAIR_MARKER = "matches0"
@@ -115,15 +118,22 @@ def write_features(
 
 
 def read_features(f: h5py.File, key: str) -> dict:
-    """Read one image group: dict with ``lines`` (N,2,2), ``scores`` (N,), optional
-    ``descriptors`` (N,D), ``image_size`` (w,h), ``model``, ``elsd_version``."""
+    """Read one image group: dict with ``lines`` (as stored: (N,2,2) in elsd's files),
+    ``scores`` (N,), optional ``descriptors`` (N,D), ``image_size`` (w,h), ``model``,
+    ``elsd_version``.
+
+    Only ``lines`` is required, so that files of other programs can be read (see
+    docs/conventions.md): ``scores`` and ``image_size`` are None when the group has none,
+    ``model`` and ``elsd_version`` are then "".
+    """
     if not has_image(f, key):
         raise KeyError(f"no image {key!r} in {f.filename}")
     g = f[key]
+    size = g.attrs.get("image_size")
     out = {
         "lines": g["lines"][()],
-        "scores": g["scores"][()],
-        "image_size": tuple(int(v) for v in g.attrs["image_size"]),
+        "scores": g["scores"][()] if "scores" in g else None,
+        "image_size": tuple(int(v) for v in np.ravel(size)) if size is not None else None,
         "model": str(g.attrs.get("model", "")),
         "elsd_version": str(g.attrs.get("elsd_version", "")),
     }
@@ -226,10 +236,7 @@ def _open_once(path: Path, mode: str) -> h5py.File:
         if path.exists() and not h5py.is_hdf5(path):
             if mode == "r":
                 raise ResultsFileError(f"{str(path)!r} is not an HDF5 results file") from None
-            raise ResultsFileError(
-                f"{str(path)!r} exists and is not an HDF5 file; not touching it "
-                "(delete it or choose another file)"
-            ) from None
+            raise _not_hdf5(path) from None
         if path.exists():
             raise ResultsFileError(f"cannot open {str(path)!r}: {msg}") from None
         raise ResultsFileError(f"cannot create {str(path)!r}: {msg}") from None
@@ -240,6 +247,33 @@ def open_results(path: str | Path, mode: str = "r") -> h5py.File:
     return _open(Path(path), mode)
 
 
+def _not_hdf5(path: Path) -> ResultsFileError:
+    return ResultsFileError(
+        f"{str(path)!r} exists and is not an HDF5 file; not touching it "
+        "(delete it or choose another file)"
+    )
+
+
+def check_output(path: str | Path) -> None:
+    """Check that ``path`` can be written as a results file, creating nothing.
+
+    Raises:
+        ResultsFileError: (one line) ``path`` is a folder, an existing file that is not
+            HDF5 or cannot be opened for writing, or cannot be created.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ResultsFileError(f"{str(path)!r} is a folder; give a .h5 file path")
+    if path.exists():
+        if not h5py.is_hdf5(path):
+            raise _not_hdf5(path)
+        with _open(path, "a"):
+            return
+    reason = creatable_reason(path)
+    if reason is not None:
+        raise ResultsFileError(f"cannot create {str(path)!r}: {reason}")
+
+
 class ResultsFile:
     """Append-only writer of a results file that survives being killed.
 
@@ -248,15 +282,19 @@ class ResultsFile:
 
     Args:
         path: the ``.h5`` file; created (with its parent folders) if missing.
+        new: start a new file: an existing HDF5 file at ``path`` is emptied (its groups
+            and attributes dropped); any other existing file is never touched.
         attrs: file attributes to set (see :func:`write_file_attrs`).
     Raises:
         ResultsFileError: the path cannot be created or is not an HDF5 file.
     """
 
-    def __init__(self, path: str | Path, **attrs: Any):
+    def __init__(self, path: str | Path, *, new: bool = False, **attrs: Any):
         self.path = Path(path)
         if self.path.is_dir():
             raise ResultsFileError(f"{str(self.path)!r} is a folder; give a .h5 file path")
+        if new and self.path.exists() and not h5py.is_hdf5(self.path):
+            raise _not_hdf5(self.path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except (FileExistsError, NotADirectoryError):
@@ -265,7 +303,7 @@ class ResultsFile:
             ) from None
         except OSError as e:
             raise ResultsFileError(f"cannot create {str(self.path)!r}: {e.strerror}") from None
-        with _open(self.path, "a") as f:
+        with _open(self.path, "w" if new else "a") as f:
             self.images = set(list_images(f))
             self.pairs = set(list_pairs(f))
             self.attrs = read_file_attrs(f)
@@ -278,6 +316,11 @@ class ResultsFile:
         with _open(self.path, "a") as f:
             write_file_attrs(f, **attrs)
         self.attrs = {**self.attrs, **attrs}
+
+    def read_images(self, keys: Iterable[str]) -> dict[str, dict]:
+        """``{key: read_features(...)}`` of image groups in the file (opened for this call)."""
+        with _open(self.path, "r") as f:
+            return {k: read_features(f, k) for k in keys}
 
     def write_images(self, records: Iterable[dict], model: str = "") -> None:
         """Write image groups; each record has ``key``, ``lines``, ``scores``,

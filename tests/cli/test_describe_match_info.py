@@ -43,6 +43,43 @@ def test_describe_given_lines(runner, folder, tmp_path, fast_args):
     assert r.exit_code == 2
 
 
+def test_describe_lines_of_a_plain_h5py_file(runner, folder, tmp_path, fast_args):
+    """The minimum layout of docs/conventions.md: ``lines`` per group, nothing else (#17)."""
+    given = tmp_path / "other.h5"
+    lines = np.array([[[1, 2], [40, 30]], [[5, 40], [60, 40]]], np.float64)
+    with h5py.File(given, "w") as f:
+        f["a.png/lines"] = lines  # no scores, no image_size, no file attributes
+        f["sub/b.jpg/lines"] = lines[:1].astype(np.float32)
+        f["sub/b.jpg/scores"] = [0.25]
+        f["sub/b.jpg"].attrs["image_size"] = (80, 60)
+        f["sub/deeper/c.png/lines"] = np.zeros((2, 3))  # not (N, 2, 2)
+    out = tmp_path / "desc.h5"
+    r = runner.invoke(app, ["describe", str(folder), "-r", "--lines", str(given), "-o", str(out), *fast_args])
+    assert r.exit_code == 1, r.output  # c.png only
+    msgs = [m for m in r.stderr.splitlines() if m.startswith("skipped")]
+    assert len(msgs) == 1 and "sub/deeper/c.png" in msgs[0] and "expected (N, 2, 2)" in msgs[0], msgs
+    assert "KeyError" not in r.output and "detection failed" not in r.output
+    assert "2 images processed" in r.stdout
+    with h5py.File(out, "r") as f:
+        a, b = read_features(f, "a.png"), read_features(f, "sub/b.jpg")
+    np.testing.assert_allclose(a["lines"], lines)
+    assert a["scores"].tolist() == [1, 1] and a["descriptors"].shape == (2, 64)
+    assert a["image_size"] == (64, 48)  # from the image
+    assert b["scores"].tolist() == [0.25] and b["descriptors"].shape == (1, 64)
+    r = runner.invoke(app, ["info", str(given), "--json"])
+    assert r.exit_code == 0 and json.loads(r.stdout)["lines_total"] == 5
+
+
+def test_describe_lines_of_another_image_size(runner, folder, tmp_path, fast_args):
+    given = tmp_path / "other.h5"
+    with h5py.File(given, "w") as f:
+        f["a.png/lines"] = np.ones((1, 2, 2))
+        f["a.png"].attrs["image_size"] = (640, 480)  # made on another copy of the image
+    r = runner.invoke(app, ["describe", str(folder / "a.png"), "--lines", str(given),
+                            "-o", str(tmp_path / "d.h5"), *fast_args])
+    assert r.exit_code == 1 and "(640, 480)" in r.stderr and "(64, 48)" in r.stderr
+
+
 def test_match_pairs(runner, feats, tmp_path):
     pairs = tmp_path / "pairs.txt"
     pairs.write_text("# comment\na.png sub/b.jpg\n\nsub/b.jpg sub/deeper/c.png\na.png missing.png\n")

@@ -1,3 +1,4 @@
+import json
 import os
 
 import cv2
@@ -75,8 +76,8 @@ def test_overlays(runner, folder, tmp_path, fast_args):
     ov = tmp_path / "ov"
     r = run(runner, ["detect", str(folder), "-r", "-o", str(tmp_path / "o.h5"), "--overlay-dir", str(ov), *fast_args])
     assert r.exit_code == 0, r.output
-    for key, (w, h) in {"a.png": (64, 48), "sub/b.png": (80, 60), "sub/deeper/c.png": (50, 70)}.items():
-        data = (ov / key).read_bytes()
+    for key, (w, h) in {"a.png": (64, 48), "sub/b.jpg": (80, 60), "sub/deeper/c.png": (50, 70)}.items():
+        data = (ov / (key + ".png")).read_bytes()  # the key plus .png
         assert data[:8] == b"\x89PNG\r\n\x1a\n"
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         assert img.shape == (h, w, 3)
@@ -149,7 +150,7 @@ def test_huge_image(runner, tmp_path, fast_args):
     assert feat["image_size"] == (12000, 9000)
     xy = feat["lines"].reshape(-1, 2)
     assert xy[:, 0].max() > 3000 and xy[:, 0].max() <= 11999.5  # original pixels
-    ov = cv2.imread(str(tmp_path / "ov" / "huge.png"))
+    ov = cv2.imread(str(tmp_path / "ov" / "huge.jpg.png"))
     assert ov.shape == (2250, 3000, 3)  # overlay at the reduced decoding resolution
 
 
@@ -179,14 +180,28 @@ def test_unwritable_output(runner, folder, tmp_path, fast_args):
 
 
 def test_read_only_folder(runner, folder, tmp_path, fast_args):
-    ro = tmp_path / "ro"
+    """A folder the output needs cannot be created: a usage error before any work, and
+    nothing created. A regular file where a parent folder must be blocks root too (CI
+    runs as root, where chmod does not block writes); chmod 500 is checked where it does."""
+    blocker = tmp_path / "ro"
+    blocker.write_text("x")
+    out = blocker / "results" / "out.h5"  # two missing levels under a regular file
+    r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    assert "cannot create" in r.stderr and "not a folder" in r.stderr
+    ok = tmp_path / "ok.h5"
+    r = run(runner, ["detect", str(folder), "-o", str(ok), "--overlay-dir",
+                     str(blocker / "overlays"), *fast_args])
+    assert r.exit_code == 2 and "cannot write overlays" in r.stderr and "not a folder" in r.stderr
+    assert blocker.read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["imgs", "ro"]
+    ro = tmp_path / "ro_dir"
     ro.mkdir()
     ro.chmod(0o500)
     try:
-        if os.access(ro, os.W_OK):
-            pytest.skip("running as root: chmod does not block writes (see test_unwritable_output)")
-        r = run(runner, ["detect", str(folder), "-o", str(ro / "out.h5"), *fast_args])
-        assert r.exit_code == 2 and "cannot create" in r.stderr
+        if not os.access(ro, os.W_OK):  # not root
+            r = run(runner, ["detect", str(folder), "-o", str(ro / "out.h5"), *fast_args])
+            assert r.exit_code == 2 and "cannot create" in r.stderr
+            assert list(ro.iterdir()) == []
     finally:
         ro.chmod(0o700)
 
@@ -209,3 +224,115 @@ def test_refine_option_is_recorded_and_checked(runner, folder, tmp_path, fast_ar
     # The random model's own setting is off: a run without --refine is another setting.
     r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args])
     assert r.exit_code == 2 and "other settings" in r.stderr and "refine" in r.stderr
+
+
+# ------------------------------------------------------------------ issue #17 hardening
+
+
+def test_overwrite_starts_a_new_file(runner, folder, tmp_path, fast_args):
+    """--overwrite replaces the file: its metadata then describes every group in it."""
+    out = tmp_path / "y.h5"
+    args = ["detect", str(folder), "-r", "-o", str(out), *fast_args]
+    assert run(runner, [*args, "--threshold", "0.15"]).exit_code == 0
+    r = run(runner, ["detect", str(folder / "a.png"), "-o", str(out), *fast_args,
+                     "--threshold", "0.3", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert "1 images processed, 0 already in the file" in r.stdout
+    with h5py.File(out, "r") as f:
+        assert list_images(f) == ["a.png"]  # the 0.15 groups are gone
+        attrs = read_file_attrs(f)
+    assert attrs["settings"]["config"]["decode"]["threshold"] == 0.3
+    assert attrs["config"]["decode"]["threshold"] == 0.3
+    r = run(runner, ["info", str(out), "--json"])
+    assert json.loads(r.stdout)["images"] == 1
+    # Bad usage with --overwrite leaves the file alone.
+    r = run(runner, ["detect", str(folder), "-o", str(out), "--model", "nosuch", "--overwrite"])
+    assert r.exit_code == 2
+    with h5py.File(out, "r") as f:
+        assert list_images(f) == ["a.png"]
+
+
+def test_settings_mismatch_names_only_what_differs(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "y.h5"
+    assert run(runner, ["detect", str(folder), "-o", str(out), *fast_args, "--threshold", "0.15"]).exit_code == 0
+    r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args, "--threshold", "0.3"])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    err = " ".join(r.stderr.split())
+    assert "threshold 0.15 -> 0.3" in err and "--overwrite" in err
+    assert "max_lines" not in err and "refine" not in err and len(err) < 250, err
+    with h5py.File(out, "r") as f:  # nothing was changed
+        assert read_file_attrs(f)["settings"]["config"]["decode"]["threshold"] == 0.15
+
+
+def test_file_without_settings_is_not_added_to(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "other.h5"
+    with h5py.File(out, "w") as f:
+        f["x.png/lines"] = np.zeros((1, 2, 2), np.float32)  # another program's results
+    r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args])
+    assert r.exit_code == 2 and "1 images without a record of the settings" in " ".join(r.stderr.split())
+    with h5py.File(out, "r") as f:
+        assert list_images(f) == ["x.png"] and "settings" not in f.attrs
+
+
+def test_overlay_names_do_not_collide_and_missing_ones_are_written(runner, tmp_path, fast_args):
+    write_scene(tmp_path / "in" / "C" / "x.jpg", 40, 30, seed=1)
+    write_scene(tmp_path / "in" / "C" / "x.png", 30, 40, seed=2)
+    out, ov = tmp_path / "o.h5", tmp_path / "ov"
+    args = ["detect", str(tmp_path / "in"), "-r", "-o", str(out), "--overlay-dir", str(ov), *fast_args]
+    r = run(runner, args)
+    assert r.exit_code == 0, r.output
+    jpg, png = ov / "C" / "x.jpg.png", ov / "C" / "x.png.png"
+    assert cv2.imread(str(jpg)).shape == (30, 40, 3) and cv2.imread(str(png)).shape == (40, 30, 3)
+    before = jpg.read_bytes()
+    with h5py.File(out, "a") as f:  # to see that the image is not recomputed
+        f["C/x.jpg"].attrs["marker"] = 1
+    jpg.unlink()  # as after kill -9: the image is in the file, its overlay is not
+    r = run(runner, args)
+    assert r.exit_code == 0, r.output
+    assert "0 images processed, 2 already in the file" in r.stdout
+    assert "overlays: 1 written (1 of images already in the file), 0 not written" in r.stdout
+    assert jpg.read_bytes() == before  # drawn from the stored lines
+    with h5py.File(out, "r") as f:
+        assert f["C/x.jpg"].attrs["marker"] == 1
+    r = run(runner, args)
+    assert "overlays: 0 written" in r.stdout
+
+
+def test_failed_overlay_is_not_a_failed_image_and_is_retried(runner, folder, tmp_path, fast_args):
+    ov = tmp_path / "ov"
+    ov.mkdir()
+    (ov / "sub").write_text("a file where the overlay folder 'sub' should be")
+    out = tmp_path / "o.h5"
+    args = ["detect", str(folder), "-r", "-o", str(out), "--overlay-dir", str(ov), *fast_args]
+    r = run(runner, args)
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    assert "3 images processed, 0 already in the file, 0 failed" in r.stdout
+    msgs = [m for m in r.stderr.splitlines() if "not written" in m]
+    assert len(msgs) == 2 and all(m.startswith("overlay of 'sub/") for m in msgs), msgs
+    assert "2 not written" in r.stdout and not r.stderr.count("skipped")
+    (ov / "sub").unlink()
+    r = run(runner, args)
+    assert r.exit_code == 0, r.output
+    assert "0 images processed, 3 already" in r.stdout and "overlays: 2 written" in r.stdout
+    assert (ov / "sub" / "b.jpg.png").is_file() and (ov / "sub" / "deeper" / "c.png.png").is_file()
+
+
+def test_bad_usage_creates_nothing(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "new" / "y.h5"
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    bad = [
+        (["--model", "nosuch"], "cannot load model"),
+        ([*fast_args, "--input-size", "100"], "multiple of 32"),
+        ([*fast_args, "--overlay-dir", str(blocker / "ov")], "not a folder"),
+        ([*fast_args, "--overlay-dir", str(blocker)], "not a folder"),
+    ]
+    for extra, message in bad:
+        r = run(runner, ["detect", str(folder), "-o", str(out), *extra])
+        assert r.exit_code == 2 and message in r.stderr, (extra, r.output)
+        assert not (tmp_path / "new").exists(), extra
+    r = run(runner, ["describe", str(folder), "-o", str(out), "--lines", str(blocker), *fast_args])
+    assert r.exit_code == 2 and "not an HDF5" in r.stderr and not (tmp_path / "new").exists()
+    # An overlay folder that does not exist yet is fine, and created only by the run.
+    r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args, "--overlay-dir", str(tmp_path / "new" / "ov")])
+    assert r.exit_code == 0 and (tmp_path / "new" / "ov" / "a.png.png").is_file()

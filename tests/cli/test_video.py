@@ -61,10 +61,12 @@ def test_video_detect_every_resume_overlays(tmp_path, runner, fast_args):
     assert "6 frames processed, 4 already in the file" in r.output
     with open_results(out) as f:
         assert len(list_images(f)) == 10
-    # The overlay video covers every frame in the file, also those of the first run.
+    # The overlay video covers every frame in the file, also those of the first run; so
+    # do the PNGs: those of the first run's frames are drawn from their stored lines.
     assert video_info(ov).frames == 10 and video_info(ov).size == (W, H)
     assert sorted(p.name for p in (tmp_path / "png" / "clip.mp4").iterdir()) == \
-        [f"{i:06d}.png" for i in range(10) if i % 3]
+        [f"{i:06d}.png" for i in range(10)]
+    assert "overlays: 10 written (4 of frames already in the file)" in r.output
 
 
 def test_video_usage_errors(tmp_path, runner, fast_args, folder):
@@ -97,6 +99,34 @@ def test_video_glob_pattern(tmp_path, runner, fast_args):
     assert "2 video(s), 4 frames processed" in r.output
     with open_results(out) as f:
         assert sorted(list_images(f)) == [f"{v}.mp4/00000{i}" for v in "ab" for i in (0, 1)]
+
+
+def test_video_overwrite_keeps_every_video_of_the_run(tmp_path, runner, fast_args):
+    from elsd_cli.app import app
+    from elsd_core.io.h5 import list_images, open_results
+
+    for name in ("a.mp4", "b.mp4"):
+        write_video(tmp_path / name, moving_rectangles(2))
+    out = tmp_path / "out.h5"
+    args = ["detect", str(tmp_path / "a.mp4"), str(tmp_path / "b.mp4"), "-o", str(out), *fast_args]
+    assert runner.invoke(app, args).exit_code == 0
+    r = runner.invoke(app, [*args, "--max-lines", "5", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert "4 frames processed, 0 already in the file" in r.output
+    with open_results(out) as f:
+        assert len(list_images(f)) == 4  # b.mp4 did not drop a.mp4's frames
+
+
+def test_video_bad_usage_creates_nothing(tmp_path, runner, fast_args):
+    from elsd_cli.app import app
+
+    clip = tmp_path / "clip.mp4"
+    write_video(clip, moving_rectangles(2))
+    (tmp_path / "a_file").write_text("x")
+    out = tmp_path / "new" / "x.h5"
+    for extra in (["--model", "nosuch"], [*fast_args, "--overlay-dir", str(tmp_path / "a_file" / "ov")]):
+        r = runner.invoke(app, ["detect", str(clip), "-o", str(out), *extra])
+        assert r.exit_code == 2 and not (tmp_path / "new").exists(), r.output
 
 
 # ----------------------------------------------------------------------------- tracks

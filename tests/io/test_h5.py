@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from elsd_core.io.h5 import (
-    ResultsFile, ResultsFileError, has_image, list_images, list_pairs, pair_key,
+    ResultsFile, ResultsFileError, check_output, has_image, list_images, list_pairs, pair_key,
     read_features, read_file_attrs, read_matches, write_file_attrs, write_features,
 )
 
@@ -71,3 +71,88 @@ def test_file_attrs(tmp_path):
         write_file_attrs(f, model="x", skip=None, settings={"k": [1]})
         a = read_file_attrs(f)
     assert a["model"] == "x" and a["settings"] == {"k": [1]} and "skip" not in a
+
+
+def test_read_features_of_another_program(tmp_path):
+    """Only ``lines`` is required: a file written with plain h5py is read (issue #17)."""
+    path = tmp_path / "other.h5"
+    with h5py.File(path, "w") as f:
+        f["a.png/lines"] = np.ones((3, 2, 2))  # float64, no scores, no attributes
+        f["sub/b.jpg/lines"] = np.zeros((1, 2, 2), np.float32)
+        f["sub/b.jpg/scores"] = [0.5]
+        f["sub/b.jpg"].attrs["image_size"] = [80, 60]
+    with h5py.File(path, "r") as f:
+        assert list_images(f) == ["a.png", "sub/b.jpg"]
+        a = read_features(f, "a.png")
+        assert a["lines"].shape == (3, 2, 2) and a["scores"] is None and a["image_size"] is None
+        assert a["model"] == "" and "descriptors" not in a
+        b = read_features(f, "sub/b.jpg")
+        assert b["scores"].tolist() == [0.5] and b["image_size"] == (80, 60)
+    assert ResultsFile(path).read_images(["a.png"])["a.png"]["lines"].shape == (3, 2, 2)
+
+
+def test_new_file_drops_what_was_there(tmp_path):
+    path = tmp_path / "r.h5"
+    rf = ResultsFile(path, model="old")
+    rf.write_images([{"key": "a.png", "lines": np.zeros((1, 2, 2)), "scores": [1], "image_size": (8, 8)}])
+    rf.write_pairs([("a.png", "b.png", np.array([0]), np.array([1.0]))])
+    rf = ResultsFile(path, new=True, model="new")
+    assert rf.images == set() and rf.pairs == set() and rf.attrs.get("model") is None
+    with h5py.File(path, "r") as f:
+        assert list_images(f) == [] and list_pairs(f) == [] and read_file_attrs(f)["model"] == "new"
+    text = tmp_path / "notes.h5"
+    text.write_text("x")
+    with pytest.raises(ResultsFileError, match="not an HDF5 file"):
+        ResultsFile(text, new=True)  # a new file never replaces one that is not HDF5
+    assert text.read_text() == "x"
+
+
+def test_check_output_creates_nothing(tmp_path):
+    check_output(tmp_path / "a" / "b" / "out.h5")  # creatable
+    assert list(tmp_path.iterdir()) == []
+    blocker = tmp_path / "regular_file"
+    blocker.write_text("x")
+    with pytest.raises(ResultsFileError, match="not a folder"):
+        check_output(blocker / "sub" / "out.h5")
+    with pytest.raises(ResultsFileError, match="not an HDF5 file"):
+        check_output(blocker)
+    with pytest.raises(ResultsFileError, match="is a folder"):
+        check_output(tmp_path)
+    ResultsFile(tmp_path / "ok.h5")
+    check_output(tmp_path / "ok.h5")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.h5", "regular_file"]
+
+
+def test_marker_dataset_is_written_last(tmp_path, monkeypatch):
+    """Crash safety: ``lines`` marks a group complete, so it is the last dataset written;
+    a write that fails before it leaves a group that is not listed."""
+    order = []
+    real = h5py.Group.create_dataset
+
+    def recording(self, name, *args, **kwargs):
+        order.append(name)
+        return real(self, name, *args, **kwargs)
+
+    monkeypatch.setattr(h5py.Group, "create_dataset", recording)
+    with h5py.File(tmp_path / "r.h5", "w") as f:
+        write_features(f, "a.png", np.zeros((2, 2, 2)), np.ones(2), (10, 10),
+                       descriptors=np.ones((2, 4)))
+        assert order == ["scores", "descriptors", "lines"]
+        order.clear()
+        write_features(f, "b.png", np.zeros((1, 2, 2)), np.ones(1), (10, 10))
+        assert order[-1] == "lines" and order.count("lines") == 1
+
+    def failing(self, name, *args, **kwargs):  # the disk fills up after the first dataset
+        if order:
+            raise OSError("no space left")
+        order.append(name)
+        return real(self, name, *args, **kwargs)
+
+    order.clear()
+    monkeypatch.setattr(h5py.Group, "create_dataset", failing)
+    with h5py.File(tmp_path / "r.h5", "a") as f:
+        with pytest.raises(OSError):
+            write_features(f, "c.png", np.zeros((2, 2, 2)), np.ones(2), (10, 10),
+                           descriptors=np.ones((2, 4)))
+        assert "c.png" in f and not has_image(f, "c.png")
+        assert list_images(f) == ["a.png", "b.png"]
