@@ -85,3 +85,24 @@ def test_torch_matches_numpy(descs):
 def test_dimension_mismatch():
     with pytest.raises(ValueError):
         match_nn(np.ones((2, 3)), np.ones((2, 4)))
+
+
+def test_torch_cross_check_drops_non_mutual_neighbours(rng):
+    """Lines 0 and 1 of image 0 both have column 0 as nearest neighbour, and column 0's
+    nearest is line 0: line 1 is not a mutual match (a permutation, where every nearest
+    neighbour is mutual, cannot show this)."""
+    d1 = np.eye(3, dtype=np.float32)
+    d0 = unit(np.array([[1, 0, 0], [0.9, 0.436, 0], [0, 0.1, 1]], np.float32))
+    for cross_check, expect in ((True, [0, -1, 2]), (False, [0, 0, 2])):
+        m, s = match_nn(d0, d1, cross_check=cross_check)
+        mt, st = match_nn(torch.from_numpy(d0), torch.from_numpy(d1), cross_check=cross_check)
+        assert m.tolist() == expect and mt.tolist() == expect
+        np.testing.assert_allclose(st.numpy(), s, atol=1e-6)
+    assert st[1] > 0.8 and match_nn(torch.from_numpy(d0), torch.from_numpy(d1))[1][1] == 0
+    # Random sets, where many nearest neighbours are one-sided: torch agrees with numpy.
+    a = unit(rng.normal(size=(40, 8))).astype(np.float32)
+    b = unit(rng.normal(size=(50, 8))).astype(np.float32)
+    m, _ = match_nn(a, b)
+    mt, _ = match_nn(torch.from_numpy(a), torch.from_numpy(b))
+    assert (m == -1).sum() >= 5
+    np.testing.assert_array_equal(mt.numpy(), m)

@@ -169,3 +169,30 @@ def test_line_angle_targets_cover_line_pixels():
     assert np.allclose(t["angle"][20:28, 16], 0.5)  # vertical: theta = pi / 2
     assert t["angle"][5, 16] == 0.5  # the longer (vertical) line wins the crossing
     assert not make_targets(lines, size)["line_mask"].any()
+
+
+def test_midpoints_on_the_border_pixels():
+    """Midpoints on the last column / row (and the first) keep their own pixel, and the
+    regression block around them is cut at the border, not wrapped to the other side."""
+    w, h = 32, 24
+    gt = np.array([
+        [[31, 4], [31, 20]],   # right border: midpoint (31, 12)
+        [[2, 23], [20, 23]],   # bottom border: midpoint (11, 23)
+        [[0, 3], [0, 9]],      # left border: midpoint (0, 6)
+        [[22, 0], [28, 0]],    # top border: midpoint (25, 0)
+    ], np.float32)
+    mids = [(12, 31), (23, 11), (6, 0), (0, 25)]  # (row, col)
+    t = make_targets(gt, (w, h))
+    assert (t["mid"] == 1).sum() == 4 and t["mask"].sum() == 4
+    for r, c in mids:
+        assert t["mid"][r, c] == 1.0 and t["mask"][r, c] and t["cen"][r, c] == 1.0
+        np.testing.assert_allclose(t["offset"][:, r, c], 0.0, atol=1e-6)
+    out = split_valid(decode(targets_as_maps(t), DecodeConfig(threshold=0.5)))[0]
+    assert len(out["lines"]) == 4
+    assert endpoint_error(out["lines"].numpy(), gt).max() < 1e-3
+    dense = make_targets(gt, (w, h), reg_radius=1)
+    ys, xs = np.nonzero(dense["mask"])
+    # 3x3 blocks cut to 2x3 / 3x2 by the border: 4 * 6 pixels, each next to its midpoint.
+    assert len(ys) == 24
+    near = np.abs(np.array(mids)[None] - np.stack([ys, xs], 1)[:, None]).max(-1).min(1)
+    assert (near <= 1).all()

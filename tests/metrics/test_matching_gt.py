@@ -271,3 +271,22 @@ def test_hamming_matcher_is_mutual_nn():
             assert s01[i] == pytest.approx(1 - 2 * h[i, j] / 256)
     assert (m01[:20] == np.arange(20)).all()
     assert set(np.flatnonzero(m10 >= 0)) == set(m01[m01 >= 0].tolist())
+
+
+def test_average_precision_sorts_by_score():
+    """Ranked by score the matches are wrong, correct, correct (AP 2/3 with 2 GT); in the
+    order given they would be correct, correct, wrong (AP 1)."""
+    scores = np.array([0.2, 0.5, 0.9])
+    correct = np.array([True, True, False])
+    # recall 0, .5, 1 at precision 0, 1/2, 2/3 -> made monotone: 2/3 over the whole range
+    assert average_precision(scores, correct, 2) == pytest.approx(2 / 3)
+    r = {"n_pred": 3, "n_correct": 2, "n_gt": 2, "n_ignored": 0, "scores": scores,
+         "correct": correct}
+    assert pool_pairs([r])["ap"] == pytest.approx(2 / 3)
+    # Pooled over pairs, the ranking is over all matches of all pairs.
+    a = score_pair(np.array([0, 1]), np.array([0.1, 0.9]), np.array([0, 0]), np.array([0, 0]))
+    b = score_pair(np.array([0]), np.array([0.5]), np.array([0]), np.array([0]))
+    assert a["correct"].tolist() == [True, False] and b["correct"].tolist() == [True]
+    # pooled ranking: wrong .9, correct .5, correct .1 with 3 GT: precision 2/3 from recall
+    # 0 to 2/3 -> 4/9 (in file order correct, wrong, correct it would be 5/9)
+    assert pool_pairs([a, b])["ap"] == pytest.approx(4 / 9)

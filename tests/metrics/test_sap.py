@@ -126,3 +126,18 @@ def test_best_threshold_is_the_score_at_max_f():
     acc.add(pred, np.array([0.9, 0.3, 0.5]), gt, (128, 128))
     score, f = acc.best_threshold(10)
     assert score == pytest.approx(0.3) and f == pytest.approx(80.0)
+
+
+def test_gt_of_an_image_without_predictions_counts_in_recall():
+    """An image the detector found nothing in still has GT lines: they are missed, so they
+    stay in the recall denominator (3 found of 5 -> recall at most 0.6)."""
+    acc = SAPAccumulator()
+    acc.add(GT, [0.3, 0.9, 0.5], GT, S)  # perfect on the first image
+    acc.add(np.zeros((0, 2, 2)), np.zeros(0), GT[:2], S)  # nothing on the second
+    assert acc.n_gt == 5 and acc.n_images == 2
+    out = acc.compute()
+    for t in ("5", "10", "15"):
+        assert out[f"sAP{t}"] == pytest.approx(60.0)
+        assert out[f"sF{t}"] == pytest.approx(100 * 2 * 0.6 / 1.6)
+    r, _ = out["curves"][10.0]
+    assert r[-1] == pytest.approx(0.6)

@@ -193,21 +193,20 @@ def test_wireframe_writer_round_trip(tmp_path):
         assert np.array_equal(img, ref["image"])
         got = np.array(e["lines"], np.float32).reshape(-1, 2, 2)
         assert got.shape == ref["lines"].shape and np.allclose(got, ref["lines"], atol=1e-3)
-    try:
-        from elsd_core.data import wireframe  # noqa: F401  (written by another issue)
-    except ImportError:
-        return
-    _round_trip_wireframe_module(tmp_path, entries)
+    _round_trip_wireframe_loader(tmp_path, entries, ds)
 
 
-def _round_trip_wireframe_module(root, entries):
-    from elsd_core.data import wireframe
+def _round_trip_wireframe_loader(root, entries, ds):
+    """The files read back through the project's own Wireframe loader."""
+    from elsd_core.data.wireframe import load_wireframe
 
-    loader = getattr(wireframe, "load_wireframe_json", None) or getattr(wireframe, "read_split", None)
-    if loader is None:
-        pytest.skip("elsd_core.data.wireframe has no known JSON loader")
-    items = loader(root / "train.json")
-    assert len(items) == 3
+    train, valid = load_wireframe(root, "train"), load_wireframe(root, "valid")
+    assert [s.key for s in train + valid] == [f"images/{e['filename']}" for e in entries]
+    for i, s in enumerate(train + valid):
+        ref = ds[i]
+        assert s.image_size == (48, 48)
+        assert np.array_equal(s.load_image(), ref["image"])
+        assert s.lines.dtype == np.float32 and np.allclose(s.lines, ref["lines"], atol=1e-3)
 
 
 def test_scannet_writer_round_trips_through_reader(tmp_path):
