@@ -6,8 +6,9 @@
 - At each score threshold ``t`` the predicted map holds the pixels of the lines with
   ``score >= t``; its pixels are matched one-to-one to GT pixels within
   ``0.01 x image diagonal`` (Euclidean, ``<=``) by a maximum-cardinality bipartite matching
-  on the sparse graph of pixel pairs within tolerance (found with ``scipy.spatial.cKDTree``),
-  solved as a unit-capacity max flow (see ``matched_count``).
+  on the sparse graph of pixel pairs within tolerance (found with ``scipy.spatial.cKDTree``).
+  All thresholds of an image are solved together, exactly, by one weighted assignment
+  (see ``prefix_matched_counts``); ``matched_count`` solves one threshold as a max flow.
 - Per threshold, tp / predicted / GT pixel counts are summed over the dataset; R = tp/gt,
   P = tp/predicted. F^H = max F over thresholds, AP^H = VOC AP over the (R, P) points.
 - Thresholds: by default the distinct values among ``n_thresholds`` quantiles of the pooled
@@ -114,8 +115,79 @@ def match_pixels(pred_px: np.ndarray, gt_px: np.ndarray, tolerance: float) -> in
     return matched_count(pixel_graph(np.asarray(pred_px), np.asarray(gt_px), tolerance))
 
 
+def prefix_matched_counts(graph, prefix_sizes) -> np.ndarray:
+    """Maximum-matching size of every row prefix of a bipartite graph, all in one solve.
+
+    ``out[i]`` is the size of a maximum-cardinality matching of ``graph[:prefix_sizes[i]]``
+    (rows = predicted pixels sorted by descending score, so the prefixes are the nested
+    predicted sets of the thresholds), the same number ``matched_count`` gives for each
+    prefix on its own.
+
+    Why one solve suffices: the sets of rows that can be matched at once are the independent
+    sets of a matroid (a transversal matroid), so the greedy set, built by taking the rows in
+    order and keeping each one that can still be matched together with those kept, holds a
+    maximum number of rows of every prefix. Giving each row a weight that is constant within
+    a block (the rows between two consecutive prefix sizes) and strictly decreasing from one
+    block to the next, every maximum-weight matching matches that many rows of every prefix
+    (the weight is a positive combination of the prefix counts, each at most its maximum,
+    which the greedy set reaches all at once). The maximum-weight matching is found as a
+    minimum-cost full matching, ``scipy.sparse.csgraph.min_weight_full_bipartite_matching``
+    (LAPJVsp, exact on these integer costs): the smaller side are the rows of the
+    assignment, each edge costs ``block + 1`` of its predicted pixel, and each row also has a
+    private "unmatched" column costing ``n_blocks + 2``, so a full matching always exists and
+    minimising cost maximises the weights ``n_blocks + 1 - block`` of the matched pixels.
+
+    Args:
+        graph: (K, M) csr bipartite graph (``pixel_graph``); prefix_sizes: (T,) ints.
+    Returns:
+        (T,) int64.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+
+    prefix_sizes = np.asarray(prefix_sizes, np.int64).reshape(-1)
+    sizes = np.unique(np.clip(prefix_sizes, 0, graph.shape[0]))
+    sizes = sizes[sizes > 0]
+    if len(sizes) == 0 or graph.nnz == 0:
+        return np.zeros(len(prefix_sizes), np.int64)
+    n_blocks = len(sizes)
+    coo = graph[: int(sizes[-1])].tocoo()
+    if coo.nnz == 0:
+        return np.zeros(len(prefix_sizes), np.int64)
+    # Block of each row: the index of the smallest prefix that contains it.
+    block = np.searchsorted(sizes, np.arange(int(sizes[-1])), side="right")
+    rows_used, r = np.unique(coo.row, return_inverse=True)
+    cols_used, c = np.unique(coo.col, return_inverse=True)
+    edge_cost = block[coo.row] + 1.0
+    gt_rows = len(cols_used) < len(rows_used)  # the GT pixels are the rows of the assignment
+    if gt_rows:
+        a, b, n_a, n_b = c, r, len(cols_used), len(rows_used)
+    else:
+        a, b, n_a, n_b = r, c, len(rows_used), len(cols_used)
+    cost = csr_matrix(
+        (
+            np.concatenate([edge_cost, np.full(n_a, n_blocks + 2.0)]),
+            (np.concatenate([a, np.arange(n_a)]), np.concatenate([b, n_b + np.arange(n_a)])),
+        ),
+        shape=(n_a, n_b + n_a),
+    )
+    row_ind, col_ind = min_weight_full_bipartite_matching(cost)
+    real = col_ind < n_b
+    if gt_rows:
+        pred = rows_used[col_ind[real]]
+    else:
+        pred = rows_used[row_ind[real]]
+    per_block = np.bincount(block[pred], minlength=n_blocks)
+    counts = np.concatenate([[0], np.cumsum(per_block)])
+    idx = np.searchsorted(sizes, np.clip(prefix_sizes, 0, graph.shape[0]), side="right")
+    return counts[idx].astype(np.int64)
+
+
 def image_counts(pred_lines, scores, gt_lines, image_size, thresholds, tolerance=TOLERANCE):
     """Per-threshold pixel counts of one image.
+
+    The tp of all thresholds come from one ``prefix_matched_counts`` solve (the predicted
+    sets are nested: pixels sorted by descending score, threshold ``t`` keeps a prefix).
 
     Args:
         pred_lines: (P, 2, 2); scores: (P,); gt_lines: (G, 2, 2), original pixels;
@@ -128,17 +200,12 @@ def image_counts(pred_lines, scores, gt_lines, image_size, thresholds, tolerance
     tol = tolerance * float(np.hypot(w, h))
     pred_px, act = rasterize(pred_lines, image_size, scores)  # act descending
     gt_px, _ = rasterize(gt_lines, image_size)
-    graph = pixel_graph(pred_px, gt_px, tol)
-    thresholds = np.asarray(thresholds, np.float64)
+    thresholds = np.asarray(thresholds, np.float64).reshape(-1)
     # Number of predicted pixels with act >= t (act is sorted descending).
     n_pred = np.searchsorted(-act, -thresholds, side="right")
-    tp = np.zeros(len(thresholds), np.int64)
-    cache: dict[int, int] = {}
-    for i, k in enumerate(n_pred):
-        k = int(k)
-        if k not in cache:
-            cache[k] = matched_count(graph[:k]) if k else 0
-        tp[i] = cache[k]
+    k = int(n_pred.max()) if len(n_pred) else 0
+    graph = pixel_graph(pred_px[:k], gt_px, tol)
+    tp = prefix_matched_counts(graph, n_pred)
     return tp, n_pred.astype(np.int64), len(gt_px)
 
 

@@ -1,0 +1,132 @@
+"""AP^H / F^H: the time of the one-solve-per-image matching (``elsd_core.metrics.heatmap``)
+beside the old one max flow per threshold (kept below as ``old_*``) and beside the time of
+detecting the same images, on labelled photos:
+
+    python benchmarks/heatmap_speed.py ../shared/york-train --method lsd [--limit N]
+
+Images are decoded before the detection clock starts; the detection time covers only the
+method calls. Both AP^H computations start from the same capped predictions and the same
+threshold list, so their counts, hence AP^H / F^H, must be identical.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from elsd_core.metrics.heatmap import HeatmapAccumulator, pixel_graph, rasterize
+from elsd_core.metrics.sap import max_f, voc_ap
+
+
+# --- the implementation before issue 17 item 7: one Dinic max flow per threshold --------
+def old_matched_count(graph) -> int:
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_flow
+
+    if graph.shape[0] == 0 or graph.shape[1] == 0 or graph.nnz == 0:
+        return 0
+    coo = graph.tocoo()
+    rows_used = np.unique(coo.row)
+    cols_used = np.unique(coo.col)
+    k, m = len(rows_used), len(cols_used)
+    r = np.searchsorted(rows_used, coo.row)
+    c = np.searchsorted(cols_used, coo.col)
+    n = k + m + 2
+    sink = n - 1
+    src = np.concatenate([np.zeros(k, np.int64), r + 1, np.arange(m) + k + 1])
+    dst = np.concatenate([np.arange(k) + 1, c + k + 1, np.full(m, sink)])
+    net = csr_matrix((np.ones(len(src), np.int32), (src, dst)), shape=(n, n))
+    return int(maximum_flow(net, 0, sink, method="dinic").flow_value)
+
+
+def old_image_counts(pred_lines, scores, gt_lines, image_size, thresholds, tolerance):
+    w, h = image_size
+    tol = tolerance * float(np.hypot(w, h))
+    pred_px, act = rasterize(pred_lines, image_size, scores)
+    gt_px, _ = rasterize(gt_lines, image_size)
+    graph = pixel_graph(pred_px, gt_px, tol)
+    thresholds = np.asarray(thresholds, np.float64)
+    n_pred = np.searchsorted(-act, -thresholds, side="right")
+    tp = np.zeros(len(thresholds), np.int64)
+    cache: dict[int, int] = {}
+    for i, k in enumerate(n_pred):
+        k = int(k)
+        if k not in cache:
+            cache[k] = old_matched_count(graph[:k]) if k else 0
+        tp[i] = cache[k]
+    return tp, n_pred.astype(np.int64), len(gt_px)
+
+
+def old_compute(acc: HeatmapAccumulator) -> dict:
+    thresholds = acc.threshold_list()
+    tp = np.zeros(len(thresholds), np.int64)
+    n_pred = np.zeros(len(thresholds), np.int64)
+    n_gt = 0
+    for pred, scores, gt, size in acc._images:
+        t_i, p_i, g_i = old_image_counts(pred, scores, gt, size, thresholds, acc.tolerance)
+        tp += t_i
+        n_pred += p_i
+        n_gt += g_i
+    keep = n_pred > 0
+    thresholds, tp, n_pred = thresholds[keep], tp[keep], n_pred[keep]
+    recall = tp / max(n_gt, 1)
+    precision = tp / np.maximum(n_pred, 1)
+    if n_gt == 0 or len(thresholds) == 0:
+        aph = fh = 0.0
+    else:
+        aph, fh = 100.0 * voc_ap(recall, precision), 100.0 * max_f(recall, precision)
+    return {"APH": aph, "FH": fh, "curve": (thresholds, recall, precision)}
+# ------------------------------------------------------------------------------------------
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("root", help="YorkUrban folder (elsd_core.evaluate.load_dataset('york'))")
+    ap.add_argument("--method", default="lsd", choices=["lsd", "fld"])
+    ap.add_argument("--limit", type=int, default=None, help="first N images only")
+    ap.add_argument("--skip-old", action="store_true", help="do not run the old matching")
+    args = ap.parse_args()
+
+    from elsd_core.baselines import make_baseline
+    from elsd_core.evaluate import load_dataset
+
+    samples = load_dataset("york", args.root)[: args.limit]
+    images = [s.load_image() for s in samples]
+    fn = make_baseline(args.method)
+    fn(images[0])  # warm-up
+    acc = HeatmapAccumulator()
+    t_det = 0.0
+    for s, img in zip(samples, images):
+        t = time.perf_counter()
+        lines, scores = fn(img)
+        t_det += time.perf_counter() - t
+        acc.add(lines, scores, s.lines, s.image_size)
+
+    t = time.perf_counter()
+    new = acc.compute()
+    t_new = time.perf_counter() - t
+    rows = [("detection", t_det, None, None)]
+    if not args.skip_old:
+        t = time.perf_counter()
+        old = old_compute(acc)
+        t_old = time.perf_counter() - t
+        rows.append(("AP^H old (max flow per threshold)", t_old, old["APH"], old["FH"]))
+    rows.append(("AP^H new (one assignment per image)", t_new, new["APH"], new["FH"]))
+
+    print(f"{args.method} on {len(samples)} images of {args.root}, "
+          f"{len(acc.threshold_list())} thresholds")
+    print(f"| {'step':<36} | {'seconds':>8} | {'x detection':>11} | {'APH':>7} | {'FH':>7} |")
+    print(f"|{'-' * 38}|{'-' * 10}|{'-' * 13}|{'-' * 9}|{'-' * 9}|")
+    for name, sec, aph, fh in rows:
+        a = "" if aph is None else f"{aph:7.3f}"
+        f = "" if fh is None else f"{fh:7.3f}"
+        print(f"| {name:<36} | {sec:8.2f} | {sec / t_det:11.1f} | {a:>7} | {f:>7} |")
+    if not args.skip_old:
+        same = all(np.array_equal(a, b) for a, b in zip(old["curve"], new["curve"]))
+        print(f"old - new: APH {old['APH'] - new['APH']:+.2e}, FH {old['FH'] - new['FH']:+.2e}"
+              f" (PR curves {'identical' if same else 'DIFFERENT'})")
+
+
+if __name__ == "__main__":
+    main()
