@@ -5,12 +5,14 @@ import logging
 
 import typer
 
+from elsd_cli.commands._common import FLAG, Command, Group
 from elsd_cli.commands import (
     describe, detect, evaluate, export, info, match, pseudo_label, synth, train,
 )
 
 app = typer.Typer(
     name="elsd",
+    cls=Group,
     help="Detect, describe and match line segments with ELSD (ICCV 2021).",
     no_args_is_help=True,
     add_completion=False,
@@ -20,7 +22,7 @@ app = typer.Typer(
 
 @app.callback()
 def _root(
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug messages."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", metavar=FLAG, help="Log debug messages."),
 ) -> None:
     """Detect, describe and match line segments with ELSD (ICCV 2021)."""
     logging.basicConfig(
@@ -29,14 +31,14 @@ def _root(
     )
 
 
-app.command("detect")(detect.detect)
-app.command("describe")(describe.describe)
-app.command("match")(match.match)
-app.command("info")(info.info)
-app.command("train")(train.train)
-app.command("eval")(evaluate.evaluate)
-app.command("export")(export.export)
-app.command("pseudo-label")(pseudo_label.pseudo_label)
+app.command("detect", cls=Command)(detect.detect)
+app.command("describe", cls=Command)(describe.describe)
+app.command("match", cls=Command)(match.match)
+app.command("info", cls=Command)(info.info)
+app.command("train", cls=Command)(train.train)
+app.command("eval", cls=Command)(evaluate.evaluate)
+app.command("export", cls=Command)(export.export)
+app.command("pseudo-label", cls=Command)(pseudo_label.pseudo_label)
 app.add_typer(synth.app, name="synth")
 
 

@@ -1,12 +1,16 @@
 """Write a Wireframe-format training set (L-CNN raw layout) of unlabeled images, labelled by
 homographic adaptation (:mod:`elsd_core.adaptation`).
 
-    out/images/<name>.png     the image, reduced so its longer side is at most max_side
+    out/images/<image>        the image as PNG, reduced so its longer side is at most max_side:
+                              <name> for a .png source (a.png), else <name>.png (a.jpg.png)
     out/labels/<name>.json    {"filename", "lines", "support", "source"}, one per image
     out/train.json            every label, as [{"filename", "lines": [[x1, y1, x2, y2]]}]
     out/valid.json            [] (keep held-out images out of this folder altogether)
 
-Images already labelled in ``out/labels`` are skipped, so an interrupted run resumes where
+``<name>`` is the image key with ``/`` as ``__`` (``sub/a.jpg`` -> ``sub__a.jpg``). Names stay
+unique: if two sources would get the same image file (``a.jpg`` and ``a.jpg.png``), the
+one that is not a .png (or the later one) gets ``<name>~<crc32 of its key>.png``; each
+label's ``filename`` names its image. Images already labelled in ``out/labels`` are skipped, so an interrupted run resumes where
 it stopped; ``train.json`` is rewritten from all labels at the end. Train on the result
 with ``data.dataset=wireframe data.root=out`` (mix it with synthetic data using
 ``scripts/merge_wireframe.py``).
@@ -40,6 +44,34 @@ class LabelSummary:
 def label_name(key: str) -> str:
     """File stem of an image key: ``"a/b.jpg"`` -> ``"a__b.jpg"``."""
     return key.replace("/", "__")
+
+
+def image_filename(key: str, labels: str | Path, planned: set[str] = frozenset()) -> str:
+    """File name in ``out/images`` of the image of ``key``: its label name, plus ``.png``
+    unless it already ends in ``.png``; ``<name>~<crc32>.png`` when that file belongs to
+    another source.
+
+    Only one other source can want the same file: ``n[:-4]`` for ``n = "x.png"`` (whose
+    name is ``n``), ``n + ".png"`` for any other ``n``. The file is taken if that source's
+    label (in the folder ``labels``) already names it, or, when that source is among the
+    ``planned`` label names of this run, if ``key`` is the one that is not a .png.
+    """
+    name = label_name(key)
+    is_png = name.endswith(".png")
+    preferred = name if is_png else name + ".png"
+    partner = name[:-4] if is_png else preferred
+    partner_label = Path(labels) / f"{partner}.json"
+    taken = False
+    if partner and partner != name and partner_label.is_file():
+        try:
+            taken = json.loads(partner_label.read_text()).get("filename") == preferred
+        except (OSError, ValueError, AttributeError):
+            taken = True  # unreadable: do not risk overwriting its image
+    elif partner in planned and not is_png:
+        taken = True
+    if taken:
+        return f"{name}~{zlib.crc32(key.encode()):08x}.png"
+    return preferred
 
 
 def _write_json(path: Path, data) -> None:
@@ -90,6 +122,7 @@ def write_pseudo_labels(
     (out / "labels").mkdir(exist_ok=True)
     summary = LabelSummary()
     todo = []
+    planned = {label_name(it.key) for it in items}
     for it in items:
         if (out / "labels" / f"{label_name(it.key)}.json").exists():
             summary.skipped += 1
@@ -108,7 +141,7 @@ def write_pseudo_labels(
         rng = np.random.default_rng([seed, zlib.crc32(key.encode())])
         res = homographic_adaptation(detector, image, cfg, rng)
         name = label_name(key)
-        filename = f"{name}.png"
+        filename = image_filename(key, out / "labels", planned)
         cv2.imwrite(str(out / "images" / filename), image[..., ::-1])
         _write_json(out / "labels" / f"{name}.json", {
             "filename": filename, "source": key,

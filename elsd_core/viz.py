@@ -1,8 +1,9 @@
 """Overlays of detected and matched line segments (OpenCV drawing, no matplotlib).
 
 - :func:`draw_lines`: segments over a dimmed grey copy of the image, coloured by score
-  (``turbo`` colour map, score 0 blue ... 1 red; scores are clipped to [0, 1]), at the
-  resolution of the image given. The CLI passes the decoded image: original resolution,
+  (``turbo`` colour map stretched over the image's score range: its lowest score blue ...
+  its highest red; scores are clipped to [0, 1]), with a small colour bar labelled with
+  that range in the bottom-right corner, at the resolution of the image given. The CLI passes the decoded image: original resolution,
   or reduced for images above ``elsd_core.data.images.DEFAULT_MAX_PIXELS`` (16.7 MP), so
   overlays of huge images stay small.
 - :func:`draw_matches`: both images side by side (each capped at ``max_side``), matched
@@ -29,13 +30,61 @@ def _thickness(shape) -> int:
     return max(1, int(round(max(shape[:2]) / 700)))
 
 
-def score_colors(scores: np.ndarray) -> np.ndarray:
-    """(N,) scores -> (N, 3) uint8 RGB colours of the ``turbo`` map (clipped to [0, 1])."""
+def score_colors(scores: np.ndarray, lo: float = 0.0, hi: float = 1.0) -> np.ndarray:
+    """(N,) scores -> (N, 3) uint8 RGB colours of the ``turbo`` map: ``lo`` (and below) its
+    bottom colour, ``hi`` (and above) its top one; scores are clipped to [0, 1] first.
+    ``hi <= lo`` gives every score the top colour."""
+    s = np.clip(np.nan_to_num(np.asarray(scores, np.float32)), 0, 1)
+    t = np.ones_like(s) if hi - lo <= 1e-6 else np.clip((s - lo) / (hi - lo), 0, 1)
+    return _turbo()[(t * 255).round().astype(np.int64)]
+
+
+def _turbo() -> np.ndarray:
+    """(256, 3) uint8 RGB of OpenCV's turbo map."""
     import cv2
 
+    return cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1]
+
+
+def score_range(scores: np.ndarray) -> tuple[float, float]:
+    """(lowest, highest) of ``scores`` clipped to [0, 1]; (1, 1) for none."""
     s = np.clip(np.nan_to_num(np.asarray(scores, np.float32)), 0, 1)
-    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)
-    return lut[(s * 255).round().astype(np.int64), 0, ::-1]
+    return (float(s.min()), float(s.max())) if s.size else (1.0, 1.0)
+
+
+def _draw_legend(canvas: np.ndarray, lo: float, hi: float) -> None:
+    """A colour bar from ``lo`` to ``hi`` with both values, in the bottom-right corner
+    (nothing on images under 64 pixels on a side)."""
+    import cv2
+
+    h, w = canvas.shape[:2]
+    if min(h, w) < 64:
+        return
+    k = max(1.0, max(h, w) / 700)  # as the line thickness grows
+    bar_w, bar_h, pad = int(min(w // 3, 100 * k)), int(6 * k), int(4 * k)
+    font, scale, thick = cv2.FONT_HERSHEY_SIMPLEX, 0.35 * k, max(1, int(round(k)))
+    (tw, th), base = cv2.getTextSize("0.00", font, scale, thick)
+    box_w, box_h = bar_w + 2 * pad, bar_h + th + base + 3 * pad
+    x0, y0 = w - box_w - pad, h - box_h - pad
+    if x0 < 0 or y0 < 0:
+        return
+    region = canvas[y0 : y0 + box_h, x0 : x0 + box_w]
+    region[:] = (region * 0.3).astype(np.uint8)  # darken behind the legend
+    bx, by = x0 + pad, y0 + pad
+    ramp = _turbo()[np.linspace(0, 255, bar_w).round().astype(np.int64)]
+    canvas[by : by + bar_h, bx : bx + bar_w] = ramp[None]
+    ty = by + bar_h + pad + th
+    white = (255, 255, 255)
+    if hi - lo <= 1e-6:  # one colour: one value
+        label = f"{hi:.2f}"
+        lw = cv2.getTextSize(label, font, scale, thick)[0][0]
+        cv2.putText(canvas, label, (bx + bar_w - lw, ty), font, scale, white, thick, cv2.LINE_AA)
+        canvas[by : by + bar_h, bx : bx + bar_w] = ramp[-1]
+        return
+    cv2.putText(canvas, f"{lo:.2f}", (bx, ty), font, scale, white, thick, cv2.LINE_AA)
+    label = f"{hi:.2f}"
+    lw = cv2.getTextSize(label, font, scale, thick)[0][0]
+    cv2.putText(canvas, label, (bx + bar_w - lw, ty), font, scale, white, thick, cv2.LINE_AA)
 
 
 def distinct_colors(n: int) -> np.ndarray:
@@ -61,21 +110,30 @@ def _draw_segments(canvas, lines, colors, thickness, endpoints=True):
                 cv2.circle(canvas, tuple(map(int, e)), (thickness + 1) * 16, color, -1, cv2.LINE_AA, shift)
 
 
-def draw_lines(image: np.ndarray, lines: np.ndarray, scores: np.ndarray | None = None) -> np.ndarray:
+def draw_lines(image: np.ndarray, lines: np.ndarray, scores: np.ndarray | None = None,
+               legend: bool = True) -> np.ndarray:
     """Segments over the image, coloured by score.
 
     Args:
         image: (H, W, 3) uint8 RGB.
         lines: (N, 2, 2) xy in the pixels of ``image``.
-        scores: (N,) in [0, 1]; None draws all lines in the top colour.
+        scores: (N,) in [0, 1]: the colour map spans their range, lowest blue, highest
+            red; None draws all lines in the top colour (and no legend).
+        legend: draw the colour bar with the score range in the bottom-right corner
+            (when there are scored lines and the image is at least 64 pixels a side).
     Returns:
         (H, W, 3) uint8 RGB.
     """
     canvas = _background(image)
     lines = np.asarray(lines, np.float32).reshape(-1, 2, 2)
+    scored = scores is not None
     scores = np.ones(len(lines), np.float32) if scores is None else np.asarray(scores)
+    lo, hi = score_range(scores)
     order = np.argsort(scores, kind="stable")  # best lines drawn last, on top
-    _draw_segments(canvas, lines[order], score_colors(scores[order]), _thickness(image.shape))
+    _draw_segments(canvas, lines[order], score_colors(scores[order], lo, hi),
+                   _thickness(image.shape))
+    if legend and scored and len(lines):
+        _draw_legend(canvas, lo, hi)
     return canvas
 
 

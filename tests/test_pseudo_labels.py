@@ -36,7 +36,7 @@ def test_writes_a_dataset_the_wireframe_loader_reads(tmp_path):
     assert (s.labelled, s.skipped) == (2, 0)
     assert [k for k, _ in s.failed] == errors == ["broken.jpg"]
     samples = {x.key: x for x in load_wireframe(out, "train")}
-    assert set(samples) == {"images/a.png.png", "images/sub__b.jpg.png"}
+    assert set(samples) == {"images/a.png", "images/sub__b.jpg.png"}  # no a.png.png
     b = samples["images/sub__b.jpg.png"]
     assert b.image_size == (128, 43)  # reduced to the longer side, aspect kept
     assert len(b.lines) > 0 and s.lines == sum(len(x.lines) for x in samples.values())
@@ -44,6 +44,45 @@ def test_writes_a_dataset_the_wireframe_loader_reads(tmp_path):
     label = json.loads((out / "labels" / "sub__b.jpg.json").read_text())
     assert label["source"] == "sub/b.jpg" and len(label["support"]) == len(label["lines"])
     assert json.loads((out / "valid.json").read_text()) == []
+
+
+def test_image_names_stay_unique_and_resumable(tmp_path):
+    """a.png keeps its name; a.jpg / a.png / a.jpg.png in one folder get three image files,
+    in one run or over several (a later source never overwrites an earlier one's image)."""
+    d = tmp_path / "photos"
+    for i, name in enumerate(["a.jpg", "a.png", "a.jpg.png", "b.PNG"]):
+        write_scene(d / name, 96, 80, i)
+    items = list_images([d])
+
+    def files(out):
+        labels = [json.loads(p.read_text()) for p in (out / "labels").glob("*.json")]
+        return {x["source"]: x["filename"] for x in labels}
+
+    one = tmp_path / "one"
+    write_pseudo_labels(LsdDetector(), items, one, CFG)
+    names = files(one)
+    assert names["a.png"] == "a.png" and names["a.jpg.png"] == "a.jpg.png"
+    assert names["a.jpg"].startswith("a.jpg~") and names["a.jpg"].endswith(".png")
+    assert len(set(names.values())) == 4
+    assert {p.name for p in (one / "images").iterdir()} == set(names.values())
+    # The non-png first, its partner in a later run: the later one moves aside.
+    two = tmp_path / "two"
+    by_key = {it.key: it for it in items}
+    write_pseudo_labels(LsdDetector(), [by_key["a.jpg"]], two, CFG)
+    assert files(two) == {"a.jpg": "a.jpg.png"}
+    before = (two / "images" / "a.jpg.png").read_bytes()
+    det = LsdDetector()
+    s = write_pseudo_labels(det, items, two, CFG)
+    assert (s.labelled, s.skipped) == (3, 1)
+    names = files(two)
+    assert names["a.jpg"] == "a.jpg.png" and names["a.jpg.png"].startswith("a.jpg.png~")
+    assert (two / "images" / "a.jpg.png").read_bytes() == before  # not overwritten
+    assert len(set(names.values())) == 4
+    entries = {e["filename"] for e in json.loads((two / "train.json").read_text())}
+    assert entries == set(names.values())
+    assert {x.key for x in load_wireframe(two, "train")} == {f"images/{n}" for n in names.values()}
+    # Nothing left to do on a third run.
+    assert write_pseudo_labels(LsdDetector(), items, two, CFG).skipped == 4
 
 
 def test_a_second_run_resumes(tmp_path):

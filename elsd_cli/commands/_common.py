@@ -19,6 +19,27 @@ from elsd_cli.errors import err_console, fail
 
 EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
+# The metavar of on/off flags: none (typer would show "<bool>" for a flag that takes no value).
+FLAG = ""
+
+
+class _FlagHelpMixin:
+    """--help is a flag too: no "<bool>" after it in the help."""
+
+    def get_help_option(self, ctx):
+        option = super().get_help_option(ctx)
+        if option is not None and option.metavar is None:
+            option.metavar = FLAG
+        return option
+
+
+class Command(_FlagHelpMixin, typer.core.TyperCommand):
+    """The command class of every ``elsd`` command (``cls=`` of ``app.command``)."""
+
+
+class Group(_FlagHelpMixin, typer.core.TyperGroup):
+    """The group class of ``elsd`` and its sub-apps (``cls=`` of ``typer.Typer``)."""
+
 # Options shared by several commands (typer.Option objects can be reused).
 ModelOpt = Annotated[
     str,
@@ -39,6 +60,7 @@ RefineOpt = Annotated[
     Optional[bool],
     typer.Option(
         "--refine/--no-refine",
+        metavar=FLAG,
         help="Snap each line onto the image edge that supports it (position, angle, "
         "endpoints; about 3 ms per 512x512 image) and drop duplicates; default: as the "
         "model says (on for the bundled default model).",
@@ -48,13 +70,17 @@ RefineOpt = Annotated[
 MaxLinesOpt = Annotated[Optional[int], typer.Option(min=1, help="Keep at most this many lines per image.")]
 WorkersOpt = Annotated[int, typer.Option(min=0, help="Image-decoding threads (0: decode in the main thread).")]
 BatchOpt = Annotated[int, typer.Option(min=1, help="Images per network forward pass.")]
-RecursiveOpt = Annotated[bool, typer.Option("--recursive", "-r", help="Descend into sub-folders.")]
+RecursiveOpt = Annotated[
+    bool, typer.Option("--recursive", "-r", help="Descend into sub-folders.", metavar=FLAG)
+]
 OverwriteOpt = Annotated[
-    bool, typer.Option(help="Recompute items already in the output file (default: skip them).")
+    bool, typer.Option(help="Recompute items already in the output file (default: skip them).",
+                       metavar=FLAG)
 ]
 NewFileOpt = Annotated[
     bool,
     typer.Option(
+        metavar=FLAG,
         help="Replace the output file: start a new one (everything in the old one is "
         "dropped) and process every image (default: add to the file, skipping images "
         "already in it).",
@@ -95,7 +121,7 @@ BackendOpt = Annotated[
     str,
     typer.Option(
         help="torch, or onnxruntime (--model is then an .onnx file from elsd export; needs "
-        "pip install 'elsd[onnx]'); auto: onnxruntime for an .onnx model, else torch.",
+        "pip install 'elsd\\[onnx]'); auto: onnxruntime for an .onnx model, else torch.",
     ),
 ]
 

@@ -19,7 +19,7 @@ def run_images(
 ) -> None:
     """List images, check every option, load the model, then (only then: bad usage leaves
     nothing behind) run :func:`elsd_core.pipeline.run_detection`, report."""
-    from elsd_core.data.images import InputError, list_images
+    from elsd_core.data.images import InputError, has_subfolders, list_images
     from elsd_core.io.h5 import ResultsFileError, open_results
 
     try:
@@ -27,7 +27,7 @@ def run_images(
     except InputError as e:
         raise usage_error(str(e)) from None
     if not items:
-        hint = "" if recursive else " (use --recursive for sub-folders)"
+        hint = " (use --recursive for sub-folders)" if not recursive and has_subfolders(inputs) else ""
         raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
     if lines_from is not None:
         if not Path(lines_from).is_file():

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import (
-    BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
+    FLAG, BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
     RefineOpt, ThresholdOpt, WorkersOpt,
 )
 
@@ -28,7 +28,7 @@ def detect(
     max_lines: MaxLinesOpt = None,
     refine: RefineOpt = None,
     descriptors: Annotated[
-        bool, typer.Option("--descriptors/--no-descriptors", help="Also store a descriptor per line.")
+        bool, typer.Option("--descriptors/--no-descriptors", metavar=FLAG, help="Also store a descriptor per line.")
     ] = False,
     overlay_dir: Annotated[
         Optional[Path],

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from elsd_cli.commands._common import InputSizeOpt, ModelOpt, out_console, usage_error
+from elsd_cli.commands._common import FLAG, InputSizeOpt, ModelOpt, out_console, usage_error
 
 EXIT_CHECK_FAILED = 1
 
@@ -22,7 +22,7 @@ def export(
     model: ModelOpt = "default",
     input_size: InputSizeOpt = None,
     dynamic: Annotated[
-        bool, typer.Option("--dynamic/--fixed", help="Dynamic input height and width (any multiple of 32) instead of the input size only; always dynamic for models that keep the aspect ratio.")
+        bool, typer.Option("--dynamic/--fixed", metavar=FLAG, help="Dynamic input height and width (any multiple of 32) instead of the input size only; always dynamic for models that keep the aspect ratio.")
     ] = False,
     opset: Annotated[int, typer.Option(min=13, help="ONNX opset version.")] = 17,
     tolerance: Annotated[

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
+    EXIT_INTERRUPTED, EXIT_SOME_FAILED, FLAG, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
     OverwriteOpt, RefineOpt, ThresholdOpt, load_detector, make_progress, out_console, say,
     sigterm_as_interrupt, usage_error,
 )
@@ -32,7 +32,7 @@ def match(
         Optional[Path], typer.Option(help="Two-image mode: write a side-by-side PNG of the matches.")
     ] = None,
     cross_check: Annotated[
-        bool, typer.Option("--cross-check/--no-cross-check", help="Keep only mutual nearest neighbours.")
+        bool, typer.Option("--cross-check/--no-cross-check", metavar=FLAG, help="Keep only mutual nearest neighbours.")
     ] = True,
     max_distance: Annotated[
         Optional[float], typer.Option(min=0.0, max=2.0, help="Reject matches with a larger descriptor L2 distance.")
@@ -49,7 +49,7 @@ def match(
     overwrite: OverwriteOpt = False,
     backend: BackendOpt = "auto",
     track: Annotated[
-        bool, typer.Option("--track", help="Track lines through the frames of a video in --features (from elsd detect VIDEO --descriptors): ids persist along matches of consecutive frames. Output default: tracks.h5.")
+        bool, typer.Option("--track", metavar=FLAG, help="Track lines through the frames of a video in --features (from elsd detect VIDEO --descriptors): ids persist along matches of consecutive frames. Output default: tracks.h5.")
     ] = False,
     video_key: Annotated[
         Optional[str], typer.Option(help="With --track: the video's key in --features (its file name); needed when the file holds several videos.")

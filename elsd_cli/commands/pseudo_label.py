@@ -49,7 +49,7 @@ def pseudo_label(
     Exit codes: 0 all images labelled, 1 some failed, 2 bad usage, 130 interrupted.
     """
     from elsd_core.adaptation import AdaptationConfig
-    from elsd_core.data.images import InputError, list_images
+    from elsd_core.data.images import InputError, has_subfolders, list_images
     from elsd_core.pseudo_labels import write_pseudo_labels
 
     try:
@@ -57,7 +57,8 @@ def pseudo_label(
     except InputError as e:
         raise usage_error(str(e)) from None
     if not items:
-        raise usage_error(f"no images found in {', '.join(map(repr, inputs))}")
+        hint = " (use --recursive for sub-folders)" if not recursive and has_subfolders(inputs) else ""
+        raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
     if output.exists() and not output.is_dir():
         raise usage_error(f"{str(output)!r} exists and is not a folder")
     detector = load_detector(model, device, input_size, threshold, None, refine=refine)

@@ -5,9 +5,10 @@ from pathlib import Path
 
 import typer
 
+from elsd_cli.commands._common import FLAG, Command, Group
 from elsd_cli.errors import fail
 
-app = typer.Typer(help="Render synthetic line-segment data (no downloads needed).", no_args_is_help=True)
+app = typer.Typer(cls=Group, help="Render synthetic line-segment data (no downloads needed).", no_args_is_help=True)
 
 
 def _parse_size(text: str | None, name: str):
@@ -29,7 +30,7 @@ def _progress(total: int, what: str):
     return p, p.add_task(what, total=total)
 
 
-@app.command("wireframe")
+@app.command("wireframe", cls=Command)
 def wireframe(
     out: Path = typer.Argument(..., help="Output directory (images/, train.json, valid.json)."),
     n: int = typer.Option(5000, "--n", help="Number of images."),
@@ -37,7 +38,7 @@ def wireframe(
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same data)."),
     val_fraction: float = typer.Option(0.1, "--val-fraction", help="Fraction of images in valid.json (1 = a test set only)."),
     families: str = typer.Option("", "--families", help="Comma-separated subset of families (default: all)."),
-    held_out: bool = typer.Option(False, "--held-out", help="Test set with held-out camera parameters: 3D scenes seen with a roll of 0.15-0.35 rad and a 35-48 degree field of view, ranges training never draws."),
+    held_out: bool = typer.Option(False, "--held-out", metavar=FLAG, help="Test set with held-out camera parameters: 3D scenes seen with a roll of 0.15-0.35 rad and a 35-48 degree field of view, ranges training never draws."),
 ) -> None:
     """Write a Wireframe-format dataset (L-CNN raw layout)."""
     from elsd_core.data.synthetic.families import FAMILIES
@@ -62,7 +63,7 @@ def wireframe(
     typer.echo(f"wrote {counts['train']} train and {counts['valid']} valid images to {out}")
 
 
-@app.command("scannet")
+@app.command("scannet", cls=Command)
 def scannet(
     out: Path = typer.Argument(..., help="Output directory; the scene goes into OUT/<scene>/."),
     frames: int = typer.Option(300, "--frames", help="Number of frames."),

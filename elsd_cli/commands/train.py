@@ -6,6 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from elsd_cli.commands._common import FLAG
 from elsd_cli.errors import err_console, fail
 
 
@@ -18,12 +19,12 @@ def train(
     run_dir: Annotated[Path, typer.Option("--run-dir", "-o",
                                           help="Folder for config.yaml, metrics.jsonl, last.pt, "
                                                "best.pt and curves.png.")] = Path("runs/elsd"),
-    resume: Annotated[bool, typer.Option(help="Continue from RUN_DIR/last.pt (its config "
+    resume: Annotated[bool, typer.Option(metavar=FLAG, help="Continue from RUN_DIR/last.pt (its config "
                                               "wins; overrides are refused).")] = False,
     device: Annotated[str, typer.Option(help="auto, cpu, cuda or cuda:N.")] = "auto",
     max_steps: Annotated[Optional[int], typer.Option(
         help="Stop (and save last.pt) after this many steps; for smoke tests.")] = None,
-    progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
+    progress: Annotated[bool, typer.Option(metavar=FLAG, help="Show the progress bar.")] = True,
 ) -> None:
     """Train ELSD. Multi-GPU / multi-machine: `torchrun --nproc_per_node N -m elsd_cli train
     ...` (DistributedDataParallel; the effective batch is optim.batch_size x processes)."""

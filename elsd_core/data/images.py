@@ -14,7 +14,11 @@ Decoding (:func:`decode_image`) always gives an (H, W, 3) uint8 RGB array:
 - **EXIF orientation is ignored**: coordinates always refer to the pixel grid as stored in
   the file (as COLMAP and hloc's default reader with ``IMREAD_IGNORE_ORIENTATION`` do), so
   results never depend on metadata;
-- images smaller than :data:`MIN_SIZE` pixels on a side are rejected;
+- images smaller than :data:`MIN_SIZE` pixels on a side are rejected; so are truncated
+  JPEGs and PNGs and PNGs with a chunk CRC error (checked before decoding, so libpng does
+  not print its own error);
+- OpenCV's logging is silenced while decoding (restored afterwards): a bad image gives
+  only the one-line reason of its :class:`ImageError`;
 - images with more than ``max_pixels`` pixels are decoded at a reduced resolution (JPEG's
   scaled decoding, which never holds the full image, else a resize after decoding); the
   caller gets the ``original_size`` too and maps coordinates back to original pixels.
@@ -24,9 +28,12 @@ prefetch and yields results in input order, so memory stays flat for any folder 
 """
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import struct
+import threading
+import zlib
 from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -100,6 +107,21 @@ def _walk(root: Path, recursive: bool) -> list[Path]:
     else:
         out = [p for p in root.iterdir() if p.is_file()]
     return [p for p in out if not p.name.startswith(".") and is_image_file(p)]
+
+
+def has_subfolders(inputs: Iterable[str | Path]) -> bool:
+    """True if one of ``inputs`` is a folder with a (non-hidden) sub-folder: the images that
+    :func:`list_images` leaves out without ``recursive``."""
+    for inp in inputs:
+        p = Path(inp)
+        if not p.is_dir():
+            continue
+        try:
+            if any(c.is_dir() and not c.name.startswith(".") for c in p.iterdir()):
+                return True
+        except OSError:
+            continue
+    return False
 
 
 def _glob_root(pattern: str) -> Path:
@@ -197,6 +219,60 @@ def _jpeg_truncated(data: bytes) -> bool:
     return sos < 0 or data.find(b"\xff\xd9", sos) < 0
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_problem(data: bytes) -> str | None:
+    """Why a PNG's chunk structure is broken (truncated, CRC error), else None."""
+    i, n = len(_PNG_SIGNATURE), len(data)
+    view = memoryview(data)
+    while i + 8 <= n:
+        (length,) = struct.unpack(">I", data[i : i + 4])
+        kind = bytes(data[i + 4 : i + 8]).decode("latin-1")
+        end = i + 8 + length + 4
+        if end > n:
+            return f"truncated PNG (ends inside its {kind!r} chunk)"
+        (crc,) = struct.unpack(">I", data[end - 4 : end])
+        # libpng refuses a CRC error in a critical chunk (upper-case first letter) and
+        # skips an ancillary one
+        if kind[:1].isupper() and zlib.crc32(view[i + 4 : end - 4]) != crc:
+            return f"corrupt PNG (CRC error in its {kind!r} chunk)"
+        if kind == "IEND":
+            return None
+        i = end
+    return "truncated PNG (no IEND chunk)"
+
+
+_quiet_lock = threading.Lock()
+_quiet_depth = 0
+_quiet_saved = None
+
+
+@contextlib.contextmanager
+def quiet_opencv():
+    """Silence OpenCV's own log messages inside (thread-safe, nestable); the previous log
+    level is restored when the last decoder leaves."""
+    global _quiet_depth, _quiet_saved
+    import cv2
+
+    log = getattr(getattr(cv2, "utils", None), "logging", None)
+    if log is None or not hasattr(log, "setLogLevel"):  # pragma: no cover - old OpenCV
+        yield
+        return
+    with _quiet_lock:
+        if _quiet_depth == 0:
+            _quiet_saved = log.getLogLevel()
+            log.setLogLevel(log.LOG_LEVEL_SILENT)
+        _quiet_depth += 1
+    try:
+        yield
+    finally:
+        with _quiet_lock:
+            _quiet_depth -= 1
+            if _quiet_depth == 0:
+                log.setLogLevel(_quiet_saved)
+
+
 def _to_rgb8(img: np.ndarray) -> np.ndarray:
     import cv2
 
@@ -242,7 +318,7 @@ def decode_image(
         ``(image, original_size)``: (h, w, 3) uint8 RGB, and (W, H) as stored in the file
         (``image`` is smaller than that when reduced).
     Raises:
-        ImageError: empty, truncated, undecodable, too small or too large.
+        ImageError: empty, truncated, corrupt, undecodable, too small or too large.
     """
     import cv2
 
@@ -250,6 +326,10 @@ def decode_image(
         raise ImageError("empty file (0 bytes)")
     if _is_jpeg(data) and _jpeg_truncated(data):
         raise ImageError("truncated JPEG (no end-of-image marker)")
+    if data[:8] == _PNG_SIGNATURE:
+        problem = _png_problem(data)
+        if problem is not None:
+            raise ImageError(problem)
     header = read_header_size(data)
     if header is not None:
         w, h = header
@@ -269,7 +349,8 @@ def decode_image(
         elif w * h > HARD_MAX_PIXELS:
             raise ImageError(f"image is {w}x{h}; more than {HARD_MAX_PIXELS} pixels")
     try:
-        img = cv2.imdecode(buf, flags)
+        with quiet_opencv():
+            img = cv2.imdecode(buf, flags)
     except cv2.error as e:
         raise ImageError(f"cannot decode: {str(e).strip().splitlines()[-1]}") from None
     if img is None:

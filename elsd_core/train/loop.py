@@ -13,6 +13,7 @@ import math
 import signal
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -150,6 +151,7 @@ class Trainer:
 
         cfg, st = self.cfg, self.state
         steps_done = 0
+        unlogged = None  # the last step's record when log_every skipped it
         bar = TrainProgress(self.progress, cfg.optim.epochs, self.steps_per_epoch())
         try:
             with bar:
@@ -177,10 +179,12 @@ class Trainer:
                         rate = (cfg.optim.batch_size * self.ctx.world_size * epoch_steps
                                 / max(time.perf_counter() - t0, 1e-9))
                         bar.advance(record, rate)
+                        unlogged = {"step": st.global_step, "epoch": st.epoch, "lr": lr,
+                                    "world_size": self.ctx.world_size,
+                                    "samples_per_s": rate, **record}
                         if st.global_step % cfg.log_every == 0:
-                            self._log({"step": st.global_step, "epoch": st.epoch, "lr": lr,
-                                       "world_size": self.ctx.world_size,
-                                       "samples_per_s": rate, **record})
+                            self._log(unlogged)
+                            unlogged = None
                         if max_steps is not None and steps_done >= max_steps:
                             self.save("last")
                             return st
@@ -193,10 +197,18 @@ class Trainer:
             self.save("last")
             raise
         finally:
+            # Every stop (end, --max-steps, Ctrl-C, error) logs the last step, so even a
+            # run shorter than log_every has a metrics.jsonl and a curves.png.
+            if unlogged is not None:
+                self._log(unlogged)
             if self.ctx.is_main:
                 from elsd_core.train.progress import plot_curves
 
-                plot_curves(self.run_dir / "metrics.jsonl", self.run_dir / "curves.png")
+                try:
+                    plot_curves(self.run_dir / "metrics.jsonl", self.run_dir / "curves.png")
+                except Exception as e:  # noqa: BLE001 - a plot must not hide the run's outcome
+                    warnings.warn(f"curves.png not written: {type(e).__name__}: {e}",
+                                  stacklevel=2)
         return st
 
     @torch.no_grad()

@@ -157,3 +157,28 @@ def test_load_image(tmp_path):
     assert load_image(p).shape == (22, 33, 3)
     with pytest.raises(ImageError, match="cannot read"):
         load_image(tmp_path / "missing.png")
+
+
+def test_corrupt_png_is_refused_without_decoder_noise(capfd):
+    import struct
+    import zlib
+
+    import cv2 as _cv2
+
+    png = enc(".png", scene(40, 30))
+    with pytest.raises(ImageError, match="CRC error in its 'IDAT' chunk"):
+        decode_image(png[:50] + bytes(20) + png[70:])
+    with pytest.raises(ImageError, match="truncated PNG"):
+        decode_image(png[:-12])
+    with pytest.raises(ImageError, match="not a readable image"):
+        decode_image(b"GIF89a" + b"\x00junk" * 30)
+    err = capfd.readouterr().err
+    assert "libpng" not in err and "[ERROR" not in err, err
+    # An ancillary chunk with a bad CRC is skipped by libpng: the image still decodes.
+    body = b"tEXtkey\x00value"
+    chunk = struct.pack(">I", len(body) - 4) + body + struct.pack(">I", zlib.crc32(body) ^ 1)
+    img, size = decode_image(png[:33] + chunk + png[33:])
+    assert size == (40, 30)
+    decode_image(png + b"trailing bytes")  # data after IEND is allowed
+    level = _cv2.utils.logging.getLogLevel()
+    assert level != _cv2.utils.logging.LOG_LEVEL_SILENT  # restored after decoding

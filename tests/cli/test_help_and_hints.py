@@ -1,0 +1,81 @@
+"""Help text details and the one-line messages of `elsd detect` (issue #17, small ones)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
+from image_factory import scene, write_scene  # noqa: E402
+
+from elsd_cli.app import app  # noqa: E402
+
+COMMANDS = [[], ["detect"], ["describe"], ["match"], ["info"], ["train"], ["eval"],
+            ["export"], ["pseudo-label"], ["synth"], ["synth", "wireframe"], ["synth", "scannet"]]
+
+
+def _help(runner, args):
+    r = runner.invoke(app, [*args, "--help"], terminal_width=200, env={"COLUMNS": "200"})
+    assert r.exit_code == 0, r.output
+    return r.output
+
+
+def test_backend_help_shows_the_onnx_extra(runner):
+    for cmd in (["detect"], ["describe"], ["match"]):
+        assert "pip install 'elsd[onnx]'" in _help(runner, cmd), cmd
+
+
+@pytest.mark.parametrize("args", COMMANDS, ids=lambda a: " ".join(a) or "elsd")
+def test_flags_have_no_metavar(runner, args):
+    text = _help(runner, args)
+    assert "<bool>" not in text
+    assert "--help" in text
+
+
+def test_recursive_hint_only_with_sub_folders(runner, tmp_path, fast_args):
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    (flat / "notes.txt").write_text("no images")
+    (flat / ".hidden").mkdir()  # hidden folders are not searched, even with --recursive
+    r = runner.invoke(app, ["detect", str(flat), "-o", str(tmp_path / "a.h5"), *fast_args])
+    assert r.exit_code == 2 and "no images found" in r.output
+    assert "--recursive" not in r.output
+    nested = tmp_path / "nested"
+    write_scene(nested / "sub" / "x.png", 32, 32)
+    r = runner.invoke(app, ["detect", str(nested), "-o", str(tmp_path / "b.h5"), *fast_args])
+    assert r.exit_code == 2 and "use --recursive for sub-folders" in r.output
+    r = runner.invoke(app, ["pseudo-label", str(flat), "-o", str(tmp_path / "pl"), *fast_args[:6]])
+    assert r.exit_code == 2 and "no images found" in r.output and "--recursive" not in r.output
+    r = runner.invoke(app, ["pseudo-label", str(nested), "-o", str(tmp_path / "pl"), *fast_args[:6]])
+    assert r.exit_code == 2 and "use --recursive for sub-folders" in r.output
+
+
+def test_corrupt_png_gives_only_the_one_line_message(tmp_path, capfd):
+    """libpng and OpenCV print nothing of their own (fd-level capture: C code writes to
+    fd 2 directly); the CLI's one-line skip message stays."""
+    from typer.testing import CliRunner
+
+    ok, png = cv2.imencode(".png", scene(64, 48))
+    png = png.tobytes()
+    d = tmp_path / "imgs"
+    d.mkdir()
+    (d / "crc.png").write_bytes(png[:60] + bytes(40) + png[100:])  # CRC error in IDAT
+    (d / "cut.png").write_bytes(png[:-12])  # no IEND
+    (d / "gif.png").write_bytes(b"GIF89a" + b"\x00garbage" * 20)  # OpenCV's own [ERROR] log
+    write_scene(d / "good.png", 64, 48)
+    before = cv2.utils.logging.getLogLevel()
+    runner = CliRunner()
+    r = runner.invoke(app, ["detect", str(d), "-o", str(tmp_path / "o.h5"), "--model",
+                            "random:tiny", "--input-size", "64", "--device", "cpu",
+                            "--workers", "2"])
+    captured = capfd.readouterr()
+    assert r.exit_code == 1, r.output
+    skips = [line for line in r.output.splitlines() if line.startswith("skipped")]
+    assert len(skips) == 3 and any("CRC error" in s for s in skips), r.output
+    assert any("truncated PNG" in s for s in skips)
+    leaked = captured.err + captured.out
+    assert "libpng" not in leaked and "[ERROR" not in leaked and "imdecode" not in leaked, leaked
+    assert cv2.utils.logging.getLogLevel() == before  # restored after decoding
