@@ -15,31 +15,12 @@ import time
 
 import numpy as np
 
-from elsd_core.metrics.heatmap import HeatmapAccumulator, pixel_graph, rasterize
+from elsd_core.metrics.heatmap import HeatmapAccumulator, matched_count, pixel_graph, rasterize
 from elsd_core.metrics.sap import max_f, voc_ap
 
 
-# --- the implementation before issue 17 item 7: one Dinic max flow per threshold --------
-def old_matched_count(graph) -> int:
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import maximum_flow
-
-    if graph.shape[0] == 0 or graph.shape[1] == 0 or graph.nnz == 0:
-        return 0
-    coo = graph.tocoo()
-    rows_used = np.unique(coo.row)
-    cols_used = np.unique(coo.col)
-    k, m = len(rows_used), len(cols_used)
-    r = np.searchsorted(rows_used, coo.row)
-    c = np.searchsorted(cols_used, coo.col)
-    n = k + m + 2
-    sink = n - 1
-    src = np.concatenate([np.zeros(k, np.int64), r + 1, np.arange(m) + k + 1])
-    dst = np.concatenate([np.arange(k) + 1, c + k + 1, np.full(m, sink)])
-    net = csr_matrix((np.ones(len(src), np.int32), (src, dst)), shape=(n, n))
-    return int(maximum_flow(net, 0, sink, method="dinic").flow_value)
-
-
+# --- the implementation before issue 17 item 7: one max flow per threshold
+# (heatmap.matched_count, which still ships, on each score prefix) ----------------------
 def old_image_counts(pred_lines, scores, gt_lines, image_size, thresholds, tolerance):
     w, h = image_size
     tol = tolerance * float(np.hypot(w, h))
@@ -53,7 +34,7 @@ def old_image_counts(pred_lines, scores, gt_lines, image_size, thresholds, toler
     for i, k in enumerate(n_pred):
         k = int(k)
         if k not in cache:
-            cache[k] = old_matched_count(graph[:k]) if k else 0
+            cache[k] = matched_count(graph[:k]) if k else 0
         tp[i] = cache[k]
     return tp, n_pred.astype(np.int64), len(gt_px)
 
