@@ -9,7 +9,7 @@ batch 1, on decoded 512x512 synthetic images, medians over ``--n`` runs:
 - ``net``: the network alone (``Detector.forward_maps``: on the CPU a frozen TorchScript
   graph of the network with BatchNorm folded and the detector heads merged, channels-last;
   or ``InferenceSession.run``), with / without the descriptor map;
-- ``decode``: :func:`elsd_core.decode.decode` on the maps (NCS, NMS, top-K, endpoints);
+- ``decode``: :func:`elsd_core.inference.decode.decode` on the maps (NCS, NMS, top-K, endpoints);
 - ``pool``: line pooling of the decoded lines (``describe``);
 - ``detect``: ``detect_batch(descriptors=True)``: resize, network, decode, clip, pool.
 
@@ -38,11 +38,11 @@ def main() -> None:
     import onnxruntime
     import torch
 
-    from elsd_core.backends.onnx import OnnxDetector
+    from elsd_core.inference.backends.onnx import OnnxDetector
     from elsd_core.data.synthetic.dataset import generate
-    from elsd_core.decode import decode
-    from elsd_core.export import export_onnx
-    from elsd_core.inference import Detector
+    from elsd_core.inference.decode import decode
+    from elsd_core.inference.export import export_onnx
+    from elsd_core.inference.detector import Detector
 
     torch.set_num_threads(args.threads)
     images = [generate(f, 512, s)["image"] for s, f in enumerate(["room", "corridor", "facade"])]

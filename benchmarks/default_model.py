@@ -57,8 +57,8 @@ def sweep(samples, model: str, sizes: list[int]) -> list[dict]:
     """sAP10, sAP5, lines per image and ms/image (network + decoding + refinement, images
     already decoded) per input size, with the gradient refinement on and off, at the
     model's own score threshold."""
-    from elsd_core.inference import Detector
-    from elsd_core.metrics.sap import SAPAccumulator
+    from elsd_core.inference.detector import Detector
+    from elsd_core.evaluation.metrics.sap import SAPAccumulator
 
     images = [s.load_image() for s in samples]
     rows = []
@@ -83,8 +83,8 @@ METHODS = ("elsd", "elsd-noref", "lsd", "fld")  # elsd-noref: ELSD with --no-ref
 
 
 def make_benchmark_method(name: str, model: str, input_size: int | None):
-    """One of :data:`METHODS` as an ``elsd_core.evaluate.Method``."""
-    from elsd_core.evaluate import make_method
+    """One of :data:`METHODS` as an ``elsd_core.evaluation.detection.Method``."""
+    from elsd_core.evaluation.detection import make_method
 
     if not name.startswith("elsd"):
         return make_method(name)
@@ -129,7 +129,7 @@ def main() -> None:
 
     import torch
 
-    from elsd_core.evaluate import evaluate, load_dataset
+    from elsd_core.evaluation.detection import evaluate, load_dataset
 
     samples = load_dataset("synthetic", args.data_root, "test")[: args.limit]
     print(f"{len(samples)} test images from {args.data_root}; torch {torch.get_num_threads()} "

@@ -30,9 +30,9 @@ def main() -> None:
     import cv2
     import torch
 
-    from elsd_core.config import preset
+    from elsd_core.model.config import preset
     from elsd_core.data.synthetic.dataset import generate
-    from elsd_core.inference import Detector
+    from elsd_core.inference.detector import Detector
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -1,4 +1,4 @@
-"""AP^H / F^H: the time of the one-solve-per-image matching (``elsd_core.metrics.heatmap``)
+"""AP^H / F^H: the time of the one-solve-per-image matching (``elsd_core.evaluation.metrics.heatmap``)
 beside the old one max flow per threshold (kept below as ``old_*``) and beside the time of
 detecting the same images, on labelled photos:
 
@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from elsd_core.metrics.heatmap import HeatmapAccumulator, matched_count, pixel_graph, rasterize
-from elsd_core.metrics.sap import max_f, voc_ap
+from elsd_core.evaluation.metrics.heatmap import HeatmapAccumulator, matched_count, pixel_graph, rasterize
+from elsd_core.evaluation.metrics.sap import max_f, voc_ap
 
 
 # --- the implementation before issue 17 item 7: one max flow per threshold
@@ -63,14 +63,14 @@ def old_compute(acc: HeatmapAccumulator) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("root", help="YorkUrban folder (elsd_core.evaluate.load_dataset('york'))")
+    ap.add_argument("root", help="YorkUrban folder (elsd_core.evaluation.detection.load_dataset('york'))")
     ap.add_argument("--method", default="lsd", choices=["lsd", "fld"])
     ap.add_argument("--limit", type=int, default=None, help="first N images only")
     ap.add_argument("--skip-old", action="store_true", help="do not run the old matching")
     args = ap.parse_args()
 
-    from elsd_core.baselines import make_baseline
-    from elsd_core.evaluate import load_dataset
+    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.evaluation.detection import load_dataset
 
     samples = load_dataset("york", args.root)[: args.limit]
     images = [s.load_image() for s in samples]

@@ -38,8 +38,8 @@ def detection_methods(models: list[str], sizes, thresholds) -> list[tuple[str, o
     LSD and FLD."""
     import itertools
 
-    from elsd_core.baselines import make_baseline
-    from elsd_core.inference import Detector
+    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.inference.detector import Detector
 
     methods = []
     for m, size, thr in itertools.product(models, sizes, thresholds):
@@ -56,7 +56,7 @@ def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[di
     """sAP and lines per image of every method on labelled ``samples``; median ms per
     image over ``timing_images`` x ``repeats`` calls, the methods interleaved image by
     image (so that a slow spell of the machine hits them all alike)."""
-    from elsd_core.evaluate import Method, evaluate
+    from elsd_core.evaluation.detection import Method, evaluate
 
     times = {name: [] for name, _ in methods}
     for _, fn in methods:
@@ -95,8 +95,8 @@ def repeatability_rows(photos: list[str], models: list[str], pairs_per_image: in
     """Rep-5 / Rep-10 / Loc-5 / lines per image of every method on the same warps."""
     from repeatability import load_photos, make_pairs, score_method
 
-    from elsd_core.baselines import make_baseline
-    from elsd_core.inference import Detector
+    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.inference.detector import Detector
 
     images = load_photos(photos, max_side)[:limit]
     pairs = make_pairs(images, pairs_per_image, seed=0)
@@ -115,7 +115,7 @@ def repeatability_rows(photos: list[str], models: list[str], pairs_per_image: in
 
 def matching_rows(roots: list[str], models: list[str], limit: int | None) -> list[dict]:
     """Matching precision / recall / F of ELSD (lines + descriptors) and LSD + LBD."""
-    from elsd_core.eval_matching import evaluate_matching, homography_samples, make_matching_method
+    from elsd_core.evaluation.matching import evaluate_matching, homography_samples, make_matching_method
 
     rows = []
     for root in roots:
@@ -174,7 +174,7 @@ def main() -> None:
                        "opencv": cv2.__version__}, "date": time.strftime("%Y-%m-%d %H:%M")}
     print(json.dumps(out))
     if args.york:
-        from elsd_core.evaluate import load_dataset
+        from elsd_core.evaluation.detection import load_dataset
 
         samples = load_dataset("york", args.york)[:args.limit]
         timing = [s.load_image() for s in load_dataset("york", args.timing or args.york)]

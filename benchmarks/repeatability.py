@@ -1,5 +1,5 @@
 """Label-free repeatability of line detectors on real photos under random homographies
-(elsd_core.metrics.repeatability): the measure of whether pseudo-label training
+(elsd_core.evaluation.metrics.repeatability): the measure of whether pseudo-label training
 (`elsd pseudo-label`) helps on real images, which have no ground truth here.
 
     python benchmarks/repeatability.py PHOTOS... [--model default --model runs/x/best.pt]
@@ -26,7 +26,7 @@ TOLERANCES = (5.0, 10.0)
 def load_photos(inputs: list[str], max_side: int) -> list[tuple[str, np.ndarray]]:
     """(name, (H, W, 3) uint8 RGB) of every readable image under ``inputs``."""
     from elsd_core.data.images import list_images, load_image
-    from elsd_core.pseudo_labels import reduce_image
+    from elsd_core.data.pseudo_labels import reduce_image
 
     out = []
     for item in list_images(inputs, recursive=True):
@@ -53,7 +53,7 @@ def make_pairs(photos, n: int, seed: int) -> list[tuple[int, np.ndarray, np.ndar
 
 def score_method(detect, photos, pairs) -> dict:
     """Pooled repeatability of one detector (image -> (lines, scores)) over ``pairs``."""
-    from elsd_core.metrics.repeatability import nearest_distances
+    from elsd_core.evaluation.metrics.repeatability import nearest_distances
 
     base = [detect(img)[0] for _, img in photos]
     dists, n_lines = [], [len(b) for b in base]
@@ -86,8 +86,8 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
 
-    from elsd_core.baselines import make_baseline
-    from elsd_core.inference import Detector
+    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.inference.detector import Detector
 
     photos = load_photos(args.photos, args.max_side)
     pairs = make_pairs(photos, args.pairs_per_image, args.seed)

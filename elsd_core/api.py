@@ -5,7 +5,7 @@
     a, b = (det.detect(load_image(p), descriptors=True) for p in ("a.jpg", "b.jpg"))
     matches0, scores0 = match(a["descriptors"], b["descriptors"])
 
-Names: :class:`Detector`, :func:`match` (= :func:`elsd_core.matching.match_nn`),
+Names: :class:`Detector`, :func:`match` (= :func:`elsd_core.inference.matching.match_nn`),
 :func:`load_image`, :func:`list_images`, :func:`detect_folder`, :func:`read_features`,
 :func:`read_matches`, :func:`draw_lines`, :func:`draw_matches`, :func:`save_png`.
 """
@@ -15,13 +15,13 @@ from pathlib import Path
 
 from elsd_core.data.images import list_images, load_image
 from elsd_core.io.h5 import read_all_features
-from elsd_core.matching import match_nn as match
-from elsd_core.viz import draw_lines, draw_matches, save_png
+from elsd_core.inference.matching import match_nn as match
+from elsd_core.io.viz import draw_lines, draw_matches, save_png
 
 
 def __getattr__(name: str):
     if name == "Detector":  # imports torch: only when asked for
-        from elsd_core.inference import Detector
+        from elsd_core.inference.detector import Detector
 
         return Detector
     raise AttributeError(f"module 'elsd_core.api' has no attribute {name!r}")
@@ -50,17 +50,17 @@ def detect_folder(
     Args:
         inputs: a path, pattern, or a list of them.
         detector: a :class:`Detector` (default: ``Detector("default")``).
-        kwargs: :func:`elsd_core.pipeline.run_detection` options (``batch_size``,
+        kwargs: :func:`elsd_core.inference.pipeline.run_detection` options (``batch_size``,
             ``descriptors``, ``overlay_dir``, ``overwrite``, ...).
     Returns:
-        :class:`elsd_core.pipeline.RunSummary`.
+        :class:`elsd_core.inference.pipeline.RunSummary`.
     """
-    from elsd_core.pipeline import run_detection
+    from elsd_core.inference.pipeline import run_detection
 
     if isinstance(inputs, (str, Path)):
         inputs = [inputs]
     if detector is None:
-        from elsd_core.inference import Detector
+        from elsd_core.inference.detector import Detector
 
         detector = Detector("default")
     return run_detection(detector, list_images(inputs, recursive=recursive), output, **kwargs)

@@ -38,7 +38,7 @@ def main() -> None:
 
     import dataclasses
 
-    from elsd_core.checkpoint import load_model, save_checkpoint
+    from elsd_core.model.checkpoint import load_model, save_checkpoint
 
     model, config, blob = load_model(args.src)
     decode = {k: v for k, v in (("threshold", args.threshold),

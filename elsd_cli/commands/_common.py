@@ -139,7 +139,7 @@ def load_detector(model: str, device: str, input_size=None, threshold=None, max_
     if str(model).lower().endswith(".onnx"):
         raise usage_error(f"{model!r} is an ONNX file: add --backend onnxruntime")
     try:
-        from elsd_core.inference import Detector
+        from elsd_core.inference.detector import Detector
     except ImportError as e:  # pragma: no cover - broken install
         raise usage_error(f"the model code cannot be imported: {e}") from None
     try:
@@ -159,7 +159,7 @@ def _load_onnx(model, device, input_size, threshold, max_lines, refine=None):
         raise usage_error(f"--backend onnxruntime needs an .onnx file from `elsd export` "
                           f"as --model (got {model!r})")
     try:
-        from elsd_core.backends.onnx import OnnxDetector
+        from elsd_core.inference.backends.onnx import OnnxDetector
 
         return OnnxDetector(model, input_size=input_size, threshold=threshold,
                             max_lines=max_lines, refine=refine)

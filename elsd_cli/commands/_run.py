@@ -18,7 +18,7 @@ def run_images(
     backend: str = "torch", refine: bool | None = None,
 ) -> None:
     """List images, check every option, load the model, then (only then: bad usage leaves
-    nothing behind) run :func:`elsd_core.pipeline.run_detection`, report."""
+    nothing behind) run :func:`elsd_core.inference.pipeline.run_detection`, report."""
     from elsd_core.data.images import InputError, has_subfolders, list_images
     from elsd_core.io.h5 import ResultsFileError, open_results
 
@@ -45,7 +45,7 @@ def run_images(
     if descriptors and not getattr(detector, "has_descriptors", True):
         raise usage_error(f"model {detector.name!r} has no descriptor branch")
 
-    from elsd_core.pipeline import run_detection
+    from elsd_core.inference.pipeline import run_detection
 
     progress = make_progress("img")
     state = {"task": None}

@@ -12,8 +12,8 @@ def run_tracking(features: Path, output: Path, video_key: str | None, opts: dict
     import time
 
     from elsd_core.io.h5 import ResultsFileError, list_images, open_results, read_features
-    from elsd_core.tracking import track_lines, track_stats, write_tracks
-    from elsd_core.video import frame_keys, video_keys
+    from elsd_core.inference.tracking import track_lines, track_stats, write_tracks
+    from elsd_core.inference.video import frame_keys, video_keys
 
     if not features.is_file():
         raise usage_error(f"features file {str(features)!r} does not exist")

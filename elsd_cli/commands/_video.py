@@ -17,10 +17,10 @@ def run_videos(
     overlay_dir: Path | None, overlay_video: Path | None, overwrite: bool, every: int,
     refine: bool | None = None,
 ) -> None:
-    """Check the videos, load the model, run :func:`elsd_core.video.run_video` on each,
+    """Check the videos, load the model, run :func:`elsd_core.inference.video.run_video` on each,
     write the overlay video, report."""
     from elsd_core.io.h5 import ResultsFileError
-    from elsd_core.video import VideoError, run_video, video_info, write_overlay_video
+    from elsd_core.inference.video import VideoError, run_video, video_info, write_overlay_video
 
     keys = [Path(v).name for v in videos]
     if len(set(keys)) != len(keys):

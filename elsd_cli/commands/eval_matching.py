@@ -1,5 +1,5 @@
 """`elsd eval --task matching`: line matching precision / recall / F / AP on ScanNet-format
-RGB-D pairs or on homography pairs of any images (logic in elsd_core.eval_matching;
+RGB-D pairs or on homography pairs of any images (logic in elsd_core.evaluation.matching;
 protocol in docs/matching.md). Called from elsd_cli/commands/evaluate.py."""
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
     from rich.console import Console
 
     from elsd_cli.commands._common import make_progress
-    from elsd_core.eval_matching import (
+    from elsd_core.evaluation.matching import (
         METHODS, MatchingEvalError, evaluate_matching, homography_samples, make_matching_method,
         scannet_samples,
     )

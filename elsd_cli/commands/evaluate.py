@@ -1,4 +1,4 @@
-"""`elsd eval`: score a detector on a line-segment benchmark (logic in elsd_core.evaluate)."""
+"""`elsd eval`: score a detector on a line-segment benchmark (logic in elsd_core.evaluation.detection)."""
 from __future__ import annotations
 
 import json
@@ -41,7 +41,7 @@ _WHERE = {
 
 
 def _data_root(dataset: str, root: Path | None) -> Path:
-    from elsd_core.evaluate import DEFAULT_ROOTS
+    from elsd_core.evaluation.detection import DEFAULT_ROOTS
 
     if root is not None:
         return root
@@ -111,7 +111,7 @@ def evaluate(
     from rich.console import Console
 
     from elsd_core.data.wireframe import DatasetError
-    from elsd_core.evaluate import EvalError, evaluate as run_eval, load_dataset, make_method, plot_curves
+    from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, load_dataset, make_method, plot_curves
 
     root = _data_root(dataset.value, data_root)
     try:

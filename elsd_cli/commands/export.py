@@ -47,7 +47,7 @@ def export(
     if output.is_dir():
         raise usage_error(f"{str(output)!r} is a folder; give a .onnx file path")
     from elsd_cli.commands._common import load_detector
-    from elsd_core.export import ExportError, export_onnx
+    from elsd_core.inference.export import ExportError, export_onnx
 
     det = load_detector(model, "cpu", input_size)
     con = out_console()

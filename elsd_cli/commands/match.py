@@ -110,8 +110,8 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
                backend, refine=None):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
     from elsd_core.io.h5 import ResultsFile, ResultsFileError
-    from elsd_core.lines import rescale_segments
-    from elsd_core.matching import match_nn
+    from elsd_core.geometry.lines import rescale_segments
+    from elsd_core.inference.matching import match_nn
 
     loaded = []
     for p in images:
@@ -137,7 +137,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
     m, s = match_nn(res[0]["descriptors"], res[1]["descriptors"], **opts)
     n_match = int((m >= 0).sum())
     if results is not None:
-        from elsd_core.pipeline import detector_settings
+        from elsd_core.inference.pipeline import detector_settings
 
         records = []
         for name, (img, size), r in zip(names, loaded, res):
@@ -152,7 +152,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
         results.write_images(records, model=str(det.name))
         results.write_pairs([(names[0], names[1], m, s)])
     if overlay is not None:
-        from elsd_core.viz import draw_matches, save_png
+        from elsd_core.io.viz import draw_matches, save_png
 
         save_png(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"], m))
     where = f" -> {output}" if output is not None else ""
@@ -190,7 +190,7 @@ def _match_pairs(pairs_path, features, output, overwrite, opts):
     from elsd_core.io.h5 import (
         ResultsFile, ResultsFileError, list_images, open_results, pair_key, read_features,
     )
-    from elsd_core.matching import match_nn
+    from elsd_core.inference.matching import match_nn
 
     if not pairs_path.is_file():
         raise usage_error(f"pairs file {str(pairs_path)!r} does not exist")

@@ -1,5 +1,5 @@
 """`elsd pseudo-label`: label unlabeled images by homographic adaptation, as a Wireframe-format
-training set (library code in elsd_core.adaptation and elsd_core.pseudo_labels)."""
+training set (library code in elsd_core.data.adaptation and elsd_core.data.pseudo_labels)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -48,9 +48,9 @@ def pseudo_label(
 
     Exit codes: 0 all images labelled, 1 some failed, 2 bad usage, 130 interrupted.
     """
-    from elsd_core.adaptation import AdaptationConfig
+    from elsd_core.data.adaptation import AdaptationConfig
     from elsd_core.data.images import InputError, has_subfolders, list_images
-    from elsd_core.pseudo_labels import write_pseudo_labels
+    from elsd_core.data.pseudo_labels import write_pseudo_labels
 
     try:
         items = list_images(inputs, recursive=recursive)

@@ -28,7 +28,7 @@ def train(
 ) -> None:
     """Train ELSD. Multi-GPU / multi-machine: `torchrun --nproc_per_node N -m elsd_cli train
     ...` (DistributedDataParallel; the effective batch is optim.batch_size x processes)."""
-    from elsd_core.checkpoint import CheckpointError
+    from elsd_core.model.checkpoint import CheckpointError
     from elsd_core.train.config import load_train_config
     from elsd_core.train.distributed import cleanup
     from elsd_core.train.loop import Trainer

@@ -4,7 +4,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from elsd_core.lines import clip_segments, rescale_segments
+from elsd_core.geometry.lines import clip_segments, rescale_segments
 
 
 def resize_sample(image: np.ndarray, lines: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,8 @@ import math
 import torch
 from torch import nn
 
-from elsd_core.config import ModelConfig
-from elsd_core.describe import LinePooling
+from elsd_core.model.config import ModelConfig
+from elsd_core.inference.describe import LinePooling
 from elsd_core.model.backbone import build_backbone
 from elsd_core.model.heads import DescriptorHead, LocalizationHead, RegressionHead
 
@@ -19,7 +19,7 @@ STD = (0.229, 0.224, 0.225)
 class ELSD(nn.Module):
     """Backbone -> shared feature -> detector heads and descriptor branch (paper Fig. 2).
 
-    ``forward`` returns dense maps only; ``elsd_core.decode`` turns them into segments and
+    ``forward`` returns dense maps only; ``elsd_core.inference.decode`` turns them into segments and
     ``describe`` pools descriptors for any segments.
     """
 

@@ -8,8 +8,8 @@ from typing import Any
 
 import yaml
 
-from elsd_core.config import ModelConfig, from_dict, preset, to_dict
-from elsd_core.losses import LossConfig
+from elsd_core.model.config import ModelConfig, from_dict, preset, to_dict
+from elsd_core.train.losses import LossConfig
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
 
@@ -77,7 +77,7 @@ class TrainConfig:
     train_parts: str = "all"  # all | descriptor (backbone and detector heads frozen)
     dynamic_max_distance: float = 10.0  # squared endpoint distance (128 frame) to a GT line
     val_every: int = 1  # epochs between validations (0 = never)
-    # Validate with the gradient refinement of the lines (elsd_core.refine, the model's
+    # Validate with the gradient refinement of the lines (elsd_core.inference.refine, the model's
     # RefineConfig), as a shipped model decodes; best.pt is then the best refined sAP^10.
     val_refine: bool = False
     log_every: int = 10  # steps between JSONL log lines

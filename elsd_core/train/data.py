@@ -123,7 +123,7 @@ class TrainSamples(torch.utils.data.Dataset):
                 if k in item:
                     item[k] = photometric(item[k], rng)
         if self.head_size:  # targets are built in the workers, off the training process
-            from elsd_core.targets import targets_for_image
+            from elsd_core.train.targets import targets_for_image
 
             for k in ("0", "1"):
                 if "lines" + k in item:
@@ -143,7 +143,7 @@ def collate(items: list[dict]) -> dict:
             arr = np.stack(values)
             out[key] = torch.from_numpy(arr).permute(0, 3, 1, 2).float().div_(255.0)
         elif key.startswith("targets"):
-            from elsd_core.targets import batch_targets
+            from elsd_core.train.targets import batch_targets
 
             out[key] = batch_targets(values)
         else:
@@ -157,7 +157,7 @@ DATASETS = ("synthetic", "wireframe", "york")
 def _annotated_samples(name: str, root: str, split: str) -> list:
     """Samples of a labelled dataset folder (``split`` for the Wireframe form)."""
     from elsd_core.data.york import load_york
-    from elsd_core.evaluate import load_dataset
+    from elsd_core.evaluation.detection import load_dataset
 
     if name not in DATASETS[1:]:
         raise ValueError(f"unknown training dataset {name!r}: use {', '.join(DATASETS)} "

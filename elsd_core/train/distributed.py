@@ -28,7 +28,7 @@ class DistContext:
 
 def setup(device: str = "cpu") -> DistContext:
     """Join the process group when launched by torchrun; pick this process's device."""
-    from elsd_core.inference import pick_device
+    from elsd_core.inference.detector import pick_device
 
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))

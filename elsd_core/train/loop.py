@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from elsd_core.checkpoint import read_checkpoint, save_checkpoint
-from elsd_core.config import same_architecture, to_dict
+from elsd_core.model.checkpoint import read_checkpoint, save_checkpoint
+from elsd_core.model.config import same_architecture, to_dict
 from elsd_core.model.elsd import ELSD
 from elsd_core.train import distributed as dist
 from elsd_core.train.config import TrainConfig, config_from_dict, save_train_config
@@ -82,7 +82,7 @@ class Trainer:
         if cfg.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         if cfg.init_from and ckpt is None:
-            from elsd_core.checkpoint import load_model, resolve_model
+            from elsd_core.model.checkpoint import load_model, resolve_model
 
             init, init_cfg, _ = load_model(resolve_model(cfg.init_from))
             if not same_architecture(init_cfg, cfg.model):
@@ -216,8 +216,8 @@ class Trainer:
         """sAP on the validation images, exactly as ``elsd eval`` scores a model: whole
         images at the model's input size (aspect kept for keep_aspect models), lines in
         original pixels, refined if ``val_refine``. Main process only."""
-        from elsd_core.inference import Detector
-        from elsd_core.metrics.sap import SAPAccumulator
+        from elsd_core.inference.detector import Detector
+        from elsd_core.evaluation.metrics.sap import SAPAccumulator
 
         metrics = {}
         if self.ctx.is_main and self.val_count:

@@ -6,9 +6,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from elsd_core.decode import decode
-from elsd_core.lines import rescale_segments
-from elsd_core.losses import descriptor_loss, detector_loss, total_loss
+from elsd_core.inference.decode import decode
+from elsd_core.geometry.lines import rescale_segments
+from elsd_core.train.losses import descriptor_loss, detector_loss, total_loss
 from elsd_core.train.config import TrainConfig
 from elsd_core.train.dynamic import dynamic_matches, label_dynamic
 

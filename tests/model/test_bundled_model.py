@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from elsd_core.adaptation import lsd_coverage
-from elsd_core.baselines import make_baseline
+from elsd_core.data.adaptation import lsd_coverage
+from elsd_core.evaluation.baselines import make_baseline
 from elsd_core.data.images import load_image
-from elsd_core.inference import Detector
+from elsd_core.inference.detector import Detector
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.png"))
 

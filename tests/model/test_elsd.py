@@ -2,7 +2,7 @@ import pytest
 import torch
 from torch import nn
 
-from elsd_core.config import PRESETS, preset
+from elsd_core.model.config import PRESETS, preset
 from elsd_core.model.deform_conv import DeformConv2d
 from elsd_core.model.elsd import ELSD
 

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from elsd_core.config import preset
+from elsd_core.model.config import preset
 from elsd_core.model.elsd import ELSD
 from elsd_core.model.frozen import FrozenForward
 

@@ -3,7 +3,7 @@ import copy
 import pytest
 import torch
 
-from elsd_core.config import preset
+from elsd_core.model.config import preset
 from elsd_core.model.elsd import ELSD
 from elsd_core.model.fuse import fuse_for_inference
 from elsd_core.model.fuse_heads import FusedDetectorHeads

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import torch
 
-from elsd_core.checkpoint import load_model, save_checkpoint
-from elsd_core.config import preset
+from elsd_core.model.checkpoint import load_model, save_checkpoint
+from elsd_core.model.config import preset
 from elsd_core.model.elsd import ELSD
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "package_model.py"

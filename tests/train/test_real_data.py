@@ -95,7 +95,7 @@ def test_train_on_york_validates_on_the_holdout(york, tmp_path):
     assert state.epoch == 1 and state.global_step == 2
     log = (tmp_path / "run" / "metrics.jsonl").read_text()
     assert '"val_sAP10"' in log and (tmp_path / "run" / "best.pt").is_file()
-    from elsd_core.inference import Detector
+    from elsd_core.inference.detector import Detector
 
     det = Detector(tmp_path / "run" / "best.pt", device="cpu")
     assert det.config.keep_aspect and det.config.input_shape(160, 120) == (96, 64)

@@ -10,7 +10,7 @@ import torch
 from typer.testing import CliRunner
 
 from elsd_cli.app import app
-from elsd_core.checkpoint import load_model
+from elsd_core.model.checkpoint import load_model
 from elsd_core.train.config import load_train_config
 from elsd_core.train.loop import Trainer, learning_rate
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from elsd_core.lines import clip_segments
+from elsd_core.geometry.lines import clip_segments
 
 
 def sample_homography(size: tuple[int, int], rng: np.random.Generator, patch: float = 0.85,

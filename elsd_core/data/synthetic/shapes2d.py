@@ -143,7 +143,7 @@ def render_shapes(size: tuple[int, int], rng: np.random.Generator, n_shapes: int
             owner.append(sid)
     if edges:
         E = np.array(edges, dtype=np.float64)
-        from elsd_core.lines import clip_segments
+        from elsd_core.geometry.lines import clip_segments
 
         clipped, keep = clip_segments(E, size, min_length=min_length)
         own = np.array(owner)[keep]

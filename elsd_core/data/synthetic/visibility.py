@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from elsd_core.lines import clip_segments, segment_lengths
+from elsd_core.geometry.lines import clip_segments, segment_lengths
 
 from .camera import world_to_camera
 

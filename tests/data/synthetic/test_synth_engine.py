@@ -13,7 +13,7 @@ from elsd_core.data.synthetic.raster import rasterize
 from elsd_core.data.synthetic.render import render
 from elsd_core.data.synthetic.scene3d import Scene
 from elsd_core.data.synthetic.visibility import edge_ground_truth
-from elsd_core.lines import sample_points
+from elsd_core.geometry.lines import sample_points
 
 SIZE = 96
 

@@ -1,0 +1,1 @@
+"""Evaluation: predictions first, then scoring (sAP, AP^H, matching), with baselines."""

@@ -1,0 +1,306 @@
+"""Line matching evaluation: datasets of image pairs with ground truth, methods, and the
+scoring loop behind ``elsd eval --task matching`` (protocol in docs/matching.md).
+
+Datasets yield :class:`PairSample` objects (two RGB images and a function giving the
+ground-truth labels for any two sets of lines):
+
+* :func:`scannet_samples`: RGB-D pairs of ScanNet-format scenes (pair list or selection by
+  ``elsd_core.data.scannet_pairs``); GT from depth and poses.
+* :func:`homography_samples`: any images (found recursively), each warped by a random
+  homography of a fixed seed; GT from the homography.
+
+Methods (:func:`make_matching_method`): ``elsd`` (ELSD lines + ELSD descriptors, cosine
+NN), ``lbd`` (ELSD lines + OpenCV LBD, Hamming NN), ``lbd-lsd`` (OpenCV LSD lines + LBD).
+Every method matches with mutual nearest neighbours (``elsd_core.inference.matching.match_nn``,
+``cross_check=True``, no ratio or distance threshold).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+__all__ = [
+    "MatchingEvalError", "PairSample", "scannet_samples", "homography_samples",
+    "make_matching_method", "METHODS", "MatchingResult", "evaluate_matching", "draw_pair",
+    "HOMOGRAPHY_MAX_SIDE", "HOMOGRAPHY_PARAMS",
+]
+
+METHODS = ("elsd", "lbd", "lbd-lsd")
+HOMOGRAPHY_MAX_SIDE = 640
+HOMOGRAPHY_PARAMS = dict(patch=0.8, perspective=0.2, scale=0.25, rotation=math.pi / 6)
+
+
+class MatchingEvalError(Exception):
+    """Bad data or settings; ``str(e)`` is a one-line reason."""
+
+
+@dataclass
+class PairSample:
+    """One evaluation pair.
+
+    image0, image1: (H, W, 3) uint8 RGB. ``gt(lines0, lines1)`` -> dict with ``gt0`` (N0,)
+    and ``gt1`` (N1,) labels (see ``elsd_core.evaluation.matching_gt``).
+    """
+
+    name0: str
+    name1: str
+    image0: np.ndarray
+    image1: np.ndarray
+    gt: Callable[[np.ndarray, np.ndarray], dict]
+    info: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- datasets
+
+def scannet_samples(root: str | Path, pairs: list, n_samples: int = 50) -> Iterator[PairSample]:
+    """Lazily load the pairs (``scannet_pairs.PairSpec``) of a ScanNet-format root.
+
+    Each pair's K0, K1 and T_0to1 come from the pair list; the depth intrinsics from the
+    scene's ``intrinsic/intrinsic_depth.txt``. Raises MatchingEvalError for a missing file.
+    """
+    from elsd_core.data.scannet import ScanNetScene
+    from elsd_core.data.scannet_pairs import scene_and_frame
+    from elsd_core.evaluation.matching_gt import gt_from_depth
+
+    root = Path(root)
+    scenes: dict[Path, ScanNetScene] = {}
+    for p in pairs:
+        if p.rot0 or p.rot1:
+            raise MatchingEvalError(f"pair {p.name0} {p.name1}: rotated images (rot0/rot1 != 0) "
+                                    "are not supported")
+        loaded = []
+        for name in (p.name0, p.name1):
+            sdir, frame = scene_and_frame(root, name)
+            try:
+                if sdir not in scenes:
+                    scenes[sdir] = ScanNetScene(sdir)
+                sc = scenes[sdir]
+                loaded.append((sc.color(frame), sc.depth(frame), sc.K_depth))
+            except (FileNotFoundError, OSError, ValueError) as e:
+                raise MatchingEvalError(f"cannot read {name!r} under {root}: {e}") from None
+        (im0, d0, Kd0), (im1, d1, Kd1) = loaded
+        K0, K1, T = p.K0, p.K1, p.T_0to1
+
+        def gt(l0, l1, d0=d0, d1=d1, K0=K0, K1=K1, Kd0=Kd0, Kd1=Kd1, T=T):
+            return gt_from_depth(l0, l1, d0, d1, K0, K1, Kd0, Kd1, T, n_samples=n_samples)
+
+        yield PairSample(p.name0, p.name1, im0, im1, gt, dict(p.info))
+
+
+def _fit_side(image: np.ndarray, max_side: int) -> np.ndarray:
+    import cv2
+
+    h, w = image.shape[:2]
+    s = max_side / max(h, w)
+    if s >= 1:
+        return image
+    return cv2.resize(image, (max(8, round(w * s)), max(8, round(h * s))), interpolation=cv2.INTER_AREA)
+
+
+def homography_samples(root: str | Path, n_pairs: int | None = None, seed: int = 0,
+                       max_side: int = HOMOGRAPHY_MAX_SIDE,
+                       n_samples: int = 50) -> tuple[int, Iterator[PairSample]]:
+    """Pairs (image, image warped by a random homography) from the images under ``root``.
+
+    Images are found recursively and sorted by path; pair k uses image ``k % n_images``
+    (shrunk to at most ``max_side`` pixels on its long side) and the homography
+    ``sample_homography(size, default_rng([seed, k]), **HOMOGRAPHY_PARAMS)``.
+    Returns ``(number of pairs, iterator)``; default one pair per image, at most 1000.
+    """
+    import cv2
+
+    from elsd_core.data.images import ImageError, InputError, list_images, load_image
+    from elsd_core.data.synthetic.pairs import sample_homography
+    from elsd_core.evaluation.matching_gt import gt_from_homography
+
+    try:
+        items = list_images([root], recursive=True)
+    except InputError as e:
+        raise MatchingEvalError(str(e)) from None
+    if not items:
+        raise MatchingEvalError(f"no images found under {root}")
+    n = min(len(items), 1000) if n_pairs is None else n_pairs
+
+    def gen():
+        for k in range(n):
+            item = items[k % len(items)]
+            try:
+                img = _fit_side(load_image(item.path), max_side)
+            except ImageError as e:
+                raise MatchingEvalError(f"{item.key}: {e}") from None
+            h, w = img.shape[:2]
+            Hm = sample_homography((w, h), np.random.default_rng([seed, k]), **HOMOGRAPHY_PARAMS)
+            warped = cv2.warpPerspective(img, Hm, (w, h), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_CONSTANT)
+
+            def gt(l0, l1, Hm=Hm, size=(w, h)):
+                return gt_from_homography(l0, l1, Hm, size, size, n_samples=n_samples)
+
+            yield PairSample(item.key, f"{item.key}#H{k}", img, warped, gt, {"H": Hm.tolist()})
+
+    return n, gen()
+
+
+# ------------------------------------------------------------------------------ methods
+
+class _ElsdMethod:
+    """ELSD lines and descriptors; cosine NN with cross-check."""
+
+    def __init__(self, detector):
+        self.detector = detector
+
+    def features(self, image: np.ndarray) -> dict:
+        r = self.detector.detect(image, descriptors=True)
+        return {"lines": r["lines"], "descriptors": r["descriptors"]}
+
+    def match(self, f0: dict, f1: dict):
+        from elsd_core.inference.matching import match_nn
+
+        return match_nn(f0["descriptors"], f1["descriptors"], cross_check=True)
+
+
+class _LbdMethod:
+    """LBD on the ELSD detector's lines (``detector``) or on OpenCV LSD lines (None)."""
+
+    def __init__(self, detector=None):
+        self.detector = detector
+
+    def features(self, image: np.ndarray) -> dict:
+        from elsd_core.evaluation.lbd import lbd_describe, lsd_lines
+
+        if self.detector is not None:
+            lines = self.detector.detect(image, descriptors=False)["lines"]
+        else:
+            lines = lsd_lines(image)
+        desc, keep = lbd_describe(image, lines)
+        return {"lines": np.asarray(lines, np.float32).reshape(-1, 2, 2)[keep], "descriptors": desc}
+
+    def match(self, f0: dict, f1: dict):
+        from elsd_core.evaluation.lbd import match_hamming
+
+        return match_hamming(f0["descriptors"], f1["descriptors"], cross_check=True)
+
+
+def make_matching_method(name: str, model: str | None = None, input_size: int | None = None,
+                         device: str = "cpu", refine: bool | None = None):
+    """A method object with ``features(image) -> {lines (N,2,2), descriptors (N,D)}`` and
+    ``match(f0, f1) -> (matches0, scores0)``; ``.description`` says what it is."""
+    if name not in METHODS:
+        raise MatchingEvalError(f"unknown method {name!r} (choose from {', '.join(METHODS)})")
+    if name == "lbd-lsd":
+        m = _LbdMethod(None)
+        m.description = "OpenCV LSD lines + LBD (Hamming NN, cross-check)"
+        return m
+    from elsd_core.inference.detector import Detector
+
+    try:
+        det = Detector(model or "default", device=device, input_size=input_size, refine=refine)
+    except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise MatchingEvalError(f"cannot load model {model or 'default'!r}: {reason}") from None
+    size = det.config.input_size
+    if name == "elsd":
+        if not det.has_descriptors:
+            raise MatchingEvalError(f"model {det.name!r} has no descriptor branch")
+        m = _ElsdMethod(det)
+        m.description = f"ELSD {det.name} (input {size}) lines + descriptors (cosine NN, cross-check)"
+    else:
+        m = _LbdMethod(det)
+        m.description = f"ELSD {det.name} (input {size}) lines + LBD (Hamming NN, cross-check)"
+    m.model_name, m.input_size = str(det.name), int(size)
+    return m
+
+
+# ------------------------------------------------------------------------------ scoring
+
+@dataclass
+class MatchingResult:
+    """Pooled metrics (fractions) and per-pair rows."""
+
+    method: str
+    dataset: str
+    metrics: dict
+    per_pair: list[dict]
+    description: str = ""
+
+    def summary(self) -> dict:
+        """JSON-ready: precision, recall, f_score, ap in percent, counts, per-pair rows."""
+        pct = {k: round(100.0 * self.metrics[k], 2) for k in ("precision", "recall", "f_score", "ap")}
+        return {**pct, "n_pairs": self.metrics["n_pairs"], "method": self.method,
+                "dataset": self.dataset, "description": self.description,
+                "n_pred": self.metrics["n_pred"], "n_correct": self.metrics["n_correct"],
+                "n_gt": self.metrics["n_gt"], "pairs": self.per_pair}
+
+
+def draw_pair(sample: PairSample, f0: dict, f1: dict, matches0: np.ndarray, gt0: np.ndarray,
+              gt1: np.ndarray) -> np.ndarray:
+    """Side-by-side overlay: true matches green, false red, matches on IGNORE lines grey.
+
+    Returns (H, W0 + gap + W1, 3) uint8 RGB (drawn by ``elsd_core.io.viz.draw_matches`` with
+    the other lines in grey, then the scored matches on top).
+    """
+    import cv2
+
+    from elsd_core.io.viz import draw_matches
+
+    m = np.asarray(matches0, np.int64)
+    canvas = draw_matches(sample.image0, sample.image1, f0["lines"], f1["lines"],
+                          np.full(len(m), -1), max_side=None)
+    off = np.array([sample.image0.shape[1] + 10, 0], np.float64)
+    t = max(1, round(max(canvas.shape[:2]) / 500))
+    for i in np.flatnonzero(m >= 0):
+        j = m[i]
+        if gt0[i] == -2 or gt1[j] == -2:
+            color = (150, 150, 150)
+        else:
+            color = (0, 200, 0) if gt0[i] == j else (230, 0, 0)
+        a, b = f0["lines"][i].astype(np.float64), f1["lines"][j].astype(np.float64) + off
+        for seg in (a, b):
+            cv2.line(canvas, tuple(np.round(seg[0]).astype(int)), tuple(np.round(seg[1]).astype(int)),
+                     color, t + 1, cv2.LINE_AA)
+        cv2.line(canvas, tuple(np.round(a.mean(0)).astype(int)), tuple(np.round(b.mean(0)).astype(int)),
+                 color, t, cv2.LINE_AA)
+    return canvas
+
+
+def evaluate_matching(samples, method, method_name: str, dataset: str, plot_dir=None,
+                      n_plots: int = 5, on_pair=None) -> MatchingResult:
+    """Detect, describe, match and score every pair.
+
+    Args:
+        samples: iterable of PairSample; method: from :func:`make_matching_method`.
+        plot_dir: write overlays of the first ``n_plots`` pairs there (PNG).
+        on_pair: called after each pair (for a progress bar).
+    """
+    from elsd_core.evaluation.metrics.matching import f_score, pool_pairs, score_pair
+
+    scored, rows = [], []
+    for k, s in enumerate(samples):
+        f0, f1 = method.features(s.image0), method.features(s.image1)
+        m, sc = method.match(f0, f1)
+        m, sc = np.asarray(m), np.asarray(sc)
+        g = s.gt(f0["lines"], f1["lines"])
+        r = score_pair(m, sc, g["gt0"], g["gt1"])
+        scored.append(r)
+        p = r["n_correct"] / r["n_pred"] if r["n_pred"] else 0.0
+        rec = r["n_correct"] / r["n_gt"] if r["n_gt"] else 0.0
+        rows.append({"name0": s.name0, "name1": s.name1, "n_lines0": int(len(f0["lines"])),
+                     "n_lines1": int(len(f1["lines"])), "n_gt": r["n_gt"], "n_pred": r["n_pred"],
+                     "n_correct": r["n_correct"], "n_ignored": r["n_ignored"],
+                     "precision": round(100 * p, 2), "recall": round(100 * rec, 2),
+                     "f_score": round(100 * f_score(p, rec), 2),
+                     **{k2: v for k2, v in s.info.items() if k2 != "H"}})
+        if plot_dir is not None and k < n_plots:
+            from elsd_core.io.viz import save_png
+
+            safe = lambda n: n.replace("/", "-").replace("#", "-")  # noqa: E731
+            save_png(Path(plot_dir) / f"{k:03d}_{safe(s.name0)}__{safe(s.name1)}.png",
+                     draw_pair(s, f0, f1, m, g["gt0"], g["gt1"]))
+        if on_pair is not None:
+            on_pair()
+    return MatchingResult(method_name, dataset, pool_pairs(scored), rows,
+                          getattr(method, "description", method_name))

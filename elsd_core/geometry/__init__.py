@@ -1,0 +1,1 @@
+"""Geometry of line segments: the CAL representation, clipping, sampling."""

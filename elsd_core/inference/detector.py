@@ -1,0 +1,239 @@
+"""Detector: images -> lines, scores and descriptors in original image coordinates.
+
+    >>> from elsd_core.inference.detector import Detector
+    >>> det = Detector()                      # the bundled default model
+    >>> out = det.detect(rgb_uint8_image)     # {"lines": (N,2,2), "scores": (N,)}
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from elsd_core.model.checkpoint import load_model, resolve_model
+from elsd_core.model.config import DecodeConfig, ModelConfig, preset
+from elsd_core.inference.decode import decode
+from elsd_core.geometry.lines import clip_segments, rescale_segments
+from elsd_core.model.frozen import FrozenForward
+from elsd_core.inference.refine import refine_detections
+
+
+def pick_device(device: str = "auto") -> torch.device:
+    """``auto`` -> cuda if available else cpu; otherwise the named device."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(device)
+
+
+def to_rgb_uint8(image: np.ndarray) -> np.ndarray:
+    """(H, W), (H, W, 1), (H, W, 3) or (H, W, 4), uint8 or uint16 -> (H, W, 3) uint8."""
+    img = np.asarray(image)
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    if img.ndim == 2:
+        img = img[..., None]
+    if img.ndim != 3 or img.shape[2] not in (1, 3, 4):
+        raise ValueError(f"expected an (H, W[, 1|3|4]) image, got shape {image.shape}")
+    if img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
+    return np.ascontiguousarray(img[..., :3])
+
+
+def override_decoding(cfg: DecodeConfig, threshold: float | None = None,
+                      max_lines: int | None = None, refine: bool | None = None) -> DecodeConfig:
+    """``cfg`` with the given (non-None) settings replaced."""
+    if threshold is not None:
+        cfg = dataclasses.replace(cfg, threshold=threshold)
+    if max_lines is not None:
+        cfg = dataclasses.replace(cfg, max_lines=max_lines)
+    if refine is not None:
+        cfg = dataclasses.replace(cfg, refine=dataclasses.replace(cfg.refine, enabled=refine))
+    return cfg
+
+
+class Detector:
+    """An ELSD network with its decoding, ready for images.
+
+    Args:
+        model: ``"default"`` (the bundled model), another bundled name, a checkpoint path,
+            or ``"random:<preset>"`` (an untrained network, for tests and benchmarks).
+        device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
+        input_size: network input side (a multiple of 32; the longer side for models with
+            ``keep_aspect``); default: the model's.
+        threshold, max_lines: override the decoding config stored in the model.
+        refine: turn the gradient refinement of the segments (``elsd_core.inference.refine``) on or
+            off; default: as the model's decoding config says.
+        freeze: run the network as frozen TorchScript graphs (``elsd_core.model.frozen``,
+            same outputs, faster); ``None`` (default): on CPU only.
+    """
+
+    def __init__(self, model: str | Path = "default", device: str = "auto",
+                 input_size: int | None = None, threshold: float | None = None,
+                 max_lines: int | None = None, seed: int = 0,
+                 freeze: bool | None = None, refine: bool | None = None) -> None:
+        self.device = pick_device(device)
+        model_str = str(model)
+        if model_str.startswith("random:"):
+            from elsd_core.model.elsd import ELSD
+
+            config = preset(model_str.split(":", 1)[1])
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                net = ELSD(config).eval().to(self.device)
+            self.name = model_str
+        else:
+            path = resolve_model(model)
+            net, config, _ = load_model(path, self.device)
+            self.name = path.stem if path.parent.name == "weights" else str(path)
+        decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
+        if input_size is not None:
+            if input_size < 32 or input_size % 32:
+                raise ValueError(f"input size must be a positive multiple of 32, got {input_size}")
+        config = dataclasses.replace(config, decode=decode_cfg,
+                                     input_size=input_size or config.input_size)
+        self._setup(net, config, freeze)
+
+    def _setup(self, net, config: ModelConfig, freeze: bool | None) -> None:
+        """Fuse ``net`` (in place) for inference with ``config``'s decoding."""
+        self.config: ModelConfig = config
+        from elsd_core.model.fuse import fuse_for_inference
+
+        # Without NCS the centerness map is never read: leave its head out (faster).
+        self.net = fuse_for_inference(net.eval(),
+                                      centerness=config.decode.centerness_power != 0)
+        if self.device.type == "cpu":
+            self.net = self.net.to(memory_format=torch.channels_last)
+        if freeze is None:
+            freeze = self.device.type == "cpu"
+        self._forward = FrozenForward(self.net) if freeze else self.net
+
+    @classmethod
+    def from_network(cls, net, config: ModelConfig, name: str = "network") -> "Detector":
+        """A Detector around a copy of an in-memory network (training's validation: the
+        network itself is left as it is, in its mode and memory format), on its device,
+        not frozen."""
+        import copy
+
+        self = cls.__new__(cls)
+        self.device = next(net.parameters()).device
+        self.name = name
+        self._setup(copy.deepcopy(net), config, freeze=False)
+        return self
+
+    def forward_maps(self, x: torch.Tensor, descriptors: bool = False) -> dict[str, torch.Tensor]:
+        """The network's dense maps (``ELSD.forward``) of a prepared batch (B, 3, H, W)."""
+        return self._forward(x, descriptors=descriptors)
+
+    @classmethod
+    def random(cls, preset: str = "tiny", seed: int = 0, **kwargs) -> "Detector":
+        """An untrained network of a preset (deterministic for a seed)."""
+        return cls(f"random:{preset}", seed=seed, **kwargs)
+
+    @property
+    def has_descriptors(self) -> bool:
+        return self.net.pooling is not None
+
+    def _prepare(self, images: list[np.ndarray]) -> tuple[torch.Tensor, list[tuple[int, int]]]:
+        """Images of one network input shape -> batch (B, 3, H, W) in [0, 1] and the
+        original (w, h) of each."""
+        batch, sizes = [], []
+        for image in images:
+            img = to_rgb_uint8(image)
+            h, w = img.shape[:2]
+            sizes.append((w, h))
+            sw, sh = self.config.input_shape(w, h)
+            interp = cv2.INTER_AREA if max(w / sw, h / sh) > 1 else cv2.INTER_LINEAR
+            batch.append(cv2.resize(img, (sw, sh), interpolation=interp))
+        x = torch.from_numpy(np.stack(batch)).to(self.device).permute(0, 3, 1, 2)
+        x = x.float().div_(255.0)
+        if self.device.type == "cpu":
+            x = x.contiguous(memory_format=torch.channels_last)
+        return x, sizes
+
+    def _shape_groups(self, images: list[np.ndarray]) -> list[list[int]]:
+        """Indices of ``images`` grouped by network input shape (one batch per group)."""
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, image in enumerate(images):
+            h, w = np.asarray(image).shape[:2]
+            groups.setdefault(self.config.input_shape(w, h), []).append(i)
+        return list(groups.values())
+
+    @torch.inference_mode()
+    def detect_batch(self, images: list[np.ndarray], descriptors: bool = False) -> list[dict]:
+        """Detect lines in several images at once.
+
+        Args:
+            images: list of (H_i, W_i, 3) uint8 RGB images (grayscale and RGBA accepted).
+            descriptors: also return descriptors of the detected lines.
+        Returns:
+            one dict per image: ``lines`` (N, 2, 2) float32 xy in original pixels, clipped
+            to the image (and refined against the image gradient if the decoding config's
+            ``refine.enabled``); ``scores`` (N,) float32, descending; ``descriptors`` (N, D)
+            float32 unit rows if asked.
+        """
+        if not images:
+            return []
+        if descriptors and not self.has_descriptors:
+            raise ValueError("this model has no descriptor branch")
+        groups = self._shape_groups(images)
+        if len(groups) > 1:  # images of several input shapes: one batch per shape
+            results: list[dict] = [{}] * len(images)
+            for group in groups:
+                for i, res in zip(group, self.detect_batch([images[i] for i in group],
+                                                           descriptors)):
+                    results[i] = res
+            return results
+        x, sizes = self._prepare(images)
+        maps = self.forward_maps(x, descriptors)
+        dec = decode(maps, self.config.decode, self.config.length_norm)
+        head = (maps["mid_logits"].shape[-1], maps["mid_logits"].shape[-2])  # (w, h)
+        refine = self.config.decode.refine
+        results, head_lines = [], []
+        for b, (w, h) in enumerate(sizes):
+            valid = dec["valid"][b]
+            lines_h = dec["lines"][b][valid].float().cpu().numpy()
+            scores = dec["scores"][b][valid].float().cpu().numpy()
+            lines = rescale_segments(lines_h, head, (w, h))
+            lines, keep = clip_segments(lines, (w, h), min_length=1.0)
+            scores = scores[keep]
+            if refine.enabled and len(lines):
+                lines, scores = refine_detections(to_rgb_uint8(images[b]), lines, scores, refine)
+            if descriptors:  # pooled on the clipped segments, exactly as describe() does
+                head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), head))
+                                  .to(self.device))
+            results.append({"lines": lines.astype(np.float32), "scores": scores.astype(np.float32)})
+        if descriptors:
+            for res, desc in zip(results, self.net.describe(maps["desc_map"], head_lines)):
+                res["descriptors"] = desc.float().cpu().numpy()
+        return results
+
+    def detect(self, image: np.ndarray, descriptors: bool = False) -> dict:
+        """``detect_batch`` for one image."""
+        return self.detect_batch([image], descriptors)[0]
+
+    @torch.inference_mode()
+    def describe(self, image: np.ndarray, lines: np.ndarray) -> np.ndarray:
+        """Descriptors of given segments.
+
+        Args:
+            image: (H, W, 3) uint8 RGB.
+            lines: (N, 2, 2) xy in original pixels (from any detector).
+        Returns:
+            (N, D) float32 unit descriptors.
+        """
+        if not self.has_descriptors:
+            raise ValueError("this model has no descriptor branch")
+        x, [(w, h)] = self._prepare([image])
+        maps = self.forward_maps(x, descriptors=True)
+        head = (maps["desc_map"].shape[-1], maps["desc_map"].shape[-2])  # (w, h)
+        lines_h = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), (w, h),
+                                   head)
+        desc = self.net.describe(maps["desc_map"], [torch.from_numpy(lines_h).to(self.device)])
+        return desc[0].float().cpu().numpy()

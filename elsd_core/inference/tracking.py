@@ -1,0 +1,191 @@
+"""Line tracks over video frames: descriptor matching between consecutive frames, with
+ids carried along the matches.
+
+Frame ``t`` gets ``track_ids`` (N_t,) int64: a line matched to line ``i`` of frame ``t-1``
+keeps that line's id; an unmatched line starts a new id (never reused). By default a track
+that misses one frame ends and its line gets a new id when it comes back; with
+``bridge=K`` the lines still unmatched in frame ``t`` are also matched (same options)
+against the last appearance of the tracks lost 1 to K frames before ``t-1`` (descriptors
+also within ``bridge_max_distance``), and resume their ids.
+
+    >>> from elsd_core.inference.tracking import track_lines
+    >>> ids, links = track_lines([feats0, feats1, feats2], max_displacement=20, bridge=2)
+
+Tracks files (``elsd match --track``) hold, per video (docs/conventions.md): one group per
+frame ``<video key>/<frame>`` with ``track_ids``, and one hloc-style pair group per pair of
+consecutive frames with ``matches0`` and ``matching_scores0``.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from elsd_core.inference.matching import match_nn
+
+TRACKS_MARKER = "track_ids"
+
+
+def midpoints(lines: np.ndarray) -> np.ndarray:
+    """(N, 2, 2) segments -> (N, 2) midpoints."""
+    return np.asarray(lines, np.float32).reshape(-1, 2, 2).mean(1)
+
+
+def link_frames(feats0: dict, feats1: dict, *, cross_check: bool = True,
+                max_distance: float | None = None, ratio: float | None = None,
+                max_displacement: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Match the lines of two frames.
+
+    Args:
+        feats0, feats1: dicts with ``descriptors`` (N_k, D) unit rows and, when
+            ``max_displacement`` is set, ``lines`` (N_k, 2, 2) in pixels.
+        cross_check, max_distance, ratio: as :func:`elsd_core.inference.matching.match_nn`.
+        max_displacement: only lines whose midpoints are at most this many pixels apart
+            are candidates (nearest neighbour, cross-check and ratio test among them).
+    Returns:
+        ``(matches0 (N0,) int64, -1 unmatched; scores0 (N0,) float32 cosine similarity)``.
+    """
+    d0 = np.asarray(feats0["descriptors"], np.float32)
+    d1 = np.asarray(feats1["descriptors"], np.float32)
+    if max_displacement is None:
+        return match_nn(d0, d1, cross_check=cross_check, max_distance=max_distance, ratio=ratio)
+    n0, n1 = len(d0), len(d1)
+    matches = np.full(n0, -1, np.int64)
+    scores = np.zeros(n0, np.float32)
+    if n0 == 0 or n1 == 0:
+        return matches, scores
+    gap = np.linalg.norm(midpoints(feats0["lines"])[:, None] - midpoints(feats1["lines"])[None],
+                         axis=-1)
+    sim = np.where(gap <= max_displacement, d0 @ d1.T, -3.0)  # -3: not a candidate
+    nn01 = sim.argmax(1)
+    best = sim[np.arange(n0), nn01]
+    keep = best > -2.0
+    if cross_check:
+        keep &= sim.argmax(0)[nn01] == np.arange(n0)
+    dist = np.sqrt(np.clip(2.0 - 2.0 * best, 0.0, None))
+    if max_distance is not None:
+        keep &= dist <= max_distance
+    if ratio is not None and n1 >= 2:
+        second = np.partition(sim, n1 - 2, axis=1)[:, n1 - 2]
+        has_second = second > -2.0
+        dist2 = np.sqrt(np.clip(2.0 - 2.0 * second, 0.0, None))
+        keep &= ~has_second | (dist < ratio * dist2)
+    matches[keep] = nn01[keep]
+    scores[keep] = best[keep]
+    return matches, scores
+
+
+def track_lines(frames: Sequence[dict], bridge: int = 0, bridge_max_distance: float = 0.8,
+                **link_opts) -> tuple[list[np.ndarray], list[tuple]]:
+    """Track lines through frames in order.
+
+    Args:
+        frames: per frame a dict with ``descriptors`` (N_t, D) (and ``lines`` (N_t, 2, 2)
+            for ``max_displacement``).
+        bridge: resume tracks that were lost for up to this many frames (0: never).
+        bridge_max_distance: a bridged match also needs descriptors at most this L2
+            distance apart (0.8: cosine 0.68), so a new line does not take a lost id for
+            want of a better candidate.
+        link_opts: options of :func:`link_frames`.
+    Returns:
+        ``(track_ids, links)``: per frame (N_t,) int64 ids; per consecutive pair
+        ``(matches0, scores0)`` of :func:`link_frames` (bridged matches are in the ids only).
+    """
+    ids_all: list[np.ndarray] = []
+    links: list[tuple] = []
+    next_id = 0
+    last_seen: dict[int, tuple[int, int]] = {}  # track id -> (frame, line) where last seen
+    for t, feats in enumerate(frames):
+        n = len(feats["descriptors"])
+        if t == 0:
+            ids, next_id = np.arange(n, dtype=np.int64), n
+        else:
+            m, s = link_frames(frames[t - 1], feats, **link_opts)
+            links.append((m, s))
+            ids = np.full(n, -1, np.int64)
+            ok = m >= 0
+            ids[m[ok]] = ids_all[-1][ok]
+            if bridge > 0:
+                opts = {**link_opts, "max_distance": min(link_opts.get("max_distance") or 2.0,
+                                                         bridge_max_distance)}
+                _bridge(frames, feats, ids, last_seen, t, bridge, opts)
+            new = ids < 0
+            ids[new] = np.arange(next_id, next_id + int(new.sum()))
+            next_id += int(new.sum())
+        if bridge > 0:
+            last_seen = {k: v for k, v in last_seen.items() if v[0] >= t - bridge}
+            last_seen.update((tid, (t, i)) for i, tid in enumerate(ids.tolist()))
+        ids_all.append(ids)
+    return ids_all, links
+
+
+def _bridge(frames, feats: dict, ids: np.ndarray, last_seen: dict, t: int, bridge: int,
+            link_opts: dict) -> None:
+    """Give the unmatched lines of frame ``t`` (``ids`` -1) the ids of tracks last seen in
+    frames ``t-1-bridge .. t-2`` they match, in place."""
+    lost = [(tid, f, i) for tid, (f, i) in last_seen.items() if t - 1 - bridge <= f <= t - 2]
+    free = np.flatnonzero(ids < 0)
+    if not lost or not len(free):
+        return
+    pick = {k: np.asarray(feats[k])[free] for k in ("descriptors", "lines") if k in feats}
+    old = {k: np.stack([np.asarray(frames[f][k])[i] for _, f, i in lost])
+           for k in ("descriptors", "lines") if k in feats}
+    m, _ = link_frames(old, pick, **link_opts)
+    for j in np.flatnonzero(m >= 0):
+        ids[free[m[j]]] = lost[j][0]
+
+
+def track_stats(track_ids: Sequence[np.ndarray]) -> dict:
+    """``tracks`` (distinct ids), ``mean_length`` and ``max_length`` (frames per track)."""
+    if not track_ids or not sum(len(t) for t in track_ids):
+        return {"tracks": 0, "mean_length": 0.0, "max_length": 0}
+    _, counts = np.unique(np.concatenate(track_ids), return_counts=True)
+    return {"tracks": int(len(counts)), "mean_length": float(counts.mean()),
+            "max_length": int(counts.max())}
+
+
+def write_tracks(path: str | Path, video_key: str, frame_keys: Sequence[str],
+                 track_ids: Sequence[np.ndarray], links: Sequence[tuple], **attrs) -> None:
+    """Write (replace) one video's tracks into a tracks file.
+
+    The video's ``track_ids`` group is written under a temporary name and moved into place
+    last, so a killed run leaves the previous tracks (or none), never half of them.
+
+    Args:
+        frame_keys: the frames' keys (``clip.mp4/000123``), in order; track_ids per frame;
+        links: ``(matches0, scores0)`` per consecutive pair (len(frame_keys) - 1).
+        attrs: file attributes (JSON for dicts), e.g. ``created_by``, ``matching``.
+    """
+    from elsd_core.io.h5 import open_results, write_file_attrs, write_matches
+
+    tmp = f"{video_key}.partial"
+    stats = track_stats(track_ids)
+    with open_results(path, "a") as f:
+        write_file_attrs(f, **attrs)
+        if tmp in f:
+            del f[tmp]
+        g = f.create_group(tmp)
+        for key, ids in zip(frame_keys, track_ids):
+            sub = g.create_group(key[len(video_key) + 1:])
+            sub.create_dataset(TRACKS_MARKER, data=np.asarray(ids, np.int64))
+        g.attrs["frames"] = len(frame_keys)
+        g.attrs["tracks"] = stats["tracks"]
+        for (k0, k1), (m, s) in zip(zip(frame_keys[:-1], frame_keys[1:]), links):
+            write_matches(f, k0, k1, m, s)
+        if video_key in f:
+            del f[video_key]
+        f.move(tmp, video_key)
+
+
+def read_tracks(path: str | Path, video_key: str) -> dict[str, np.ndarray]:
+    """``{frame key: (N,) int64 track_ids}`` of one video in a tracks file, by frame."""
+    from elsd_core.io.h5 import open_results
+    from elsd_core.inference.video import frame_keys
+
+    with open_results(path, "r") as f:
+        if video_key not in f:
+            raise KeyError(f"no tracks of {video_key!r} in {path}")
+        g = f[video_key]
+        keys = frame_keys([f"{video_key}/{k}" for k in g if TRACKS_MARKER in g[k]], video_key)
+        return {k: g[k[len(video_key) + 1:]][TRACKS_MARKER][()] for k in keys}

@@ -1,0 +1,100 @@
+"""Checkpoints: the weights plus the full model config and package version, so a model is
+rebuilt from the file alone. Loaded with ``torch.load(..., weights_only=True)``."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from elsd_core import __version__
+from elsd_core.model.config import ModelConfig, from_dict, to_dict
+
+FORMAT = "elsd-checkpoint"
+FORMAT_VERSION = 1
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message is one line meant for users."""
+
+
+def save_checkpoint(path: str | Path, model: torch.nn.Module, config: ModelConfig,
+                    half: bool = False, **extra: Any) -> Path:
+    """Write ``model``'s weights with ``config``. ``half`` stores float tensors as fp16
+    (for shipping); ``extra`` entries (optimizer state, epoch, metrics, ...) must be
+    weights_only-loadable (tensors, numbers, strings, lists, dicts). Written atomically."""
+    state = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu()
+             for k, v in model.state_dict().items()}
+    blob = {"format": FORMAT, "format_version": FORMAT_VERSION, "elsd_version": __version__,
+            "model_config": to_dict(config), "model": state, **extra}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    return path
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """The raw checkpoint dict, validated. Raises CheckpointError with a one-line reason."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    with open(path, "rb") as fh:
+        if fh.read(4) != b"PK\x03\x04":  # torch.save writes a zip archive
+            raise CheckpointError(f"{path} is not a readable checkpoint (not a torch file, or "
+                                  f"corrupt)")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for bad files
+        text = str(exc)
+        if "Unsupported global" in text or "Unsupported operand" in text:
+            raise CheckpointError(f"{path} holds Python objects a safe load refuses; it is not "
+                                  f"an elsd checkpoint") from None
+        first = next((ln.strip() for ln in text.splitlines() if ln.strip()), type(exc).__name__)
+        raise CheckpointError(f"{path} is not a readable checkpoint (corrupt or truncated?): "
+                              f"{first[:120]}") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not an elsd checkpoint (no '{FORMAT}' marker)")
+    if blob.get("format_version", 0) > FORMAT_VERSION:
+        raise CheckpointError(f"{path} was written by a newer elsd ({blob.get('elsd_version')});"
+                              f" upgrade elsd to read it")
+    return blob
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu"):
+    """Rebuild the network from a checkpoint. Returns ``(model in eval mode, config, blob)``."""
+    from elsd_core.model.elsd import ELSD
+
+    blob = read_checkpoint(path)
+    try:
+        config = from_dict(ModelConfig, blob["model_config"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{path}: its model config does not fit this elsd version: {exc}")
+    model = ELSD(config)
+    state = {k: v.float() if v.is_floating_point() else v for k, v in blob["model"].items()}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()
+        raise CheckpointError(f"{path}: weights do not match its config "
+                              f"({first[1].strip() if len(first) > 1 else first[0]})")
+    return model.to(device).eval(), config, blob
+
+
+def resolve_model(name: str | Path) -> Path:
+    """A bundled model name (``default``, or a file stem in elsd_core/weights) or a path."""
+    path = Path(name)
+    if path.suffix == ".pt" or path.exists():
+        if not path.is_file():
+            raise CheckpointError(f"checkpoint not found: {path}")
+        return path
+    bundled = WEIGHTS_DIR / f"{name}.pt"
+    if bundled.is_file():
+        return bundled
+    available = sorted(p.stem for p in WEIGHTS_DIR.glob("*.pt"))
+    raise CheckpointError(
+        f"no model named {str(name)!r}: pass a checkpoint path"
+        + (f" or one of: {', '.join(available)}" if available
+           else " (this build bundles no trained model yet; train one with `elsd train`)"))

@@ -1,0 +1,159 @@
+"""Detector and descriptor losses (paper Sec. 3.5), per sample and averaged over the batch.
+
+Every function returns a dict of named terms plus ``total``; each term is about 0 for a
+perfect prediction.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Weights and shapes of the loss terms (paper values as defaults)."""
+
+    w_mid: float = 25.0  # lambda_mid
+    w_cen: float = 10.0  # lambda_cen
+    w_geo: float = 1.0  # lambda_geo
+    w_off: float = 3.0  # lambda_off
+    w_angle: float = 300.0  # lambda_ang, on theta / pi
+    w_length: float = 10.0  # lambda_len, on rho / head size
+    # Denser regression supervision (not in the paper; 0 = paper): targets on the
+    # (2r+1)^2 pixels around each midpoint, and an angle target on every line pixel.
+    reg_radius: int = 0
+    w_angle_line: float = 0.0  # weight of the line-pixel angle L1 (theta / pi units)
+    length_beta: float = 0.02  # smooth-L1 transition, in head-size units (~2.5 px at 128)
+    focal_alpha: float = 2.0
+    focal_beta: float = 4.0
+    margin: float = 0.5  # triplet margin m on cosine similarities
+    w_detector: float = 0.9  # lambda_p
+    w_descriptor: float = 0.1  # lambda_d
+
+
+def _per_sample_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``values`` over ``mask`` per sample, then over the batch. (B,C,H,W) -> ()."""
+    mask = mask.to(values.dtype)
+    n = mask.flatten(1).sum(1)
+    per = (values * mask).flatten(1).sum(1) / n.clamp_min(1)
+    return per.mean()
+
+
+def focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0,
+               beta: float = 4.0) -> torch.Tensor:
+    """CornerNet's focal-loss variant, normalised by each image's number of midpoints.
+    logits, target: (B, 1, H, W); target == 1 at midpoints. Returns a scalar."""
+    pos = target >= 1.0
+    log_p = F.logsigmoid(logits)
+    log_not_p = F.logsigmoid(-logits)
+    p = log_p.exp()
+    pos_term = (1 - p).pow(alpha) * log_p
+    neg_term = (1 - target).pow(beta) * p.pow(alpha) * log_not_p
+    per = -(torch.where(pos, pos_term, neg_term)).flatten(1).sum(1)
+    n = pos.flatten(1).sum(1).clamp_min(1)
+    return (per / n).mean()
+
+
+def balanced_bce(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Weighted BCE for the centerness: on-line (target > 0) and off-line pixels get equal
+    total weight per image. The target's own entropy is subtracted, so a prediction equal to
+    a soft target scores 0. (B, 1, H, W) -> scalar."""
+    bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    t = target.clamp(1e-6, 1 - 1e-6)
+    entropy = -(t * t.log() + (1 - t) * (1 - t).log())
+    entropy = torch.where((target <= 0) | (target >= 1), torch.zeros_like(entropy), entropy)
+    kl = bce - entropy
+    on = target > 0
+    return 0.5 * (_per_sample_mean(kl, on) + _per_sample_mean(kl, ~on))
+
+
+def angle_l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L1 distance between angles in units of pi, wrapped at pi: |0.99 - 0.01| = 0.02."""
+    d = (pred - target).abs() % 1.0
+    return torch.minimum(d, 1 - d)
+
+
+def angle_error(maps: dict[str, torch.Tensor], target: torch.Tensor) -> torch.Tensor:
+    """Per-pixel angle loss in units of pi: the wrapped L1 of ``angle`` (paper), or, for a
+    model with ``angle_vec``, the L1 between (cos 2 theta, sin 2 theta) vectors divided by
+    2 pi (about the wrapped L1 for small errors, and smooth across theta = 0 = pi).
+    target: (B, 1, H, W) theta / pi. Returns (B, 1, H, W)."""
+    if "angle_vec" not in maps:
+        return angle_l1(maps["angle"], target)
+    two_theta = 2 * math.pi * target
+    vec = torch.cat([two_theta.cos(), two_theta.sin()], 1)
+    return (maps["angle_vec"] - vec).abs().sum(1, keepdim=True) / (2 * math.pi)
+
+
+def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor],
+                  cfg: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
+    """L_p (Eq. 4) of a batch. ``maps`` from ``ELSD.forward``; ``targets`` from
+    ``elsd_core.train.targets.batch_targets``. Returns ``mid, cen, angle, length, geo, off, total``
+    (and ``angle_line`` when ``cfg.w_angle_line`` > 0)."""
+    mask = targets["mask"]
+    mid = focal_loss(maps["mid_logits"], targets["mid"], cfg.focal_alpha, cfg.focal_beta)
+    cen = balanced_bce(maps["cen_logits"], targets["cen"])
+    ang = _per_sample_mean(angle_error(maps, targets["angle"]), mask)
+    length = _per_sample_mean(F.smooth_l1_loss(maps["length"], targets["length"],
+                                               reduction="none", beta=cfg.length_beta), mask)
+    geo = cfg.w_angle * ang + cfg.w_length * length
+    out = {"mid": mid, "cen": cen, "angle": ang, "length": length}
+    if cfg.w_angle_line > 0:
+        ang_line = _per_sample_mean(angle_error(maps, targets["angle"]), targets["line_mask"])
+        geo = geo + cfg.w_angle_line * ang_line
+        out["angle_line"] = ang_line
+    off = _per_sample_mean((maps["offset"] - targets["offset"]).abs().sum(1, keepdim=True), mask)
+    total = cfg.w_mid * mid + cfg.w_cen * cen + cfg.w_geo * geo + cfg.w_off * off
+    return {**out, "geo": geo, "off": off, "total": total}
+
+
+def triplet_loss(desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tensor,
+                 margin: float = 0.5) -> torch.Tensor:
+    """Hardest-negative triplet loss from A to B (Eq. 8).
+
+    Args:
+        desc_a: (N, D), desc_b: (M, D) unit descriptors.
+        matches: (K, 2) int pairs (i in A, j in B) of corresponding lines.
+    Returns:
+        mean over the K anchors of [m - d_i.d_i+ + max_{j != i+} d_i.d_j]_+ (0 if K = 0).
+    """
+    if len(matches) == 0 or len(desc_b) < 2:
+        return desc_a.sum() * 0 + desc_b.sum() * 0
+    sim = desc_a[matches[:, 0]] @ desc_b.T  # (K, M)
+    pos = sim.gather(1, matches[:, 1:2]).squeeze(1)
+    neg = sim.scatter(1, matches[:, 1:2], -2.0).max(1).values
+    return F.relu(margin - pos + neg).mean()
+
+
+def symmetric_triplet(desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tensor,
+                      margin: float = 0.5) -> torch.Tensor:
+    """T(A, B) + T(B, A)."""
+    return (triplet_loss(desc_a, desc_b, matches, margin)
+            + triplet_loss(desc_b, desc_a, matches.flip(1), margin))
+
+
+def descriptor_loss(static: tuple, dynamic: tuple | None, epoch: float, epochs: float,
+                    cfg: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
+    """L_d (Eq. 9): lambda_D (T^D(A,B) + T^D(B,A)) + lambda_S (T^S(A,B) + T^S(B,A)),
+    lambda_D = sqrt(e / E), lambda_S = 1 - lambda_D.
+
+    ``static`` and ``dynamic`` are (desc_a, desc_b, matches) triples (dynamic may be None).
+    """
+    lam_d = min(max(epoch / max(epochs, 1e-9), 0.0), 1.0) ** 0.5
+    t_s = symmetric_triplet(*static, margin=cfg.margin)
+    t_d = symmetric_triplet(*dynamic, margin=cfg.margin) if dynamic is not None else t_s * 0
+    if dynamic is None:
+        lam_d = 0.0
+    return {"static": t_s, "dynamic": t_d, "total": lam_d * t_d + (1 - lam_d) * t_s}
+
+
+def total_loss(det_a: dict, det_b: dict | None, desc: dict | None,
+               cfg: LossConfig = LossConfig()) -> torch.Tensor:
+    """L(A, B) = lambda_p (L_p(A) + L_p(B)) + lambda_d L_d(A, B) (Eq. 4, top)."""
+    total = cfg.w_detector * (det_a["total"] + (det_b["total"] if det_b is not None else 0))
+    if desc is not None:
+        total = total + cfg.w_descriptor * desc["total"]
+    return total

@@ -1,0 +1,128 @@
+"""`elsd eval` end to end on a tiny L-CNN-raw dataset written here (drawn rectangles)."""
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from elsd_cli.app import app
+from elsd_core.evaluation.detection import SUMMARY_KEYS
+
+runner = CliRunner()
+
+
+def rect_lines(x0, y0, x1, y1):
+    # Edges of a filled rectangle lie on the pixel boundaries around it.
+    a, b, c, d = x0 - 0.5, y0 - 0.5, x1 + 0.5, y1 + 0.5
+    return [[a, b, c, b], [c, b, c, d], [c, d, a, d], [a, d, a, b]]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("wf")
+    (root / "images").mkdir()
+    rng = np.random.default_rng(0)
+    entries = []
+    for i in range(4):
+        img = np.full((96, 128, 3), 30, np.uint8)
+        lines = []
+        for _ in range(2):
+            x0, y0 = rng.integers(5, 60), rng.integers(5, 40)
+            x1, y1 = x0 + rng.integers(20, 60), y0 + rng.integers(15, 45)
+            cv2.rectangle(img, (int(x0), int(y0)), (int(x1), int(y1)), (200, 180, 160), -1)
+            lines += rect_lines(x0, y0, x1, y1)
+        cv2.imwrite(str(root / "images" / f"{i}.png"), img)
+        entries.append({"filename": f"{i}.png", "lines": lines})
+    (root / "images" / "broken.png").write_bytes(b"not an image")
+    entries.append({"filename": "broken.png", "lines": rect_lines(1, 1, 9, 9)})
+    (root / "valid.json").write_text(json.dumps(entries))
+    return root
+
+
+def test_eval_lsd_table_json_plots_cache(dataset, tmp_path):
+    out, cache = tmp_path / "r.json", tmp_path / "pred.h5"
+    args = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "lsd",
+            "--json", str(out), "--cache", str(cache)]
+    res = runner.invoke(app, [*args, "--plot-dir", str(tmp_path / "plots")])
+    assert res.exit_code == 0, res.output
+    assert "sAP10" in res.output and "FPS" in res.output and "device cpu" in res.output
+    assert res.output.count("broken.png") == 1  # one warning line, then skipped
+    rec = json.loads(out.read_text())
+    assert tuple(rec) == SUMMARY_KEYS
+    assert rec["n_images"] == 4 and rec["method"] == "lsd" and rec["dataset"] == "synthetic"
+    assert rec["fps"] > 0
+    # LSD finds clean rectangle edges: most GT lines are recovered within sAP^10
+    assert 40 < rec["sAP10"] <= 100 and rec["sAP5"] <= rec["sAP10"] <= rec["sAP15"]
+    assert rec["msAP"] == pytest.approx((rec["sAP5"] + rec["sAP10"] + rec["sAP15"]) / 3)
+    assert 0 < rec["APH"] <= 100 and 0 < rec["FH"] <= 100
+    assert {p.name for p in (tmp_path / "plots").iterdir()} == {"sap_pr.png", "heatmap_pr.png"}
+
+    # Re-scoring from the cache gives the same numbers without running LSD.
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    rec2 = json.loads(out.read_text())
+    assert rec2["fps"] is None
+    assert {k: rec2[k] for k in SUMMARY_KEYS if k != "fps"} == {
+        k: rec[k] for k in SUMMARY_KEYS if k != "fps"}
+
+    # A cache made by another method is refused.
+    res = runner.invoke(app, [*args[:6], "fld", *args[7:]])
+    assert res.exit_code == 2 and "made by lsd" in res.output
+
+
+def test_sap_only_skips_the_heatmap_metrics(dataset, tmp_path):
+    full, quick = tmp_path / "full.json", tmp_path / "quick.json"
+    base = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "lsd"]
+    assert runner.invoke(app, [*base, "--json", str(full)]).exit_code == 0
+    res = runner.invoke(app, [*base, "--json", str(quick), "--sap-only",
+                              "--plot-dir", str(tmp_path / "plots")])
+    assert res.exit_code == 0, res.output
+    a, b = json.loads(full.read_text()), json.loads(quick.read_text())
+    assert b["APH"] is None and b["FH"] is None and a["APH"] > 0
+    assert [p.name for p in (tmp_path / "plots").iterdir()] == ["sap_pr.png"]
+    assert {k: b[k] for k in ("sAP5", "sAP10", "sAP15", "sF10")} == {
+        k: a[k] for k in ("sAP5", "sAP10", "sAP15", "sF10")}
+
+
+def test_eval_fld_limit(dataset):
+    res = runner.invoke(app, ["eval", "--dataset", "synthetic", "--data-root", str(dataset),
+                              "--method", "fld", "--limit", "2"])
+    assert res.exit_code == 0, res.output
+    assert "fld on synthetic" in res.output
+
+
+def test_missing_data_root_says_where(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["eval", "--dataset", "wireframe", "--method", "lsd"])
+    assert res.exit_code == 2
+    assert "data/wireframe" in res.output and "--data-root" in res.output
+
+
+def test_wrong_data_root_is_one_line(tmp_path):
+    res = runner.invoke(app, ["eval", "--dataset", "york", "--data-root", str(tmp_path),
+                              "--method", "lsd"])
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "LinesAndVP.mat" in lines[0]
+    res = runner.invoke(app, ["eval", "--dataset", "wireframe", "--data-root", str(tmp_path),
+                              "--method", "lsd"])
+    assert res.exit_code == 2 and "valid.json or test.json" in res.output
+
+
+def test_eval_elsd_random_network(dataset, tmp_path):
+    cache = tmp_path / "elsd.h5"
+    args = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "elsd",
+            "--model", "random:tiny", "--input-size", "128", "--limit", "2", "--cache", str(cache),
+            "--json", str(tmp_path / "e.json")]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    rec = json.loads((tmp_path / "e.json").read_text())
+    assert rec["method"] == "elsd" and rec["n_images"] == 2 and rec["fps"] > 0
+    assert all(0 <= rec[k] <= 100 for k in SUMMARY_KEYS[:7])
+    assert "input 128" in res.output
+    # another input size makes other predictions: the cache refuses it
+    res = runner.invoke(app, [*args[:10], "160", *args[11:]])
+    assert res.exit_code == 2 and "elsd:random:tiny@128" in res.output

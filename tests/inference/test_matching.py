@@ -1,0 +1,108 @@
+import numpy as np
+import pytest
+import torch
+
+from elsd_core.inference.matching import match_nn, mutual_matches
+
+
+def unit(x):
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+@pytest.fixture
+def descs(rng):
+    d1 = unit(rng.normal(size=(30, 16))).astype(np.float32)
+    perm = rng.permutation(30)[:20]
+    d0 = unit(d1[perm] + 0.05 * rng.normal(size=(20, 16))).astype(np.float32)
+    return d0, d1, perm
+
+
+def test_recovers_permutation(descs):
+    d0, d1, perm = descs
+    m, s = match_nn(d0, d1)
+    assert m.dtype == np.int64 and s.dtype == np.float32 and m.shape == (20,)
+    np.testing.assert_array_equal(m, perm)
+    assert (s > 0.9).all()
+
+
+def test_cross_check_is_symmetric(rng):
+    d0 = unit(rng.normal(size=(40, 8))).astype(np.float32)
+    d1 = unit(rng.normal(size=(50, 8))).astype(np.float32)
+    m01, _ = match_nn(d0, d1)
+    m10, _ = match_nn(d1, d0)
+    pairs01 = {(i, j) for i, j in mutual_matches(m01)}
+    pairs10 = {(i, j) for j, i in mutual_matches(m10)}
+    assert pairs01 == pairs10 and pairs01
+    # Without cross-check every line gets its nearest neighbour.
+    m, _ = match_nn(d0, d1, cross_check=False)
+    assert (m >= 0).all() and len(pairs01) < len(m)
+
+
+@pytest.mark.parametrize("n0,n1", [(0, 5), (5, 0), (0, 0)])
+def test_empty(n0, n1):
+    m, s = match_nn(np.zeros((n0, 8), np.float32), np.zeros((n1, 8), np.float32))
+    assert m.shape == (n0,) and s.shape == (n0,) and (m == -1).all()
+    if n0 == 0:
+        m, s = match_nn(np.zeros((0,)), np.zeros((n1, 8)))  # a bare empty array
+        assert m.shape == (0,)
+    mt, st = match_nn(torch.zeros(n0, 8), torch.zeros(n1, 8))
+    assert mt.shape == (n0,) and mt.dtype == torch.int64 and (mt == -1).all()
+
+
+def test_max_distance(descs):
+    d0, d1, perm = descs
+    m, s = match_nn(d0, d1, max_distance=0.0)
+    assert (m == -1).all() and (s == 0).all()
+    m, s = match_nn(d0, d1, max_distance=2.0)
+    np.testing.assert_array_equal(m, perm)
+    dist = np.sqrt(np.clip(2 - 2 * s, 0, None))
+    thr = float(np.median(dist))
+    m2, _ = match_nn(d0, d1, max_distance=thr)
+    assert ((m2 >= 0) == (dist <= thr)).all()
+
+
+def test_ratio():
+    d1 = np.eye(4, dtype=np.float32)
+    # Line 0 is ambiguous between columns 0 and 1, line 1 is clearly column 2.
+    d0 = unit(np.array([[1, 0.95, 0, 0], [0, 0, 1, 0.05]], np.float32))
+    m, _ = match_nn(d0, d1, cross_check=False, ratio=0.8)
+    assert m.tolist() == [-1, 2]
+    m, _ = match_nn(d0, d1, cross_check=False)
+    assert m.tolist() == [0, 2]
+    # A single candidate has no second neighbour: the ratio test passes it.
+    m, _ = match_nn(d0[:1], d1[:1], ratio=0.5)
+    assert m.tolist() == [0]
+
+
+def test_torch_matches_numpy(descs):
+    d0, d1, _ = descs
+    m, s = match_nn(d0, d1, ratio=0.9, max_distance=1.0)
+    mt, st = match_nn(torch.from_numpy(d0), torch.from_numpy(d1), ratio=0.9, max_distance=1.0)
+    np.testing.assert_array_equal(m, mt.numpy())
+    np.testing.assert_allclose(s, st.numpy(), atol=1e-6)
+
+
+def test_dimension_mismatch():
+    with pytest.raises(ValueError):
+        match_nn(np.ones((2, 3)), np.ones((2, 4)))
+
+
+def test_torch_cross_check_drops_non_mutual_neighbours(rng):
+    """Lines 0 and 1 of image 0 both have column 0 as nearest neighbour, and column 0's
+    nearest is line 0: line 1 is not a mutual match (a permutation, where every nearest
+    neighbour is mutual, cannot show this)."""
+    d1 = np.eye(3, dtype=np.float32)
+    d0 = unit(np.array([[1, 0, 0], [0.9, 0.436, 0], [0, 0.1, 1]], np.float32))
+    for cross_check, expect in ((True, [0, -1, 2]), (False, [0, 0, 2])):
+        m, s = match_nn(d0, d1, cross_check=cross_check)
+        mt, st = match_nn(torch.from_numpy(d0), torch.from_numpy(d1), cross_check=cross_check)
+        assert m.tolist() == expect and mt.tolist() == expect
+        np.testing.assert_allclose(st.numpy(), s, atol=1e-6)
+    assert st[1] > 0.8 and match_nn(torch.from_numpy(d0), torch.from_numpy(d1))[1][1] == 0
+    # Random sets, where many nearest neighbours are one-sided: torch agrees with numpy.
+    a = unit(rng.normal(size=(40, 8))).astype(np.float32)
+    b = unit(rng.normal(size=(50, 8))).astype(np.float32)
+    m, _ = match_nn(a, b)
+    mt, _ = match_nn(torch.from_numpy(a), torch.from_numpy(b))
+    assert (m == -1).sum() >= 5
+    np.testing.assert_array_equal(mt.numpy(), m)

@@ -1,0 +1,107 @@
+import dataclasses
+
+import cv2
+import numpy as np
+import pytest
+
+from elsd_core.model.config import DecodeConfig, RefineConfig, from_dict, to_dict
+from elsd_core.inference.refine import _last_supported, image_gradients, refine_segments, suppress_duplicates
+
+CFG = RefineConfig(enabled=True)
+
+
+@pytest.fixture(scope="module")
+def box_image():
+    """A bright rectangle on a dark, slightly noisy background; its top edge runs from
+    (100, 149.5) to (299, 149.5) (between pixel rows 149 and 150)."""
+    img = np.full((320, 400), 40, np.uint8)
+    img[150:270, 100:300] = 200
+    img = cv2.GaussianBlur(img, (5, 5), 1.0)
+    noise = np.random.default_rng(0).normal(0, 3, img.shape)
+    return np.clip(img + noise, 0, 255).astype(np.uint8)
+
+
+def test_refine_moves_a_rough_segment_onto_the_edge(box_image):
+    # 2 px too low, slightly tilted, 40 px short at the left and 30 px at the right.
+    rough = np.array([[[140.0, 151.0], [270.0, 153.0]]])
+    (p, q), = refine_segments(box_image, rough, CFG)
+    assert abs(p[1] - 149.5) < 0.6 and abs(q[1] - 149.5) < 0.6
+    assert abs(p[0] - 100) < 3 and abs(q[0] - 299) < 3
+
+
+def test_refine_keeps_segments_without_edge_support():
+    flat = np.full((100, 100, 3), 128, np.uint8)
+    lines = np.array([[[10.0, 20.0], [80.0, 30.0]], [[50.0, 50.0], [52.0, 90.0]]])
+    np.testing.assert_allclose(refine_segments(flat, lines, CFG), lines, atol=1e-5)
+    assert refine_segments(flat, np.zeros((0, 2, 2)), CFG).shape == (0, 2, 2)
+
+
+def test_refine_with_precomputed_gradients_is_the_same(box_image):
+    rough = np.array([[[140.0, 151.0], [270.0, 153.0]], [[95.0, 160.0], [96.0, 250.0]]])
+    a = refine_segments(box_image, rough, CFG)
+    b = refine_segments(None, rough, CFG, grads=image_gradients(box_image))
+    np.testing.assert_array_equal(a, b)
+
+
+def test_last_supported():
+    T, F = True, False
+    ok = np.array([
+        [F, T, T, F, T, F, F, F, T],  # gap 3 after index 4 -> 4
+        [T, T, T, T, T, T, T, T, T],  # all supported -> last
+        [F, F, F, F, F, F, F, F, F],  # none -> -1
+        [F, F, F, F, T, T, F, F, F],  # leading misses do not stop the walk -> 5
+        [T, F, F, T, F, F, F, T, T],  # gap of 2 is bridged, 3 is not -> 3
+    ])
+    np.testing.assert_array_equal(_last_supported(ok, 3), [4, 8, -1, 5, 3])
+
+
+def test_suppress_duplicates():
+    lines = np.array([
+        [[0, 0], [100, 0]],
+        [[101, 1], [1, 2]],  # the first, reversed, within 4 px: dropped
+        [[0, 10], [100, 10]],  # a parallel line 10 px away: kept
+        [[0, 0], [50, 0]],  # shares one endpoint only: kept
+    ], np.float32)
+    np.testing.assert_array_equal(suppress_duplicates(lines, 4.0), [True, False, True, True])
+    assert suppress_duplicates(lines, 0.0).all()
+    assert suppress_duplicates(lines[:0], 4.0).shape == (0,)
+
+
+def test_refine_config_in_decode_config_round_trip():
+    cfg = DecodeConfig(threshold=0.2, refine=RefineConfig(enabled=True, support=0.4))
+    assert from_dict(DecodeConfig, to_dict(cfg)) == cfg
+    # A decoding config saved before refinement existed loads with it off.
+    old = {k: v for k, v in to_dict(DecodeConfig()).items() if k != "refine"}
+    assert from_dict(DecodeConfig, old).refine.enabled is False
+    with pytest.raises(TypeError, match="enabled"):  # wrong kinds are one-line errors
+        from_dict(DecodeConfig, {"refine": {"enabled": "yes"}})
+
+
+def test_large_images_are_refined_reduced():
+    """At 4x the box image's size, a segment 8 px off its edge (2 px in the reduced
+    frame) still lands on it: the search radius is meant in the reduced frame."""
+    from elsd_core.inference.refine import refine_scale
+
+    img = np.full((1280, 1600), 40, np.uint8)
+    img[600:1080, 400:1200] = 200
+    img = cv2.GaussianBlur(img, (9, 9), 2.0)
+    assert refine_scale((1600, 1280), CFG) == 640 / 1600
+    rough = np.array([[[560.0, 608.0], [1080.0, 608.0]]])  # edge at y = 599.5
+    (p, q), = refine_segments(img, rough, CFG)
+    assert abs(p[1] - 599.5) < 2.0 and abs(q[1] - 599.5) < 2.0
+    assert abs(p[0] - 400) < 10 and abs(q[0] - 1199) < 10
+    # Refined at full size (max_side 0), the edge is beyond the 3 px search radius.
+    (p, q), = refine_segments(img, rough, dataclasses.replace(CFG, max_side=0))
+    assert abs(p[1] - 599.5) > 4.0
+
+
+def test_refine_detections_clips_and_drops_duplicates(box_image):
+    from elsd_core.inference.refine import refine_detections
+
+    rough = np.array([[[140.0, 151.0], [270.0, 153.0]],  # two rough copies of the top edge
+                      [[150.0, 152.0], [260.0, 150.0]],
+                      [[100.5, 200.0], [100.5, 400.0]]])  # left edge, running off the image
+    lines, scores = refine_detections(np.dstack([box_image] * 3), rough,
+                                      np.array([0.9, 0.8, 0.7]), CFG)
+    np.testing.assert_array_equal(scores, [0.9, 0.7])  # the second copy is a duplicate
+    assert lines[:, :, 1].max() <= 319 and lines.dtype == np.float32
