@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import os
 
 import typer
 
@@ -42,5 +43,17 @@ app.command("pseudo-label", cls=Command)(pseudo_label.pseudo_label)
 app.add_typer(synth.app, name="synth")
 
 
+def _thread_defaults() -> None:
+    """Thread settings for a shared machine, set before torch is imported.
+
+    torch's OpenMP threads spin-wait between operations by default; beside another busy
+    process they then fight it for the cores (``elsd detect`` ran 4x slower with one of
+    two cores busy). Passive waiting gives the core back (docs/deployment.md has the
+    measured table). A value the user set wins.
+    """
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
 def main() -> None:
+    _thread_defaults()
     app()

@@ -25,8 +25,12 @@ from elsd_core.evaluation.metrics.heatmap import HeatmapAccumulator
 from elsd_core.evaluation.metrics.midpoint import MidpointAPAccumulator
 from elsd_core.evaluation.metrics.sap import SAPAccumulator
 
-DATASETS = ("wireframe", "york", "synthetic")
-METHODS = ("elsd", "lsd", "fld")
+DATASETS: dict[str, Callable[[str | Path, str], list[Sample]]] = {
+    "wireframe": load_wireframe,
+    "york": lambda root, split: load_york(root),  # YorkUrban: all images, no split
+    "synthetic": load_wireframe,  # the synthetic engine writes the L-CNN raw (Wireframe) form
+}
+"""Dataset name -> loader ``(root, split) -> samples``."""
 DEFAULT_ROOTS = {"wireframe": "data/wireframe", "york": "data/york", "synthetic": "data/synthetic"}
 SUMMARY_KEYS = ("sAP5", "sAP10", "sAP15", "msAP", "sF10", "APH", "FH", "fps", "n_images",
                 "method", "dataset")
@@ -38,13 +42,13 @@ class EvalError(Exception):
 
 
 def load_dataset(name: str, root: str | Path, split: str = "test") -> list[Sample]:
-    """Samples of a dataset by name: ``wireframe`` / ``synthetic`` (Wireframe loader,
-    ``split``; the synthetic engine writes the L-CNN raw form) or ``york`` (all images)."""
-    if name in ("wireframe", "synthetic"):
-        return load_wireframe(root, split)
-    if name == "york":
-        return load_york(root)
-    raise DatasetError(f"unknown dataset {name!r}; choose from {', '.join(DATASETS)}")
+    """Samples of a dataset by name (:data:`DATASETS`): ``wireframe`` / ``synthetic``
+    (``split`` of the L-CNN raw form) or ``york`` (all images)."""
+    try:
+        loader = DATASETS[name]
+    except KeyError:
+        raise DatasetError(f"unknown dataset {name!r}; choose from {', '.join(DATASETS)}") from None
+    return loader(root, split)
 
 
 @dataclass
@@ -74,28 +78,19 @@ def _torch_threads() -> int:
     return int(torch.get_num_threads())
 
 
-def make_method(name: str, model: str | None = None, input_size: int | None = None,
-                device: str = "cpu", detector=None, refine: bool | None = None) -> Method:
-    """Build a :class:`Method`.
+def _baseline_method(name: str, model, input_size, device, detector, refine) -> Method:
+    """OpenCV's LSD or FLD (no model options)."""
+    if model is not None or input_size is not None or refine is not None:
+        raise EvalError(f"--model, --input-size and --refine apply to --method elsd, not {name}")
+    import cv2
 
-    Args:
-        name: ``elsd``, ``lsd`` or ``fld``.
-        model: ELSD model name or checkpoint path (default: the bundled ``default``).
-        input_size: ELSD network input side; default: the model's.
-        device: ELSD device.
-        detector: an already built ``elsd_core.inference.detector.Detector`` (for tests).
-        refine: ELSD gradient refinement on/off; default: the model's setting.
-    """
-    if name in ("lsd", "fld"):
-        if model is not None or input_size is not None or refine is not None:
-            raise EvalError(f"--model, --input-size and --refine apply to --method elsd, not {name}")
-        import cv2
+    from elsd_core.evaluation.baselines import make_baseline
 
-        from elsd_core.evaluation.baselines import make_baseline
+    return Method(name, name, make_baseline(name), "cpu", int(cv2.getNumThreads()))
 
-        return Method(name, name, make_baseline(name), "cpu", int(cv2.getNumThreads()))
-    if name != "elsd":
-        raise EvalError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")
+
+def _elsd_method(name: str, model, input_size, device, detector, refine) -> Method:
+    """The ELSD detector (a model by name or path, or an already built ``detector``)."""
     if detector is None:
         from elsd_core.inference.detector import Detector
 
@@ -115,6 +110,29 @@ def make_method(name: str, model: str | None = None, input_size: int | None = No
     if dec.refine.enabled:
         tag += "+refine"
     return Method("elsd", tag, run, str(detector.device), _torch_threads(), size)
+
+
+METHODS = {"elsd": _elsd_method, "lsd": _baseline_method, "fld": _baseline_method}
+"""Method name -> builder ``(name, model, input_size, device, detector, refine) -> Method``."""
+
+
+def make_method(name: str, model: str | None = None, input_size: int | None = None,
+                device: str = "cpu", detector=None, refine: bool | None = None) -> Method:
+    """Build a :class:`Method` from :data:`METHODS`.
+
+    Args:
+        name: ``elsd``, ``lsd`` or ``fld``.
+        model: ELSD model name or checkpoint path (default: the bundled ``default``).
+        input_size: ELSD network input side; default: the model's.
+        device: ELSD device.
+        detector: an already built ``elsd_core.inference.detector.Detector`` (for tests).
+        refine: ELSD gradient refinement on/off; default: the model's setting.
+    """
+    try:
+        builder = METHODS[name]
+    except KeyError:
+        raise EvalError(f"unknown method {name!r}; choose from {', '.join(METHODS)}") from None
+    return builder(name, model, input_size, device, detector, refine)
 
 
 @dataclass

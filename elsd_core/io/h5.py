@@ -26,6 +26,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import json
+import logging
 import time
 from typing import Any
 
@@ -34,6 +35,8 @@ import numpy as np
 
 from elsd_core import __version__
 from elsd_core.io.paths import creatable_reason
+
+_log = logging.getLogger(__name__)
 
 IMAGE_MARKER = "lines"
 PAIR_MARKER = "matches0"
@@ -210,13 +213,26 @@ LOCK_WAIT_SECONDS = 30.0
 
 
 def _open(path: Path, mode: str) -> h5py.File:
-    deadline = time.monotonic() + (LOCK_WAIT_SECONDS if mode != "r" else 0.0)
+    """Open ``path``; a write waits up to :data:`LOCK_WAIT_SECONDS` for another program
+    holding the file, saying at once (a logged warning) that it waits and why."""
+    wait = LOCK_WAIT_SECONDS if mode != "r" else 0.0
+    deadline = time.monotonic() + wait
+    warned = False
     while True:
         try:
             return _open_once(path, mode)
         except ResultsFileError as e:
-            if "open in another program" not in str(e) or time.monotonic() > deadline:
+            if "open in another program" not in str(e) or wait <= 0:
                 raise
+            if time.monotonic() > deadline:
+                raise ResultsFileError(
+                    f"{str(path)!r} is open in another program and was not released within "
+                    f"{wait:g} s (close it there, or use another file)"
+                ) from None
+            if not warned:
+                _log.warning("%r is open in another program (it holds the HDF5 file lock); "
+                             "waiting up to %g s for it to be closed", str(path), wait)
+                warned = True
             time.sleep(0.05)
 
 

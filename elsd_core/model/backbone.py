@@ -206,16 +206,33 @@ class TinyUNet(nn.Module):
         return self.decoder(feats)
 
 
+def _stride4(name: str, config) -> None:
+    if config.feature_stride != 4:
+        raise ValueError(f"the {name} backbone works at feature stride 4")
+
+
+def _resnet34(config) -> nn.Module:
+    return ResNetUNet(config.feature_channels, config.feature_stride)
+
+
+def _hourglass(config) -> nn.Module:
+    _stride4("hourglass", config)
+    return Hourglass(config.feature_channels, config.hourglass_stacks, config.hourglass_depth)
+
+
+def _tiny(config) -> nn.Module:
+    _stride4("tiny", config)
+    return TinyUNet(config.feature_channels, tuple(config.tiny_widths))
+
+
+BACKBONES = {"resnet34": _resnet34, "hourglass": _hourglass, "tiny": _tiny}
+"""Backbone name (``ModelConfig.backbone``) -> builder taking the ``ModelConfig``."""
+
+
 def build_backbone(config) -> nn.Module:
-    """The backbone named by ``config.backbone`` (a ``ModelConfig``)."""
-    if config.backbone == "resnet34":
-        return ResNetUNet(config.feature_channels, config.feature_stride)
-    if config.backbone == "hourglass":
-        if config.feature_stride != 4:
-            raise ValueError("the hourglass backbone works at feature stride 4")
-        return Hourglass(config.feature_channels, config.hourglass_stacks, config.hourglass_depth)
-    if config.backbone == "tiny":
-        if config.feature_stride != 4:
-            raise ValueError("the tiny backbone works at feature stride 4")
-        return TinyUNet(config.feature_channels, tuple(config.tiny_widths))
-    raise ValueError(f"unknown backbone {config.backbone!r} (resnet34, hourglass, tiny)")
+    """The backbone named by ``config.backbone`` (a ``ModelConfig``), from :data:`BACKBONES`."""
+    try:
+        builder = BACKBONES[config.backbone]
+    except KeyError:
+        raise ValueError(f"unknown backbone {config.backbone!r} ({', '.join(BACKBONES)})") from None
+    return builder(config)

@@ -14,6 +14,25 @@ from elsd_core.model.heads import DescriptorHead, LocalizationHead, RegressionHe
 # ImageNet statistics: images enter as RGB in [0, 1] and are standardised inside.
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
+INPUT_MULTIPLE = 32
+"""Input sides must be multiples of this (the backbone's total downsampling)."""
+
+
+def check_image_batch(image: torch.Tensor) -> None:
+    """Raise ``ValueError`` (one line) unless ``image`` is (B, 3, H, W) with H and W
+    multiples of :data:`INPUT_MULTIPLE` (as kornia's ``KORNIA_CHECK_SHAPE`` does).
+
+    Skipped while tracing, scripting or exporting to ONNX, where shapes are symbolic.
+    """
+    if torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export():
+        return
+    shape = tuple(image.shape)
+    if len(shape) != 4 or shape[1] != 3:
+        raise ValueError(f"the network takes images of shape (B, 3, H, W) (RGB in [0, 1]), got {shape}")
+    h, w = shape[2], shape[3]
+    if h % INPUT_MULTIPLE or w % INPUT_MULTIPLE or h == 0 or w == 0:
+        raise ValueError(f"the network's input sides must be positive multiples of {INPUT_MULTIPLE}, "
+                         f"got {h}x{w} (H x W)")
 
 
 class ELSD(nn.Module):
@@ -52,7 +71,8 @@ class ELSD(nn.Module):
         """Dense maps of a batch of images.
 
         Args:
-            image: (B, 3, S, S) RGB in [0, 1]; S a multiple of 32 (the preset's input size).
+            image: (B, 3, H, W) RGB in [0, 1]; H and W multiples of 32 (square S x S
+                for the preset's input size, or its aspect-kept shape).
             descriptors: compute ``desc_map`` (skipped when only lines are needed).
         Returns:
             dict, with Hh = Wh = S * 2 / feature_stride (the head resolution):
@@ -66,7 +86,10 @@ class ELSD(nn.Module):
             ``offset`` (B, 2, Hh, Wh): sub-pixel midpoint offset (dx, dy) in head pixels;
             ``desc_map`` (B, D_map, Hh, Wh): dense descriptor map (if the branch exists and
             ``descriptors`` is true).
+        Raises:
+            ValueError: ``image`` is not (B, 3, H, W) with sides multiples of 32.
         """
+        check_image_batch(image)
         feat = self.backbone((image - self.mean) / self.std)
         if self.fused_heads is not None:
             heads = self.fused_heads(feat)

@@ -156,3 +156,51 @@ def test_marker_dataset_is_written_last(tmp_path, monkeypatch):
                            descriptors=np.ones((2, 4)))
         assert "c.png" in f and not has_image(f, "c.png")
         assert list_images(f) == ["a.png", "b.png"]
+
+
+def _hold_open(path, seconds: float):
+    """Another process that holds ``path`` open for writing (and its HDF5 lock)."""
+    import subprocess
+    import sys
+
+    code = ("import h5py, sys, time; f = h5py.File(sys.argv[1], 'a'); print('open', flush=True); "
+            "time.sleep(float(sys.argv[2]))")
+    p = subprocess.Popen([sys.executable, "-c", code, str(path), str(seconds)],
+                         stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "open"
+    return p
+
+
+def test_locked_file_says_at_once_that_it_waits_then_gives_up(tmp_path, monkeypatch, caplog):
+    import elsd_core.io.h5 as h5
+
+    path = tmp_path / "r.h5"
+    ResultsFile(path)
+    monkeypatch.setattr(h5, "LOCK_WAIT_SECONDS", 0.5)
+    holder = _hold_open(path, 30)
+    try:
+        with caplog.at_level("WARNING", logger="elsd_core.io.h5"):
+            with pytest.raises(ResultsFileError, match="open in another program and was not released within 0.5 s"):
+                ResultsFile(path)
+        waits = [r.getMessage() for r in caplog.records if "waiting up to 0.5 s" in r.getMessage()]
+        assert len(waits) == 1 and "open in another program" in waits[0]  # said once, with the reason
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_locked_file_is_written_once_the_other_program_lets_go(tmp_path, monkeypatch, caplog):
+    import elsd_core.io.h5 as h5
+
+    path = tmp_path / "r.h5"
+    ResultsFile(path)
+    monkeypatch.setattr(h5, "LOCK_WAIT_SECONDS", 20.0)
+    holder = _hold_open(path, 1.0)
+    try:
+        with caplog.at_level("WARNING", logger="elsd_core.io.h5"):
+            rf = ResultsFile(path)
+        assert any("waiting" in r.getMessage() for r in caplog.records)
+        assert rf.images == set()
+    finally:
+        holder.kill()
+        holder.wait()

@@ -115,3 +115,40 @@ def test_doubled_angle_encoding():
     assert "angle_vec" not in direct(torch.rand(1, 3, 64, 64), descriptors=False)
     with pytest.raises(ValueError, match="angle_encoding"):
         ELSD(preset("tiny", angle_encoding="polar"))
+
+
+def test_network_refuses_wrong_channels_and_sides():
+    import pytest
+    import torch
+
+    from elsd_core.model.config import preset
+    from elsd_core.model.elsd import ELSD
+
+    net = ELSD(preset("tiny")).eval()
+    with torch.no_grad():
+        with pytest.raises(ValueError, match=r"\(B, 3, H, W\).*\(1, 1, 64, 64\)"):
+            net(torch.zeros(1, 1, 64, 64))  # grey image would pass as if it had 3 channels
+        with pytest.raises(ValueError, match="multiples of 32, got 70x70"):
+            net(torch.zeros(1, 3, 70, 70))  # gave 36x36 maps before
+        with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
+            net(torch.zeros(3, 64, 64))
+        out = net(torch.zeros(2, 3, 64, 96))  # non-square multiples of 32 are fine
+    assert out["mid_logits"].shape[-2:] == (32, 48)
+
+
+def test_backbone_table_builds_each_name_and_names_them_when_unknown(monkeypatch):
+    import dataclasses
+
+    import pytest
+
+    from elsd_core.model import backbone
+    from elsd_core.model.config import preset
+
+    cfg = preset("tiny")
+    with pytest.raises(ValueError, match="unknown backbone 'nosuch' \\(resnet34, hourglass, tiny\\)"):
+        backbone.build_backbone(dataclasses.replace(cfg, backbone="nosuch"))
+    marker = object()
+    monkeypatch.setitem(backbone.BACKBONES, "custom", lambda config: marker)
+    assert backbone.build_backbone(dataclasses.replace(cfg, backbone="custom")) is marker
+    with pytest.raises(ValueError, match="feature stride 4"):
+        backbone.build_backbone(dataclasses.replace(cfg, feature_stride=2))
