@@ -78,6 +78,19 @@ def _print_table(result, console) -> None:
                   highlight=False)
 
 
+def _prepare_output(output_dir: Path, dataset: str, root: Path, tag: str, limit, sap_only: bool) -> Path:
+    """``config.json`` of a detection evaluation in ``output_dir``; its predictions file."""
+    from elsd_core import __version__
+    from elsd_core.evaluation.pipeline import EvalDirError, prepare_run
+
+    config = {"task": "detection", "dataset": dataset, "data_root": str(Path(root).resolve()),
+              "method": tag, "limit": limit, "sap_only": sap_only, "elsd_version": __version__}
+    try:
+        return prepare_run(output_dir, config)
+    except EvalDirError as e:
+        raise fail(str(e)) from None
+
+
 def evaluate(
     task: TaskName = typer.Option(TaskName.detection, "--task", help="detection, or matching (line matching P/R/F; see docs/matching.md)."),
     dataset: DatasetName = typer.Option(..., "--dataset", help="Benchmark to score on."),
@@ -92,6 +105,7 @@ def evaluate(
     plot_dir: Path = typer.Option(None, "--plot-dir", help="Write PR-curve PNGs here."),
     cache: Path = typer.Option(None, "--cache", help="HDF5 predictions cache (re-scoring skips the detector)."),
     sap_only: bool = typer.Option(False, "--sap-only", metavar=FLAG, help="Skip AP^H / F^H (the slow pixel matching): sAP, sF and FPS in seconds."),
+    output_dir: Path = typer.Option(None, "--output-dir", help="Write config.json, predictions.h5, summary.json and the PR curves here; a re-run of the same config re-scores the stored predictions (docs/evaluation.md)."),
     pairs: Path = typer.Option(None, "--pairs", help="Matching on scannet: SuperGlue/LoFTR pair list to read (written there if missing)."),
 ) -> None:
     """Score a detector with sAP^5/10/15, sF^10, AP^H/F^H and FPS (L-CNN / HAWP protocol).
@@ -122,8 +136,12 @@ def evaluate(
         samples = samples[:limit]
     if not samples:
         raise fail(f"no images in {root}")
+    if output_dir is not None and cache is not None:
+        raise fail("--output-dir keeps its predictions in OUTPUT_DIR/predictions.h5; leave out --cache")
     try:
         m = make_method(method.value, model, input_size, device, refine=refine)
+        if output_dir is not None:
+            cache = _prepare_output(output_dir, dataset.value, root, m.tag, limit, sap_only)
         result = run_eval(samples, m, dataset.value, cache, heatmap=not sap_only)
     except (EvalError, DatasetError) as e:
         raise fail(str(e)) from None
@@ -131,6 +149,11 @@ def evaluate(
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(result.summary(), indent=2) + "\n")
-    if plot_dir is not None:
-        for p in plot_curves(result, plot_dir):
-            typer.echo(f"wrote {p}")
+    for folder in (plot_dir, output_dir):
+        if folder is not None:
+            for p in plot_curves(result, folder):
+                typer.echo(f"wrote {p}")
+    if output_dir is not None:
+        from elsd_core.evaluation.pipeline import save_summary
+
+        typer.echo(f"wrote {save_summary(output_dir, result.summary())}")

@@ -196,10 +196,107 @@ def _progress(console, enabled: bool = True):
                     disable=not enabled)
 
 
+@dataclass
+class PredictionStats:
+    """What :func:`predict` did: images run (and their total method time), images read
+    from the predictions file, unreadable images skipped."""
+
+    n_timed: int = 0
+    seconds: float = 0.0
+    n_cached: int = 0
+    n_skipped: int = 0
+
+    @property
+    def fps(self) -> float | None:
+        return self.n_timed / self.seconds if self.n_timed and self.seconds > 0 else None
+
+
+def predict(samples: list[Sample], method: Method, cache: str | Path | None = None,
+            warn: Callable[[str], None] = print, stats: PredictionStats | None = None,
+            on_image: Callable[[], None] | None = None):
+    """Step 1: the method's predictions for each sample, written to ``cache`` as they come
+    (images already there are read back instead of run).
+
+    Args:
+        samples: from :func:`load_dataset`; method: from :func:`make_method`.
+        cache: HDF5 predictions file in the results layout (created if missing; refused
+            if another method made it).
+        warn: one-line warning sink (unreadable images are skipped).
+        stats: filled in as the images go (timing: batch 1, method call only, after one
+            untimed warm-up call).
+        on_image: called once per sample (progress).
+    Yields:
+        ``(sample, lines (N, 2, 2) float32, scores (N,), (width, height))``.
+    """
+    from elsd_core.io.h5 import has_image, read_features, write_features
+
+    stats = stats if stats is not None else PredictionStats()
+    f = _open_cache(Path(cache), method.tag) if cache is not None else None
+    warmed = False
+    try:
+        for s in samples:
+            if f is not None and has_image(f, s.key):
+                pred = read_features(f, s.key)
+                stats.n_cached += 1
+                yield s, pred["lines"], pred["scores"], pred["image_size"]
+            else:
+                image = s.load_image()
+                if image is None:
+                    warn(f"cannot read image {s.image}; skipped")
+                    stats.n_skipped += 1
+                else:
+                    if not warmed:
+                        method.fn(image)  # untimed warm-up (lazy init, allocator)
+                        warmed = True
+                    t0 = time.perf_counter()
+                    lines, scores = method.fn(image)
+                    stats.seconds += time.perf_counter() - t0
+                    stats.n_timed += 1
+                    size = (image.shape[1], image.shape[0])
+                    if f is not None:
+                        write_features(f, s.key, lines, scores, size, model=method.tag)
+                        f.flush()
+                    yield s, lines, scores, size
+            if on_image is not None:
+                on_image()
+    finally:
+        if f is not None:
+            f.close()
+
+
+def score(predictions, heatmap: bool = True, on_heatmap=None) -> tuple[dict, dict, tuple, int]:
+    """Step 2: metrics of predictions against each sample's ground truth.
+
+    Args:
+        predictions: ``(sample, lines, scores, size)`` items, as :func:`predict` yields.
+        heatmap: also AP^H / F^H (the pixel matching); ``False`` leaves them NaN.
+        on_heatmap: ``on_heatmap(n)`` before the pixel matching of ``n`` images, returning
+            a callable advanced once per image (progress), or None.
+    Returns:
+        ``(metrics, sap_curves, heatmap_curve, n_images)`` as in :class:`EvalResult`.
+    """
+    sap, heat, mid = SAPAccumulator(), HeatmapAccumulator(), MidpointAPAccumulator()
+    accs = (sap, heat, mid) if heatmap else (sap, mid)
+    for s, lines, scores, size in predictions:
+        for acc in accs:
+            acc.add(lines, scores, s.lines, size)
+    if heatmap:
+        tick = on_heatmap(len(heat)) if on_heatmap is not None else None
+        hm = heat.compute(progress=tick)
+    else:
+        hm = {"APH": float("nan"), "FH": float("nan"), "curve": ()}
+    s_out = sap.compute()
+    metrics = {k: v for k, v in s_out.items() if k != "curves"}
+    metrics.update(APH=hm["APH"], FH=hm["FH"])
+    metrics.update(mid.compute())
+    return metrics, s_out["curves"], hm["curve"], sap.n_images
+
+
 def evaluate(samples: list[Sample], method: Method, dataset: str = "",
              cache: str | Path | None = None, console=None, progress: bool = True,
              warn: Callable[[str], None] | None = None, heatmap: bool = True) -> EvalResult:
-    """Run ``method`` on every sample (or read it from ``cache``) and score it.
+    """:func:`predict` then :func:`score`: run ``method`` on every sample (or read it from
+    ``cache``) and score it.
 
     Args:
         samples: from :func:`load_dataset`.
@@ -216,59 +313,21 @@ def evaluate(samples: list[Sample], method: Method, dataset: str = "",
     """
     from rich.console import Console
 
-    from elsd_core.io.h5 import has_image, read_features, write_features
-
     console = console or Console(stderr=True)
     warn = warn or (lambda msg: console.print(f"[yellow]warning:[/] {msg}", highlight=False))
-    sap, heat, mid = SAPAccumulator(), HeatmapAccumulator(), MidpointAPAccumulator()
-    f = _open_cache(Path(cache), method.tag) if cache is not None else None
-    n_skipped = n_timed = 0
-    elapsed = 0.0
-    warmed = False
-    try:
-        with _progress(console, progress) as bar:
-            task = bar.add_task(f"{method.name} on {dataset or 'data'}", total=len(samples))
-            for s in samples:
-                if f is not None and has_image(f, s.key):
-                    pred = read_features(f, s.key)
-                    lines, scores, size = pred["lines"], pred["scores"], pred["image_size"]
-                else:
-                    image = s.load_image()
-                    if image is None:
-                        warn(f"cannot read image {s.image}; skipped")
-                        n_skipped += 1
-                        bar.advance(task)
-                        continue
-                    size = (image.shape[1], image.shape[0])
-                    if not warmed:
-                        method.fn(image)  # untimed warm-up (lazy init, allocator)
-                        warmed = True
-                    t0 = time.perf_counter()
-                    lines, scores = method.fn(image)
-                    elapsed += time.perf_counter() - t0
-                    n_timed += 1
-                    if f is not None:
-                        write_features(f, s.key, lines, scores, size, model=method.tag)
-                        f.flush()
-                for acc in (sap, heat, mid) if heatmap else (sap, mid):
-                    acc.add(lines, scores, s.lines, size)
-                bar.advance(task)
-            if heatmap:
-                hm_task = bar.add_task("AP^H pixel matching", total=len(heat))
-                hm = heat.compute(progress=lambda: bar.advance(hm_task))
-            else:
-                hm = {"APH": float("nan"), "FH": float("nan"), "curve": ()}
-    finally:
-        if f is not None:
-            f.close()
-    s_out = sap.compute()
-    metrics = {k: v for k, v in s_out.items() if k != "curves"}
-    metrics.update(APH=hm["APH"], FH=hm["FH"])
-    metrics.update(mid.compute())
-    fps = n_timed / elapsed if n_timed and elapsed > 0 else None
-    return EvalResult(method.name, dataset, metrics, fps, sap.n_images, n_skipped, n_timed,
-                      method.device, method.threads, method.input_size, method.descriptors,
-                      s_out["curves"], hm["curve"])
+    stats = PredictionStats()
+    with _progress(console, progress) as bar:
+        task = bar.add_task(f"{method.name} on {dataset or 'data'}", total=len(samples))
+
+        def on_heatmap(n: int):
+            hm_task = bar.add_task("AP^H pixel matching", total=n)
+            return lambda: bar.advance(hm_task)
+
+        preds = predict(samples, method, cache, warn, stats, on_image=lambda: bar.advance(task))
+        metrics, curves, hm_curve, n_images = score(preds, heatmap, on_heatmap)
+    return EvalResult(method.name, dataset, metrics, stats.fps, n_images, stats.n_skipped,
+                      stats.n_timed, method.device, method.threads, method.input_size,
+                      method.descriptors, curves, hm_curve)
 
 
 def plot_curves(result: EvalResult, out_dir: str | Path) -> list[Path]:

@@ -126,3 +126,38 @@ def test_eval_elsd_random_network(dataset, tmp_path):
     # another input size makes other predictions: the cache refuses it
     res = runner.invoke(app, [*args[:10], "160", *args[11:]])
     assert res.exit_code == 2 and "elsd:random:tiny@128" in res.output
+
+
+def test_output_dir_holds_config_predictions_and_scores_and_refuses_another_config(dataset, tmp_path):
+    out = tmp_path / "run"
+    base = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--sap-only",
+            "--output-dir", str(out)]
+    res = runner.invoke(app, [*base, "--method", "lsd"])
+    assert res.exit_code == 0, res.output
+    assert {p.name for p in out.iterdir()} == {"config.json", "predictions.h5", "summary.json", "sap_pr.png"}
+    config = json.loads((out / "config.json").read_text())
+    assert config["method"] == "lsd" and config["task"] == "detection" and config["dataset"] == "synthetic"
+    first = json.loads((out / "summary.json").read_text())["summary"]
+    assert first["n_images"] == 4 and first["fps"] > 0
+
+    # Predictions first, then scoring: a re-run scores the stored predictions (no method call).
+    res = runner.invoke(app, [*base, "--method", "lsd"])
+    assert res.exit_code == 0, res.output
+    again = json.loads((out / "summary.json").read_text())["summary"]
+    assert again["fps"] is None and again["sAP10"] == first["sAP10"]
+
+    res = runner.invoke(app, [*base, "--method", "fld"])
+    assert res.exit_code == 2 and "another config (method 'lsd' -> 'fld')" in res.output
+    res = runner.invoke(app, [*base, "--method", "lsd", "--cache", str(tmp_path / "c.h5")])
+    assert res.exit_code == 2 and "leave out --cache" in res.output
+
+
+def test_predict_then_score_equals_evaluate(dataset):
+    from elsd_core.evaluation.detection import evaluate, load_dataset, make_method, predict, score
+
+    samples = load_dataset("synthetic", dataset)
+    method = make_method("lsd")
+    metrics, _, _, n = score(list(predict(samples, method, warn=lambda m: None)), heatmap=False)
+    full = evaluate(samples, method, heatmap=False, progress=False, warn=lambda m: None)
+    assert n == full.n_images == 4
+    assert metrics["sAP10"] == full.metrics["sAP10"] and metrics["sAP10"] > 40
