@@ -92,21 +92,36 @@ def _prepare_output(output_dir: Path, dataset: str, root: Path, tag: str, limit,
 
 
 def evaluate(
-    task: TaskName = typer.Option(TaskName.detection, "--task", help="detection, or matching (line matching P/R/F; see docs/matching.md)."),
+    task: TaskName = typer.Option(
+        TaskName.detection, "--task",
+        help="detection, or matching (line matching P/R/F; see docs/matching.md).",
+    ),
     dataset: DatasetName = typer.Option(..., "--dataset", help="Benchmark to score on."),
     data_root: Path = typer.Option(None, "--data-root", help="Dataset folder (default: data/<dataset>)."),
     method: MethodName = typer.Option(MethodName.elsd, "--method", help="Detector to evaluate."),
     model: str = typer.Option(None, "--model", help="ELSD model name or checkpoint path."),
     input_size: int = typer.Option(None, "--input-size", help="ELSD network input side."),
     device: str = typer.Option("cpu", "--device", help="ELSD device: cpu, cuda, cuda:N, auto."),
-    refine: Optional[bool] = typer.Option(None, "--refine/--no-refine", show_default=False, metavar=FLAG, help="ELSD: gradient refinement of the lines on or off (default: as the model says)."),
+    refine: Optional[bool] = typer.Option(
+        None, "--refine/--no-refine", show_default=False, metavar=FLAG,
+        help="ELSD: gradient refinement of the lines on or off (default: as the model says).",
+    ),
     limit: int = typer.Option(None, "--limit", min=1, help="Only the first N images."),
     json_out: Path = typer.Option(None, "--json", help="Write the scores to this JSON file."),
     plot_dir: Path = typer.Option(None, "--plot-dir", help="Write PR-curve PNGs here."),
     cache: Path = typer.Option(None, "--cache", help="HDF5 predictions cache (re-scoring skips the detector)."),
-    sap_only: bool = typer.Option(False, "--sap-only", metavar=FLAG, help="Skip AP^H / F^H (the slow pixel matching): sAP, sF and FPS in seconds."),
-    output_dir: Path = typer.Option(None, "--output-dir", help="Write config.json, predictions.h5, summary.json and the PR curves here; a re-run of the same config re-scores the stored predictions (docs/evaluation.md)."),
-    pairs: Path = typer.Option(None, "--pairs", help="Matching on scannet: SuperGlue/LoFTR pair list to read (written there if missing)."),
+    sap_only: bool = typer.Option(
+        False, "--sap-only", metavar=FLAG,
+        help="Skip AP^H / F^H (the slow pixel matching): sAP, sF and FPS in seconds.",
+    ),
+    output_dir: Path = typer.Option(
+        None, "--output-dir",
+        help="Write config.json, predictions.h5, summary.json and the PR curves here; a re-run of the same config "
+        "re-scores the stored predictions (docs/evaluation.md)."),
+    pairs: Path = typer.Option(
+        None, "--pairs",
+        help="Matching on scannet: SuperGlue/LoFTR pair list to read (written there if missing).",
+    ),
 ) -> None:
     """Score a detector with sAP^5/10/15, sF^10, AP^H/F^H and FPS (L-CNN / HAWP protocol).
 

@@ -25,8 +25,10 @@ edge that supports it:
    segment's endpoints is dropped (:func:`suppress_duplicates`).
 
 Images larger than ``max_side`` are refined reduced to it (the distances above are meant
-at that scale) and the segments mapped back. Scores are unchanged. Vectorised over segments with OpenCV bilinear sampling; measured
-cost and effect on sAP in docs/model-card.md.
+at that scale) and the segments mapped back. Scores are unchanged. Vectorised over
+segments with OpenCV bilinear sampling; measured cost and effect on sAP in
+docs/model-card.md. Collinear pieces are then merged when ``merge_gap`` > 0
+(:mod:`elsd_core.inference.collinear`).
 """
 from __future__ import annotations
 
@@ -252,7 +254,9 @@ def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
 def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
                       cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
     """What ``Detector`` does after decoding when ``cfg.enabled``: refine, clip to the
-    image, drop duplicates (``cfg.duplicate_distance`` in the refinement frame's pixels).
+    image, drop duplicates (``cfg.duplicate_distance``), and merge collinear pieces when
+    ``cfg.merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`), all in the refinement frame
+    (:func:`refine_scale`), then back in the image's pixels.
 
     Args:
         image: (H, W, 3) uint8 RGB, the original image; lines: (N, 2, 2) in its pixels,
@@ -260,8 +264,22 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
     Returns:
         ``(lines (M, 2, 2) float32, scores (M,))``, M <= N, order kept.
     """
+    from elsd_core.inference.collinear import merge_collinear
+
     h, w = image.shape[:2]
-    lines, keep = clip_segments(refine_segments(image, lines, cfg), (w, h), min_length=1.0)
+    scale = refine_scale((w, h), cfg)
+    frame = (w, h)
+    lines = np.asarray(lines, np.float32).reshape(-1, 2, 2)
+    if scale < 1.0:
+        frame = (max(1, round(w * scale)), max(1, round(h * scale)))
+        image = cv2.resize(image, frame, interpolation=cv2.INTER_AREA)
+        lines = rescale_segments(lines, (w, h), frame).astype(np.float32)
+    grads = image_gradients(image)
+    lines = refine_segments(image, lines, cfg, grads=grads)
+    lines, keep = clip_segments(lines, frame, min_length=1.0)
     scores = np.asarray(scores)[keep]
-    unique = suppress_duplicates(lines, cfg.duplicate_distance / refine_scale((w, h), cfg))
-    return lines[unique].astype(np.float32), scores[unique]
+    unique = suppress_duplicates(lines, cfg.duplicate_distance)
+    lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)
+    if scale < 1.0:
+        lines = rescale_segments(lines, frame, (w, h))
+    return np.asarray(lines, np.float32), scores

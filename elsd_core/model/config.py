@@ -43,6 +43,10 @@ class RefineConfig:
     passes: int = 1  # position + endpoint rounds
     max_side: int = 640  # px: larger images are refined reduced to this longer side (0: never)
     duplicate_distance: float = 4.0  # px: drop a refined segment this close to a better one
+    merge_gap: float = 0.0  # px: merge collinear pieces this far apart (elsd_core.inference.collinear; 0: off)
+    merge_angle_deg: float = 2.0  # ... parallel within this many degrees
+    merge_distance: float = 1.5  # px: ... each one's endpoints this close to the other's line
+    merge_support: float = 0.7  # ... and this fraction of the gap supported by the gradient
 
 
 @dataclass(frozen=True)
