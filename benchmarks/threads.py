@@ -7,10 +7,9 @@ LSD's time for the same images under the same load, one after the other in one r
 
     python benchmarks/threads.py ../shared/york-train --repeats 2
 
-Settings compared (environment of the `elsd detect` process):
-  - `cli default`: what `elsd` does by itself (see `elsd_cli/app.py::_thread_defaults`);
-  - `spin (OMP default)`: `OMP_WAIT_POLICY=ACTIVE`, the OpenMP default of torch's wheel;
-  - `OMP_NUM_THREADS=1`.
+Settings compared (environment of the `elsd detect` process): what `elsd` does by itself
+(`elsd_cli/app.py::_thread_defaults`), then libgomp's own default (spin 300k iterations
+before sleeping), a short spin, passive waiting, and one thread.
 """
 from __future__ import annotations
 
@@ -25,9 +24,12 @@ from pathlib import Path
 
 SETTINGS = {
     "cli default": {},
-    "spin (OMP default)": {"OMP_WAIT_POLICY": "ACTIVE"},
+    "libgomp default (GOMP_SPINCOUNT=300000)": {"GOMP_SPINCOUNT": "300000"},
+    "GOMP_SPINCOUNT=10000": {"GOMP_SPINCOUNT": "10000"},
+    "OMP_WAIT_POLICY=PASSIVE": {"OMP_WAIT_POLICY": "PASSIVE"},
     "OMP_NUM_THREADS=1": {"OMP_NUM_THREADS": "1"},
 }
+"""Environment of each `elsd detect` run (the CLI changes nothing when one of these is set)."""
 
 _LSD = """
 import sys, time, cv2
@@ -51,10 +53,8 @@ def time_detect(folder: str, env_extra: dict, workdir: Path) -> float:
     """Wall seconds of one `elsd detect FOLDER --recursive` into a new file."""
     out = workdir / "out.h5"
     out.unlink(missing_ok=True)
-    env = {**os.environ, **env_extra}
-    for k in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS"):
-        if k not in env_extra:
-            env.pop(k, None)
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")}
+    env.update(env_extra)
     t = time.perf_counter()
     subprocess.run(["elsd", "detect", folder, "--recursive", "-o", str(out)], env=env, check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -21,7 +21,7 @@ args = p.parse_args()
 det = Detector(args.model, device="auto")
 img0, img1 = (load_image(path) for path in args.images)
 res0, res1 = det.detect_batch([img0, img1], descriptors=True)
-matches0, scores0 = match(res0["descriptors"], res1["descriptors"])  # mutual nearest neighbours
+matches0, scores0 = match(res0["descriptors"], res1["descriptors"])  # mutual NN, cosine >= 0.6
 print(f"{len(res0['lines'])} and {len(res1['lines'])} lines, {(matches0 >= 0).sum()} matches")
-save_png(args.out, draw_matches(img0, img1, res0["lines"], res1["lines"], matches0))
+save_png(args.out, draw_matches(img0, img1, res0["lines"], res1["lines"], matches0, scores0, max_draw=100))
 print(f"wrote {args.out}")

@@ -8,8 +8,8 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, FLAG, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
-    OverwriteOpt, RefineOpt, ThresholdOpt, load_detector, make_progress, out_console, say,
-    sigterm_as_interrupt, usage_error,
+    RefineOpt, ThresholdOpt, load_detector, make_progress, out_console, say, sigterm_as_interrupt,
+    usage_error,
 )
 
 
@@ -19,26 +19,45 @@ def match(
         typer.Argument(help="Two images to match (leave out with --pairs).", show_default=False),
     ] = None,
     pairs: Annotated[
-        Optional[Path], typer.Option(help="Text file of pairs, 'name0 name1' per line (hloc style); needs --features.")
+        Optional[Path],
+        typer.Option(help="Text file of pairs, 'name0 name1' per line (hloc style); needs --features."),
     ] = None,
     features: Annotated[
-        Optional[Path], typer.Option(help="Features file with descriptors (from elsd describe or elsd detect --descriptors).")
+        Optional[Path],
+        typer.Option(help="Features file with descriptors (from elsd describe or elsd detect --descriptors)."),
     ] = None,
     output: Annotated[
         Optional[Path],
-        typer.Option("--output", "-o", help="Matches file (HDF5). Two-image mode: also stores both images' features; default: write nothing. Pairs mode default: matches.h5."),
+        typer.Option("--output", "-o", help="Matches file (HDF5). Two-image mode: also stores both images' "
+                     "features; default: write nothing. Pairs mode default: matches.h5."),
     ] = None,
     overlay: Annotated[
-        Optional[Path], typer.Option(help="Two-image mode: write a side-by-side PNG of the matches.")
+        Optional[Path],
+        typer.Option(help="Two-image mode: write a side-by-side PNG of the matches (thin lines coloured by "
+                     "match score)."),
     ] = None,
+    max_draw: Annotated[
+        int, typer.Option(min=0, help="With --overlay: draw at most this many matches, the best by score (0: all).")
+    ] = 100,
     cross_check: Annotated[
-        bool, typer.Option("--cross-check/--no-cross-check", metavar=FLAG, help="Keep only mutual nearest neighbours.")
+        bool,
+        typer.Option("--cross-check/--no-cross-check", metavar=FLAG, help="Keep only mutual nearest neighbours."),
     ] = True,
     max_distance: Annotated[
-        Optional[float], typer.Option(min=0.0, max=2.0, help="Reject matches with a larger descriptor L2 distance.")
+        Optional[float],
+        typer.Option(min=0.0, max=2.0, help="Reject matches with a larger descriptor L2 distance (a minimum "
+                     "cosine score s is the distance sqrt(2 - 2 s)).")
     ] = None,
+    min_score: Annotated[
+        float,
+        typer.Option(min=-1.0, max=1.0, help="Reject matches with a lower cosine similarity (the match score; "
+                     "-1: keep all). The default, with --cross-check and no --ratio, has the best F on real "
+                     "photos: see docs/matching.md."),
+    ] = 0.6,
     ratio: Annotated[
-        Optional[float], typer.Option(min=0.0, max=1.0, help="Lowe ratio test: nearest/second-nearest distance below this.")
+        Optional[float],
+        typer.Option(min=0.0, max=1.0, help="Lowe ratio test: nearest/second-nearest distance below this "
+                     "(fewer, surer matches: see docs/matching.md)."),
     ] = None,
     model: ModelOpt = "default",
     device: DeviceOpt = "auto",
@@ -46,22 +65,36 @@ def match(
     threshold: ThresholdOpt = None,
     max_lines: MaxLinesOpt = None,
     refine: RefineOpt = None,
-    overwrite: OverwriteOpt = False,
+    overwrite: Annotated[
+        bool,
+        typer.Option(metavar=FLAG, help="Replace the output file: start a new one (everything in the old one "
+                     "is dropped) and match every pair (default: add to the file, skipping pairs already in "
+                     "it; refused if the file was made with other settings)."),
+    ] = False,
     backend: BackendOpt = "auto",
     track: Annotated[
-        bool, typer.Option("--track", metavar=FLAG, help="Track lines through the frames of a video in --features (from elsd detect VIDEO --descriptors): ids persist along matches of consecutive frames. Output default: tracks.h5.")
+        bool,
+        typer.Option("--track", metavar=FLAG, help="Track lines through the frames of a video in --features "
+                     "(from elsd detect VIDEO --descriptors): ids persist along matches of consecutive "
+                     "frames. Output default: tracks.h5."),
     ] = False,
     video_key: Annotated[
-        Optional[str], typer.Option(help="With --track: the video's key in --features (its file name); needed when the file holds several videos.")
+        Optional[str],
+        typer.Option(help="With --track: the video's key in --features (its file name); needed when the file "
+                     "holds several videos."),
     ] = None,
     bridge: Annotated[
-        int, typer.Option(min=0, help="With --track: resume tracks lost for up to this many frames (0: a missed frame ends a track).")
+        int,
+        typer.Option(min=0, help="With --track: resume tracks lost for up to this many frames (0: a missed "
+                     "frame ends a track)."),
     ] = 0,
     max_displacement: Annotated[
-        Optional[float], typer.Option(min=0.0, help="With --track: only match lines whose midpoints moved at most this many pixels between frames.")
+        Optional[float],
+        typer.Option(min=0.0, help="With --track: only match lines whose midpoints moved at most this many "
+                     "pixels between frames."),
     ] = None,
 ) -> None:
-    """Match line descriptors by nearest neighbour (mutual cross-check by default).
+    """Match line descriptors: mutual nearest neighbours, cosine at least 0.6 by default.
 
     Two images: elsd match A.png B.png [-o matches.h5] [--overlay out.png] detects and
     describes both, then matches. A list of pairs: elsd match --pairs pairs.txt
@@ -74,9 +107,14 @@ def match(
     ("clip.mp4/000123"), plus the pairs of consecutive frames; tracks are recomputed on
     every run.
 
+    A matches file records the settings that made it (matching options, and the model and
+    features file); adding to a file made with other settings is refused (one line naming
+    them): use --overwrite to start a new file, or another output file.
+
     Exit codes: 0 all pairs matched, 1 some pairs failed, 2 bad usage, 130 interrupted.
     """
-    opts = dict(cross_check=cross_check, max_distance=max_distance, ratio=ratio)
+    opts = dict(cross_check=cross_check, max_distance=max_distance, ratio=ratio,
+                min_score=None if min_score <= -1.0 else min_score)
     if track:
         if images or pairs is not None or overlay is not None:
             raise usage_error("--track takes --features only (no images, --pairs or --overlay)")
@@ -103,13 +141,50 @@ def match(
     if not images or len(images) != 2:
         raise usage_error(f"give exactly two images (got {len(images or [])}), or --pairs and --features")
     _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
-               backend, refine)
+               backend, refine, overwrite, max_draw)
+
+
+def _normalized(settings: dict) -> dict:
+    import json
+
+    return json.loads(json.dumps(settings, sort_keys=True, default=str))
+
+
+def _open_matches(output: Path, settings: dict, overwrite: bool, **attrs):
+    """The matches file to add to, checked to hold only results of ``settings`` (else a
+    one-line usage error naming the settings that differ); with ``overwrite`` a new file.
+    Its attributes are then set to ``settings``, which describe every group in it."""
+    from elsd_core.inference.pipeline import MAX_DIFFS_SHOWN, settings_diff
+    from elsd_core.io.h5 import ResultsFile, ResultsFileError
+
+    try:
+        results = ResultsFile(output, new=overwrite)
+    except ResultsFileError as e:
+        raise usage_error(str(e)) from None
+    old = results.attrs.get("settings")
+    if (results.pairs or results.images) and old != settings:
+        n = f"{len(results.pairs)} pairs" + (f" and {len(results.images)} images" if results.images else "")
+        if isinstance(old, dict):
+            diffs = settings_diff(old, settings)
+            shown = "; ".join(diffs[:MAX_DIFFS_SHOWN]) or "settings differ"
+            if len(diffs) > MAX_DIFFS_SHOWN:
+                shown += f"; and {len(diffs) - MAX_DIFFS_SHOWN} more"
+            what = f"made with other settings ({shown})"
+        else:
+            what = "without a record of the settings that made them"
+        raise usage_error(f"{str(output)!r} holds {n} {what}; use --overwrite to start a new file "
+                          "(drops them), or another output file")
+    try:
+        results.set_attrs(settings=settings, **attrs)
+    except ResultsFileError as e:
+        raise usage_error(str(e)) from None
+    return results
 
 
 def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
-               backend, refine=None):
+               backend, refine=None, overwrite=False, max_draw=100):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
-    from elsd_core.io.h5 import ResultsFile, ResultsFileError
+    from elsd_core.io.h5 import ResultsFileError, check_output
     from elsd_core.geometry.lines import rescale_segments
     from elsd_core.inference.matching import match_nn
 
@@ -127,18 +202,23 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
     results = None
     if output is not None:
         try:
-            results = ResultsFile(output)
+            check_output(output)
         except ResultsFileError as e:
             raise usage_error(str(e)) from None
     det = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if not getattr(det, "has_descriptors", True):
         raise usage_error(f"model {det.name!r} has no descriptor branch")
+    if output is not None:
+        from elsd_core.inference.pipeline import detector_settings
+
+        det_settings = detector_settings(det, True)
+        results = _open_matches(output, _normalized({**det_settings, **opts}), overwrite,
+                                model=str(det.name), config=det_settings["config"],
+                                created_by="elsd match", matching=opts)
     res = det.detect_batch([img for img, _ in loaded], descriptors=True)
     m, s = match_nn(res[0]["descriptors"], res[1]["descriptors"], **opts)
     n_match = int((m >= 0).sum())
     if results is not None:
-        from elsd_core.inference.pipeline import detector_settings
-
         records = []
         for name, (img, size), r in zip(names, loaded, res):
             lines = r["lines"]
@@ -146,15 +226,13 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
                 lines = rescale_segments(lines, (img.shape[1], img.shape[0]), size).astype("float32")
             records.append({"key": name, "lines": lines, "scores": r["scores"],
                             "image_size": size, "descriptors": r["descriptors"]})
-        settings = detector_settings(det, True)
-        results.set_attrs(settings=settings, model=str(det.name), config=settings["config"],
-                          created_by="elsd match", matching=opts)
         results.write_images(records, model=str(det.name))
         results.write_pairs([(names[0], names[1], m, s)])
     if overlay is not None:
         from elsd_core.io.viz import draw_matches, save_png
 
-        save_png(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"], m))
+        save_png(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"], m, s,
+                                       max_draw=max_draw or None))
     where = f" -> {output}" if output is not None else ""
     out_console().print(
         f"match: {names[0]!r} {len(m)} lines, {names[1]!r} {len(res[1]['scores'])} lines, "
@@ -185,11 +263,10 @@ def _parse_pairs(path: Path, known: set[str]) -> list[tuple[str, str]]:
 
 
 def _match_pairs(pairs_path, features, output, overwrite, opts):
+    import os
     import time
 
-    from elsd_core.io.h5 import (
-        ResultsFile, ResultsFileError, list_images, open_results, pair_key, read_features,
-    )
+    from elsd_core.io.h5 import ResultsFileError, list_images, open_results, pair_key, read_features, read_file_attrs
     from elsd_core.inference.matching import match_nn
 
     if not pairs_path.is_file():
@@ -211,10 +288,17 @@ def _match_pairs(pairs_path, features, output, overwrite, opts):
         pairs = _parse_pairs(pairs_path, known)
         if not pairs:
             raise usage_error(f"no pairs in {str(pairs_path)!r}")
+        fattrs = read_file_attrs(feats)
+        fsettings = fattrs.get("settings") if isinstance(fattrs.get("settings"), dict) else {}
+        settings = _normalized({**opts, "features": features.name,
+                                "model": fsettings.get("model", fattrs.get("model")),
+                                "config": fsettings.get("config", fattrs.get("config"))})
         try:
-            results = ResultsFile(output, created_by="elsd match", features=features.name, matching=opts)
-        except ResultsFileError as e:
-            raise usage_error(str(e)) from None
+            rel = os.path.relpath(features.resolve(), output.resolve().parent)
+        except ValueError:  # another drive (Windows)
+            rel = str(features.resolve())
+        results = _open_matches(output, settings, overwrite, created_by="elsd match",
+                                features=features.name, features_path=rel, matching=opts)
         todo = [p for p in pairs if overwrite or pair_key(*p) not in results.pairs]
         skipped = len(pairs) - len(todo)
         cache: dict[str, dict] = {}

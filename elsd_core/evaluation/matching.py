@@ -12,7 +12,8 @@ ground-truth labels for any two sets of lines):
 Methods (:func:`make_matching_method`): ``elsd`` (ELSD lines + ELSD descriptors, cosine
 NN), ``lbd`` (ELSD lines + OpenCV LBD, Hamming NN), ``lbd-lsd`` (OpenCV LSD lines + LBD).
 Every method matches with mutual nearest neighbours (``elsd_core.inference.matching.match_nn``,
-``cross_check=True``, no ratio or distance threshold).
+``cross_check=True``, no ratio, score or distance threshold: the paper's protocol; ``elsd
+match`` also drops matches below cosine 0.6 by default, docs/matching.md).
 """
 from __future__ import annotations
 
@@ -249,7 +250,7 @@ def draw_pair(sample: PairSample, f0: dict, f1: dict, matches0: np.ndarray, gt0:
 
     m = np.asarray(matches0, np.int64)
     canvas = draw_matches(sample.image0, sample.image1, f0["lines"], f1["lines"],
-                          np.full(len(m), -1), max_side=None)
+                          np.full(len(m), -1), max_side=None, legend=False)
     off = np.array([sample.image0.shape[1] + 10, 0], np.float64)
     t = max(1, round(max(canvas.shape[:2]) / 500))
     for i in np.flatnonzero(m >= 0):

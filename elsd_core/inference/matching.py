@@ -8,7 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["match_nn", "mutual_matches"]
+__all__ = ["match_nn", "mutual_matches", "DEFAULT_MATCHING"]
+
+DEFAULT_MATCHING = {"cross_check": True, "max_distance": None, "ratio": None, "min_score": 0.6}
+"""The matcher of ``elsd match`` and ``elsd_core.match``: mutual nearest neighbours with a
+cosine similarity of at least 0.6, no ratio test. Chosen by
+``benchmarks/matching_defaults.py`` (best F on homography pairs of real photos, ties to
+the higher precision; the table and the trade-off are in docs/matching.md).
+:func:`match_nn` itself defaults to plain mutual nearest neighbours."""
 
 
 def _is_torch(x) -> bool:
@@ -21,6 +28,7 @@ def match_nn(
     cross_check: bool = True,
     max_distance: float | None = None,
     ratio: float | None = None,
+    min_score: float | None = None,
 ):
     """Match descriptors of image 0 to those of image 1 by nearest neighbour.
 
@@ -33,6 +41,8 @@ def match_nn(
         ratio: if set, Lowe's ratio test: reject a match unless its distance is below
             ``ratio`` times the distance to the second-nearest neighbour. A line of image 0
             with a single candidate in image 1 has no second neighbour and passes.
+        min_score: if set, reject matches whose cosine similarity is below it (the same
+            as ``max_distance = sqrt(2 - 2 * min_score)``, in the unit of the scores).
     Returns:
         ``(matches0, scores0)``: (N0,) int64 index into ``desc1`` or -1 when unmatched, and
         (N0,) float32 cosine similarity of the match (0 when unmatched).
@@ -43,10 +53,10 @@ def match_nn(
 
         d0 = torch.as_tensor(desc0).float()
         d1 = torch.as_tensor(desc1).float().to(d0.device)
-        return _match_torch(d0, d1, cross_check, max_distance, ratio)
+        return _match_torch(d0, d1, cross_check, max_distance, ratio, min_score)
     d0 = np.asarray(desc0, np.float32)
     d1 = np.asarray(desc1, np.float32)
-    return _match_numpy(d0, d1, cross_check, max_distance, ratio)
+    return _match_numpy(d0, d1, cross_check, max_distance, ratio, min_score)
 
 
 def _check_shapes(shape0, shape1) -> None:
@@ -56,7 +66,7 @@ def _check_shapes(shape0, shape1) -> None:
         raise ValueError(f"descriptor dimensions differ: {shape0[1]} vs {shape1[1]}")
 
 
-def _match_numpy(d0, d1, cross_check, max_distance, ratio):
+def _match_numpy(d0, d1, cross_check, max_distance, ratio, min_score=None):
     # An empty list of descriptors may come as shape (0,): treat it as (0, D).
     d0 = d0.reshape(0, d1.shape[-1] if d1.ndim == 2 else 0) if d0.size == 0 else d0
     d1 = d1.reshape(0, d0.shape[-1] if d0.ndim == 2 else 0) if d1.size == 0 else d1
@@ -76,6 +86,8 @@ def _match_numpy(d0, d1, cross_check, max_distance, ratio):
     dist = np.sqrt(np.clip(2.0 - 2.0 * best, 0.0, None))
     if max_distance is not None:
         keep &= dist <= max_distance
+    if min_score is not None:
+        keep &= best >= min_score
     if ratio is not None and n1 >= 2:
         second_sim = np.partition(sim, n1 - 2, axis=1)[:, n1 - 2]
         dist2 = np.sqrt(np.clip(2.0 - 2.0 * second_sim, 0.0, None))
@@ -85,7 +97,7 @@ def _match_numpy(d0, d1, cross_check, max_distance, ratio):
     return matches, scores
 
 
-def _match_torch(d0, d1, cross_check, max_distance, ratio):
+def _match_torch(d0, d1, cross_check, max_distance, ratio, min_score=None):
     import torch
 
     if d0.numel() == 0:
@@ -107,6 +119,8 @@ def _match_torch(d0, d1, cross_check, max_distance, ratio):
     dist = (2.0 - 2.0 * best).clamp(min=0).sqrt()
     if max_distance is not None:
         keep &= dist <= max_distance
+    if min_score is not None:
+        keep &= best >= min_score
     if ratio is not None and n1 >= 2:
         top2 = sim.topk(2, dim=1).values[:, 1]
         dist2 = (2.0 - 2.0 * top2).clamp(min=0).sqrt()

@@ -34,13 +34,15 @@ def midpoints(lines: np.ndarray) -> np.ndarray:
 
 def link_frames(feats0: dict, feats1: dict, *, cross_check: bool = True,
                 max_distance: float | None = None, ratio: float | None = None,
-                max_displacement: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                max_displacement: float | None = None,
+                min_score: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Match the lines of two frames.
 
     Args:
         feats0, feats1: dicts with ``descriptors`` (N_k, D) unit rows and, when
             ``max_displacement`` is set, ``lines`` (N_k, 2, 2) in pixels.
-        cross_check, max_distance, ratio: as :func:`elsd_core.inference.matching.match_nn`.
+        cross_check, max_distance, ratio, min_score: as
+            :func:`elsd_core.inference.matching.match_nn`.
         max_displacement: only lines whose midpoints are at most this many pixels apart
             are candidates (nearest neighbour, cross-check and ratio test among them).
     Returns:
@@ -49,7 +51,8 @@ def link_frames(feats0: dict, feats1: dict, *, cross_check: bool = True,
     d0 = np.asarray(feats0["descriptors"], np.float32)
     d1 = np.asarray(feats1["descriptors"], np.float32)
     if max_displacement is None:
-        return match_nn(d0, d1, cross_check=cross_check, max_distance=max_distance, ratio=ratio)
+        return match_nn(d0, d1, cross_check=cross_check, max_distance=max_distance, ratio=ratio,
+                        min_score=min_score)
     n0, n1 = len(d0), len(d1)
     matches = np.full(n0, -1, np.int64)
     scores = np.zeros(n0, np.float32)
@@ -66,6 +69,8 @@ def link_frames(feats0: dict, feats1: dict, *, cross_check: bool = True,
     dist = np.sqrt(np.clip(2.0 - 2.0 * best, 0.0, None))
     if max_distance is not None:
         keep &= dist <= max_distance
+    if min_score is not None:
+        keep &= best >= min_score
     if ratio is not None and n1 >= 2:
         second = np.partition(sim, n1 - 2, axis=1)[:, n1 - 2]
         has_second = second > -2.0

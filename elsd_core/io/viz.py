@@ -3,11 +3,14 @@
 - :func:`draw_lines`: segments over a dimmed grey copy of the image, coloured by score
   (``turbo`` colour map stretched over the image's score range: its lowest score blue ...
   its highest red; scores are clipped to [0, 1]), with a small colour bar labelled with
-  that range in the bottom-right corner, at the resolution of the image given. The CLI passes the decoded image: original resolution,
-  or reduced for images above ``elsd_core.data.images.DEFAULT_MAX_PIXELS`` (16.7 MP), so
-  overlays of huge images stay small.
+  that range in the bottom-right corner, at the resolution of the image given. The CLI
+  passes the decoded image: original resolution, or reduced for images above
+  ``elsd_core.data.images.DEFAULT_MAX_PIXELS`` (16.7 MP), so overlays of huge images stay
+  small.
 - :func:`draw_matches`: both images side by side (each capped at ``max_side``), matched
-  lines in matching colours joined at their midpoints, unmatched lines thin and grey.
+  lines joined at their midpoints, thin, coloured by match score (with a colour bar), at
+  most ``max_draw`` of them (the best; the corner says "showing N of M matches");
+  unmatched lines thin and grey.
 
 All functions take and return (H, W, 3) uint8 RGB and segments (N, 2, 2) xy in the
 pixels of the image passed.
@@ -149,28 +152,65 @@ def _cap(image: np.ndarray, lines: np.ndarray, max_side: int | None):
     return small, (lines + 0.5) * np.array([sx, sy], np.float32) - 0.5
 
 
+def _draw_caption(canvas: np.ndarray, text: str) -> None:
+    """White ``text`` on a darkened box in the top-left corner (nothing on images under
+    64 pixels on a side); sized like :func:`_draw_legend`."""
+    import cv2
+
+    h, w = canvas.shape[:2]
+    if min(h, w) < 64:
+        return
+    k = max(1.0, max(h, w) / 700)
+    font, scale, thick, pad = cv2.FONT_HERSHEY_SIMPLEX, 0.4 * k, max(1, int(round(k))), int(4 * k)
+    (tw, th), base = cv2.getTextSize(text, font, scale, thick)
+    x1, y1 = min(w, tw + 3 * pad), min(h, th + base + 3 * pad)
+    canvas[pad:y1, pad:x1] = (canvas[pad:y1, pad:x1] * 0.3).astype(np.uint8)
+    cv2.putText(canvas, text, (2 * pad, pad + pad + th), font, scale, (255, 255, 255), thick, cv2.LINE_AA)
+
+
 def draw_matches(
     image0: np.ndarray,
     image1: np.ndarray,
     lines0: np.ndarray,
     lines1: np.ndarray,
     matches0: np.ndarray,
+    scores0: np.ndarray | None = None,
     max_side: int | None = 1600,
     gap: int = 10,
+    max_draw: int | None = None,
+    legend: bool = True,
 ) -> np.ndarray:
-    """Two images side by side with their matched lines.
+    """Two images side by side with their matched lines, readable with hundreds of matches.
+
+    Each drawn match is its two segments and a line joining their midpoints, all thin
+    (1 px up to about 1000 px of canvas height) and in one colour: by match score (the
+    ``turbo`` map stretched over the drawn scores' range, lowest blue, highest red, best
+    drawn on top) with a colour bar in the bottom-right corner; without scores, in
+    well-spread distinct colours. The other lines (unmatched, or matches not drawn) are
+    thin grey. With more than
+    ``max_draw`` matches only the ``max_draw`` best by score are drawn (without scores:
+    evenly spread over the list), and the top-left corner says "showing N of M matches"
+    (else "M matches"); text and legend are left out on images under 64 px a side.
 
     Args:
         image0, image1: (H0, W0, 3), (H1, W1, 3) uint8 RGB.
         lines0, lines1: (N0, 2, 2), (N1, 2, 2) xy in the pixels of each image.
         matches0: (N0,) index into ``lines1`` or -1.
+        scores0: (N0,) match scores (cosine similarity for ELSD descriptors) or None.
         max_side: each image is shrunk to at most this many pixels on its long side.
+        gap: white pixels between the two images.
+        max_draw: draw at most this many matches (None or 0: all).
+        legend: draw the colour bar (with scores) and the match count.
     Returns:
         (max(H0', H1'), W0' + gap + W1', 3) uint8 RGB.
     """
     lines0 = np.asarray(lines0, np.float32).reshape(-1, 2, 2)
     lines1 = np.asarray(lines1, np.float32).reshape(-1, 2, 2)
     m = np.asarray(matches0).astype(np.int64).reshape(-1)
+    if len(m) != len(lines0):
+        raise ValueError(f"matches0 has {len(m)} entries for {len(lines0)} lines of image 0")
+    if (m >= len(lines1)).any():
+        raise ValueError(f"matches0 points past the {len(lines1)} lines of image 1")
     im0, l0 = _cap(image0, lines0, max_side)
     im1, l1 = _cap(image1, lines1, max_side)
     h = max(im0.shape[0], im1.shape[0])
@@ -182,18 +222,37 @@ def draw_matches(
     t = _thickness((h, h))
     grey = np.full((1, 3), 150, np.uint8)
     i0 = np.flatnonzero(m >= 0)
+    n_all = len(i0)
+    scored = scores0 is not None
+    if scored:
+        s = np.asarray(scores0, np.float32).reshape(-1)
+        if len(s) != len(m):
+            raise ValueError(f"scores0 has {len(s)} entries, matches0 {len(m)}")
+        i0 = i0[np.argsort(-s[i0], kind="stable")]  # best first
+    if max_draw and n_all > max_draw:
+        i0 = i0[:max_draw] if scored else i0[np.linspace(0, n_all - 1, max_draw).round().astype(np.int64)]
+    if scored:
+        i0 = i0[::-1]  # best drawn last, on top
+        lo, hi = score_range(s[i0])
+        colors = score_colors(s[i0], lo, hi)
+    else:
+        colors = distinct_colors(len(i0))
     j1 = m[i0]
-    un0 = np.setdiff1d(np.arange(len(l0)), i0)
+    un0 = np.setdiff1d(np.arange(len(l0)), i0)  # unmatched, or matched but not drawn
     un1 = np.setdiff1d(np.arange(len(l1)), j1)
     _draw_segments(canvas, l0[un0], np.repeat(grey, len(un0), 0), 1, endpoints=False)
     _draw_segments(canvas, l1[un1], np.repeat(grey, len(un1), 0), 1, endpoints=False)
-    colors = distinct_colors(len(i0))
-    _draw_segments(canvas, l0[i0], colors, t + 1)
-    _draw_segments(canvas, l1[j1], colors, t + 1)
-    mid0 = l0[i0].mean(1)
-    mid1 = l1[j1].mean(1)
-    conn = np.stack([mid0, mid1], 1)
-    _draw_segments(canvas, conn, colors, max(1, t - 1), endpoints=False)
+    for k in range(len(i0)):  # each match whole (segments + link), so the best stay on top
+        sl = slice(k, k + 1)
+        _draw_segments(canvas, l0[i0[sl]], colors[sl], t, endpoints=False)
+        _draw_segments(canvas, l1[j1[sl]], colors[sl], t, endpoints=False)
+        link = np.stack([l0[i0[sl]].mean(1), l1[j1[sl]].mean(1)], 1)
+        _draw_segments(canvas, link, colors[sl], t, endpoints=False)
+    if legend:
+        if scored and len(i0):
+            _draw_legend(canvas, lo, hi)
+        _draw_caption(canvas, f"showing {len(i0)} of {n_all} matches" if len(i0) < n_all
+                      else f"{n_all} matches")
     return canvas
 
 

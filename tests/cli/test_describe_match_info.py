@@ -100,6 +100,72 @@ def test_match_pairs(runner, feats, tmp_path):
         assert (read_matches(f, "a.png", "sub/b.jpg")[0] == -1).all()
 
 
+def test_match_file_settings_describe_every_pair(runner, feats, tmp_path):
+    """The matches file's settings describe all its pairs: adding with other settings is
+    refused naming only what differs; --overwrite starts a new file (#17)."""
+    from elsd_core.io.h5 import read_file_attrs
+
+    (tmp_path / "p1.txt").write_text("a.png sub/b.jpg\n")
+    (tmp_path / "p2.txt").write_text("sub/b.jpg sub/deeper/c.png\n")
+    out = tmp_path / "matches.h5"
+
+    def run(pairs, *extra):
+        return runner.invoke(app, ["match", "--pairs", str(tmp_path / pairs), "--features", str(feats),
+                                   "-o", str(out), *extra])
+
+    assert run("p1.txt").exit_code == 0
+    with h5py.File(out, "r") as f:
+        attrs = read_file_attrs(f)
+        before = f["a.png/sub-b.jpg/matches0"][()]
+    assert attrs["settings"]["ratio"] is None and attrs["settings"]["cross_check"] is True
+    assert attrs["settings"]["min_score"] == 0.6  # the default chosen in docs/matching.md
+    from elsd_core import read_matches as read_pair
+
+    m_ba, _ = read_pair(out, "sub/b.jpg", "a.png")  # stored the other way round
+    assert (before >= 0).any() and len(m_ba) == 12
+    assert all(m_ba[j] == i for i, j in enumerate(before) if j >= 0)
+    assert attrs["settings"]["features"] == "feats.h5" and attrs["settings"]["model"] == "random:tiny"
+    r = run("p2.txt", "--ratio", "0.9")
+    assert r.exit_code == 2, r.output
+    msg = r.stderr.strip()
+    assert len(msg.splitlines()) == 1 and "ratio None -> 0.9" in msg and "--overwrite" in msg
+    assert "cross_check" not in msg and "min_score" not in msg and "features" not in msg
+    with h5py.File(out, "r") as f:  # untouched
+        assert list_pairs(f) == ["a.png/sub-b.jpg"] and read_file_attrs(f)["settings"]["ratio"] is None
+    assert run("p2.txt").exit_code == 0  # same settings: added
+    r = run("p2.txt", "--ratio", "0.9", "--overwrite")
+    assert r.exit_code == 0, r.output
+    with h5py.File(out, "r") as f:  # a new file: only the pair of this run, with its settings
+        assert list_pairs(f) == ["sub-b.jpg/sub-deeper-c.png"]
+        attrs = read_file_attrs(f)
+    assert attrs["settings"]["ratio"] == 0.9 and attrs["matching"]["ratio"] == 0.9
+    # A file of an older elsd (pairs, no settings) is not added to either.
+    with h5py.File(out, "a") as f:
+        del f.attrs["settings"]
+    r = run("p1.txt")
+    assert r.exit_code == 2 and "without a record of the settings" in r.stderr
+    assert run("p1.txt", "--overwrite").exit_code == 0
+    with h5py.File(out, "r") as f:
+        assert (f["a.png/sub-b.jpg/matches0"][()] == before).all()
+
+
+def test_match_two_images_settings_and_overlay(runner, folder, tmp_path, fast_args):
+    fast_args = fast_args[:-2]  # no --workers here
+    out = tmp_path / "m.h5"
+    two = ["match", str(folder / "a.png"), str(folder / "sub/b.jpg"), "-o", str(out), *fast_args]
+    assert runner.invoke(app, two).exit_code == 0
+    r = runner.invoke(app, [*two, "--no-cross-check"])
+    assert r.exit_code == 2 and "cross_check True -> False" in r.stderr and "decode" not in r.stderr
+    r = runner.invoke(app, [*two, "--no-cross-check", "--overwrite", "--overlay", str(tmp_path / "o.png"),
+                            "--max-draw", "3"])
+    assert r.exit_code == 0, r.output
+    with h5py.File(out, "r") as f:
+        from elsd_core.io.h5 import read_file_attrs
+
+        assert read_file_attrs(f)["settings"]["cross_check"] is False
+    assert (tmp_path / "o.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_match_pairs_errors(runner, tmp_path, folder, fast_args):
     lines_only = tmp_path / "lines.h5"
     runner.invoke(app, ["detect", str(folder), "-o", str(lines_only), *fast_args])
@@ -124,7 +190,8 @@ def test_match_pairs_names_with_spaces(runner, tmp_path, fast_args):
     feats = tmp_path / "f.h5"
     assert runner.invoke(app, ["describe", str(tmp_path / "in"), "-o", str(feats), *fast_args]).exit_code == 0
     (tmp_path / "p.txt").write_text("my photo.png other one.png\n")
-    r = runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats), "-o", str(tmp_path / "m.h5")])
+    r = runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats),
+                            "-o", str(tmp_path / "m.h5")])
     assert r.exit_code == 0, r.output
 
 
@@ -134,7 +201,8 @@ def test_match_two_images(runner, folder, tmp_path, fast_args):
     fast_args = fast_args[:-2]  # no --workers here
 
     out, ov = tmp_path / "m.h5", tmp_path / "m.png"
-    r = runner.invoke(app, ["match", str(folder / "a.png"), str(folder / "sub/b.jpg"), "-o", str(out), "--overlay", str(ov), *fast_args])
+    r = runner.invoke(app, ["match", str(folder / "a.png"), str(folder / "sub/b.jpg"), "-o", str(out),
+                            "--overlay", str(ov), *fast_args])
     assert r.exit_code == 0, r.output
     assert "12 lines" in r.stdout and "matches" in r.stdout
     with h5py.File(out, "r") as f:
@@ -144,7 +212,8 @@ def test_match_two_images(runner, folder, tmp_path, fast_args):
     assert img.shape == (60, 64 + 10 + 80, 3)
     # Matching an image with itself: every match is perfect (an untrained network may
     # give several lines the same descriptor, so not necessarily to itself).
-    r = runner.invoke(app, ["match", str(folder / "a.png"), str(folder / "a.png"), "-o", str(tmp_path / "self.h5"), *fast_args])
+    r = runner.invoke(app, ["match", str(folder / "a.png"), str(folder / "a.png"), "-o", str(tmp_path / "self.h5"),
+                            *fast_args])
     assert r.exit_code == 0, r.output
     with h5py.File(tmp_path / "self.h5", "r") as f:
         m = f[list_pairs(f)[0]]["matches0"][()]

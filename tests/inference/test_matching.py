@@ -106,3 +106,28 @@ def test_torch_cross_check_drops_non_mutual_neighbours(rng):
     mt, _ = match_nn(torch.from_numpy(a), torch.from_numpy(b))
     assert (m == -1).sum() >= 5
     np.testing.assert_array_equal(mt.numpy(), m)
+
+
+def test_min_score_and_the_default_matcher():
+    """A mutual match of cosine 0.5 is kept by plain mutual NN (match_nn's own default) and
+    dropped by the default of elsd match / elsd_core.match (cosine >= 0.6, issue 17 item 8)."""
+    from elsd_core import match
+    from elsd_core.inference.matching import DEFAULT_MATCHING
+    from elsd_core.inference.tracking import link_frames
+
+    assert DEFAULT_MATCHING == {"cross_check": True, "max_distance": None, "ratio": None, "min_score": 0.6}
+    d1 = np.eye(3, dtype=np.float32)
+    d0 = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 0.5]], np.float32)  # row 2: similarity 0.5 with column 2
+    m, s = match_nn(d0, d1)
+    assert m.tolist() == [0, 1, 2] and abs(s[2] - 0.5) < 1e-6
+    for got in (match_nn(d0, d1, min_score=0.6), match(d0, d1),
+                link_frames({"descriptors": d0}, {"descriptors": d1}, min_score=0.6)):
+        assert got[0].tolist() == [0, 1, -1] and got[1][2] == 0
+    mt, st = match_nn(torch.from_numpy(d0), torch.from_numpy(d1), min_score=0.6)
+    assert mt.tolist() == [0, 1, -1]
+    assert match(d0, d1, min_score=None)[0].tolist() == [0, 1, 2]
+    # With a displacement gate tracking filters by score too.
+    lines = np.zeros((3, 2, 2), np.float32)
+    m, _ = link_frames({"descriptors": d0, "lines": lines}, {"descriptors": d1, "lines": lines},
+                       min_score=0.6, max_displacement=5)
+    assert m.tolist() == [0, 1, -1]

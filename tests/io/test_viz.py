@@ -54,3 +54,46 @@ def test_colour_map_spans_the_score_range_and_has_a_legend():
     # ... labelled with the range: text pixels (white) appear.
     assert (out[150:, 180:] == 255).all(-1).any()
     assert not draw_lines(img, lines)[150:, 180:].any()  # no scores: no legend
+
+
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    d = np.diff(np.r_[0, mask.astype(int), 0])
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+
+
+def test_draw_matches_readable_with_200_matches():
+    """Issue 17, item 8: thin lines coloured by score, only the best ``max_draw`` drawn,
+    a colour bar and "showing N of M"."""
+    n, step = 200, 5
+    ys = step * np.arange(n) + 4.0
+    lines = np.stack([np.stack([np.full(n, 50.0), ys], 1), np.stack([np.full(n, 250.0), ys], 1)], 1)
+    scores = np.random.default_rng(0).permutation(np.linspace(0.2, 0.95, n)).astype(np.float32)
+    img = np.zeros((1000, 300, 3), np.uint8)
+    out = draw_matches(img, img, lines, lines, np.arange(n), scores, max_draw=50)
+    assert out.shape == (1000, 610, 3)
+    # The links cross the white gap between the images: one thin run per drawn match.
+    gap = out[:, 305]
+    starts, ends = _runs((gap != 255).any(1))
+    best50 = np.sort(ys[np.argsort(-scores)[:50]])
+    assert len(starts) == 50 and (ends - starts).max() <= 3  # 1 px lines (anti-aliased)
+    np.testing.assert_allclose((starts + ends - 1) / 2, best50, atol=1)
+    lut = score_colors(np.linspace(0, 1, 256))
+
+    def nearest(px):
+        return int(np.abs(lut.astype(int) - px.astype(int)).sum(1).argmin())
+
+    best, worst_drawn = ys[np.argmax(scores)], best50[np.argmin(scores[((best50 - 4) / step).astype(int)])]
+    assert nearest(gap[int(best)]) > 240 and nearest(gap[int(worst_drawn)]) < 15
+    # Segments are thin too: each line of image 0 is at most 3 rows at x = 100, none merge.
+    starts, ends = _runs((out[:, 100] != 0).any(1))
+    assert len(starts) == n and (ends - starts).max() <= 3
+    # Legend in the bottom-right corner, the count in the top-left one (white text).
+    corner = {tuple(c) for c in out[900:, 450:].reshape(-1, 3).tolist()}
+    assert tuple(lut[0].tolist()) in corner and tuple(lut[-1].tolist()) in corner
+    assert (out[:40, :250] == 255).all(-1).any()
+    plain = draw_matches(img, img, lines, lines, np.arange(n), scores, max_draw=50, legend=False)
+    assert not (plain[:40, :250] == 255).all(-1).any()
+    # All drawn when under the cap; without scores, distinct colours, spread over the list.
+    assert len(_runs((draw_matches(img, img, lines, lines, np.arange(n), scores)[:, 305] != 255).any(1))[0]) == n
+    starts, _ = _runs((draw_matches(img, img, lines, lines, np.arange(n), max_draw=20)[:, 305] != 255).any(1))
+    assert len(starts) == 20 and starts[0] < 10 and starts[-1] > 980
