@@ -1,0 +1,129 @@
+"""elsd_core.io.merge: shards merged equal the unsharded file; conflicts and other settings
+are refused (writing nothing); a merge cut short is completed by running it again."""
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
+from image_factory import write_scene  # noqa: E402
+
+from elsd_core.data.images import list_images  # noqa: E402
+from elsd_core.inference.detector import Detector  # noqa: E402
+from elsd_core.inference.pipeline import run_detection, shard  # noqa: E402
+from elsd_core.io.h5 import list_images as h5_images, read_file_attrs  # noqa: E402
+from elsd_core.io.merge import MergeConflict, merge_results  # noqa: E402
+
+FAST = dict(device="cpu", input_size=64, threshold=0.0, max_lines=12)
+
+
+def assert_same_file(a, b, atol=0.0):
+    """Same groups, file and group attributes, and data (within ``atol``)."""
+    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
+        assert read_file_attrs(fa) == read_file_attrs(fb)
+        keys = h5_images(fa)
+        assert keys == h5_images(fb)
+        for k in keys:
+            ga, gb = fa[k], fb[k]
+            assert sorted(ga) == sorted(gb), k
+            assert {n: np.asarray(v).tolist() for n, v in ga.attrs.items()} == \
+                   {n: np.asarray(v).tolist() for n, v in gb.attrs.items()}, k
+            for name in ga:
+                x, y = ga[name][()], gb[name][()]
+                assert x.shape == y.shape and x.dtype == y.dtype, (k, name)
+                np.testing.assert_allclose(x, y, rtol=0, atol=atol, err_msg=f"{k}/{name}")
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory):
+    """Seven images, the unsharded file, and three shard files."""
+    tmp = tmp_path_factory.mktemp("merge")
+    for i in range(6):
+        write_scene(tmp / "imgs" / f"{'sub/' if i % 2 else ''}img_{i}.png", 64, 48, seed=i)
+    write_scene(tmp / "imgs" / "z.jpg", 50, 40, seed=9)
+    items = list_images([tmp / "imgs"], recursive=True)
+    det = Detector.random("tiny", **FAST)
+    run_detection(det, items, tmp / "full.h5", workers=0, created_by="elsd detect")
+    parts = []
+    for k in (1, 2, 3):
+        parts.append(tmp / f"part{k}.h5")
+        run_detection(det, shard(items, k, 3), parts[-1], workers=0, created_by="elsd detect")
+    return tmp, items, det, parts
+
+
+def test_shards_are_a_deterministic_split(made):
+    _, items, _, _ = made
+    shards = [shard(items, k, 3) for k in (1, 2, 3)]
+    keys = [it.key for s in shards for it in s]
+    assert keys == sorted(it.key for it in items)  # contiguous blocks of the sorted list
+    assert sorted(len(s) for s in shards) == [2, 2, 3]
+    assert shard(list(reversed(items)), 2, 3) == shards[1]
+    with pytest.raises(ValueError):
+        shard(items, 4, 3)
+
+
+def test_three_shards_merged_equal_the_unsharded_file(made, tmp_path):
+    tmp, _, _, parts = made
+    out = tmp_path / "merged.h5"
+    s = merge_results(out, parts)
+    assert (s.copied, s.already, s.images, s.parts) == (7, 0, 7, 3)
+    assert_same_file(out, tmp / "full.h5")
+    again = merge_results(out, parts)  # nothing left to do
+    assert (again.copied, again.already) == (0, 7)
+    assert_same_file(out, tmp / "full.h5")
+
+
+def test_merge_cut_short_is_completed_by_running_it_again(made, tmp_path):
+    tmp, _, _, parts = made
+    out = tmp_path / "merged.h5"
+    merge_results(out, parts[:1])
+    with h5py.File(parts[1], "r") as f:
+        key = h5_images(f)[0]
+    with h5py.File(out, "a") as f:  # a group left without its marker by a killed merge
+        g = f.create_group(key)
+        g.create_dataset("scores", data=np.zeros(3, np.float32))
+    with h5py.File(out, "r") as f:
+        assert len(h5_images(f)) == 2  # the half-written group is not listed
+    s = merge_results(out, parts)
+    assert (s.copied, s.already) == (5, 2)
+    assert_same_file(out, tmp / "full.h5")
+
+
+def test_identical_duplicates_are_copied_once(made, tmp_path):
+    tmp, _, _, parts = made
+    out = tmp_path / "merged.h5"
+    s = merge_results(out, [*parts, tmp / "full.h5"])
+    assert (s.copied, s.duplicates, s.images) == (7, 7, 7)
+    assert_same_file(out, tmp / "full.h5")
+
+
+def test_conflicting_duplicate_is_refused(made, tmp_path):
+    tmp, _, _, parts = made
+    other = tmp_path / "other.h5"
+    merge_results(other, [parts[0]])
+    with h5py.File(other, "a") as f:
+        key = h5_images(f)[0]
+        f[key]["lines"][0, 0, 0] += 1.0
+    out = tmp_path / "merged.h5"
+    with pytest.raises(MergeConflict) as e:
+        merge_results(out, [*parts, other])
+    msg = str(e.value)
+    assert "\n" not in msg and repr(key) in msg and "differs" in msg and "other.h5" in msg
+    assert not out.exists()  # refused before writing anything
+
+
+def test_other_settings_are_refused(made, tmp_path):
+    tmp, items, _, parts = made
+    five = tmp_path / "five.h5"
+    run_detection(Detector.random("tiny", **{**FAST, "max_lines": 5}), items[:2], five, workers=0)
+    out = tmp_path / "merged.h5"
+    with pytest.raises(MergeConflict) as e:
+        merge_results(out, [parts[0], five])
+    msg = str(e.value)
+    assert "\n" not in msg and "other settings" in msg and "decode.max_lines 12 -> 5" in msg
+    assert not out.exists()
+    merge_results(out, [parts[0]])
+    with pytest.raises(MergeConflict):  # into an output of other settings
+        merge_results(out, [five])
