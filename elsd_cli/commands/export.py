@@ -22,11 +22,16 @@ def export(
     model: ModelOpt = "default",
     input_size: InputSizeOpt = None,
     dynamic: Annotated[
-        bool, typer.Option("--dynamic/--fixed", metavar=FLAG, help="Dynamic input height and width (any multiple of 32) instead of the input size only; always dynamic for models that keep the aspect ratio.")
+        bool, typer.Option("--dynamic/--fixed", metavar=FLAG,
+            help="Dynamic input height and width (any multiple of 32) instead of the input size only; always "
+            "dynamic for models that keep the aspect ratio."
+        )
     ] = False,
     opset: Annotated[int, typer.Option(min=13, help="ONNX opset version.")] = 17,
     tolerance: Annotated[
-        float, typer.Option(min=0.0, help="Largest accepted max abs difference to PyTorch, relative to max(1, max |output|).")
+        float, typer.Option(min=0.0,
+            help="Largest accepted max abs difference to PyTorch, relative to max(1, max |output|)."
+        )
     ] = 1e-3,
 ) -> None:
     """Export the network (image -> dense maps) to ONNX, for `elsd detect --backend onnxruntime`.

@@ -44,9 +44,13 @@ def summarize(path: Path) -> dict:
 
 
 def info(
-    file: Annotated[Path, typer.Argument(help="A results file (.h5) from elsd detect, describe or match.", show_default=False)],
+    file: Annotated[Path, typer.Argument(
+        help="A results file (.h5) from elsd detect, describe or match.",
+    show_default=False)],
     as_json: Annotated[bool, typer.Option("--json", metavar=FLAG, help="Print the summary as JSON.")] = False,
-    images: Annotated[bool, typer.Option("--images", metavar=FLAG, help="Also list every image and its number of lines.")] = False,
+    images: Annotated[bool, typer.Option("--images", metavar=FLAG,
+        help="Also list every image and its number of lines."
+    )] = False,
 ) -> None:
     """Show what a results file holds: images, lines, descriptors, model, pairs."""
     from elsd_core.io.h5 import ResultsFileError, list_images, open_results

@@ -1,6 +1,8 @@
 """`elsd match`: match the lines of two images, or of the pairs of a list (hloc style)."""
 from __future__ import annotations
 
+import os
+
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -262,19 +264,41 @@ def _parse_pairs(path: Path, known: set[str]) -> list[tuple[str, str]]:
     return out
 
 
-def _match_pairs(pairs_path, features, output, overwrite, opts):
-    import os
-    import time
-
-    from elsd_core.io.h5 import ResultsFileError, list_images, open_results, pair_key, read_features, read_file_attrs
-    from elsd_core.inference.matching import match_nn
-
+def _check_pair_inputs(pairs_path, features, output) -> None:
+    """Exit 2 unless the pairs and features files exist and differ from the output."""
     if not pairs_path.is_file():
         raise usage_error(f"pairs file {str(pairs_path)!r} does not exist")
     if not features.is_file():
         raise usage_error(f"features file {str(features)!r} does not exist")
     if features.resolve() == output.resolve():
         raise usage_error("write matches to another file than --features (-o matches.h5)")
+
+
+def _pairs_settings(feats, features, opts) -> dict:
+    """The settings a matches file made from ``feats`` with ``opts`` records."""
+    from elsd_core.io.h5 import read_file_attrs
+
+    fattrs = read_file_attrs(feats)
+    fsettings = fattrs.get("settings") if isinstance(fattrs.get("settings"), dict) else {}
+    return _normalized({**opts, "features": features.name,
+                        "model": fsettings.get("model", fattrs.get("model")),
+                        "config": fsettings.get("config", fattrs.get("config"))})
+
+
+def _relative_to_output(features, output) -> str:
+    try:
+        return os.path.relpath(features.resolve(), output.resolve().parent)
+    except ValueError:  # another drive (Windows)
+        return str(features.resolve())
+
+
+def _match_pairs(pairs_path, features, output, overwrite, opts):
+    import time
+
+    from elsd_core.io.h5 import ResultsFileError, list_images, open_results, pair_key, read_features
+    from elsd_core.inference.matching import match_nn
+
+    _check_pair_inputs(pairs_path, features, output)
     try:
         feats = open_results(features, "r")
     except ResultsFileError as e:
@@ -288,17 +312,9 @@ def _match_pairs(pairs_path, features, output, overwrite, opts):
         pairs = _parse_pairs(pairs_path, known)
         if not pairs:
             raise usage_error(f"no pairs in {str(pairs_path)!r}")
-        fattrs = read_file_attrs(feats)
-        fsettings = fattrs.get("settings") if isinstance(fattrs.get("settings"), dict) else {}
-        settings = _normalized({**opts, "features": features.name,
-                                "model": fsettings.get("model", fattrs.get("model")),
-                                "config": fsettings.get("config", fattrs.get("config"))})
-        try:
-            rel = os.path.relpath(features.resolve(), output.resolve().parent)
-        except ValueError:  # another drive (Windows)
-            rel = str(features.resolve())
-        results = _open_matches(output, settings, overwrite, created_by="elsd match",
-                                features=features.name, features_path=rel, matching=opts)
+        results = _open_matches(output, _pairs_settings(feats, features, opts), overwrite,
+                                created_by="elsd match", features=features.name,
+                                features_path=_relative_to_output(features, output), matching=opts)
         todo = [p for p in pairs if overwrite or pair_key(*p) not in results.pairs]
         skipped = len(pairs) - len(todo)
         cache: dict[str, dict] = {}

@@ -3,7 +3,7 @@ training set (library code in elsd_core.data.adaptation and elsd_core.data.pseud
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -17,9 +17,13 @@ from elsd_cli.commands._common import (
 def pseudo_label(
     inputs: Annotated[
         list[str],
-        typer.Argument(help="Image files, folders or glob patterns to label (keep test images out).", show_default=False),
+        typer.Argument(
+            help="Image files, folders or glob patterns to label (keep test images out).",
+        show_default=False),
     ],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Dataset folder: images/, labels/, train.json, valid.json.")],
+    output: Annotated[Path, typer.Option("--output", "-o",
+        help="Dataset folder: images/, labels/, train.json, valid.json."
+    )],
     recursive: RecursiveOpt = False,
     model: ModelOpt = "default",
     device: DeviceOpt = "auto",
@@ -27,12 +31,25 @@ def pseudo_label(
     threshold: ThresholdOpt = None,
     refine: RefineOpt = None,
     workers: WorkersOpt = 2,
-    homographies: Annotated[int, typer.Option(min=1, help="Random homographic views per image (besides the image itself).")] = 20,
-    tolerance: Annotated[float, typer.Option(min=0.0, help="Pixels: views agree on a line when the root of the summed squared endpoint distances is below this.")] = 10.0,
-    min_support: Annotated[float, typer.Option(min=0.0, max=1.0, help="Keep lines found in at least this fraction of the views that contain them.")] = 0.4,
-    agree_lsd: Annotated[float, typer.Option(min=0.0, max=1.0, help="Also run OpenCV LSD on the same views and keep only lines with at least this fraction of their length on its stable lines (0: off).")] = 0.0,
-    min_length: Annotated[float, typer.Option(min=0.0, help="Pixels (after --max-side): drop shorter lines from the labels.")] = 0.0,
-    max_side: Annotated[int, typer.Option(min=32, help="Reduce larger images to this longer side (pixels) before labelling.")] = 512,
+    homographies: Annotated[int, typer.Option(min=1,
+        help="Random homographic views per image (besides the image itself)."
+    )] = 20,
+    tolerance: Annotated[float, typer.Option(min=0.0,
+        help="Pixels: views agree on a line when the root of the summed squared endpoint distances is below this."
+    )] = 10.0,
+    min_support: Annotated[float, typer.Option(min=0.0, max=1.0,
+        help="Keep lines found in at least this fraction of the views that contain them."
+    )] = 0.4,
+    agree_lsd: Annotated[float, typer.Option(min=0.0, max=1.0,
+        help="Also run OpenCV LSD on the same views and keep only lines with at least this fraction of their "
+        "length on its stable lines (0: off)."
+    )] = 0.0,
+    min_length: Annotated[float, typer.Option(min=0.0,
+        help="Pixels (after --max-side): drop shorter lines from the labels."
+    )] = 0.0,
+    max_side: Annotated[int, typer.Option(min=32,
+        help="Reduce larger images to this longer side (pixels) before labelling."
+    )] = 512,
     seed: Annotated[int, typer.Option(help="Seeds the homographies (with each image's name).")] = 0,
 ) -> None:
     """Pseudo-label lines of unlabeled images by homographic adaptation (SOLD2/HAWPv3 style).

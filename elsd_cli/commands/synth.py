@@ -36,9 +36,16 @@ def wireframe(
     n: int = typer.Option(5000, "--n", help="Number of images."),
     size: int = typer.Option(512, "--size", help="Square image size in pixels."),
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same data)."),
-    val_fraction: float = typer.Option(0.1, "--val-fraction", help="Fraction of images in valid.json (1 = a test set only)."),
+    val_fraction: float = typer.Option(
+        0.1, "--val-fraction",
+        help="Fraction of images in valid.json (1 = a test set only).",
+    ),
     families: str = typer.Option("", "--families", help="Comma-separated subset of families (default: all)."),
-    held_out: bool = typer.Option(False, "--held-out", metavar=FLAG, help="Test set with held-out camera parameters: 3D scenes seen with a roll of 0.15-0.35 rad and a 35-48 degree field of view, ranges training never draws."),
+    held_out: bool = typer.Option(
+        False, "--held-out", metavar=FLAG,
+        help="Test set with held-out camera parameters: 3D scenes seen with a roll of 0.15-0.35 rad and a 35-48 "
+        "degree field of view, ranges training never draws.",
+    ),
 ) -> None:
     """Write a Wireframe-format dataset (L-CNN raw layout)."""
     from elsd_core.data.synthetic.families import FAMILIES

@@ -143,7 +143,8 @@ def test_huge_image(runner, tmp_path, fast_args):
     cv2.imwrite(str(tmp_path / "huge.jpg"), big)
     del big
     out = tmp_path / "o.h5"
-    r = run(runner, ["detect", str(tmp_path / "huge.jpg"), "-o", str(out), "--overlay-dir", str(tmp_path / "ov"), *fast_args])
+    r = run(runner, ["detect", str(tmp_path / "huge.jpg"), "-o", str(out),
+                     "--overlay-dir", str(tmp_path / "ov"), *fast_args])
     assert r.exit_code == 0, r.output
     with h5py.File(out, "r") as f:
         feat = read_features(f, "huge.jpg")

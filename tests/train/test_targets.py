@@ -100,7 +100,9 @@ def test_ncs_removes_fragment_midpoint():
     cfg = DecodeConfig(threshold=0.4)
     with_ncs = split_valid(decode(maps, cfg))[0]["lines"].numpy()
     without = split_valid(decode(maps, DecodeConfig(threshold=0.4, centerness_power=0)))[0]
-    mids = lambda lines: {tuple(np.rint(l.mean(0)).astype(int)) for l in lines}
+    def mids(lines):
+        return {tuple(np.rint(seg.mean(0)).astype(int)) for seg in lines}
+
     assert (20, 30) in mids(without["lines"].numpy())
     assert (20, 30) not in mids(with_ncs)
     assert {(50, 30), (30, 30)} <= mids(with_ncs)

@@ -60,7 +60,7 @@ def _agreement(scene, Kd=None):
     for x in range(len(fr)):
         for y in range(x + 1, min(len(fr), x + 3)):
             i, j = fr[x], fr[y]
-            (l0, e0, t0), (l1, e1, t1) = _gt_lines(scene, i), _gt_lines(scene, j)
+            (_, e0, t0), (_, e1, t1) = _gt_lines(scene, i), _gt_lines(scene, j)
             g = _depth_gt(scene, i, j, Kd)
             a0, a1 = amb[i], amb[j]
             ref = multiview_matches(e0, t0, e1, t1)

@@ -104,7 +104,8 @@ def test_cli_describe_and_match_take_the_backend(onnx_path, tmp_path):
     out = {}
     for tag, model, backend in [("t", "random:tiny", "torch"), ("o", str(onnx_path), "onnxruntime")]:
         r = runner.invoke(app, ["describe", str(tmp_path / "a.png"),
-                                "-o", str(tmp_path / f"d{tag}.h5"), "-m", model, "--backend", backend, "--workers", "0", *common])
+                                "-o", str(tmp_path / f"d{tag}.h5"), "-m", model, "--backend", backend,
+                                "--workers", "0", *common])
         assert r.exit_code == 0, r.output
         r = runner.invoke(app, ["match", str(tmp_path / "a.png"), str(tmp_path / "b.png"),
                                 "-o", str(tmp_path / f"m{tag}.h5"), "-m", model, "--backend", backend,

@@ -1,0 +1,14 @@
+"""The linter, as configured in pyproject.toml ([tool.ruff]: pycodestyle, pyflakes, a
+line length of 120 and a McCabe complexity of 15), over the whole repository."""
+import shutil
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_ruff_finds_nothing():
+    ruff = shutil.which("ruff")
+    assert ruff, "ruff is part of the dev extra: pip install -e '.[dev]'"
+    out = subprocess.run([ruff, "check", "--no-cache", "."], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
