@@ -8,7 +8,7 @@ import typer
 
 from elsd_cli.commands._common import FLAG, Command, Group
 from elsd_cli.commands import (
-    describe, detect, evaluate, export, info, match, pseudo_label, synth, train,
+    describe, detect, evaluate, export, info, match, merge, pseudo_label, synth, train,
 )
 
 app = typer.Typer(
@@ -36,6 +36,7 @@ app.command("detect", cls=Command)(detect.detect)
 app.command("describe", cls=Command)(describe.describe)
 app.command("match", cls=Command)(match.match)
 app.command("info", cls=Command)(info.info)
+app.command("merge", cls=Command)(merge.merge)
 app.command("train", cls=Command)(train.train)
 app.command("eval", cls=Command)(evaluate.evaluate)
 app.command("export", cls=Command)(export.export)
@@ -43,15 +44,20 @@ app.command("pseudo-label", cls=Command)(pseudo_label.pseudo_label)
 app.add_typer(synth.app, name="synth")
 
 
+OMP_VARIABLES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")
+
+
 def _thread_defaults() -> None:
     """Thread settings for a shared machine, set before torch is imported.
 
-    torch's OpenMP threads spin-wait between operations by default; beside another busy
-    process they then fight it for the cores (``elsd detect`` ran 4x slower with one of
-    two cores busy). Passive waiting gives the core back (docs/deployment.md has the
-    measured table). A value the user set wins.
+    torch's OpenMP threads spin-wait for about 300k iterations at every barrier (libgomp's
+    default); beside another busy process they then wait for each other's time slices
+    (``elsd detect`` ran 4x slower with one of two cores busy). Passive waiting gives the
+    core back at once (docs/deployment.md has the measured table). Nothing is changed when
+    the user set any of :data:`OMP_VARIABLES`.
     """
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    if not any(k in os.environ for k in OMP_VARIABLES):
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
 
 
 def main() -> None:

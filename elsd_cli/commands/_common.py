@@ -87,6 +87,50 @@ NewFileOpt = Annotated[
     ),
 ]
 
+EngineOpt = Annotated[
+    str,
+    typer.Option(
+        help="local: this process; ray: detector actors on a Ray cluster (--address; a local "
+        "Ray instance without it; needs pip install 'elsd\\[ray]'). Same output file either way.",
+    ),
+]
+AddressOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        help="--engine ray: the cluster to use: auto (the one `ray start --head` began on this "
+        "machine), ray://HOST:10001 or HOST:6379; default: start a local Ray instance.",
+        show_default=False,
+    ),
+]
+NumWorkersOpt = Annotated[
+    Optional[int],
+    typer.Option(
+        min=1, help="--engine ray: detector actors, each holding one model (default: as many as "
+        "the cluster's CPUs hold at --threads-per-worker, or one per GPU).", show_default=False,
+    ),
+]
+ThreadsPerWorkerOpt = Annotated[
+    Optional[int],
+    typer.Option(min=1, help="--engine ray: CPU threads (and Ray CPUs) per actor (default 1).",
+                 show_default=False),
+]
+GpusPerWorkerOpt = Annotated[
+    Optional[float],
+    typer.Option(
+        min=0.0, help="--engine ray: GPUs per actor (default: 1 when the cluster has GPUs and "
+        "--device is not cpu, else 0).", show_default=False,
+    ),
+]
+ShardOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        metavar="K/N",
+        help="Process only shard K of N (1 <= K <= N): the K-th of N contiguous blocks of the "
+        "image list sorted by key (e.g. a SLURM array task each; combine the parts with elsd merge).",
+        show_default=False,
+    ),
+]
+
 
 def say(message: str) -> None:
     """A one-line note on stderr (file names are printed literally)."""
@@ -126,12 +170,32 @@ BackendOpt = Annotated[
 ]
 
 
+def resolve_backend(model: str, backend: str) -> str:
+    """``auto`` -> onnxruntime for an ``.onnx`` model, else torch; others unchanged."""
+    if backend == "auto":
+        return "onnxruntime" if str(model).lower().endswith(".onnx") else "torch"
+    return backend
+
+
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    """``"K/N"`` -> (K, N), or a usage error (exit 2) unless 1 <= K <= N."""
+    if text is None:
+        return None
+    k, sep, n = text.partition("/")
+    try:
+        k_i, n_i = int(k), int(n)
+    except ValueError:
+        k_i = n_i = 0
+    if not sep or not 1 <= k_i <= n_i:
+        raise usage_error(f"--shard takes K/N with 1 <= K <= N (e.g. 2/8), got {text!r}")
+    return k_i, n_i
+
+
 def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None,
                   backend: str = "auto", refine: bool | None = None):
     """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
     (exit 2) with a one-line reason."""
-    if backend == "auto":
-        backend = "onnxruntime" if str(model).lower().endswith(".onnx") else "torch"
+    backend = resolve_backend(model, backend)
     if backend == "onnxruntime":
         return _load_onnx(model, device, input_size, threshold, max_lines, refine)
     if backend != "torch":

@@ -7,20 +7,35 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_overlay_dir, load_detector,
-    make_progress, out_console, say, sigterm_as_interrupt, usage_error,
+    make_progress, out_console, parse_shard, resolve_backend, say, sigterm_as_interrupt, usage_error,
 )
 
+ENGINES = ("local", "ray")
 
-def run_images(
-    *, command: str, inputs: list[str], output: Path, recursive: bool, model: str,
-    device: str, batch_size: int, workers: int, input_size, threshold, max_lines,
-    descriptors: bool, overlay_dir: Path | None, overwrite: bool, lines_from: Path | None = None,
-    backend: str = "torch", refine: bool | None = None,
-) -> None:
-    """List images, check every option, load the model, then (only then: bad usage leaves
-    nothing behind) run :func:`elsd_core.inference.pipeline.run_detection`, report."""
+
+def check_engine(engine: str, address, num_workers, threads_per_worker, gpus_per_worker) -> None:
+    """A usage error (exit 2) for an unknown engine, Ray options without ``--engine ray``,
+    or ``--engine ray`` without Ray installed (saying what to install)."""
+    if engine not in ENGINES:
+        raise usage_error(f"unknown engine {engine!r}; choose local or ray")
+    given = [name for name, v in (("--address", address), ("--num-workers", num_workers),
+                                  ("--threads-per-worker", threads_per_worker),
+                                  ("--gpus-per-worker", gpus_per_worker)) if v is not None]
+    if engine != "ray":
+        if given:
+            raise usage_error(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for --engine ray")
+        return
+    from elsd_core.inference.ray_engine import import_ray
+
+    try:
+        import_ray()
+    except ImportError as e:
+        raise usage_error(str(e)) from None
+
+
+def list_items(inputs: list[str], recursive: bool, shard: tuple[int, int] | None):
+    """The images of ``inputs`` (only shard K of N with ``shard=(K, N)``), or a usage error."""
     from elsd_core.data.images import InputError, has_subfolders, list_images
-    from elsd_core.io.h5 import ResultsFileError, open_results
 
     try:
         items = list_images(inputs, recursive=recursive)
@@ -29,23 +44,82 @@ def run_images(
     if not items:
         hint = " (use --recursive for sub-folders)" if not recursive and has_subfolders(inputs) else ""
         raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
-    if lines_from is not None:
-        if not Path(lines_from).is_file():
-            raise usage_error(f"--lines file {str(lines_from)!r} does not exist")
-        try:
-            open_results(lines_from, "r").close()
-        except ResultsFileError as e:
-            raise usage_error(f"--lines: {e}") from None
+    if shard is not None:
+        from elsd_core.inference.pipeline import shard as take_shard
+
+        items = take_shard(items, *shard)
+    return items
+
+
+def check_lines_file(lines_from: Path | None) -> None:
+    """A usage error unless the ``--lines`` file (if any) is a readable results file."""
+    from elsd_core.io.h5 import ResultsFileError, open_results
+
+    if lines_from is None:
+        return
+    if not Path(lines_from).is_file():
+        raise usage_error(f"--lines file {str(lines_from)!r} does not exist")
+    try:
+        open_results(lines_from, "r").close()
+    except ResultsFileError as e:
+        raise usage_error(f"--lines: {e}") from None
+
+
+def engine_runner(engine: str, *, model, backend, device, input_size, threshold, max_lines, refine,
+                  address, num_workers, threads_per_worker, gpus_per_worker):
+    """``(run, errors)``: the engine's ``run_detection(detector, items, output, **options)``
+    and the exceptions it reports on one line (exit 2)."""
+    from elsd_core.io.h5 import ResultsFileError
+
+    if engine != "ray":
+        from elsd_core.inference.pipeline import run_detection
+
+        return run_detection, (ResultsFileError,)
+    from elsd_core.inference.ray_engine import DetectorSpec, RayEngineError, run_detection_ray
+
+    threads = threads_per_worker or 1
+    spec = DetectorSpec(model=str(model), backend=resolve_backend(model, backend), device=device,
+                        input_size=input_size, threshold=threshold, max_lines=max_lines,
+                        refine=refine, threads=threads)
+
+    def run(detector, items, output, **kwargs):
+        return run_detection_ray(spec, items, output, detector=detector, address=address,
+                                 num_workers=num_workers, threads_per_worker=threads,
+                                 gpus_per_worker=gpus_per_worker, **kwargs)
+
+    return run, (ResultsFileError, RayEngineError)
+
+
+def run_images(
+    *, command: str, inputs: list[str], output: Path, recursive: bool, model: str,
+    device: str, batch_size: int, workers: int, input_size, threshold, max_lines,
+    descriptors: bool, overlay_dir: Path | None, overwrite: bool, lines_from: Path | None = None,
+    backend: str = "torch", refine: bool | None = None, shard: str | None = None,
+    engine: str = "local", address: str | None = None, num_workers: int | None = None,
+    threads_per_worker: int | None = None, gpus_per_worker: float | None = None,
+) -> None:
+    """List images, check every option, load the model, then (only then: bad usage leaves
+    nothing behind) run :func:`elsd_core.inference.pipeline.run_detection` (or, with
+    ``engine="ray"``, :func:`elsd_core.inference.ray_engine.run_detection_ray`), report."""
+    part = parse_shard(shard)
+    check_engine(engine, address, num_workers, threads_per_worker, gpus_per_worker)
+    items = list_items(inputs, recursive, part)
+    check_lines_file(lines_from)
     # Fail on an unwritable output before loading the model.
     check_output(output)
     if overlay_dir is not None:
         check_overlay_dir(overlay_dir)
 
-    detector = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
+    # With Ray the driver's copy only checks the model and gives the run's settings: on the
+    # CPU (the driver needs no GPU; the actors use --device).
+    detector = load_detector(model, "cpu" if engine == "ray" else device,
+                             input_size, threshold, max_lines, backend, refine)
     if descriptors and not getattr(detector, "has_descriptors", True):
         raise usage_error(f"model {detector.name!r} has no descriptor branch")
-
-    from elsd_core.inference.pipeline import run_detection
+    run_detection, engine_errors = engine_runner(
+        engine, model=model, backend=backend, device=device, input_size=input_size, threshold=threshold,
+        max_lines=max_lines, refine=refine, address=address, num_workers=num_workers,
+        threads_per_worker=threads_per_worker, gpus_per_worker=gpus_per_worker)
 
     progress = make_progress("img")
     state = {"task": None}
@@ -62,7 +136,6 @@ def run_images(
     def on_overlay_error(key: str, reason: str) -> None:
         say(f"overlay of {key!r} not written: {reason}")
 
-    summary = None
     try:
         with sigterm_as_interrupt(), progress:
             summary = run_detection(
@@ -72,15 +145,18 @@ def run_images(
                 on_start=on_start, on_image=on_image, on_error=on_error,
                 on_overlay_error=on_overlay_error,
             )
-    except ResultsFileError as e:
+    except engine_errors as e:
         raise usage_error(str(e)) from None
     except KeyboardInterrupt:
         say(f"interrupted: finished images are saved in {str(output)!r}; "
             f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
         raise typer.Exit(EXIT_INTERRUPTED) from None
+    report(command, summary, output, overlay_dir)
 
+
+def report(command: str, s, output: Path, overlay_dir: Path | None) -> None:
+    """Print a run's summary lines; exit 1 if some images (or overlays) failed."""
     con = out_console()
-    s = summary
     mean = s.lines / s.processed if s.processed else 0.0
     con.print(
         f"{command}: {s.processed} images processed, {s.skipped} already in the file, "

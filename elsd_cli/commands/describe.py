@@ -8,7 +8,8 @@ import typer
 
 from elsd_cli.commands._common import (
     BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
-    RefineOpt, ThresholdOpt, WorkersOpt,
+    RefineOpt, ThresholdOpt, WorkersOpt, AddressOpt, EngineOpt, GpusPerWorkerOpt, NumWorkersOpt, ShardOpt,
+    ThreadsPerWorkerOpt,
 )
 
 
@@ -17,10 +18,13 @@ def describe(
         list[str],
         typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg').", show_default=False),
     ],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Features file (HDF5); added to if it exists (see --overwrite).")] = Path("features.h5"),
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Features file (HDF5); added to if it exists (see --overwrite).")
+    ] = Path("features.h5"),
     lines: Annotated[
         Optional[Path],
-        typer.Option("--lines", help="Describe the lines stored in this HDF5 file (from elsd detect or another detector) instead of detecting."),
+        typer.Option("--lines", help="Describe the lines stored in this HDF5 file (from elsd detect or another "
+                     "detector) instead of detecting."),
     ] = None,
     recursive: RecursiveOpt = False,
     model: ModelOpt = "default",
@@ -37,6 +41,12 @@ def describe(
     ] = None,
     overwrite: NewFileOpt = False,
     backend: BackendOpt = "auto",
+    shard: ShardOpt = None,
+    engine: EngineOpt = "local",
+    address: AddressOpt = None,
+    num_workers: NumWorkersOpt = None,
+    threads_per_worker: ThreadsPerWorkerOpt = None,
+    gpus_per_worker: GpusPerWorkerOpt = None,
 ) -> None:
     """Compute line descriptors and write lines, scores and descriptors to an HDF5 file.
 
@@ -45,6 +55,8 @@ def describe(
     to the input folder) and only described. The file may come from any program: each
     image group needs only lines (N,2,2) xy in original pixels; scores (N,) are copied
     (1 where there are none). See docs/conventions.md.
+
+    --engine ray and --shard K/N work as with elsd detect (docs/scale.md).
 
     Exit codes: 0 all images written, 1 some failed, 2 bad usage, 130 interrupted.
     """
@@ -56,4 +68,6 @@ def describe(
         threshold=threshold, max_lines=max_lines, descriptors=True,
         overlay_dir=overlay_dir, overwrite=overwrite, lines_from=lines, backend=backend,
         refine=refine,
+        shard=shard, engine=engine, address=address, num_workers=num_workers,
+        threads_per_worker=threads_per_worker, gpus_per_worker=gpus_per_worker,
     )

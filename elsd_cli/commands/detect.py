@@ -8,16 +8,20 @@ import typer
 
 from elsd_cli.commands._common import (
     FLAG, BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
-    RefineOpt, ThresholdOpt, WorkersOpt,
+    RefineOpt, ThresholdOpt, WorkersOpt, AddressOpt, EngineOpt, GpusPerWorkerOpt, NumWorkersOpt, ShardOpt,
+    ThreadsPerWorkerOpt,
 )
 
 
 def detect(
     inputs: Annotated[
         list[str],
-        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg'); or video files or patterns ('clips/*.mp4'; one group per frame).", show_default=False),
+        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg'); or video files or "
+                       "patterns ('clips/*.mp4'; one group per frame).", show_default=False),
     ],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Results file (HDF5); added to if it exists (see --overwrite).")] = Path("lines.h5"),
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Results file (HDF5); added to if it exists (see --overwrite).")
+    ] = Path("lines.h5"),
     recursive: RecursiveOpt = False,
     model: ModelOpt = "default",
     device: DeviceOpt = "auto",
@@ -38,6 +42,12 @@ def detect(
     ] = None,
     overwrite: NewFileOpt = False,
     backend: BackendOpt = "auto",
+    shard: ShardOpt = None,
+    engine: EngineOpt = "local",
+    address: AddressOpt = None,
+    num_workers: NumWorkersOpt = None,
+    threads_per_worker: ThreadsPerWorkerOpt = None,
+    gpus_per_worker: GpusPerWorkerOpt = None,
     every: Annotated[int, typer.Option(min=1, help="Videos: process every N-th frame (0, N, 2N, ...).")] = 1,
     overlay_video: Annotated[
         Optional[Path], typer.Option(help="Videos: write the frames with their lines as a video (.mp4 or .avi).")
@@ -54,6 +64,10 @@ def detect(
     A video (clip.mp4) gives one group per frame, "clip.mp4/000123" (frame index);
     frames already in the file are skipped in the same way.
 
+    --engine ray runs the detector in Ray actors (on a cluster with --address, else on a
+    local Ray instance) into the same file; --shard K/N processes one part of the images
+    (elsd merge combines the parts). See docs/scale.md.
+
     Exit codes: 0 all images written, 1 some failed, 2 bad usage, 130 interrupted.
     """
     from elsd_cli.commands._common import usage_error
@@ -63,6 +77,8 @@ def detect(
     if videos:
         if len(videos) != len(inputs):
             raise usage_error("give videos and images in separate runs")
+        if engine != "local" or shard is not None:
+            raise usage_error("--engine ray and --shard are for image inputs (run videos with the local engine)")
         try:
             videos = expand_video_inputs(videos)
         except FileNotFoundError as e:
@@ -85,4 +101,6 @@ def detect(
         device=device, batch_size=batch_size, workers=workers, input_size=input_size,
         threshold=threshold, max_lines=max_lines, descriptors=descriptors,
         overlay_dir=overlay_dir, overwrite=overwrite, backend=backend, refine=refine,
+        shard=shard, engine=engine, address=address, num_workers=num_workers,
+        threads_per_worker=threads_per_worker, gpus_per_worker=gpus_per_worker,
     )

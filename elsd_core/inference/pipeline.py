@@ -6,13 +6,25 @@ written one batch at a time (:class:`elsd_core.io.h5.ResultsFile`), images alrea
 file are skipped (``overwrite`` starts a new file instead), overlays missing for images
 already in the file are drawn from their stored lines, and a bad image is reported through
 ``on_error`` and skipped without stopping the run.
+
+The steps are kept apart so that every engine shares them (as hloc's ``match_features``
+keeps its work queue and writer apart from ``main``):
+
+- :func:`open_run`: check and open the output, plan the work (skip, ``--lines``, overlays);
+- :func:`work_batches`: the local work queue (decoded images -> batches);
+- :func:`infer_batch`: a batch of decoded images -> one :class:`Outcome` per image (what a
+  local loop or a Ray actor runs);
+- :class:`ResultsWriter`: the one writer (records, counts, overlays, progress hooks);
+- :func:`run_local` / :func:`run_detection`: the single-process loop;
+  :func:`elsd_core.inference.ray_engine.run_detection_ray` the Ray one.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -205,6 +217,24 @@ def given_lines(lines_file, key: str, loaded: LoadedImage, name: str) -> tuple[n
     return _to_decoded(lines, loaded), scores
 
 
+def overlay_missing(folder: str | Path, key: str) -> bool:
+    """True if ``key`` has no overlay under ``folder`` yet (overlays are written whole or not
+    at all)."""
+    return not (Path(folder) / overlay_name(key)).is_file()
+
+
+def draw_overlay(folder: str | Path, key: str, image: np.ndarray, lines: np.ndarray, scores) -> None:
+    """Write the overlay PNG of one image under ``folder`` (:func:`overlay_name`).
+
+    Args:
+        image: (h, w, 3) uint8 RGB, as decoded.
+        lines: (N, 2, 2) xy in the pixels of ``image``; scores: (N,).
+    """
+    from elsd_core.io.viz import draw_lines, save_png
+
+    save_png(Path(folder) / overlay_name(key), draw_lines(image, lines, scores))
+
+
 class _Overlays:
     """Writes overlay PNGs under ``folder`` (:func:`overlay_name`) on one background
     thread, at most ``pending`` queued; counts them into ``summary`` and reports each
@@ -216,16 +246,9 @@ class _Overlays:
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="elsd-overlay")
         self.jobs: list[tuple[str, bool, Future]] = []
 
-    def missing(self, key: str) -> bool:
-        """True if ``key`` has no overlay yet (overlays are written whole or not at all)."""
-        return not (self.folder / overlay_name(key)).is_file()
-
     def submit(self, key: str, image: np.ndarray, lines: np.ndarray, scores, from_file=False) -> None:
         """Queue the overlay of one image (``lines`` in the pixels of ``image``)."""
-        from elsd_core.io.viz import draw_lines, save_png
-
-        path = self.folder / overlay_name(key)
-        job = self.pool.submit(lambda: save_png(path, draw_lines(image, lines, scores)))
+        job = self.pool.submit(draw_overlay, self.folder, key, image, lines, scores)
         self.jobs.append((key, from_file, job))
         self.drain(self.pending)
 
@@ -249,17 +272,167 @@ class _Overlays:
             self.pool.shutdown(wait=True)
 
 
-class _Runner:
-    """One :func:`run_detection` call after its checks: infers batches, writes them,
-    queues overlays, reports failures."""
+# --------------------------------------------------------------------------- the work: batch -> outcomes
 
-    def __init__(self, detector, results: ResultsFile, summary: RunSummary, *,
-                 descriptors: bool, lines_file, lines_name: str, hooks: dict):
-        self.detector, self.results, self.summary = detector, results, summary
-        self.descriptors, self.lines_file, self.lines_name = descriptors, lines_file, lines_name
-        self.hooks = hooks
+
+@dataclass
+class Outcome:
+    """What became of one image of a batch (:func:`infer_batch`; a Ray worker's output row).
+
+    ``record`` is what :meth:`ResultsFile.write_images` takes: ``key``, ``lines`` (N, 2, 2)
+    xy in original pixels, ``scores`` (N,), ``image_size`` (w, h) and, with descriptors,
+    ``descriptors`` (N, D); or None, with ``error`` a one-line reason. ``lines`` are the same
+    (N, 2, 2) lines in the pixels of the decoded image (what its overlay is drawn from).
+
+    ``redrawn`` marks an image already in the file, decoded only to draw its overlay.
+    ``overlay_written`` / ``overlay_error``: set when the worker drew the overlay itself
+    (Ray workers do; the local loop queues overlays on the writer's side instead).
+    """
+
+    key: str
+    record: dict | None = None
+    error: str | None = None
+    lines: np.ndarray | None = None
+    redrawn: bool = False
+    overlay_written: bool = False
+    overlay_error: str | None = None
+
+    @property
+    def n_lines(self) -> int:
+        """Lines written (or drawn, for ``redrawn``); -1 for an image that failed."""
+        if self.record is not None:
+            return len(self.record["scores"])
+        if self.redrawn and self.lines is not None:
+            return len(self.lines)
+        return -1
+
+
+def _detect(detector, batch: list[LoadedImage], descriptors: bool) -> list[dict | str]:
+    """The detector's results for each image, or a one-line reason for one that fails."""
+    try:
+        return list(detector.detect_batch([b.image for b in batch], descriptors=descriptors))
+    except Exception:  # noqa: BLE001 - isolate the image that fails, below
+        if len(batch) == 1:
+            raise
+    outs: list[dict | str] = []
+    for b in batch:
+        try:
+            outs.append(detector.detect(b.image, descriptors=descriptors))
+        except Exception as e:  # noqa: BLE001
+            outs.append(f"detection failed: {_reason(e)}")
+    return outs
+
+
+def _describe(detector, batch: list[LoadedImage], lines_file, lines_name: str) -> list[dict | str]:
+    """Descriptors of the given lines of each image, or a one-line reason for one that fails."""
+    outs: list[dict | str] = []
+    for b in batch:
+        try:
+            lines, scores = given_lines(lines_file, b.item.key, b, lines_name)
+        except GivenLinesError as e:
+            outs.append(str(e))
+            continue
+        try:
+            desc = _numpy(detector.describe(b.image, lines))
+        except Exception as e:  # noqa: BLE001
+            outs.append(f"description failed: {_reason(e)}")
+            continue
+        outs.append({"lines": lines, "scores": scores, "descriptors": desc})
+    return outs
+
+
+def infer_batch(detector, batch: Sequence[LoadedImage], *, descriptors: bool = False,
+                lines_file=None, lines_name: str = "") -> list[Outcome]:
+    """Detect (or describe) one batch of decoded images: what a worker of any engine runs.
+
+    Args:
+        detector: a :class:`elsd_core.inference.detector.Detector` (or a backend with its
+            interface).
+        batch: decoded images (``image`` (h, w, 3) uint8 RGB, ``original_size`` (w, h));
+            an image with ``error`` set gives a failed outcome.
+        descriptors: also compute descriptors, (N, D) per image.
+        lines_file: an open ``--lines`` results file: describe its lines (:func:`given_lines`)
+            instead of detecting; ``lines_name`` names it in messages.
+    Returns:
+        one :class:`Outcome` per image, in order; a failure of the whole batch fails each
+        of its images with the reason.
+    """
+    verb = "description" if lines_file is not None else "detection"
+    good = [b for b in batch if b.error is None]
+    try:
+        outs = (_describe(detector, good, lines_file, lines_name) if lines_file is not None
+                else _detect(detector, good, descriptors))
+    except Exception as e:  # noqa: BLE001
+        outs = [f"{verb} failed: {_reason(e)}"] * len(good)
+    by_key: dict[str, dict | str] = {b.item.key: res for b, res in zip(good, outs)}
+    outcomes = []
+    for b in batch:
+        key = b.item.key
+        res = b.error if b.error is not None else by_key[key]
+        if isinstance(res, str):
+            outcomes.append(Outcome(key, error=res))
+            continue
+        lines_dec = np.asarray(_numpy(res["lines"]), np.float32).reshape(-1, 2, 2)
+        scores = np.asarray(_numpy(res["scores"]), np.float32).reshape(-1)
+        rec = {"key": key, "lines": _to_original(lines_dec, b), "scores": scores,
+               "image_size": b.original_size}
+        if descriptors:
+            rec["descriptors"] = np.asarray(_numpy(res["descriptors"]), np.float32)
+        outcomes.append(Outcome(key, record=rec, lines=lines_dec))
+    return outcomes
+
+
+# --------------------------------------------------------------------------- the work queue
+
+
+def work_batches(frames: Iterable[LoadedImage], redraw: set[str], batch_size: int
+                 ) -> Iterator[tuple[str, list[LoadedImage]]]:
+    """The local loop's work queue: decoded images grouped into ``(kind, images)``.
+
+    ``kind`` is ``"infer"`` (a batch of up to ``batch_size`` images to detect or describe),
+    ``"redraw"`` (images in ``redraw``: already in the file, decoded to draw their missing
+    overlays) or ``"unreadable"`` (one image that could not be decoded), in the order in
+    which they become ready.
+    """
+    n = max(1, batch_size)
+    batch: list[LoadedImage] = []
+    again: list[LoadedImage] = []
+    for loaded in frames:
+        if loaded.error is not None:
+            yield "unreadable", [loaded]
+            continue
+        (again if loaded.item.key in redraw else batch).append(loaded)
+        if len(batch) >= n:
+            yield "infer", batch
+            batch = []
+        if len(again) >= n:
+            yield "redraw", again
+            again = []
+    if batch:
+        yield "infer", batch
+    if again:
+        yield "redraw", again
+
+
+# --------------------------------------------------------------------------- the writer
+
+
+class ResultsWriter:
+    """The single writer of a run, fed by the local loop and by the Ray engine alike:
+    writes the records of each batch in one :meth:`ResultsFile.write_images` call (so the
+    file is complete between batches), counts into ``summary``, queues overlays (local
+    runs), reports through the progress hooks.
+
+    Args:
+        results: the open :class:`ResultsFile`; model: the model name stored per group.
+        hooks: ``on_image(key, n_lines)``, ``on_error(key, reason)``,
+            ``on_overlay_error(key, reason)`` (each optional).
+    """
+
+    def __init__(self, results: ResultsFile, summary: RunSummary, *, model: str, hooks: dict | None = None):
+        self.results, self.summary, self.model = results, summary, model
+        self.hooks = hooks or {}
         self.overlays: _Overlays | None = None
-        self.verb = "description" if lines_file is not None else "detection"
 
     def fail(self, key: str, reason: str) -> None:
         """An image not written to the file."""
@@ -276,105 +449,46 @@ class _Runner:
             self.hooks["on_error"](key, f"overlay not written: {reason}")
 
     def image_done(self, key: str, n_lines: int) -> None:
+        """One image finished (``n_lines`` -1: it failed)."""
         if self.hooks.get("on_image"):
             self.hooks["on_image"](key, n_lines)
 
-    def with_lines(self, todo: list[ImageItem]) -> list[ImageItem]:
-        """``todo`` less the images without lines in the ``--lines`` file (failed)."""
-        keep = []
-        for it in todo:
-            if has_image(self.lines_file, it.key):
-                keep.append(it)
-            else:
-                self.fail(it.key, f"no lines for it in {self.lines_name!r}")
-        return keep
+    def unreadable(self, loaded: LoadedImage, in_file: bool) -> None:
+        """An image that could not be decoded (``in_file``: only its overlay was wanted)."""
+        (self.fail_overlay if in_file else self.fail)(loaded.item.key, loaded.error)
+        self.image_done(loaded.item.key, -1)
 
-    def run(self, frames: Iterable[LoadedImage], redraw: set[str], batch_size: int) -> None:
-        """Detect (or describe) the loaded images in batches; only draw the overlays of
-        those in ``redraw`` (already in the file) from their stored lines."""
-        n = max(1, batch_size)
-        batch: list[LoadedImage] = []
-        again: list[LoadedImage] = []
-        for loaded in frames:
-            key = loaded.item.key
-            if loaded.error is not None:
-                (self.fail_overlay if key in redraw else self.fail)(key, loaded.error)
-                self.image_done(key, -1)
-                continue
-            (again if key in redraw else batch).append(loaded)
-            if len(batch) >= n:
-                self.process(batch)
-                batch = []
-            if len(again) >= n:
-                self.redraw(again)
-                again = []
-        if batch:
-            self.process(batch)
-        if again:
-            self.redraw(again)
+    def _count_overlay(self, o: Outcome) -> None:
+        if o.overlay_error is not None:
+            self.fail_overlay(o.key, o.overlay_error)
+        elif o.overlay_written:
+            self.summary.overlays += 1
+            self.summary.overlays_from_file += int(o.redrawn)
 
-    def describe(self, batch: list[LoadedImage]) -> list[dict | None]:
-        """Descriptors of the given lines of each image (None for one that fails)."""
-        outs: list[dict | None] = []
-        for b in batch:
-            try:
-                lines, scores = given_lines(self.lines_file, b.item.key, b, self.lines_name)
-            except GivenLinesError as e:
-                self.fail(b.item.key, str(e))
-                outs.append(None)
+    def write(self, outcomes: Sequence[Outcome], images: Sequence[LoadedImage] | None = None) -> None:
+        """Write one batch of outcomes: failures reported, records written (one file open),
+        then each image counted, its overlay queued (local runs: from ``images``, the
+        decoded images of the outcomes, if the writer has overlays) and reported done."""
+        for o in outcomes:
+            if o.record is None and not o.redrawn:
+                self.fail(o.key, o.error or "failed")
+                self.image_done(o.key, -1)
+            elif o.redrawn and o.error is not None:
+                self.fail_overlay(o.key, o.error)
+                self.image_done(o.key, -1)
+        written = [o for o in outcomes if o.record is not None]
+        self.results.write_images([o.record for o in written], model=self.model)
+        decoded = {b.item.key: b for b in images or ()}
+        for o in outcomes:
+            if o.record is None and not (o.redrawn and o.error is None):
                 continue
-            try:
-                desc = _numpy(self.detector.describe(b.image, lines))
-            except Exception as e:  # noqa: BLE001
-                self.fail(b.item.key, f"description failed: {_reason(e)}")
-                outs.append(None)
-                continue
-            outs.append({"lines": lines, "scores": scores, "descriptors": desc})
-        return outs
-
-    def detect(self, batch: list[LoadedImage]) -> list[dict | None]:
-        """The detector's results for each image (None for one that fails)."""
-        try:
-            return list(self.detector.detect_batch([b.image for b in batch], descriptors=self.descriptors))
-        except Exception:  # noqa: BLE001 - isolate the image that fails, below
-            if len(batch) == 1:
-                raise
-        outs: list[dict | None] = []
-        for b in batch:
-            try:
-                outs.append(self.detector.detect(b.image, descriptors=self.descriptors))
-            except Exception as e:  # noqa: BLE001
-                self.fail(b.item.key, f"detection failed: {_reason(e)}")
-                outs.append(None)
-        return outs
-
-    def process(self, batch: list[LoadedImage]) -> None:
-        """Infer one batch, write its results, queue its overlays."""
-        try:
-            outs = self.describe(batch) if self.lines_file is not None else self.detect(batch)
-        except Exception as e:  # noqa: BLE001
-            for b in batch:
-                self.fail(b.item.key, f"{self.verb} failed: {_reason(e)}")
-            return
-        records, done = [], []
-        for b, res in zip(batch, outs):
-            if res is None:
-                continue
-            lines_dec = np.asarray(_numpy(res["lines"]), np.float32).reshape(-1, 2, 2)
-            scores = np.asarray(_numpy(res["scores"]), np.float32).reshape(-1)
-            rec = {"key": b.item.key, "lines": _to_original(lines_dec, b), "scores": scores,
-                   "image_size": b.original_size}
-            if self.descriptors:
-                rec["descriptors"] = np.asarray(_numpy(res["descriptors"]), np.float32)
-            records.append(rec)
-            done.append((b, lines_dec, scores))
-        self.results.write_images(records, model=str(self.detector.name))
-        for b, lines_dec, scores in done:
-            self.summary.processed += 1
-            self.summary.lines += len(scores)
-            if self.overlays is not None:
-                self.overlays.submit(b.item.key, b.image, lines_dec, scores)
-            self.image_done(b.item.key, len(scores))
+            if o.record is not None:
+                self.summary.processed += 1
+                self.summary.lines += o.n_lines
+            self._count_overlay(o)
+            if self.overlays is not None and o.key in decoded and o.record is not None:
+                self.overlays.submit(o.key, decoded[o.key].image, o.lines, o.record["scores"])
+            self.image_done(o.key, o.n_lines)
 
     def redraw(self, batch: list[LoadedImage]) -> None:
         """Overlays of images already in the file, from their stored lines (no network)."""
@@ -384,6 +498,117 @@ class _Runner:
             lines = _to_decoded(feat["lines"], b)
             self.overlays.submit(b.item.key, b.image, lines, feat["scores"], from_file=True)
             self.image_done(b.item.key, len(lines))
+
+
+# --------------------------------------------------------------------------- one run's set-up
+
+
+@dataclass
+class Run:
+    """A run after its checks (:func:`open_run`): the output open, the work planned.
+
+    ``todo``: the items to detect (or describe), in input order; ``redraw``: keys of items
+    already in the file whose overlay is missing; ``stream``: the items to decode (``todo``
+    and those of ``redraw``), in input order.
+    """
+
+    writer: ResultsWriter
+    summary: RunSummary
+    settings: dict
+    descriptors: bool
+    todo: list[ImageItem]
+    redraw: set[str]
+    stream: list[ImageItem]
+    lines_file: object = None
+    lines_name: str = ""
+
+
+def run_settings(detector, descriptors: bool, lines_from: str | Path | None = None) -> dict:
+    """The ``settings`` a run of ``detector`` stores (:func:`detector_settings`, plus the
+    ``--lines`` file's name when describing given lines)."""
+    settings = detector_settings(detector, descriptors or lines_from is not None)
+    if lines_from is not None:
+        settings["lines_from"] = Path(lines_from).name
+    return settings
+
+
+@contextlib.contextmanager
+def open_run(detector, items: Sequence[ImageItem], output: str | Path, *, descriptors: bool = False,
+             lines_from: str | Path | None = None, overlay_dir: str | Path | None = None,
+             overwrite: bool = False, created_by: str = "elsd_core.inference.pipeline",
+             hooks: dict | None = None, queue_overlays: bool = True) -> Iterator[Run]:
+    """Check and open a run's output and plan its work; closes what it opened on exit.
+
+    The steps shared by every engine: the output checked to hold only results of these
+    settings (or started anew with ``overwrite``), images already in it skipped, images
+    without lines in the ``lines_from`` file failed, overlays missing for images in the
+    file planned. With ``queue_overlays`` the writer draws overlays (on a background
+    thread); without, the workers draw them (Ray).
+
+    Raises:
+        ResultsFileError: as :func:`run_detection`.
+    """
+    describe_only = lines_from is not None
+    descriptors = descriptors or describe_only
+    settings = run_settings(detector, descriptors, lines_from)
+    output = Path(output)
+    if describe_only and output.exists() and Path(lines_from).resolve() == output.resolve():
+        raise ResultsFileError("the output file must differ from the --lines file")
+    lines_file = open_results(lines_from, "r") if describe_only else None
+    lines_name = Path(lines_from).name if describe_only else ""
+    writer = None
+    try:
+        results = _open_output(output, settings, overwrite, created_by)
+        summary = RunSummary(total=len(items))
+        writer = ResultsWriter(results, summary, model=str(detector.name), hooks=hooks)
+        todo = [it for it in items if it.key not in results.images]
+        summary.skipped = len(items) - len(todo)
+        if lines_file is not None:
+            keep = []
+            for it in todo:
+                if has_image(lines_file, it.key):
+                    keep.append(it)
+                else:
+                    writer.fail(it.key, f"no lines for it in {lines_name!r}")
+            todo = keep
+        if overlay_dir is not None and queue_overlays:
+            writer.overlays = _Overlays(Path(overlay_dir), summary, writer.fail_overlay)
+        redraw = ({it.key for it in items if it.key in results.images and overlay_missing(overlay_dir, it.key)}
+                  if overlay_dir is not None else set())
+        wanted = {it.key for it in todo} | redraw
+        stream = [it for it in items if it.key in wanted]
+        yield Run(writer, summary, settings, descriptors, todo, redraw, stream, lines_file, lines_name)
+    finally:
+        if writer is not None and writer.overlays is not None:
+            writer.overlays.close()
+        if lines_file is not None:
+            lines_file.close()
+
+
+def run_local(detector, run: Run, frames: Iterable[LoadedImage], batch_size: int) -> None:
+    """The single-process loop: decoded images from ``frames`` (those of ``run.stream``)
+    through :func:`work_batches`, :func:`infer_batch` and the run's writer."""
+    writer = run.writer
+    for kind, batch in work_batches(frames, run.redraw, batch_size):
+        if kind == "unreadable":
+            writer.unreadable(batch[0], in_file=batch[0].item.key in run.redraw)
+        elif kind == "redraw":
+            writer.redraw(batch)
+        else:
+            outcomes = infer_batch(detector, batch, descriptors=run.descriptors,
+                                   lines_file=run.lines_file, lines_name=run.lines_name)
+            writer.write(outcomes, batch)
+
+
+def shard(items: Sequence[ImageItem], k: int, n: int) -> list[ImageItem]:
+    """Shard ``k`` of ``n`` (1 <= k <= n) of ``items``: the ``k``-th of ``n`` contiguous
+    blocks of the items sorted by key, block sizes differing by at most one. Deterministic:
+    the same items give the same shards on every machine, and the ``n`` shards together are
+    the items, each once."""
+    if not 1 <= k <= n:
+        raise ValueError(f"shard {k}/{n}: need 1 <= K <= N")
+    ordered = sorted(items, key=lambda it: it.key)
+    return ordered[(k - 1) * len(ordered) // n : k * len(ordered) // n]
 
 
 def run_detection(
@@ -407,6 +632,12 @@ def run_detection(
 ) -> RunSummary:
     """Detect (and optionally describe) lines in ``items`` and write them to ``output``.
 
+    The steps: :func:`open_run` (check the output, plan the work), decode
+    (:func:`elsd_core.data.images.iter_images` in threads, overlapping inference), then
+    :func:`run_local` (:func:`work_batches` -> :func:`infer_batch` -> :class:`ResultsWriter`).
+    :func:`elsd_core.inference.ray_engine.run_detection_ray` runs the same steps on a Ray
+    cluster.
+
     Args:
         detector: an :class:`elsd_core.inference.detector.Detector` (anything with ``detect_batch``,
             ``detect``, ``describe``, ``name``, ``config``).
@@ -426,7 +657,7 @@ def run_detection(
             still written in original pixels.
         on_start(n), on_image(key, n_lines), on_error(key, reason): progress hooks; ``n``
             counts the images to decode (to process, or to draw an overlay of);
-            ``n_lines`` is -1 for an image that cannot be decoded.
+            ``n_lines`` is -1 for an image that failed (not decodable, or its inference failed).
         on_overlay_error(key, reason): an overlay not written (default: ``on_error`` with
             ``"overlay not written: ..."``); such images are in ``overlay_failed``, not
             ``failed``, and a later run with ``overlay_dir`` writes them.
@@ -441,42 +672,16 @@ def run_detection(
             ``overwrite`` is False. Nothing is created or changed then.
     """
     t_start = time.perf_counter()
-    describe_only = lines_from is not None
-    descriptors = descriptors or describe_only
-    settings = detector_settings(detector, descriptors)
-    if describe_only:
-        settings["lines_from"] = Path(lines_from).name
-    output = Path(output)
-    if describe_only and output.exists() and Path(lines_from).resolve() == output.resolve():
-        raise ResultsFileError("the output file must differ from the --lines file")
-    lines_file = open_results(lines_from, "r") if describe_only else None
-    overlays = None
-    try:
-        results = _open_output(output, settings, overwrite, created_by)
-        summary = RunSummary(total=len(items))
-        hooks = {"on_image": on_image, "on_error": on_error, "on_overlay_error": on_overlay_error}
-        runner = _Runner(detector, results, summary, descriptors=descriptors, lines_file=lines_file,
-                         lines_name=Path(lines_from).name if describe_only else "", hooks=hooks)
-        todo = [it for it in items if it.key not in results.images]
-        summary.skipped = len(items) - len(todo)
-        if lines_file is not None:
-            todo = runner.with_lines(todo)
-        if overlay_dir is not None:
-            overlays = runner.overlays = _Overlays(Path(overlay_dir), summary, runner.fail_overlay)
-        redraw = ({it.key for it in items if it.key in results.images and overlays.missing(it.key)}
-                  if overlays is not None else set())
-        wanted = {it.key for it in todo} | redraw
-        stream = [it for it in items if it.key in wanted]
+    hooks = {"on_image": on_image, "on_error": on_error, "on_overlay_error": on_overlay_error}
+    with open_run(detector, items, output, descriptors=descriptors, lines_from=lines_from,
+                  overlay_dir=overlay_dir, overwrite=overwrite, created_by=created_by,
+                  hooks=hooks) as run:
         if on_start:
-            on_start(len(stream))
-        frames = (source(stream) if source is not None
-                  else iter_images(stream, workers=workers, max_pixels=max_pixels))
-        runner.run(frames, redraw, batch_size)
-    finally:
-        if overlays is not None:
-            overlays.close()
-        if lines_file is not None:
-            lines_file.close()
+            on_start(len(run.stream))
+        frames = (source(run.stream) if source is not None
+                  else iter_images(run.stream, workers=workers, max_pixels=max_pixels))
+        run_local(detector, run, frames, batch_size)
+    summary = run.summary
     summary.seconds = time.perf_counter() - t_start
-    summary.write_seconds = results.write_seconds
+    summary.write_seconds = run.writer.results.write_seconds
     return summary
