@@ -57,9 +57,24 @@ def _print(result, console) -> None:
     console.print(result.description, highlight=False)
 
 
+def _prepare_output(output_dir: Path, dataset: str, root: Path, description: str, limit, pairs) -> Path:
+    """``config.json`` of a matching evaluation in ``output_dir``; its predictions file."""
+    from elsd_core import __version__
+    from elsd_core.evaluation.pipeline import EvalDirError, prepare_run
+
+    config = {"task": "matching", "dataset": dataset, "data_root": str(Path(root).resolve()),
+              "method": description, "limit": limit, "pairs": None if pairs is None else str(pairs),
+              "elsd_version": __version__}
+    try:
+        return prepare_run(output_dir, config)
+    except EvalDirError as e:
+        raise fail(str(e)) from None
+
+
 def run_matching(dataset: str, data_root: Path | None, method: str, model: str | None,
                  input_size: int | None, device: str, pairs: Path | None, limit: int | None,
-                 json_out: Path | None, plot_dir: Path | None, refine: bool | None = None) -> None:
+                 json_out: Path | None, plot_dir: Path | None, refine: bool | None = None,
+                 output_dir: Path | None = None) -> None:
     """Evaluate line matching; see docs/matching.md. Exit 2 with one line on bad usage."""
     from rich.console import Console
 
@@ -85,13 +100,20 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
                 raise fail("--pairs is for --dataset scannet (homography pairs come from a seed)")
             n, samples = homography_samples(root, limit)
         m = make_matching_method(method, model, input_size, device, refine)
+        cache = None
+        if output_dir is not None:
+            cache = _prepare_output(output_dir, dataset, root, m.description, limit, pairs)
         with make_progress("pair") as progress:
             task = progress.add_task(f"{method} {dataset}", total=n)
             result = evaluate_matching(samples, m, method, dataset, plot_dir,
-                                       on_pair=lambda: progress.advance(task))
+                                       on_pair=lambda: progress.advance(task), cache=cache)
     except MatchingEvalError as e:
         raise fail(str(e)) from None
     _print(result, Console())
+    if output_dir is not None:
+        from elsd_core.evaluation.pipeline import save_summary
+
+        print(f"wrote {save_summary(output_dir, result.summary())}")
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(result.summary(), indent=2) + "\n")

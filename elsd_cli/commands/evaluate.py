@@ -134,7 +134,7 @@ def evaluate(
         if cache is not None:
             raise fail("--cache is for --task detection")
         return run_matching(dataset.value, data_root, method.value, model, input_size, device,
-                            pairs, limit, json_out, plot_dir, refine)
+                            pairs, limit, json_out, plot_dir, refine, output_dir)
     if dataset.value in ("scannet", "homography") or method.value in ("lbd", "lbd-lsd") or pairs:
         raise fail("--dataset scannet/homography, --method lbd/lbd-lsd and --pairs need --task matching")
     from rich.console import Console

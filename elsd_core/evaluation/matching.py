@@ -27,10 +27,10 @@ import numpy as np
 __all__ = [
     "MatchingEvalError", "PairSample", "scannet_samples", "homography_samples",
     "make_matching_method", "METHODS", "MatchingResult", "evaluate_matching", "draw_pair",
+    "predict_pairs", "score_pairs",
     "HOMOGRAPHY_MAX_SIDE", "HOMOGRAPHY_PARAMS",
 ]
 
-METHODS = ("elsd", "lbd", "lbd-lsd")
 HOMOGRAPHY_MAX_SIDE = 640
 HOMOGRAPHY_PARAMS = dict(patch=0.8, perspective=0.2, scale=0.25, rotation=math.pi / 6)
 
@@ -186,34 +186,53 @@ class _LbdMethod:
         return match_hamming(f0["descriptors"], f1["descriptors"], cross_check=True)
 
 
-def make_matching_method(name: str, model: str | None = None, input_size: int | None = None,
-                         device: str = "cpu", refine: bool | None = None):
-    """A method object with ``features(image) -> {lines (N,2,2), descriptors (N,D)}`` and
-    ``match(f0, f1) -> (matches0, scores0)``; ``.description`` says what it is."""
-    if name not in METHODS:
-        raise MatchingEvalError(f"unknown method {name!r} (choose from {', '.join(METHODS)})")
-    if name == "lbd-lsd":
-        m = _LbdMethod(None)
-        m.description = "OpenCV LSD lines + LBD (Hamming NN, cross-check)"
-        return m
+def _load_detector(model, input_size, device, refine):
     from elsd_core.inference.detector import Detector
 
     try:
-        det = Detector(model or "default", device=device, input_size=input_size, refine=refine)
+        return Detector(model or "default", device=device, input_size=input_size, refine=refine)
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise MatchingEvalError(f"cannot load model {model or 'default'!r}: {reason}") from None
-    size = det.config.input_size
-    if name == "elsd":
-        if not det.has_descriptors:
-            raise MatchingEvalError(f"model {det.name!r} has no descriptor branch")
-        m = _ElsdMethod(det)
-        m.description = f"ELSD {det.name} (input {size}) lines + descriptors (cosine NN, cross-check)"
-    else:
-        m = _LbdMethod(det)
-        m.description = f"ELSD {det.name} (input {size}) lines + LBD (Hamming NN, cross-check)"
-    m.model_name, m.input_size = str(det.name), int(size)
+
+
+def _elsd(model, input_size, device, refine):
+    det = _load_detector(model, input_size, device, refine)
+    if not det.has_descriptors:
+        raise MatchingEvalError(f"model {det.name!r} has no descriptor branch")
+    m = _ElsdMethod(det)
+    m.description = (f"ELSD {det.name} (input {det.config.input_size}) lines + descriptors "
+                     "(cosine NN, cross-check)")
+    m.model_name, m.input_size = str(det.name), int(det.config.input_size)
     return m
+
+
+def _lbd_on_elsd(model, input_size, device, refine):
+    det = _load_detector(model, input_size, device, refine)
+    m = _LbdMethod(det)
+    m.description = f"ELSD {det.name} (input {det.config.input_size}) lines + LBD (Hamming NN, cross-check)"
+    m.model_name, m.input_size = str(det.name), int(det.config.input_size)
+    return m
+
+
+def _lbd_on_lsd(model, input_size, device, refine):
+    m = _LbdMethod(None)
+    m.description = "OpenCV LSD lines + LBD (Hamming NN, cross-check)"
+    return m
+
+
+METHODS = {"elsd": _elsd, "lbd": _lbd_on_elsd, "lbd-lsd": _lbd_on_lsd}
+"""Method name -> builder ``(model, input_size, device, refine)``."""
+
+
+def make_matching_method(name: str, model: str | None = None, input_size: int | None = None,
+                         device: str = "cpu", refine: bool | None = None):
+    """A method object (from :data:`METHODS`) with ``features(image) -> {lines (N,2,2),
+    descriptors (N,D)}`` and ``match(f0, f1) -> (matches0, scores0)``; ``.description``
+    says what it is."""
+    if name not in METHODS:
+        raise MatchingEvalError(f"unknown method {name!r} (choose from {', '.join(METHODS)})")
+    return METHODS[name](model, input_size, device, refine)
 
 
 # ------------------------------------------------------------------------------ scoring
@@ -268,40 +287,103 @@ def draw_pair(sample: PairSample, f0: dict, f1: dict, matches0: np.ndarray, gt0:
     return canvas
 
 
+def _read_prediction(g) -> tuple[dict, dict, np.ndarray, np.ndarray]:
+    f0 = {"lines": g["lines0"][()], "descriptors": g["descriptors0"][()]}
+    f1 = {"lines": g["lines1"][()], "descriptors": g["descriptors1"][()]}
+    return f0, f1, g["matches0"][()], g["scores0"][()]
+
+
+def _write_prediction(f, key: str, s: PairSample, f0: dict, f1: dict, m, sc) -> None:
+    if key in f:
+        del f[key]
+    g = f.create_group(key)
+    g.attrs["name0"], g.attrs["name1"] = s.name0, s.name1
+    for i, feat in enumerate((f0, f1)):
+        g.create_dataset(f"lines{i}", data=np.asarray(feat["lines"], np.float32).reshape(-1, 2, 2))
+        g.create_dataset(f"descriptors{i}", data=np.asarray(feat["descriptors"]))
+    g.create_dataset("scores0", data=np.asarray(sc, np.float32))
+    g.create_dataset("matches0", data=np.asarray(m, np.int64))  # written last: the group is complete
+
+
+def predict_pairs(samples, method, cache: str | Path | None = None):
+    """Step 1: features of both images and their matches, for each pair, written to
+    ``cache`` (HDF5, one group per pair index with ``lines0/1``, ``descriptors0/1``,
+    ``scores0`` and ``matches0``, the last written last) as they come; pairs already
+    there are read back instead of run.
+
+    Yields:
+        ``(sample, f0, f1, matches0 (N0,), scores0 (N0,))`` with ``f = {"lines" (N, 2, 2),
+        "descriptors" (N, D)}``.
+    """
+    import h5py
+
+    f = h5py.File(cache, "a") if cache is not None else None
+    try:
+        for k, s in enumerate(samples):
+            key = f"{k:05d}"
+            g = f.get(key) if f is not None else None
+            if g is not None and "matches0" in g and g.attrs.get("name1") == s.name1:
+                f0, f1, m, sc = _read_prediction(g)
+            else:
+                f0, f1 = method.features(s.image0), method.features(s.image1)
+                m, sc = (np.asarray(x) for x in method.match(f0, f1))
+                if f is not None:
+                    _write_prediction(f, key, s, f0, f1, m, sc)
+                    f.flush()
+            yield s, f0, f1, m, sc
+    finally:
+        if f is not None:
+            f.close()
+
+
+def _row(s: PairSample, f0: dict, f1: dict, r: dict) -> dict:
+    from elsd_core.evaluation.metrics.matching import f_score
+
+    p = r["n_correct"] / r["n_pred"] if r["n_pred"] else 0.0
+    rec = r["n_correct"] / r["n_gt"] if r["n_gt"] else 0.0
+    return {"name0": s.name0, "name1": s.name1, "n_lines0": int(len(f0["lines"])),
+            "n_lines1": int(len(f1["lines"])), "n_gt": r["n_gt"], "n_pred": r["n_pred"],
+            "n_correct": r["n_correct"], "n_ignored": r["n_ignored"],
+            "precision": round(100 * p, 2), "recall": round(100 * rec, 2),
+            "f_score": round(100 * f_score(p, rec), 2),
+            **{k2: v for k2, v in s.info.items() if k2 != "H"}}
+
+
+def score_pairs(predictions, plot_dir=None, n_plots: int = 5, on_pair=None) -> tuple[dict, list[dict]]:
+    """Step 2: pooled metrics and per-pair rows of predictions (:func:`predict_pairs`)
+    against each pair's ground truth; overlays of the first ``n_plots`` in ``plot_dir``."""
+    from elsd_core.evaluation.metrics.matching import pool_pairs, score_pair
+
+    scored, rows = [], []
+    for k, (s, f0, f1, m, sc) in enumerate(predictions):
+        g = s.gt(f0["lines"], f1["lines"])
+        r = score_pair(m, sc, g["gt0"], g["gt1"])
+        scored.append(r)
+        rows.append(_row(s, f0, f1, r))
+        if plot_dir is not None and k < n_plots:
+            from elsd_core.io.viz import save_png
+
+            def safe(n: str) -> str:
+                return n.replace("/", "-").replace("#", "-")
+
+            save_png(Path(plot_dir) / f"{k:03d}_{safe(s.name0)}__{safe(s.name1)}.png",
+                     draw_pair(s, f0, f1, m, g["gt0"], g["gt1"]))
+        if on_pair is not None:
+            on_pair()
+    return pool_pairs(scored), rows
+
+
 def evaluate_matching(samples, method, method_name: str, dataset: str, plot_dir=None,
-                      n_plots: int = 5, on_pair=None) -> MatchingResult:
-    """Detect, describe, match and score every pair.
+                      n_plots: int = 5, on_pair=None, cache: str | Path | None = None) -> MatchingResult:
+    """:func:`predict_pairs` then :func:`score_pairs`: detect, describe, match and score
+    every pair.
 
     Args:
         samples: iterable of PairSample; method: from :func:`make_matching_method`.
         plot_dir: write overlays of the first ``n_plots`` pairs there (PNG).
         on_pair: called after each pair (for a progress bar).
+        cache: HDF5 predictions file (``elsd eval --output-dir``): pairs in it are scored
+            without running the method.
     """
-    from elsd_core.evaluation.metrics.matching import f_score, pool_pairs, score_pair
-
-    scored, rows = [], []
-    for k, s in enumerate(samples):
-        f0, f1 = method.features(s.image0), method.features(s.image1)
-        m, sc = method.match(f0, f1)
-        m, sc = np.asarray(m), np.asarray(sc)
-        g = s.gt(f0["lines"], f1["lines"])
-        r = score_pair(m, sc, g["gt0"], g["gt1"])
-        scored.append(r)
-        p = r["n_correct"] / r["n_pred"] if r["n_pred"] else 0.0
-        rec = r["n_correct"] / r["n_gt"] if r["n_gt"] else 0.0
-        rows.append({"name0": s.name0, "name1": s.name1, "n_lines0": int(len(f0["lines"])),
-                     "n_lines1": int(len(f1["lines"])), "n_gt": r["n_gt"], "n_pred": r["n_pred"],
-                     "n_correct": r["n_correct"], "n_ignored": r["n_ignored"],
-                     "precision": round(100 * p, 2), "recall": round(100 * rec, 2),
-                     "f_score": round(100 * f_score(p, rec), 2),
-                     **{k2: v for k2, v in s.info.items() if k2 != "H"}})
-        if plot_dir is not None and k < n_plots:
-            from elsd_core.io.viz import save_png
-
-            safe = lambda n: n.replace("/", "-").replace("#", "-")  # noqa: E731
-            save_png(Path(plot_dir) / f"{k:03d}_{safe(s.name0)}__{safe(s.name1)}.png",
-                     draw_pair(s, f0, f1, m, g["gt0"], g["gt1"]))
-        if on_pair is not None:
-            on_pair()
-    return MatchingResult(method_name, dataset, pool_pairs(scored), rows,
-                          getattr(method, "description", method_name))
+    metrics, rows = score_pairs(predict_pairs(samples, method, cache), plot_dir, n_plots, on_pair)
+    return MatchingResult(method_name, dataset, metrics, rows, getattr(method, "description", method_name))

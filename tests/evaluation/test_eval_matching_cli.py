@@ -119,3 +119,31 @@ def test_matching_options_need_the_task(data):
     root, _ = data
     r = CliRunner().invoke(app, ["eval", "--dataset", "scannet", "--data-root", str(root)])
     assert r.exit_code == 2 and "--task matching" in r.output
+
+
+def test_output_dir_predictions_first_then_scoring(data, tmp_path, monkeypatch):
+    """--output-dir: config.json, predictions.h5 and summary.json; a re-run scores the stored
+    predictions without running the method; another method in the folder is refused."""
+    root, _ = data
+    out = tmp_path / "run"
+    base = ["--dataset", "homography", "--data-root", root / "scans", "--limit", 3, "--output-dir", out]
+    r, text = _run(*base, "--method", "lbd-lsd")
+    assert r.exit_code == 0, text
+    assert {p.name for p in out.iterdir()} == {"config.json", "predictions.h5", "summary.json"}
+    assert json.loads((out / "config.json").read_text())["task"] == "matching"
+    first = json.loads((out / "summary.json").read_text())["summary"]
+    assert first["n_pairs"] == 3
+
+    from elsd_core.evaluation import matching
+
+    def never(self, image):
+        raise AssertionError("the method ran although its predictions were stored")
+
+    monkeypatch.setattr(matching._LbdMethod, "features", never)
+    r, text = _run(*base, "--method", "lbd-lsd")
+    assert r.exit_code == 0, text
+    again = json.loads((out / "summary.json").read_text())["summary"]
+    assert {k: again[k] for k in ("precision", "recall", "f_score", "n_gt")} == {
+        k: first[k] for k in ("precision", "recall", "f_score", "n_gt")}
+    r, text = _run(*base, "--method", "lbd", "--model", data[1])
+    assert r.exit_code == 2 and "another config" in text
