@@ -38,7 +38,8 @@ def test_three_shards_merged_equal_the_unsharded_run(runner, folder, tmp_path, f
         assert list_images(fo) == list_images(ff)
         for k in list_images(ff):
             for name in ff[k]:
-                np.testing.assert_array_equal(fo[k][name][()], ff[k][name][()])
+                # float tolerance: torch's threaded kernels may differ in the last bits between runs
+                np.testing.assert_allclose(fo[k][name][()], ff[k][name][()], rtol=1e-5, atol=1e-4)
     r = run(runner, ["merge", str(out), *map(str, parts)])  # a re-run: nothing to copy
     assert r.exit_code == 0 and "0 groups copied from 3 parts, 3 already in the file" in r.stdout
     # the merged file takes more images of the same settings, like any detect output
