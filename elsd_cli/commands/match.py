@@ -156,7 +156,7 @@ def _open_matches(output: Path, settings: dict, overwrite: bool, **attrs):
     """The matches file to add to, checked to hold only results of ``settings`` (else a
     one-line usage error naming the settings that differ); with ``overwrite`` a new file.
     Its attributes are then set to ``settings``, which describe every group in it."""
-    from elsd_core.inference.pipeline import MAX_DIFFS_SHOWN, settings_diff
+    from elsd_core.inference.pipeline import mismatch_message
     from elsd_core.io.h5 import ResultsFile, ResultsFileError
 
     try:
@@ -166,16 +166,7 @@ def _open_matches(output: Path, settings: dict, overwrite: bool, **attrs):
     old = results.attrs.get("settings")
     if (results.pairs or results.images) and old != settings:
         n = f"{len(results.pairs)} pairs" + (f" and {len(results.images)} images" if results.images else "")
-        if isinstance(old, dict):
-            diffs = settings_diff(old, settings)
-            shown = "; ".join(diffs[:MAX_DIFFS_SHOWN]) or "settings differ"
-            if len(diffs) > MAX_DIFFS_SHOWN:
-                shown += f"; and {len(diffs) - MAX_DIFFS_SHOWN} more"
-            what = f"made with other settings ({shown})"
-        else:
-            what = "without a record of the settings that made them"
-        raise usage_error(f"{str(output)!r} holds {n} {what}; use --overwrite to start a new file "
-                          "(drops them), or another output file")
+        raise usage_error(mismatch_message(output, n, old, settings, unknown=""))
     try:
         results.set_attrs(settings=settings, **attrs)
     except ResultsFileError as e:

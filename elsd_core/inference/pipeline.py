@@ -120,8 +120,12 @@ def settings_diff(old: dict, new: dict) -> list[str]:
     ]
 
 
-def _mismatch_message(output: Path, n_images: int, old, new: dict) -> str:
-    """One line: why ``output`` (holding ``n_images``, made with ``old``) is not added to."""
+def mismatch_message(output: Path, held: str, old, new: dict,
+                     unknown: str = " (not from elsd detect/describe)") -> str:
+    """One line: why ``output`` (holding ``held``, e.g. ``"103 images"``, made with the
+    settings ``old``) is not added to with the settings ``new``; names only the settings
+    that differ (:func:`settings_diff`). ``unknown`` follows "without a record of the
+    settings that made them" when ``old`` is not a dict."""
     if isinstance(old, dict):
         diffs = settings_diff(old, new)
         shown = "; ".join(diffs[:MAX_DIFFS_SHOWN]) or "settings differ"
@@ -129,9 +133,9 @@ def _mismatch_message(output: Path, n_images: int, old, new: dict) -> str:
             shown += f"; and {len(diffs) - MAX_DIFFS_SHOWN} more"
         what = f"made with other settings ({shown})"
     else:
-        what = "without a record of the settings that made them (not from elsd detect/describe)"
+        what = f"without a record of the settings that made them{unknown}"
     return (
-        f"{str(output)!r} holds {n_images} images {what}; use --overwrite to start a new file "
+        f"{str(output)!r} holds {held} {what}; use --overwrite to start a new file "
         "(drops them), or another output file"
     )
 
@@ -143,7 +147,7 @@ def _open_output(output: Path, settings: dict, overwrite: bool, created_by: str)
     results = ResultsFile(output, new=overwrite)
     old = results.attrs.get("settings")
     if results.images and old != settings:
-        raise ResultsFileError(_mismatch_message(output, len(results.images), old, settings))
+        raise ResultsFileError(mismatch_message(output, f"{len(results.images)} images", old, settings))
     results.set_attrs(
         settings=settings, model=settings["model"], config=settings["config"], created_by=created_by
     )
