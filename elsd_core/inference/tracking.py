@@ -160,17 +160,30 @@ def write_tracks(path: str | Path, video_key: str, frame_keys: Sequence[str],
     Args:
         frame_keys: the frames' keys (``clip.mp4/000123``), in order; track_ids per frame;
         links: ``(matches0, scores0)`` per consecutive pair (len(frame_keys) - 1).
-        attrs: file attributes (JSON for dicts), e.g. ``created_by``, ``matching``.
+        attrs: what made these tracks (JSON for dicts), e.g. ``features``, ``matching``:
+            stored on the video's group, since each video of a file may be tracked with
+            other settings; only ``created_by`` goes to the file's attributes (older
+            file-level ``features`` / ``matching`` attributes, which could describe one
+            video only, are removed).
     """
+    import json
+
     from elsd_core.io.h5 import open_results, write_file_attrs, write_matches
 
     tmp = f"{video_key}.partial"
     stats = track_stats(track_ids)
+    per_video = {k: v for k, v in attrs.items() if k != "created_by"}
     with open_results(path, "a") as f:
-        write_file_attrs(f, **attrs)
+        if "created_by" in attrs:
+            write_file_attrs(f, created_by=attrs["created_by"])
+        for k in per_video:
+            if k in f.attrs:
+                del f.attrs[k]
         if tmp in f:
             del f[tmp]
         g = f.create_group(tmp)
+        for k, v in per_video.items():
+            g.attrs[k] = json.dumps(v, sort_keys=True) if isinstance(v, (dict, list)) else v
         for key, ids in zip(frame_keys, track_ids):
             sub = g.create_group(key[len(video_key) + 1:])
             sub.create_dataset(TRACKS_MARKER, data=np.asarray(ids, np.int64))

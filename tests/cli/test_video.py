@@ -338,3 +338,26 @@ def test_frames_without_lines_with_descriptors(tmp_path, runner, fast_args):
     assert r.exit_code == 0, r.output
     f = read_all_features(tmp_path / "o.h5")
     assert [v["descriptors"].shape for v in f.values()] == [(0, 64), (0, 64)]
+
+
+def test_each_tracked_video_records_its_own_settings(tmp_path, runner):
+    import json
+
+    import h5py
+
+    from elsd_cli.app import app
+    from elsd_core.io.h5 import ResultsFile
+
+    frames, _ = known_tracks()
+    feats = tmp_path / "feats.h5"
+    rf = ResultsFile(feats)
+    for clip in ("a.mp4", "b.mp4"):
+        rf.write_images([{"key": f"{clip}/{t:06d}", "image_size": (W, H), **fr} for t, fr in enumerate(frames)])
+    out = tmp_path / "tracks.h5"
+    base = ["match", "--track", "--features", str(feats), "-o", str(out), "--video-key"]
+    assert runner.invoke(app, [*base, "a.mp4"]).exit_code == 0
+    assert runner.invoke(app, [*base, "b.mp4", "--ratio", "0.9"]).exit_code == 0
+    with h5py.File(out, "r") as f:
+        a, b = (json.loads(f[v].attrs["matching"]) for v in ("a.mp4", "b.mp4"))
+        assert a["ratio"] is None and b["ratio"] == 0.9  # each video says how it was tracked
+        assert "matching" not in f.attrs  # the file does not claim one setting for both
