@@ -471,8 +471,8 @@ def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir,
         with open_results(output, "r") as f:
             keys = set(h5_list_images(f))
             old = read_file_attrs(f).get("settings")
-    except (ResultsFileError, OSError):
-        return True  # open_run says what is wrong
+    except (ResultsFileError, OSError, RuntimeError, KeyError, ValueError):
+        return True  # open_run says what is wrong (or recovers a damaged file)
     if keys and old != settings:
         return False
     if any(it.key not in keys for it in items):

@@ -14,9 +14,12 @@ Layout (documented in docs/conventions.md):
   (:func:`read_features` gives None for a missing ``scores`` or ``image_size``).
 
 Crash safety: :class:`ResultsFile` opens the file, writes one batch and closes it again,
-so between batches the file on disk is always complete and closed; a run killed (even with
-SIGKILL) loses at most the batch being written, and the file stays readable by any HDF5
-reader. Files use the default (oldest compatible) format, so that older h5py/HDF5 builds and
+so between batches the file on disk is always complete and closed, and a run killed (even
+with SIGKILL) between two writes leaves it readable by any HDF5 reader. HDF5 has no
+journal: a kill *during* a write can leave the file's metadata half updated. Opening such a
+file with :class:`ResultsFile` (what a re-run does) recovers every complete group into a
+new file and keeps the damaged one beside it (:mod:`elsd_core.io.salvage`). Files use the
+default (oldest compatible) format, so that older h5py/HDF5 builds and
 other tools read them, and their superblock has no "file open" flag that a kill would leave
 set.
 """
@@ -319,13 +322,22 @@ class ResultsFile:
             ) from None
         except OSError as e:
             raise ResultsFileError(f"cannot create {str(self.path)!r}: {e.strerror}") from None
+        try:
+            self._read_contents(new, attrs)
+        except (RuntimeError, KeyError, ValueError):  # damaged by a kill during a write
+            from elsd_core.io.salvage import salvage
+
+            salvage(self.path)
+            self._read_contents(new, attrs)
+        self.write_seconds = 0.0
+
+    def _read_contents(self, new: bool, attrs: dict) -> None:
         with _open(self.path, "w" if new else "a") as f:
             self.images = set(list_images(f))
             self.pairs = set(list_pairs(f))
             self.attrs = read_file_attrs(f)
             if attrs:
                 write_file_attrs(f, **attrs)
-        self.write_seconds = 0.0
 
     def set_attrs(self, **attrs: Any) -> None:
         """Set file attributes (see :func:`write_file_attrs`)."""

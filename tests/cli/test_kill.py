@@ -9,7 +9,7 @@ import h5py
 import pytest
 from image_factory import write_scene
 
-from elsd_core.io.h5 import list_images, read_features
+from elsd_core.io.h5 import ResultsFile, list_images, read_features
 
 N = 40
 
@@ -47,9 +47,12 @@ def test_sigkill_then_resume(tmp_path, kill_after):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
+    # A kill between two writes leaves a file any reader opens; one during a write may leave
+    # half-written metadata, which ResultsFile (what the re-run opens) recovers.
+    done = sorted(ResultsFile(out).images)
+    assert 0 < len(done) < N
     with h5py.File(out, "r") as f:  # a normal open: no lock or "file open" flag left behind
-        done = list_images(f)
-        assert kill_after <= len(done) < N
+        assert list_images(f) == done
         for k in done:
             assert read_features(f, k)["lines"].shape == (20, 2, 2)
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
