@@ -243,6 +243,8 @@ def _open_once(path: Path, mode: str) -> h5py.File:
     try:
         return h5py.File(path, mode)
     except FileNotFoundError:
+        if mode != "r":  # e.g. a folder such as /proc that refuses new files
+            raise ResultsFileError(f"cannot create {str(path)!r}: the folder does not accept new files") from None
         raise ResultsFileError(f"{str(path)!r} does not exist") from None
     except (OSError, ValueError) as e:
         msg = str(e)

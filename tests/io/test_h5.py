@@ -204,3 +204,16 @@ def test_locked_file_is_written_once_the_other_program_lets_go(tmp_path, monkeyp
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_output_in_a_folder_that_refuses_new_files_says_cannot_create(tmp_path, monkeypatch):
+    import elsd_core.io.h5 as h5
+
+    def refuse(path, mode):
+        raise FileNotFoundError(2, "No such file or directory")
+
+    monkeypatch.setattr(h5.h5py, "File", refuse)  # what /proc answers
+    with pytest.raises(ResultsFileError, match="cannot create .*does not accept new files"):
+        h5._open_once(tmp_path / "x.h5", "a")
+    with pytest.raises(ResultsFileError, match="does not exist"):
+        h5._open_once(tmp_path / "x.h5", "r")
