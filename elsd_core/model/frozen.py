@@ -6,8 +6,11 @@ eager network cannot do. On the 2-core development CPU this runs the ``tiny`` ne
 about three quarters of the eager time (docs/model-card.md). The outputs are those of the
 eager network up to float rounding (tests/model/test_frozen.py).
 
-A graph is traced on first use for each input shape, dtype, device and ``descriptors``
-flag (tracing the ``tiny`` network takes well under a second) and kept.
+A graph is traced for each input shape, dtype, device and ``descriptors`` flag on its
+second use (:data:`TRACE_AFTER`) and kept; the first call runs the eager network. Tracing
+the ``tiny`` network takes about 1.5 s on the development CPU, so a shape seen once (the
+last, partial batch of a folder, or a photo of a rare aspect ratio) is not worth a graph:
+traced on first use, those cost 3 of the 8 s of `elsd detect` over 51 YorkUrban photos.
 
 TorchScript is deprecated in recent PyTorch releases (in favour of ``torch.compile``, which
 needs a C++ compiler and tens of seconds of compilation, too slow for a command-line run).
@@ -36,6 +39,10 @@ class _TupleForward(nn.Module):
         return tuple(maps[n] for n in self.names)
 
 
+TRACE_AFTER = 2
+"""Calls with one input key before its graph is traced (the first ones run eagerly)."""
+
+
 class FrozenForward:
     """Callable like ``ELSD.forward``: ``(image (B, 3, S, S), descriptors) -> dict of maps``.
 
@@ -49,11 +56,15 @@ class FrozenForward:
             raise ValueError("FrozenForward needs a network in eval mode")
         self.net = net
         self._graphs: dict[tuple, tuple[torch.jit.ScriptModule, tuple[str, ...]]] = {}
+        self._seen: dict[tuple, int] = {}
 
     def __call__(self, image: torch.Tensor, descriptors: bool = True) -> dict[str, torch.Tensor]:
         key = (tuple(image.shape), image.dtype, image.device, bool(descriptors),
                image.is_contiguous(memory_format=torch.channels_last))
         if key not in self._graphs:
+            self._seen[key] = self._seen.get(key, 0) + 1
+            if self._seen[key] < TRACE_AFTER:
+                return self.net(image, descriptors=descriptors)
             self._graphs[key] = self._trace(image, descriptors)
         graph, names = self._graphs[key]
         if graph is None:  # tracing failed: eager

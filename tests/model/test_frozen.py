@@ -17,21 +17,27 @@ def test_frozen_forward_matches_eager(net, descriptors):
     frozen = FrozenForward(net)
     x = torch.rand(2, 3, 64, 64)
     with torch.inference_mode():
+        frozen(x, descriptors=descriptors)  # the first call runs eagerly
         got, want = frozen(x, descriptors=descriptors), net(x, descriptors=descriptors)
+    assert len(frozen._graphs) == 1  # the second one ran the graph
     assert got.keys() == want.keys()
     assert ("desc_map" in got) == descriptors
     for name in want:
         torch.testing.assert_close(got[name], want[name], rtol=1e-4, atol=1e-5)
 
 
-def test_frozen_forward_traces_once_per_shape(net):
+def test_frozen_forward_traces_once_per_shape_from_its_second_use(net):
     frozen = FrozenForward(net)
     with torch.inference_mode():
         frozen(torch.rand(1, 3, 64, 64), descriptors=False)
+        assert len(frozen._graphs) == 0  # a shape seen once is not worth tracing
+        frozen(torch.rand(1, 3, 64, 64), descriptors=False)
         frozen(torch.rand(1, 3, 64, 64), descriptors=False)
         assert len(frozen._graphs) == 1
-        out = frozen(torch.rand(3, 3, 96, 96), descriptors=False)  # new shape: new graph
-    assert len(frozen._graphs) == 2 and out["mid_logits"].shape == (3, 1, 48, 48)
+        out = frozen(torch.rand(3, 3, 96, 96), descriptors=False)  # new shape: eager first
+        assert len(frozen._graphs) == 1 and out["mid_logits"].shape == (3, 1, 48, 48)
+        frozen(torch.rand(3, 3, 96, 96), descriptors=False)
+    assert len(frozen._graphs) == 2
 
 
 def test_frozen_forward_needs_eval_mode():
@@ -47,6 +53,7 @@ def test_frozen_forward_falls_back_to_eager_when_tracing_fails(net, monkeypatch)
     frozen = FrozenForward(net)
     x = torch.rand(1, 3, 64, 64)
     with pytest.warns(RuntimeWarning, match="eager"), torch.inference_mode():
+        frozen(x, descriptors=False)
         got = frozen(x, descriptors=False)
     with torch.inference_mode():
         torch.testing.assert_close(got["mid_logits"], net(x, descriptors=False)["mid_logits"])
