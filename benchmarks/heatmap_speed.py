@@ -16,7 +16,6 @@ import time
 import numpy as np
 
 from elsd_core.evaluation.metrics.heatmap import HeatmapAccumulator, matched_count, pixel_graph, rasterize
-from elsd_core.evaluation.metrics.sap import max_f, voc_ap
 
 
 # --- the implementation before issue 17 item 7: one max flow per threshold
@@ -37,28 +36,6 @@ def old_image_counts(pred_lines, scores, gt_lines, image_size, thresholds, toler
             cache[k] = matched_count(graph[:k]) if k else 0
         tp[i] = cache[k]
     return tp, n_pred.astype(np.int64), len(gt_px)
-
-
-def old_compute(acc: HeatmapAccumulator) -> dict:
-    thresholds = acc.threshold_list()
-    tp = np.zeros(len(thresholds), np.int64)
-    n_pred = np.zeros(len(thresholds), np.int64)
-    n_gt = 0
-    for pred, scores, gt, size in acc._images:
-        t_i, p_i, g_i = old_image_counts(pred, scores, gt, size, thresholds, acc.tolerance)
-        tp += t_i
-        n_pred += p_i
-        n_gt += g_i
-    keep = n_pred > 0
-    thresholds, tp, n_pred = thresholds[keep], tp[keep], n_pred[keep]
-    recall = tp / max(n_gt, 1)
-    precision = tp / np.maximum(n_pred, 1)
-    if n_gt == 0 or len(thresholds) == 0:
-        aph = fh = 0.0
-    else:
-        aph, fh = 100.0 * voc_ap(recall, precision), 100.0 * max_f(recall, precision)
-    return {"APH": aph, "FH": fh, "curve": (thresholds, recall, precision)}
-# ------------------------------------------------------------------------------------------
 
 
 def main() -> None:
@@ -90,7 +67,7 @@ def main() -> None:
     rows = [("detection", t_det, None, None)]
     if not args.skip_old:
         t = time.perf_counter()
-        old = old_compute(acc)
+        old = acc.compute(counts=old_image_counts)
         t_old = time.perf_counter() - t
         rows.append(("AP^H old (max flow per threshold)", t_old, old["APH"], old["FH"]))
     rows.append(("AP^H new (one assignment per image)", t_new, new["APH"], new["FH"]))

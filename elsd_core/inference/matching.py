@@ -76,22 +76,40 @@ def _match_numpy(d0, d1, cross_check, max_distance, ratio, min_score=None):
     scores = np.zeros(n0, np.float32)
     if n0 == 0 or n1 == 0:
         return matches, scores
-    sim = d0 @ d1.T  # (N0, N1)
+    return match_similarity(d0 @ d1.T, cross_check, max_distance, ratio, min_score)
+
+
+NOT_A_CANDIDATE = -3.0
+"""Similarity that marks a pair as excluded in :func:`match_similarity` (below any cosine)."""
+
+
+def match_similarity(sim: np.ndarray, cross_check: bool = True, max_distance: float | None = None,
+                     ratio: float | None = None, min_score: float | None = None):
+    """Nearest-neighbour matches from a (N0, N1) cosine similarity matrix of unit
+    descriptors; entries set to :data:`NOT_A_CANDIDATE` are never matched (e.g. pairs too
+    far apart in the image for tracking). Options as :func:`match_nn`.
+
+    Returns ``(matches0 (N0,) int64, -1 unmatched; scores0 (N0,) float32)``.
+    """
+    n0, n1 = sim.shape
+    matches = np.full(n0, -1, np.int64)
+    scores = np.zeros(n0, np.float32)
+    if n0 == 0 or n1 == 0:
+        return matches, scores
     nn01 = sim.argmax(1)
     best = sim[np.arange(n0), nn01]
-    keep = np.ones(n0, bool)
+    keep = best > NOT_A_CANDIDATE + 1.0
     if cross_check:
-        nn10 = sim.argmax(0)
-        keep &= nn10[nn01] == np.arange(n0)
+        keep &= sim.argmax(0)[nn01] == np.arange(n0)
     dist = np.sqrt(np.clip(2.0 - 2.0 * best, 0.0, None))
     if max_distance is not None:
         keep &= dist <= max_distance
     if min_score is not None:
         keep &= best >= min_score
     if ratio is not None and n1 >= 2:
-        second_sim = np.partition(sim, n1 - 2, axis=1)[:, n1 - 2]
-        dist2 = np.sqrt(np.clip(2.0 - 2.0 * second_sim, 0.0, None))
-        keep &= dist < ratio * dist2
+        second = np.partition(sim, n1 - 2, axis=1)[:, n1 - 2]
+        dist2 = np.sqrt(np.clip(2.0 - 2.0 * second, 0.0, None))
+        keep &= (second <= NOT_A_CANDIDATE + 1.0) | (dist < ratio * dist2)
     matches[keep] = nn01[keep]
     scores[keep] = best[keep]
     return matches, scores

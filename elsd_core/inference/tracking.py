@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from elsd_core.inference.matching import match_nn
+from elsd_core.inference.matching import NOT_A_CANDIDATE, match_nn, match_similarity
 
 TRACKS_MARKER = "track_ids"
 
@@ -53,32 +53,12 @@ def link_frames(feats0: dict, feats1: dict, *, cross_check: bool = True,
     if max_displacement is None:
         return match_nn(d0, d1, cross_check=cross_check, max_distance=max_distance, ratio=ratio,
                         min_score=min_score)
-    n0, n1 = len(d0), len(d1)
-    matches = np.full(n0, -1, np.int64)
-    scores = np.zeros(n0, np.float32)
-    if n0 == 0 or n1 == 0:
-        return matches, scores
+    if len(d0) == 0 or len(d1) == 0:
+        return match_similarity(np.zeros((len(d0), len(d1)), np.float32))
     gap = np.linalg.norm(midpoints(feats0["lines"])[:, None] - midpoints(feats1["lines"])[None],
                          axis=-1)
-    sim = np.where(gap <= max_displacement, d0 @ d1.T, -3.0)  # -3: not a candidate
-    nn01 = sim.argmax(1)
-    best = sim[np.arange(n0), nn01]
-    keep = best > -2.0
-    if cross_check:
-        keep &= sim.argmax(0)[nn01] == np.arange(n0)
-    dist = np.sqrt(np.clip(2.0 - 2.0 * best, 0.0, None))
-    if max_distance is not None:
-        keep &= dist <= max_distance
-    if min_score is not None:
-        keep &= best >= min_score
-    if ratio is not None and n1 >= 2:
-        second = np.partition(sim, n1 - 2, axis=1)[:, n1 - 2]
-        has_second = second > -2.0
-        dist2 = np.sqrt(np.clip(2.0 - 2.0 * second, 0.0, None))
-        keep &= ~has_second | (dist < ratio * dist2)
-    matches[keep] = nn01[keep]
-    scores[keep] = best[keep]
-    return matches, scores
+    sim = np.where(gap <= max_displacement, d0 @ d1.T, NOT_A_CANDIDATE)
+    return match_similarity(sim, cross_check, max_distance, ratio, min_score)
 
 
 def track_lines(frames: Sequence[dict], bridge: int = 0, bridge_max_distance: float = 0.8,

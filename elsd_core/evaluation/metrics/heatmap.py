@@ -252,15 +252,17 @@ class HeatmapAccumulator:
     def __len__(self) -> int:
         return len(self._images)
 
-    def compute(self, progress=None) -> dict:
+    def compute(self, progress=None, counts=None) -> dict:
         """``{"APH", "FH"}`` x100 and ``curve``: (thresholds (T,), recall (T,), precision (T,)),
-        with thresholds descending (recall ascending). ``progress()`` is called per image."""
+        with thresholds descending (recall ascending). ``progress()`` is called per image;
+        ``counts`` replaces :func:`image_counts` (same signature; for benchmarks)."""
+        counts = counts or image_counts
         thresholds = self.threshold_list()
         tp = np.zeros(len(thresholds), np.int64)
         n_pred = np.zeros(len(thresholds), np.int64)
         n_gt = 0
         for pred, scores, gt, size in self._images:
-            t_i, p_i, g_i = image_counts(pred, scores, gt, size, thresholds, self.tolerance)
+            t_i, p_i, g_i = counts(pred, scores, gt, size, thresholds, self.tolerance)
             tp += t_i
             n_pred += p_i
             n_gt += g_i
