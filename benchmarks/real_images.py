@@ -55,18 +55,21 @@ def detection_methods(models: list[str], sizes, thresholds) -> list[tuple[str, o
 def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[dict]:
     """sAP and lines per image of every method on labelled ``samples``; median ms per
     image over ``timing_images`` x ``repeats`` calls, the methods interleaved image by
-    image (so that a slow spell of the machine hits them all alike)."""
+    image (so that a slow spell of the machine hits them all alike), and ``best_ms``, the
+    median over the images of each image's fastest call (what the method costs when the
+    machine is not taken away from it: on a shared virtual machine the median moves with
+    the time stolen by its neighbours)."""
     from elsd_core.evaluation.detection import Method, evaluate
 
-    times = {name: [] for name, _ in methods}
+    times = {name: [[] for _ in timing_images] for name, _ in methods}
     for _, fn in methods:
         fn(timing_images[0])  # warm-up: tracing, allocations
     for _ in range(repeats):
-        for img in timing_images:
+        for i, img in enumerate(timing_images):
             for name, fn in methods:
                 t0 = time.perf_counter()
                 fn(img)
-                times[name].append(1000.0 * (time.perf_counter() - t0))
+                times[name][i].append(1000.0 * (time.perf_counter() - t0))
     rows = []
     for name, fn in methods:
         counts = []
@@ -80,8 +83,10 @@ def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[di
                      heatmap=False)
         rows.append({"method": name, **{k: round(r.metrics[k], 2) for k in
                                         ("sAP5", "sAP10", "sAP15", "sF10")},
-                     "lines_per_image": round(float(np.mean(counts)), 1),
+                     # counts[0]: evaluate()'s untimed warm-up call on the first image
+                     "lines_per_image": round(float(np.mean(counts[1:])), 1),
                      "median_ms": round(float(np.median(times[name])), 1),
+                     "best_ms": round(float(np.median(np.min(times[name], 1))), 1),
                      "images": r.n_images})
     return rows
 

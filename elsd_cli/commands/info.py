@@ -82,7 +82,10 @@ def info(
         t.add_row(k, escape(str(v)))
     if isinstance(cfg, dict):
         dec = cfg.get("decode") or {}
-        refine = "on" if (dec.get("refine") or {}).get("enabled") else "off"
+        ref = dec.get("refine") or {}
+        passes = ref.get("passes", 1)
+        refine = (f"on ({passes} pass{'es' if passes != 1 else ''})" if ref.get("enabled")
+                  else "off")
         t.add_row("config", escape(
             f"{cfg.get('name', '?')} input {cfg.get('input_size', '?')}, "
             f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}, "

@@ -24,6 +24,12 @@ edge that supports it:
    whose two endpoints both lie within ``duplicate_distance`` px of a higher-scored
    segment's endpoints is dropped (:func:`suppress_duplicates`).
 
+Steps 1 and 2 run ``passes`` times (:func:`refine_passes`): a short piece of a long edge
+grows by up to ``extend`` x its length per pass and is refitted on its longer support;
+segments that have settled are not refined again, and duplicates are dropped between
+passes. On real photos more passes make the lines both more accurate and more repeatable
+(docs/model-card.md).
+
 Images larger than ``max_side`` are refined reduced to it (the distances above are meant
 at that scale) and the segments mapped back. Scores are unchanged. Vectorised over
 segments with OpenCV bilinear sampling; measured cost and effect on sAP in
@@ -31,6 +37,9 @@ docs/model-card.md. Collinear pieces are then merged when ``merge_gap`` > 0
 (:mod:`elsd_core.inference.collinear`).
 """
 from __future__ import annotations
+
+import threading
+from contextlib import contextmanager
 
 import cv2
 import numpy as np
@@ -40,33 +49,42 @@ from elsd_core.geometry.lines import clip_segments, rescale_segments
 
 
 def image_gradients(image: np.ndarray) -> np.ndarray:
-    """3x3 Sobel gradient of the grey image (``cv2.spatialGradient``).
-    (H, W[, 3]) uint8 RGB -> (H, W, 2) int16 (d/dx, d/dy)."""
+    """3x3 Sobel gradient of the grey image (``cv2.spatialGradient``), one contiguous
+    float32 plane per direction (``cv2.remap`` samples single-channel float32 images
+    several times faster than an interleaved int16 pair).
+    (H, W[, 3]) uint8 RGB -> (2, H, W) float32 (d/dx, d/dy)."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    return cv2.merge(list(cv2.spatialGradient(np.ascontiguousarray(gray, np.uint8))))
+    gx, gy = cv2.spatialGradient(np.ascontiguousarray(gray, np.uint8))
+    out = np.empty((2,) + gx.shape, np.float32)  # (np.stack(...).astype is 5x slower)
+    out[0], out[1] = gx, gy
+    return out
+
+
+MAX_MAP_WIDTH = 32767  # cv2.remap maps must be narrower than this
 
 
 def sample_bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear samples of a (H, W[, C]) image at points with coordinates ``x``, ``y``
-    (arrays of one shape); 0 outside. Returns (shape[, C]) float32 (rounded to the image's
-    type first, as cv2.remap does)."""
-    shape = x.shape + image.shape[2:]
-    m, width = x.size, 1024  # cv2.remap maps must be narrower than 32767 pixels
-    pad = (-m) % width
-    maps = [np.concatenate([c.reshape(-1).astype(np.float32), np.zeros(pad, np.float32)])
-            .reshape(-1, width) for c in (x, y)]
+    """Bilinear samples of a (H, W) float32 image at points with coordinates ``x``, ``y``
+    (arrays of one shape); 0 outside. Returns x.shape float32."""
+    if x.ndim >= 2 and 0 < x.shape[-1] < MAX_MAP_WIDTH:  # the last axis is the maps' width
+        maps = [np.ascontiguousarray(c.reshape(-1, c.shape[-1]), np.float32) for c in (x, y)]
+        pad = 0
+    else:
+        width = 1024
+        pad = (-x.size) % width
+        maps = [np.concatenate([c.reshape(-1).astype(np.float32), np.zeros(pad, np.float32)])
+                .reshape(-1, width) for c in (x, y)]
     out = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return out.reshape((-1,) + image.shape[2:])[:m].astype(np.float32).reshape(shape)
+    return out.reshape(-1)[:x.size].reshape(x.shape)
 
 
 def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx: np.ndarray,
                     ny: np.ndarray) -> np.ndarray:
     """``|grad I . n|`` at the points (x, y), with normal components ``nx``, ``ny``
-    broadcast to them. ``grads``: (H, W, 2) from :func:`image_gradients`.
+    broadcast to them. ``grads``: (2, H, W) from :func:`image_gradients`.
     Returns x.shape float32."""
-    g = sample_bilinear(grads, x, y)
-    return np.abs(g[..., 0] * nx + g[..., 1] * ny)
+    return np.abs(sample_bilinear(grads[0], x, y) * nx + sample_bilinear(grads[1], x, y) * ny)
 
 
 # The functions below keep the segment index as the *last* axis of every array: NumPy's
@@ -152,28 +170,74 @@ def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     across = np.array([-cfg.band, 0.0, cfg.band] if cfg.band > 0 else [0.0],
                       np.float32)[:, None, None]  # (B, 1, 1)
 
-    def response(px: np.ndarray, py: np.ndarray) -> np.ndarray:  # (S, N) -> (S, N)
+    def response(px, py, nx, ny) -> np.ndarray:  # (S, N) points, (N,) normals -> (S, N)
         return normal_response(grads, px + across * nx, py + across * ny, nx, ny).max(0)
 
     # Interior reference: median response over the inner 60 % of each segment.
     t = np.linspace(0.2, 0.8, 16, dtype=np.float32)[:, None]
     x0, y0 = lines[:, 0, 0], lines[:, 0, 1]
     vx, vy = lines[:, 1, 0] - x0, lines[:, 1, 1] - y0
-    ref = _median0(response(x0 + t * vx, y0 + t * vy))  # (N,)
+    ref = _median0(response(x0 + t * vx, y0 + t * vy, nx, ny))  # (N,)
     reach = np.maximum(cfg.min_extend, cfg.extend * length)  # (N,) px on each side
     # s: signed distance from the endpoint, outwards positive, from -reach to +reach.
     s = np.linspace(-1.0, 1.0, cfg.end_samples, dtype=np.float32)[:, None] * reach  # (S, N)
-    out = lines.copy()
-    idx = np.arange(len(lines))
-    for end, sign in ((0, -1.0), (1, 1.0)):
-        ex, ey = lines[:, end, 0], lines[:, end, 1]
-        resp = response(ex + sign * s * dx, ey + sign * s * dy)  # (S, N)
-        ok = (resp >= cfg.support * ref) & (ref > 0)
-        j = _last_supported(np.ascontiguousarray(ok.T), cfg.gap)
-        moved = np.where(j >= 0, s[np.maximum(j, 0), idx], 0.0) * sign
-        out[:, end, 0] = ex + moved * dx
-        out[:, end, 1] = ey + moved * dy
+    # Both ends at once: 2N searches, the first endpoints walking backwards along the line.
+    n = len(lines)
+    ex, ey = lines[:, :, 0].T.reshape(-1), lines[:, :, 1].T.reshape(-1)  # (2N,) ends 0, then 1
+    sign = np.repeat(np.array([-1.0, 1.0], np.float32), n)
+    ux, uy = sign * np.tile(dx, 2), sign * np.tile(dy, 2)  # outward directions (2N,)
+    s2, ref2 = np.tile(s, 2), np.tile(ref, 2)  # (S, 2N), (2N,)
+    resp = response(ex + s2 * ux, ey + s2 * uy, np.tile(nx, 2), np.tile(ny, 2))  # (S, 2N)
+    ok = (resp >= cfg.support * ref2) & (ref2 > 0)
+    j = _last_supported(np.ascontiguousarray(ok.T), cfg.gap)
+    moved = np.where(j >= 0, s2[np.maximum(j, 0), np.arange(2 * n)], 0.0)
+    out = np.empty_like(lines)
+    out[:, :, 0] = (ex + moved * ux).reshape(2, n).T
+    out[:, :, 1] = (ey + moved * uy).reshape(2, n).T
     return out
+
+
+def endpoint_step(lines: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+    """Spacing (px) of the endpoint search's samples for each segment. (N, 2, 2) -> (N,)."""
+    length = np.hypot(*(lines[:, 1] - lines[:, 0]).T)
+    return 2.0 * np.maximum(cfg.min_extend, cfg.extend * length) / max(cfg.end_samples - 1, 1)
+
+
+def refine_passes(lines: np.ndarray, grads, cfg: RefineConfig,
+                  drop_duplicates: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Steps 1 and 2, repeated ``cfg.passes`` times on the segments that still move.
+
+    An endpoint search reaches ``extend`` x length, so a short piece of a long edge grows
+    over several passes, and each refit of the line uses the longer support. A segment
+    whose endpoints moved less than ``cfg.settle`` steps of its endpoint search
+    (:func:`endpoint_step`) in a pass is left as it is after it: another pass would give
+    almost the same, or move its endpoints back and forth by about a step.
+
+    Args:
+        lines: (N, 2, 2) float32, in descending score order when ``drop_duplicates``.
+        grads: :func:`image_gradients` of the image, in the segments' frame.
+        drop_duplicates: before each pass after the first, drop the segments that have
+            become duplicates of a higher-ranked one (step 3, ``cfg.duplicate_distance``),
+            so that later passes refine fewer (the caller drops the last pass's).
+    Returns:
+        ``(lines (M, 2, 2) float32, kept (M,) int)``: the refined segments and their
+        indices in ``lines`` (all N, in order, without ``drop_duplicates``).
+    """
+    lines = np.asarray(lines, np.float32).copy()
+    kept = np.arange(len(lines))
+    moving = np.ones(len(lines), bool)
+    for n in range(cfg.passes):
+        if n > 0 and drop_duplicates:
+            unique = suppress_duplicates(lines, cfg.duplicate_distance)
+            lines, kept, moving = lines[unique], kept[unique], moving[unique]
+        idx = np.flatnonzero(moving)
+        if len(idx) == 0:
+            break
+        old = lines[idx]
+        new = refine_endpoints(refine_position(old, grads, cfg), grads, cfg)
+        lines[idx] = new
+        moving[idx] = np.abs(new - old).max((1, 2)) >= cfg.settle * endpoint_step(old, cfg)
+    return lines, kept
 
 
 def refine_scale(size: tuple[int, int], cfg: RefineConfig) -> float:
@@ -210,8 +274,7 @@ def refine_segments(image: np.ndarray, lines: np.ndarray, cfg: RefineConfig = Re
             image = cv2.resize(image, small, interpolation=cv2.INTER_AREA)
             lines = rescale_segments(lines, size, small).astype(np.float32)
         grads = image_gradients(image)
-    for _ in range(cfg.passes):
-        lines = refine_endpoints(refine_position(lines, grads, cfg), grads, cfg)
+    lines, _ = refine_passes(lines, grads, cfg)
     if size is not None:
         lines = rescale_segments(lines, small, size)
     return lines.astype(np.float32)
@@ -234,12 +297,10 @@ def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
     keep = np.ones(n, bool)
     if n < 2 or distance <= 0:
         return keep
-    # Candidates: both orders of every segment as 4-D points; two segments whose endpoints
-    # are each within `distance` are within distance * sqrt(2) there.
-    points = np.concatenate([lines.reshape(n, 4), lines[:, ::-1].reshape(n, 4)])
-    pairs = cKDTree(points).query_pairs(distance * np.sqrt(2) + 1e-9, output_type="ndarray")
-    a, b = pairs[:, 0] % n, pairs[:, 1] % n
-    a, b = np.minimum(a, b)[a != b], np.maximum(a, b)[a != b]  # b ranks below a
+    # Candidates: two segments whose endpoints are each within `distance` (in either
+    # order) have midpoints within `distance` too.
+    pairs = cKDTree(lines.mean(1)).query_pairs(distance + 1e-9, output_type="ndarray")
+    a, b = pairs.min(1), pairs.max(1)  # b ranks below a
 
     def sq(u: np.ndarray, v: np.ndarray) -> np.ndarray:
         return ((u - v) ** 2).sum(-1)
@@ -249,6 +310,33 @@ def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
     swapped = np.maximum(sq(p[:, 0], q[:, 1]), sq(p[:, 1], q[:, 0]))
     keep[b[np.minimum(same, swapped) < distance ** 2]] = False
     return keep
+
+
+_opencv_lock = threading.Lock()
+_opencv_users = 0
+_opencv_threads = 0
+
+
+@contextmanager
+def opencv_single_threaded():
+    """Run OpenCV on one thread inside the block (the previous setting is restored when
+    the last concurrent user leaves). The refinement's many small ``cv2.remap`` calls are
+    slower split over threads, and after a network forward they compete with torch's
+    still-spinning OpenMP threads: on 2 cores a 640x480 photo took 60 instead of 74 ms
+    (docs/model-card.md)."""
+    global _opencv_users, _opencv_threads
+    with _opencv_lock:
+        if _opencv_users == 0:
+            _opencv_threads = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _opencv_users += 1
+    try:
+        yield
+    finally:
+        with _opencv_lock:
+            _opencv_users -= 1
+            if _opencv_users == 0:
+                cv2.setNumThreads(_opencv_threads)
 
 
 def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
@@ -274,12 +362,13 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
         frame = (max(1, round(w * scale)), max(1, round(h * scale)))
         image = cv2.resize(image, frame, interpolation=cv2.INTER_AREA)
         lines = rescale_segments(lines, (w, h), frame).astype(np.float32)
-    grads = image_gradients(image)
-    lines = refine_segments(image, lines, cfg, grads=grads)
-    lines, keep = clip_segments(lines, frame, min_length=1.0)
-    scores = np.asarray(scores)[keep]
-    unique = suppress_duplicates(lines, cfg.duplicate_distance)
-    lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)
+    with opencv_single_threaded():
+        grads = image_gradients(image)
+        lines, kept = refine_passes(lines, grads, cfg, drop_duplicates=True)
+        lines, keep = clip_segments(lines, frame, min_length=1.0)
+        scores = np.asarray(scores)[kept][keep]
+        unique = suppress_duplicates(lines, cfg.duplicate_distance)
+        lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)
     if scale < 1.0:
         lines = rescale_segments(lines, frame, (w, h))
     return np.asarray(lines, np.float32), scores

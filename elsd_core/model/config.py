@@ -41,6 +41,7 @@ class RefineConfig:
     gap: int = 3  # an endpoint stops before this many unsupported samples in a row
     band: float = 0.0  # px: endpoint samples take the strongest response within +-band
     passes: int = 1  # position + endpoint rounds
+    settle: float = 1.0  # a segment that moved less than this many endpoint-search steps in a round is done
     max_side: int = 640  # px: larger images are refined reduced to this longer side (0: never)
     duplicate_distance: float = 4.0  # px: drop a refined segment this close to a better one
     merge_gap: float = 0.0  # px: merge collinear pieces this far apart (elsd_core.inference.collinear; 0: off)

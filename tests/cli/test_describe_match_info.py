@@ -236,3 +236,11 @@ def test_info(runner, feats, tmp_path):
     r = runner.invoke(app, ["info", str(tmp_path / "t.h5")])
     assert r.exit_code == 2 and "is not an HDF5 results file" in r.stderr
     assert "not touching it" not in r.stderr  # reading never writes: no advice to delete
+
+
+def test_info_names_the_refinement_passes(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "refined.h5"
+    r = runner.invoke(app, ["detect", str(folder / "a.png"), "-o", str(out), *fast_args, "--refine"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["info", str(out)])
+    assert "refinement on (1 pass)" in " ".join(r.stdout.split())  # RefineConfig's default

@@ -105,3 +105,62 @@ def test_refine_detections_clips_and_drops_duplicates(box_image):
                                       np.array([0.9, 0.8, 0.7]), CFG)
     np.testing.assert_array_equal(scores, [0.9, 0.7])  # the second copy is a duplicate
     assert lines[:, :, 1].max() <= 319 and lines.dtype == np.float32
+
+
+def test_more_passes_grow_a_short_piece_to_the_whole_edge(box_image):
+    piece = np.array([[[185.0, 150.5], [215.0, 150.5]]])  # 30 px of the 200 px top edge
+    (p, q), = refine_segments(box_image, piece, CFG)  # one pass reaches 0.6 x 30 px
+    assert q[0] - p[0] < 100
+    (p, q), = refine_segments(box_image, piece, dataclasses.replace(CFG, passes=6))
+    assert abs(p[0] - 100) < 3 and abs(q[0] - 299) < 3
+    assert abs(p[1] - 149.5) < 0.6 and abs(q[1] - 149.5) < 0.6
+
+
+def test_settled_segments_are_not_refined_again(box_image, monkeypatch):
+    from elsd_core.inference import refine
+
+    seen = []
+    original = refine.refine_position
+    monkeypatch.setattr(refine, "refine_position",
+                        lambda lines, grads, cfg: seen.append(len(lines)) or original(lines, grads, cfg))
+    lines = np.array([[[140.0, 151.0], [270.0, 153.0]],  # moves in pass 1, settles after
+                      [[185.0, 150.5], [215.0, 150.5]]])  # grows for several passes
+    grads = image_gradients(box_image)
+    refine.refine_passes(lines.astype(np.float32), grads, dataclasses.replace(CFG, passes=6))
+    assert seen[:2] == [2, 2] and seen[-1] == 1 and len(seen) <= 6
+
+
+def test_refine_passes_drop_duplicates_between_passes(box_image):
+    from elsd_core.inference.refine import refine_passes
+
+    rough = np.array([[[140.0, 151.0], [270.0, 153.0]],  # converge onto the same edge
+                      [[150.0, 152.0], [260.0, 150.0]],
+                      [[99.5, 160.0], [100.5, 260.0]]], np.float32)  # the left edge
+    cfg = dataclasses.replace(CFG, passes=3)
+    out, kept = refine_passes(rough, image_gradients(box_image), cfg, drop_duplicates=True)
+    np.testing.assert_array_equal(kept, [0, 2])
+    all_lines, all_kept = refine_passes(rough, image_gradients(box_image), cfg)
+    np.testing.assert_array_equal(all_kept, [0, 1, 2])
+    assert out.shape == (2, 2, 2) and all_lines.shape == (3, 2, 2)
+
+
+def test_refinement_runs_opencv_single_threaded_and_restores_the_setting(box_image, monkeypatch):
+    from elsd_core.inference import refine
+
+    seen = []
+    original = refine.refine_passes
+    monkeypatch.setattr(refine, "refine_passes",
+                        lambda *a, **k: seen.append(cv2.getNumThreads()) or original(*a, **k))
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        refine.refine_detections(np.dstack([box_image] * 3), np.array([[[140.0, 151.0], [270.0, 153.0]]]),
+                                 np.array([0.9]), CFG)
+        assert seen == [1] and cv2.getNumThreads() == 2
+        with refine.opencv_single_threaded():  # nested users: restored when the last leaves
+            with refine.opencv_single_threaded():
+                assert cv2.getNumThreads() == 1
+            assert cv2.getNumThreads() == 1
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)
