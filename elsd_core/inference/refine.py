@@ -15,8 +15,10 @@ edge that supports it:
 2. **Endpoints.** Along the (new) line, at ``end_samples`` points spread over
    ``extend`` x length (at least ``min_extend`` px) on both sides of each endpoint (so
    the spacing grows with the length, as the tolerance of sAP), a sample is *supported*
-   when its response (the maximum over the line and one pixel to either side) reaches
-   ``support`` x the median response of the segment's interior. Walking outwards from the
+   when its response (the maximum over the line and ``band`` px to either side) reaches
+   ``support`` x the median response of the segment's interior and, when ``align_deg`` >
+   0, its gradient points within ``align_deg`` of the segment's normal (as LSD's region
+   growing asks; without it a faint segment grows across texture). Walking outwards from the
    innermost supported sample, the endpoint becomes the last supported sample before a
    run of ``gap`` unsupported ones.
 
@@ -80,11 +82,16 @@ def sample_bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarr
 
 
 def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx: np.ndarray,
-                    ny: np.ndarray) -> np.ndarray:
+                    ny: np.ndarray, min_cos: float = 0.0) -> np.ndarray:
     """``|grad I . n|`` at the points (x, y), with normal components ``nx``, ``ny``
-    broadcast to them. ``grads``: (2, H, W) from :func:`image_gradients`.
-    Returns x.shape float32."""
-    return np.abs(sample_bilinear(grads[0], x, y) * nx + sample_bilinear(grads[1], x, y) * ny)
+    broadcast to them; 0 where the gradient points more than ``acos(min_cos)`` away from
+    the normal (texture, another edge crossing) when ``min_cos`` > 0. ``grads``: (2, H, W)
+    from :func:`image_gradients`. Returns x.shape float32."""
+    gx, gy = sample_bilinear(grads[0], x, y), sample_bilinear(grads[1], x, y)
+    response = np.abs(gx * nx + gy * ny)
+    if min_cos > 0:
+        response = np.where(response >= min_cos * np.hypot(gx, gy), response, 0.0)
+    return response
 
 
 # The functions below keep the segment index as the *last* axis of every array: NumPy's
@@ -170,8 +177,8 @@ def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     across = np.array([-cfg.band, 0.0, cfg.band] if cfg.band > 0 else [0.0],
                       np.float32)[:, None, None]  # (B, 1, 1)
 
-    def response(px, py, nx, ny) -> np.ndarray:  # (S, N) points, (N,) normals -> (S, N)
-        return normal_response(grads, px + across * nx, py + across * ny, nx, ny).max(0)
+    def response(px, py, nx, ny, min_cos=0.0) -> np.ndarray:  # (S, N) points, (N,) normals
+        return normal_response(grads, px + across * nx, py + across * ny, nx, ny, min_cos).max(0)
 
     # Interior reference: median response over the inner 60 % of each segment.
     t = np.linspace(0.2, 0.8, 16, dtype=np.float32)[:, None]
@@ -187,7 +194,8 @@ def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     sign = np.repeat(np.array([-1.0, 1.0], np.float32), n)
     ux, uy = sign * np.tile(dx, 2), sign * np.tile(dy, 2)  # outward directions (2N,)
     s2, ref2 = np.tile(s, 2), np.tile(ref, 2)  # (S, 2N), (2N,)
-    resp = response(ex + s2 * ux, ey + s2 * uy, np.tile(nx, 2), np.tile(ny, 2))  # (S, 2N)
+    min_cos = float(np.cos(np.deg2rad(cfg.align_deg))) if cfg.align_deg > 0 else 0.0
+    resp = response(ex + s2 * ux, ey + s2 * uy, np.tile(nx, 2), np.tile(ny, 2), min_cos)  # (S, 2N)
     ok = (resp >= cfg.support * ref2) & (ref2 > 0)
     j = _last_supported(np.ascontiguousarray(ok.T), cfg.gap)
     moved = np.where(j >= 0, s2[np.maximum(j, 0), np.arange(2 * n)], 0.0)

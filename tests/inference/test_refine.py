@@ -164,3 +164,21 @@ def test_refinement_runs_opencv_single_threaded_and_restores_the_setting(box_ima
         assert cv2.getNumThreads() == 2
     finally:
         cv2.setNumThreads(before)
+
+
+def test_aligned_support_stops_endpoints_at_texture():
+    """A faint edge (y = 99.5, x 40..200) runs into strong diagonal stripes (x 200..360):
+    their gradient has a large component along the edge's normal, so without the
+    alignment test the endpoint walks into them; with it, it stops at the edge's end."""
+    img = np.full((200, 400), 100, np.uint8)
+    img[100:, 40:200] = 130  # the faint edge
+    yy, xx = np.mgrid[0:200, 0:400]
+    stripes = (((xx + yy) // 4) % 2 == 0) & (xx >= 200) & (xx < 360) & (np.abs(yy - 100) < 30)
+    img[stripes] = 250
+    img = cv2.GaussianBlur(img, (3, 3), 0.8)
+    piece = np.array([[[60.0, 99.5], [180.0, 99.5]]])
+    cfg = dataclasses.replace(CFG, passes=3)
+    (_, q), = refine_segments(img, piece, cfg)
+    assert q[0] > 215  # grew into the stripes
+    (_, q), = refine_segments(img, piece, dataclasses.replace(cfg, align_deg=30.0))
+    assert abs(q[0] - 200) < 4
