@@ -82,15 +82,17 @@ def sample_bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarr
 
 
 def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx: np.ndarray,
-                    ny: np.ndarray, min_cos: float = 0.0) -> np.ndarray:
-    """``|grad I . n|`` at the points (x, y), with normal components ``nx``, ``ny``
-    broadcast to them; 0 where the gradient points more than ``acos(min_cos)`` away from
-    the normal (texture, another edge crossing) when ``min_cos`` > 0. ``grads``: (2, H, W)
-    from :func:`image_gradients`. Returns x.shape float32."""
+                    ny: np.ndarray, max_tan: float = 0.0) -> np.ndarray:
+    """``|grad I . n|`` at the points (x, y), with unit normal components ``nx``, ``ny``
+    broadcast to them; when ``max_tan`` > 0, 0 where the gradient points more than
+    ``atan(max_tan)`` away from the normal (texture, another edge crossing): its component
+    along the segment exceeds ``max_tan`` x the normal one. ``grads``: (2, H, W) from
+    :func:`image_gradients`. Returns x.shape float32."""
     gx, gy = sample_bilinear(grads[0], x, y), sample_bilinear(grads[1], x, y)
     response = np.abs(gx * nx + gy * ny)
-    if min_cos > 0:
-        response = np.where(response >= min_cos * np.hypot(gx, gy), response, 0.0)
+    if max_tan > 0:
+        along = np.abs(gx * ny - gy * nx)
+        response = np.where(along <= max_tan * response, response, 0.0)
     return response
 
 
@@ -174,11 +176,12 @@ def _last_supported(ok: np.ndarray, gap: int) -> np.ndarray:
 def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 2 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
     length, dx, dy, nx, ny = _frames(lines)
-    across = np.array([-cfg.band, 0.0, cfg.band] if cfg.band > 0 else [0.0],
-                      np.float32)[:, None, None]  # (B, 1, 1)
+    across = np.array([-cfg.band, 0.0, cfg.band], np.float32)[:, None, None]  # (3, 1, 1)
 
-    def response(px, py, nx, ny, min_cos=0.0) -> np.ndarray:  # (S, N) points, (N,) normals
-        return normal_response(grads, px + across * nx, py + across * ny, nx, ny, min_cos).max(0)
+    def response(px, py, nx, ny, max_tan=0.0) -> np.ndarray:  # (S, N) points, (N,) normals
+        if cfg.band <= 0:
+            return normal_response(grads, px, py, nx, ny, max_tan)
+        return normal_response(grads, px + across * nx, py + across * ny, nx, ny, max_tan).max(0)
 
     # Interior reference: median response over the inner 60 % of each segment.
     t = np.linspace(0.2, 0.8, 16, dtype=np.float32)[:, None]
@@ -194,8 +197,8 @@ def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     sign = np.repeat(np.array([-1.0, 1.0], np.float32), n)
     ux, uy = sign * np.tile(dx, 2), sign * np.tile(dy, 2)  # outward directions (2N,)
     s2, ref2 = np.tile(s, 2), np.tile(ref, 2)  # (S, 2N), (2N,)
-    min_cos = float(np.cos(np.deg2rad(cfg.align_deg))) if cfg.align_deg > 0 else 0.0
-    resp = response(ex + s2 * ux, ey + s2 * uy, np.tile(nx, 2), np.tile(ny, 2), min_cos)  # (S, 2N)
+    max_tan = float(np.tan(np.deg2rad(cfg.align_deg))) if 0 < cfg.align_deg < 90 else 0.0
+    resp = response(ex + s2 * ux, ey + s2 * uy, np.tile(nx, 2), np.tile(ny, 2), max_tan)  # (S, 2N)
     ok = (resp >= cfg.support * ref2) & (ref2 > 0)
     j = _last_supported(np.ascontiguousarray(ok.T), cfg.gap)
     moved = np.where(j >= 0, s2[np.maximum(j, 0), np.arange(2 * n)], 0.0)
