@@ -70,7 +70,6 @@ def sample_bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarr
     (arrays of one shape); 0 outside. Returns x.shape float32."""
     if x.ndim >= 2 and 0 < x.shape[-1] < MAX_MAP_WIDTH:  # the last axis is the maps' width
         maps = [np.ascontiguousarray(c.reshape(-1, c.shape[-1]), np.float32) for c in (x, y)]
-        pad = 0
     else:
         width = 1024
         pad = (-x.size) % width
@@ -333,7 +332,7 @@ def opencv_single_threaded():
     """Run OpenCV on one thread inside the block (the previous setting is restored when
     the last concurrent user leaves). The refinement's many small ``cv2.remap`` calls are
     slower split over threads, and after a network forward they compete with torch's
-    still-spinning OpenMP threads: on 2 cores a 640x480 photo took 60 instead of 74 ms
+    still-spinning OpenMP threads: on 2 cores a 640x480 photo took 64 instead of 74 ms
     (docs/model-card.md)."""
     global _opencv_users, _opencv_threads
     with _opencv_lock:

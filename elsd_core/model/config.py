@@ -39,7 +39,7 @@ class RefineConfig:
     end_samples: int = 96  # samples of that search, spread over its whole range
     support: float = 0.5  # a sample supports the line at >= support x the interior median
     gap: int = 3  # an endpoint stops before this many unsupported samples in a row
-    align_deg: float = 0.0  # ... and supports it only if its gradient is within this angle of the normal (0: any)
+    align_deg: float = 0.0  # a sample supports it only if its gradient is within this angle of the normal (0: any)
     band: float = 0.0  # px: endpoint samples take the strongest response within +-band
     passes: int = 1  # position + endpoint rounds
     settle: float = 1.0  # a segment that moved less than this many endpoint-search steps in a round is done
