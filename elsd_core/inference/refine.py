@@ -175,11 +175,10 @@ def _last_supported(ok: np.ndarray, gap: int) -> np.ndarray:
 def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 2 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
     length, dx, dy, nx, ny = _frames(lines)
-    across = np.array([-cfg.band, 0.0, cfg.band], np.float32)[:, None, None]  # (3, 1, 1)
-
     def response(px, py, nx, ny, max_tan=0.0) -> np.ndarray:  # (S, N) points, (N,) normals
         if cfg.band <= 0:
             return normal_response(grads, px, py, nx, ny, max_tan)
+        across = np.array([-cfg.band, 0.0, cfg.band], np.float32)[:, None, None]  # (3, 1, 1)
         return normal_response(grads, px + across * nx, py + across * ny, nx, ny, max_tan).max(0)
 
     # Interior reference: median response over the inner 60 % of each segment.
