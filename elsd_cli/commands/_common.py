@@ -62,7 +62,7 @@ RefineOpt = Annotated[
         "--refine/--no-refine",
         metavar=FLAG,
         help="Snap each line onto the image edge that supports it (position, angle, "
-        "endpoints) and drop duplicates; the bundled model's 3 passes take about 30 ms "
+        "endpoints) and drop duplicates; the bundled model's 4 passes take about 20 ms "
         "per 640x480 photo on 2 CPU cores, more with more lines; default: as the model "
         "says (on for the bundled default model).",
         show_default=False,

@@ -33,15 +33,16 @@ passes. On real photos more passes make the lines both more accurate and more re
 (docs/model-card.md).
 
 Images larger than ``max_side`` are refined reduced to it (the distances above are meant
-at that scale) and the segments mapped back. Scores are unchanged. Vectorised over
-segments with OpenCV bilinear sampling; measured cost and effect on sAP in
-docs/model-card.md. Collinear pieces are then merged when ``merge_gap`` > 0
-(:mod:`elsd_core.inference.collinear`).
+at that scale) and the segments mapped back. Scores are unchanged. The inner loops, one
+segment at a time, are compiled (:mod:`elsd_core.inference.refine_kernels`) and split over
+two threads; measured cost and effect on sAP in docs/model-card.md. Collinear pieces are
+then merged when ``merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`).
 """
 from __future__ import annotations
 
+import os
 import threading
-from contextlib import contextmanager
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -51,58 +52,39 @@ from elsd_core.geometry.lines import clip_segments, rescale_segments
 
 
 def image_gradients(image: np.ndarray) -> np.ndarray:
-    """3x3 Sobel gradient of the grey image (``cv2.spatialGradient``), one contiguous
-    float32 plane per direction (``cv2.remap`` samples single-channel float32 images
-    several times faster than an interleaved int16 pair).
-    (H, W[, 3]) uint8 RGB -> (2, H, W) float32 (d/dx, d/dy)."""
+    """3x3 Sobel gradient (d/dx, d/dy) of the grey image (``cv2.spatialGradient``), in the
+    layout the refinement's kernels sample (:func:`elsd_core.inference.refine_kernels.padded_gradients`):
+    the gradient of pixel (x, y) at ``[y + 1, x + 1]``, zero in a border around it.
+    (H, W[, 3]) uint8 RGB -> (H + 3, W + 3, 2) int16."""
+    from elsd_core.inference.refine_kernels import padded_gradients
+
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    gx, gy = cv2.spatialGradient(np.ascontiguousarray(gray, np.uint8))
-    out = np.empty((2,) + gx.shape, np.float32)  # (np.stack(...).astype is 5x slower)
-    out[0], out[1] = gx, gy
-    return out
+    return padded_gradients(*cv2.spatialGradient(np.ascontiguousarray(gray, np.uint8)))
 
 
-MAX_MAP_WIDTH = 32767  # cv2.remap maps must be narrower than this
-
-
-def sample_bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear samples of a (H, W) float32 image at points with coordinates ``x``, ``y``
-    (arrays of one shape); 0 outside. Returns x.shape float32."""
-    if x.ndim >= 2 and 0 < x.shape[-1] < MAX_MAP_WIDTH:  # the last axis is the maps' width
-        maps = [np.ascontiguousarray(c.reshape(-1, c.shape[-1]), np.float32) for c in (x, y)]
-    else:
-        width = 1024
-        pad = (-x.size) % width
-        maps = [np.concatenate([c.reshape(-1).astype(np.float32), np.zeros(pad, np.float32)])
-                .reshape(-1, width) for c in (x, y)]
-    out = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return out.reshape(-1)[:x.size].reshape(x.shape)
-
-
-def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx: np.ndarray,
-                    ny: np.ndarray, max_tan: float = 0.0) -> np.ndarray:
-    """``|grad I . n|`` at the points (x, y), with unit normal components ``nx``, ``ny``
-    broadcast to them; when ``max_tan`` > 0, 0 where the gradient points more than
+def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx, ny,
+                    max_tan: float = 0.0) -> np.ndarray:
+    """``|grad I . n|`` (bilinear) at the points (x, y), with unit normal components ``nx``,
+    ``ny`` broadcast to them; when ``max_tan`` > 0, 0 where the gradient points more than
     ``atan(max_tan)`` away from the normal (texture, another edge crossing): its component
-    along the segment exceeds ``max_tan`` x the normal one. ``grads``: (2, H, W) from
+    along the segment exceeds ``max_tan`` x the normal one. ``grads``: from
     :func:`image_gradients`. Returns x.shape float32."""
-    gx, gy = sample_bilinear(grads[0], x, y), sample_bilinear(grads[1], x, y)
-    response = np.abs(gx * nx + gy * ny)
-    if max_tan > 0:
-        along = np.abs(gx * ny - gy * nx)
-        response = np.where(along <= max_tan * response, response, 0.0)
-    return response
+    from elsd_core.inference.refine_kernels import normal_responses
+
+    x = np.asarray(x, np.float32)
+    flat = [np.ascontiguousarray(np.broadcast_to(np.asarray(v, np.float32), x.shape)).reshape(-1)
+            for v in (x, y, nx, ny)]
+    return normal_responses(_check_gradients(grads), *flat, float(max_tan)).reshape(x.shape)
 
 
-# The functions below keep the segment index as the *last* axis of every array: NumPy's
-# broadcasting is slow when the innermost axis is short (an xy pair), fast when it is long.
-
-def _median0(x: np.ndarray) -> np.ndarray:
-    """Median over the (short) first axis: (M, N) -> (N,); a sort beats np.median here."""
-    x = np.sort(x, 0)
-    m = len(x)
-    return 0.5 * (x[(m - 1) // 2] + x[m // 2])
+def _check_gradients(grads: np.ndarray) -> np.ndarray:
+    """``grads`` if it has :func:`image_gradients`' layout, else a ValueError (an array of
+    another layout would be sampled as garbage)."""
+    if not (isinstance(grads, np.ndarray) and grads.ndim == 3 and grads.shape[2] == 2
+            and min(grads.shape[:2]) >= 4 and grads.dtype in (np.int16, np.float32)):
+        raise ValueError("expected gradients from elsd_core.inference.refine.image_gradients "
+                         f"((H + 3, W + 3, 2) int16), got {getattr(grads, 'shape', type(grads))}")
+    return grads
 
 
 def _frames(lines: np.ndarray):
@@ -114,96 +96,59 @@ def _frames(lines: np.ndarray):
     return length, dx, dy, -dy, dx
 
 
+MIN_CHUNK = 64
+"""Segments per thread below which the refinement does not split a call over threads."""
+
+_pool: tuple[int, ThreadPoolExecutor] | None = None  # (the process it belongs to, the pool)
+_pool_lock = threading.Lock()
+
+
+def refine_threads() -> int:
+    """Threads the refinement splits its segments over: the cores this process may use,
+    at most 2 (on the 2-core development CPU two took the refinement inside ``Detector``
+    from 26.2 to 20.3 ms per photo, docs/model-card.md; more were never measured)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(2, cores))
+
+
+def _split(kernel, lines: np.ndarray, *args) -> np.ndarray:
+    """``kernel(lines, *args)`` (a per-segment kernel that releases the GIL), with the
+    segments split over :func:`refine_threads` threads when there are enough of them."""
+    global _pool
+    n = min(refine_threads(), len(lines) // MIN_CHUNK)
+    if n < 2:
+        return kernel(lines, *args)
+    with _pool_lock:
+        if _pool is None or _pool[0] != os.getpid():  # a forked child has no pool threads
+            _pool = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="elsd-refine"))
+        pool = _pool[1]
+    bounds = np.linspace(0, len(lines), n + 1).astype(int)
+    chunks = [lines[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
+    jobs = [pool.submit(kernel, chunk, *args) for chunk in chunks[1:]]
+    first = kernel(chunks[0], *args)  # the calling thread takes the first chunk
+    return np.concatenate([first] + [job.result() for job in jobs])
+
+
 def refine_position(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 1 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
-    x0, y0, x1, y1 = lines[:, 0, 0], lines[:, 0, 1], lines[:, 1, 0], lines[:, 1, 1]
-    _, dx, dy, nx, ny = _frames(lines)
-    t = np.linspace(0.1, 0.9, cfg.samples, dtype=np.float32)[:, None]  # (M, 1)
-    px, py = x0 + t * (x1 - x0), y0 + t * (y1 - y0)  # (M, N)
+    from elsd_core.inference import refine_kernels
+
     offsets = np.arange(-cfg.radius, cfg.radius + 1e-6, cfg.radius_step, dtype=np.float32)
-    o = offsets[None, :, None]  # (1, K, 1)
-    resp = normal_response(grads, px[:, None] + o * nx, py[:, None] + o * ny, nx, ny)  # (M, K, N)
-    k = resp.argmax(1)  # (M, N)
-    weight = np.take_along_axis(resp, k[:, None], 1)[:, 0]
-    # Sub-pixel peak: a parabola through the best offset and its two neighbours.
-    kc = np.clip(k, 1, len(offsets) - 2)
-    a, b, c = (np.take_along_axis(resp, (kc + s)[:, None], 1)[:, 0] for s in (-1, 0, 1))
-    curv = a - 2 * b + c
-    inner = (k == kc) & (curv < -1e-6)
-    sub = np.where(inner, 0.5 * (a - c) / np.where(inner, curv, -1.0), 0.0)
-    shift = offsets[k] + np.clip(sub, -0.5, 0.5) * cfg.radius_step  # (M, N)
-    # Points that agree with the segment's median offset and have some edge response.
-    good = (np.abs(shift - _median0(shift)) <= 1.0) & (weight > 0.3 * _median0(weight))
-    w = np.where(good, weight, 0.0)
-    qx, qy = px + shift * nx, py + shift * ny  # (M, N)
-    wsum = w.sum(0)
-    ok = (good.sum(0) >= max(3, cfg.samples // 3)) & (wsum > 0)
-    w = w / np.maximum(wsum, 1e-12)
-    cx, cy = (qx * w).sum(0), (qy * w).sum(0)  # weighted centre (N,)
-    rx, ry = qx - cx, qy - cy
-    theta = 0.5 * np.arctan2(2 * (w * rx * ry).sum(0), (w * rx * rx).sum(0) - (w * ry * ry).sum(0))
-    ex, ey = np.cos(theta), np.sin(theta)  # principal axis of the weighted points
-    flip = np.where(ex * dx + ey * dy < 0, -1.0, 1.0)
-    ex, ey = ex * flip, ey * flip
-    ok &= ex * dx + ey * dy >= np.cos(np.deg2rad(cfg.max_turn_deg))
-    t0 = (x0 - cx) * ex + (y0 - cy) * ey
-    t1 = (x1 - cx) * ex + (y1 - cy) * ey
-    moved = np.stack([np.stack([cx + t0 * ex, cy + t0 * ey], 1),
-                      np.stack([cx + t1 * ex, cy + t1 * ey], 1)], 1).astype(np.float32)
-    return np.where(ok[:, None, None], moved, lines)
-
-
-def _last_supported(ok: np.ndarray, gap: int) -> np.ndarray:
-    """Per row of ``ok`` (N, S) bool: the index of the last True before the first run of
-    ``gap`` Falses that follows the row's first True (the row's last True if no such
-    run); -1 for rows without any True."""
-    n, s = ok.shape
-    first = np.where(ok.any(1), ok.argmax(1), s)
-    misses = np.concatenate([np.zeros((n, 1), np.int32), np.cumsum(~ok, 1, dtype=np.int32)], 1)
-    if s >= gap:
-        run = (misses[:, gap:] - misses[:, :-gap]) == gap  # (N, S - gap + 1): window at j
-        run &= np.arange(s - gap + 1)[None] > first[:, None]
-        has_run = run.any(1)
-        brk = np.where(has_run, run.argmax(1), s)
-    else:
-        has_run, brk = np.zeros(n, bool), np.full(n, s)
-    last_true = s - 1 - ok[:, ::-1].argmax(1)
-    out = np.where(has_run, brk - 1, last_true)
-    return np.where(first < s, out, -1)
+    return _split(refine_kernels.refine_position, np.ascontiguousarray(lines, np.float32),
+                  _check_gradients(grads), int(cfg.samples), offsets, float(np.cos(np.deg2rad(cfg.max_turn_deg))))
 
 
 def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 2 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
-    length, dx, dy, nx, ny = _frames(lines)
-    def response(px, py, nx, ny, max_tan=0.0) -> np.ndarray:  # (S, N) points, (N,) normals
-        if cfg.band <= 0:
-            return normal_response(grads, px, py, nx, ny, max_tan)
-        across = np.array([-cfg.band, 0.0, cfg.band], np.float32)[:, None, None]  # (3, 1, 1)
-        return normal_response(grads, px + across * nx, py + across * ny, nx, ny, max_tan).max(0)
+    from elsd_core.inference import refine_kernels
 
-    # Interior reference: median response over the inner 60 % of each segment.
-    t = np.linspace(0.2, 0.8, 16, dtype=np.float32)[:, None]
-    x0, y0 = lines[:, 0, 0], lines[:, 0, 1]
-    vx, vy = lines[:, 1, 0] - x0, lines[:, 1, 1] - y0
-    ref = _median0(response(x0 + t * vx, y0 + t * vy, nx, ny))  # (N,)
-    reach = np.maximum(cfg.min_extend, cfg.extend * length)  # (N,) px on each side
-    # s: signed distance from the endpoint, outwards positive, from -reach to +reach.
-    s = np.linspace(-1.0, 1.0, cfg.end_samples, dtype=np.float32)[:, None] * reach  # (S, N)
-    # Both ends at once: 2N searches, the first endpoints walking backwards along the line.
-    n = len(lines)
-    ex, ey = lines[:, :, 0].T.reshape(-1), lines[:, :, 1].T.reshape(-1)  # (2N,) ends 0, then 1
-    sign = np.repeat(np.array([-1.0, 1.0], np.float32), n)
-    ux, uy = sign * np.tile(dx, 2), sign * np.tile(dy, 2)  # outward directions (2N,)
-    s2, ref2 = np.tile(s, 2), np.tile(ref, 2)  # (S, 2N), (2N,)
     max_tan = float(np.tan(np.deg2rad(cfg.align_deg))) if 0 < cfg.align_deg < 90 else 0.0
-    resp = response(ex + s2 * ux, ey + s2 * uy, np.tile(nx, 2), np.tile(ny, 2), max_tan)  # (S, 2N)
-    ok = (resp >= cfg.support * ref2) & (ref2 > 0)
-    j = _last_supported(np.ascontiguousarray(ok.T), cfg.gap)
-    moved = np.where(j >= 0, s2[np.maximum(j, 0), np.arange(2 * n)], 0.0)
-    out = np.empty_like(lines)
-    out[:, :, 0] = (ex + moved * ux).reshape(2, n).T
-    out[:, :, 1] = (ey + moved * uy).reshape(2, n).T
-    return out
+    return _split(refine_kernels.refine_endpoints, np.ascontiguousarray(lines, np.float32),
+                  _check_gradients(grads), int(cfg.end_samples), float(cfg.extend), float(cfg.min_extend),
+                  float(cfg.support), int(cfg.gap), max_tan, float(cfg.band))
 
 
 def endpoint_step(lines: np.ndarray, cfg: RefineConfig) -> np.ndarray:
@@ -299,53 +244,12 @@ def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
     Returns:
         (N,) bool, True for the segments to keep (the first one always).
     """
-    from scipy.spatial import cKDTree
+    from elsd_core.inference.refine_kernels import duplicate_mask
 
-    lines = np.asarray(lines, np.float64).reshape(-1, 2, 2)
-    n = len(lines)
-    keep = np.ones(n, bool)
-    if n < 2 or distance <= 0:
-        return keep
-    # Candidates: two segments whose endpoints are each within `distance` (in either
-    # order) have midpoints within `distance` too.
-    pairs = cKDTree(lines.mean(1)).query_pairs(distance + 1e-9, output_type="ndarray")
-    a, b = pairs.min(1), pairs.max(1)  # b ranks below a
-
-    def sq(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return ((u - v) ** 2).sum(-1)
-
-    p, q = lines[a], lines[b]
-    same = np.maximum(sq(p[:, 0], q[:, 0]), sq(p[:, 1], q[:, 1]))
-    swapped = np.maximum(sq(p[:, 0], q[:, 1]), sq(p[:, 1], q[:, 0]))
-    keep[b[np.minimum(same, swapped) < distance ** 2]] = False
-    return keep
-
-
-_opencv_lock = threading.Lock()
-_opencv_users = 0
-_opencv_threads = 0
-
-
-@contextmanager
-def opencv_single_threaded():
-    """Run OpenCV on one thread inside the block (the previous setting is restored when
-    the last concurrent user leaves). The refinement's many small ``cv2.remap`` calls are
-    slower split over threads, and after a network forward they compete with torch's
-    still-spinning OpenMP threads: on 2 cores a 640x480 photo took 64 instead of 74 ms
-    (docs/model-card.md)."""
-    global _opencv_users, _opencv_threads
-    with _opencv_lock:
-        if _opencv_users == 0:
-            _opencv_threads = cv2.getNumThreads()
-            cv2.setNumThreads(1)
-        _opencv_users += 1
-    try:
-        yield
-    finally:
-        with _opencv_lock:
-            _opencv_users -= 1
-            if _opencv_users == 0:
-                cv2.setNumThreads(_opencv_threads)
+    lines = np.ascontiguousarray(lines, np.float64).reshape(-1, 2, 2)
+    if len(lines) < 2 or distance <= 0:
+        return np.ones(len(lines), bool)
+    return duplicate_mask(lines, float(distance))
 
 
 def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
@@ -371,13 +275,12 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
         frame = (max(1, round(w * scale)), max(1, round(h * scale)))
         image = cv2.resize(image, frame, interpolation=cv2.INTER_AREA)
         lines = rescale_segments(lines, (w, h), frame).astype(np.float32)
-    with opencv_single_threaded():
-        grads = image_gradients(image)
-        lines, kept = refine_passes(lines, grads, cfg, drop_duplicates=True)
-        lines, keep = clip_segments(lines, frame, min_length=1.0)
-        scores = np.asarray(scores)[kept][keep]
-        unique = suppress_duplicates(lines, cfg.duplicate_distance)
-        lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)
+    grads = image_gradients(image)
+    lines, kept = refine_passes(lines, grads, cfg, drop_duplicates=True)
+    lines, keep = clip_segments(lines, frame, min_length=1.0)
+    scores = np.asarray(scores)[kept][keep]
+    unique = suppress_duplicates(lines, cfg.duplicate_distance)
+    lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)
     if scale < 1.0:
         lines = rescale_segments(lines, frame, (w, h))
     return np.asarray(lines, np.float32), scores

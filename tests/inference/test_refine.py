@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from elsd_core.model.config import DecodeConfig, RefineConfig, from_dict, to_dict
-from elsd_core.inference.refine import _last_supported, image_gradients, refine_segments, suppress_duplicates
+from elsd_core.inference.refine import image_gradients, normal_response, refine_segments, suppress_duplicates
 
 CFG = RefineConfig(enabled=True)
 
@@ -36,6 +36,13 @@ def test_refine_keeps_segments_without_edge_support():
     assert refine_segments(flat, np.zeros((0, 2, 2)), CFG).shape == (0, 2, 2)
 
 
+def test_gradients_of_another_layout_are_refused(box_image):
+    gx, gy = cv2.spatialGradient(box_image)
+    with pytest.raises(ValueError, match="image_gradients"):
+        refine_segments(None, np.array([[[140.0, 151.0], [270.0, 153.0]]]), CFG,
+                        grads=np.stack([gx, gy]).astype(np.float32))
+
+
 def test_refine_with_precomputed_gradients_is_the_same(box_image):
     rough = np.array([[[140.0, 151.0], [270.0, 153.0]], [[95.0, 160.0], [96.0, 250.0]]])
     a = refine_segments(box_image, rough, CFG)
@@ -43,16 +50,22 @@ def test_refine_with_precomputed_gradients_is_the_same(box_image):
     np.testing.assert_array_equal(a, b)
 
 
-def test_last_supported():
-    T, F = True, False
-    ok = np.array([
-        [F, T, T, F, T, F, F, F, T],  # gap 3 after index 4 -> 4
-        [T, T, T, T, T, T, T, T, T],  # all supported -> last
-        [F, F, F, F, F, F, F, F, F],  # none -> -1
-        [F, F, F, F, T, T, F, F, F],  # leading misses do not stop the walk -> 5
-        [T, F, F, T, F, F, F, T, T],  # gap of 2 is bridged, 3 is not -> 3
-    ])
-    np.testing.assert_array_equal(_last_supported(ok, 3), [4, 8, -1, 5, 3])
+def test_image_gradients_layout_and_normal_response():
+    img = np.zeros((6, 8), np.uint8)
+    img[:, 4:] = 100  # a vertical step between columns 3 and 4
+    g = image_gradients(img)
+    gx, gy = cv2.spatialGradient(img)
+    assert g.shape == (9, 11, 2) and g.dtype == np.int16
+    np.testing.assert_array_equal(g[1:7, 1:9, 0], gx)
+    np.testing.assert_array_equal(g[1:7, 1:9, 1], gy)
+    assert not g[0].any() and not g[7:].any() and not g[:, 0].any() and not g[:, 9:].any()
+    # bilinear between columns 3 and 4 on row 2; nothing outside the image
+    x = np.array([3.0, 3.5, -5.0, 20.0, 7.5]), np.array([2.0, 2.0, 2.0, 2.0, 2.0])
+    r = normal_response(g, *x, 1.0, 0.0)
+    np.testing.assert_allclose(r[:2], [abs(gx[2, 3]), 0.5 * abs(gx[2, 3]) + 0.5 * abs(gx[2, 4])])
+    assert r[2] == 0 and r[3] == 0 and r[4] == 0.5 * abs(gx[2, 7])
+    # the alignment test: a normal along y sees the x-gradient as pointing off the normal
+    assert normal_response(g, x[0][:1], x[1][:1], 0.0, 1.0, max_tan=0.5)[0] == 0
 
 
 def test_suppress_duplicates():
@@ -144,26 +157,25 @@ def test_refine_passes_drop_duplicates_between_passes(box_image):
     assert out.shape == (2, 2, 2) and all_lines.shape == (3, 2, 2)
 
 
-def test_refinement_runs_opencv_single_threaded_and_restores_the_setting(box_image, monkeypatch):
+def test_refinement_split_over_threads_gives_the_same_lines(box_image, monkeypatch):
     from elsd_core.inference import refine
 
-    seen = []
-    original = refine.refine_passes
-    monkeypatch.setattr(refine, "refine_passes",
-                        lambda *a, **k: seen.append(cv2.getNumThreads()) or original(*a, **k))
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(2)
-    try:
-        refine.refine_detections(np.dstack([box_image] * 3), np.array([[[140.0, 151.0], [270.0, 153.0]]]),
-                                 np.array([0.9]), CFG)
-        assert seen == [1] and cv2.getNumThreads() == 2
-        with refine.opencv_single_threaded():  # nested users: restored when the last leaves
-            with refine.opencv_single_threaded():
-                assert cv2.getNumThreads() == 1
-            assert cv2.getNumThreads() == 1
-        assert cv2.getNumThreads() == 2
-    finally:
-        cv2.setNumThreads(before)
+    rng = np.random.default_rng(0)
+    start = rng.uniform(60, 340, (40, 2))
+    lines = np.stack([start, start + rng.uniform(-60, 60, (40, 2))], 1).astype(np.float32)
+    grads = image_gradients(box_image)
+    cfg = dataclasses.replace(CFG, passes=3, align_deg=30.0)
+    monkeypatch.setattr(refine, "refine_threads", lambda: 1)
+    one, kept_one = refine.refine_passes(lines, grads, cfg, drop_duplicates=True)
+    monkeypatch.setattr(refine, "refine_threads", lambda: 2)
+    monkeypatch.setattr(refine, "MIN_CHUNK", 4)
+    calls = []
+    original = refine._split
+    monkeypatch.setattr(refine, "_split", lambda k, l, *a: calls.append(len(l)) or original(k, l, *a))
+    two, kept_two = refine.refine_passes(lines, grads, cfg, drop_duplicates=True)
+    np.testing.assert_array_equal(one, two)
+    np.testing.assert_array_equal(kept_one, kept_two)
+    assert calls[0] == 40 and refine._pool is not None
 
 
 def test_aligned_support_stops_endpoints_at_texture():

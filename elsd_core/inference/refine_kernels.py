@@ -1,0 +1,261 @@
+"""Compiled (Numba) inner loops of the gradient refinement, one segment at a time.
+
+The refinement (:mod:`elsd_core.inference.refine`, whose module docstring describes the
+algorithm) samples a few hundred gradient values per segment and pass. Vectorised over
+segments in NumPy with ``cv2.remap``, the bundled model's 4 passes took 34.9 ms per York
+photo inside ``Detector`` on the development CPU; these loops give the same lines in 26.2
+ms on one thread and 20.3 ms split over two (docs/model-card.md): they make no large
+temporaries and stop each endpoint's walk at its first gap instead of sampling the whole
+search range. The bilinear samples themselves cost as much as in ``cv2.remap``.
+
+The gradient is given as :func:`padded_gradients` makes it: (H + 3, W + 3, 2) int16 (or
+float32), the gradient of pixel (x, y) at ``[y + 1, x + 1]``, zero in the border, so that
+one bilinear sample reads both components from four neighbouring cells without bounds
+tests (int16 holds a 3x3 Sobel gradient of 8-bit images exactly, in half the memory of
+float32; with samples scattered over the image that was faster in the one comparison
+made, 6.2 against 7.2 ms per pass of a York photo). Points outside the image sample 0.
+
+Compiled on first use and cached on disk (``cache=True``: in ``__pycache__`` beside this
+file, or in Numba's user cache directory where that is read-only), so only the first
+refinement on a machine pays the compilation (several seconds).
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numba import njit
+
+
+def padded_gradients(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """(H, W) d/dx and d/dy -> the kernels' layout (module docstring), (H + 3, W + 3, 2)
+    of their dtype (int16 or float32)."""
+    return cv2.copyMakeBorder(cv2.merge([gx, gy]), 1, 2, 1, 2, cv2.BORDER_CONSTANT, value=0)
+
+
+@njit(cache=True, nogil=True)
+def _gradient_at(g, x, y):
+    """Bilinear sample (gx, gy) of a padded gradient at image point (x, y)."""
+    h, w = g.shape[0] - 3, g.shape[1] - 3
+    x = min(max(x, -1.0), float(w)) + 1.0  # clamped into the zero border: samples 0 there
+    y = min(max(y, -1.0), float(h)) + 1.0
+    i, j = int(x), int(y)
+    fx, fy = x - i, y - j
+    a = (1.0 - fx) * (1.0 - fy)
+    b = fx * (1.0 - fy)
+    c = (1.0 - fx) * fy
+    d = fx * fy
+    gx = a * g[j, i, 0] + b * g[j, i + 1, 0] + c * g[j + 1, i, 0] + d * g[j + 1, i + 1, 0]
+    gy = a * g[j, i, 1] + b * g[j, i + 1, 1] + c * g[j + 1, i, 1] + d * g[j + 1, i + 1, 1]
+    return gx, gy
+
+
+@njit(cache=True, nogil=True)
+def _response(g, x, y, nx, ny, max_tan):
+    """``|grad I . n|`` at (x, y); 0 when ``max_tan`` > 0 and the gradient's component
+    along the segment exceeds ``max_tan`` x the normal one."""
+    gx, gy = _gradient_at(g, x, y)
+    r = abs(gx * nx + gy * ny)
+    if max_tan > 0 and abs(gx * ny - gy * nx) > max_tan * r:
+        return 0.0
+    return r
+
+
+@njit(cache=True, nogil=True)
+def _band_response(g, x, y, nx, ny, max_tan, band):
+    """The strongest :func:`_response` at (x, y) and ``band`` px to either side across."""
+    r = _response(g, x, y, nx, ny, max_tan)
+    if band > 0:
+        r = max(r, _response(g, x - band * nx, y - band * ny, nx, ny, max_tan))
+        r = max(r, _response(g, x + band * nx, y + band * ny, nx, ny, max_tan))
+    return r
+
+
+@njit(cache=True, nogil=True)
+def normal_responses(g, x, y, nx, ny, max_tan):
+    """:func:`_response` at points ``x``, ``y`` (M,) float32 with unit normals ``nx``,
+    ``ny`` (M,) float32. Returns (M,) float32."""
+    out = np.empty(len(x), np.float32)
+    for k in range(len(x)):
+        out[k] = _response(g, x[k], y[k], nx[k], ny[k], max_tan)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _median(v):
+    """Median of a short 1-D array (the mean of the two middle values when even)."""
+    s = np.sort(v)
+    m = len(s)
+    return 0.5 * (s[(m - 1) // 2] + s[m // 2])
+
+
+@njit(cache=True, nogil=True)
+def _frame(lines, i):
+    """Endpoints, length, unit direction and unit normal of segment ``i``."""
+    x0, y0, x1, y1 = lines[i, 0, 0], lines[i, 0, 1], lines[i, 1, 0], lines[i, 1, 1]
+    length = math.hypot(x1 - x0, y1 - y0)
+    inv = 1.0 / max(length, 1e-9)
+    dx, dy = (x1 - x0) * inv, (y1 - y0) * inv
+    return x0, y0, x1, y1, length, dx, dy, -dy, dx
+
+
+@njit(cache=True, nogil=True)
+def refine_position(lines, g, samples, offsets, max_turn_cos):
+    """Step 1 of :mod:`elsd_core.inference.refine` for each segment.
+
+    Args:
+        lines: (N, 2, 2) float32; g: padded gradient (:func:`padded_gradients`);
+            samples: points along each segment; offsets: (K,) float32 offsets across it
+            (px, ascending, evenly spaced); max_turn_cos: cosine of the largest accepted
+            turn.
+    Returns:
+        (N, 2, 2) float32.
+    """
+    out = lines.copy()
+    k_n = len(offsets)
+    step = offsets[1] - offsets[0] if k_n > 1 else 1.0
+    resp = np.empty(k_n)
+    shift, weight = np.empty(samples), np.empty(samples)
+    px, py = np.empty(samples), np.empty(samples)
+    min_good = max(3, samples // 3)
+    for i in range(len(lines)):
+        x0, y0, x1, y1, _, dx, dy, nx, ny = _frame(lines, i)
+        for m in range(samples):
+            t = 0.1 + 0.8 * m / (samples - 1) if samples > 1 else 0.1
+            px[m], py[m] = x0 + t * (x1 - x0), y0 + t * (y1 - y0)
+            for k in range(k_n):
+                resp[k] = _response(g, px[m] + offsets[k] * nx, py[m] + offsets[k] * ny,
+                                    nx, ny, 0.0)
+            k = np.argmax(resp)
+            weight[m] = resp[k]
+            sub = 0.0
+            if 1 <= k <= k_n - 2:  # sub-pixel peak: a parabola through k and its neighbours
+                a, b, c = resp[k - 1], resp[k], resp[k + 1]
+                curv = a - 2 * b + c
+                if curv < -1e-6:
+                    sub = min(0.5, max(-0.5, 0.5 * (a - c) / curv))
+            shift[m] = offsets[k] + sub * step
+        med_shift, med_weight = _median(shift), _median(weight)
+        n_good, wsum, cx, cy = 0, 0.0, 0.0, 0.0
+        for m in range(samples):  # the points that agree with the median offset
+            if abs(shift[m] - med_shift) <= 1.0 and weight[m] > 0.3 * med_weight:
+                n_good += 1
+                wsum += weight[m]
+                cx += weight[m] * (px[m] + shift[m] * nx)
+                cy += weight[m] * (py[m] + shift[m] * ny)
+            else:
+                weight[m] = 0.0
+        if n_good < min_good or wsum <= 0:
+            continue
+        cx, cy = cx / wsum, cy / wsum
+        sxy = sxx = syy = 0.0
+        for m in range(samples):  # weighted total least squares through them
+            w = weight[m] / wsum
+            rx, ry = px[m] + shift[m] * nx - cx, py[m] + shift[m] * ny - cy
+            sxy += w * rx * ry
+            sxx += w * rx * rx
+            syy += w * ry * ry
+        theta = 0.5 * math.atan2(2 * sxy, sxx - syy)
+        ex, ey = math.cos(theta), math.sin(theta)  # principal axis of the weighted points
+        if ex * dx + ey * dy < 0:
+            ex, ey = -ex, -ey
+        if ex * dx + ey * dy < max_turn_cos:
+            continue
+        t0 = (x0 - cx) * ex + (y0 - cy) * ey
+        t1 = (x1 - cx) * ex + (y1 - cy) * ey
+        out[i, 0, 0], out[i, 0, 1] = cx + t0 * ex, cy + t0 * ey
+        out[i, 1, 0], out[i, 1, 1] = cx + t1 * ex, cy + t1 * ey
+    return out
+
+
+@njit(cache=True, nogil=True)
+def walk_endpoint(g, ex, ey, ux, uy, nx, ny, reach, end_samples, threshold, gap,
+                  max_tan, band):
+    """The signed distance (px, outwards positive) from an endpoint (ex, ey) to its new
+    place, or 0 when no sample is supported.
+
+    The samples lie at ``-reach .. +reach`` along the outward unit direction (ux, uy), in
+    ``end_samples`` even steps; a sample is supported when its :func:`_band_response` (unit
+    normal (nx, ny)) reaches ``threshold``. Walking outwards from the innermost supported
+    sample, the result is the last supported one before ``gap`` unsupported ones in a
+    row (the walk stops there)."""
+    last, misses = -1, 0
+    for j in range(end_samples):
+        s = (-1.0 + 2.0 * j / (end_samples - 1) if end_samples > 1 else -1.0) * reach
+        if _band_response(g, ex + s * ux, ey + s * uy, nx, ny, max_tan, band) >= threshold:
+            last, misses = j, 0
+        elif last >= 0:
+            misses += 1
+            if misses >= gap:
+                break
+    if last < 0:
+        return 0.0
+    return (-1.0 + 2.0 * last / (end_samples - 1) if end_samples > 1 else -1.0) * reach
+
+
+@njit(cache=True, nogil=True)
+def refine_endpoints(lines, g, end_samples, extend, min_extend, support, gap, max_tan, band):
+    """Step 2 of :mod:`elsd_core.inference.refine` for each segment.
+
+    Args:
+        lines: (N, 2, 2) float32; g: padded gradient (:func:`padded_gradients`); the rest
+            as the ``RefineConfig`` fields of the same names (``max_tan``: the tangent of
+            ``align_deg``, 0 for any direction).
+    Returns:
+        (N, 2, 2) float32.
+    """
+    out = lines.copy()
+    interior = np.empty(16)
+    for i in range(len(lines)):
+        x0, y0, x1, y1, length, dx, dy, nx, ny = _frame(lines, i)
+        for m in range(16):  # reference: the median response over the inner 60 %
+            t = 0.2 + 0.6 * m / 15
+            interior[m] = _band_response(g, x0 + t * (x1 - x0), y0 + t * (y1 - y0), nx, ny,
+                                         0.0, band)
+        ref = _median(interior)
+        if ref <= 0:
+            continue  # no support anywhere: the endpoints stay
+        reach = max(min_extend, extend * length)
+        for e in range(2):  # the first endpoint walks backwards along the line
+            sign = -1.0 if e == 0 else 1.0
+            ex, ey = lines[i, e, 0], lines[i, e, 1]
+            s = walk_endpoint(g, ex, ey, sign * dx, sign * dy, nx, ny, reach, end_samples,
+                              support * ref, gap, max_tan, band)
+            out[i, e, 0], out[i, e, 1] = ex + s * sign * dx, ey + s * sign * dy
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _sq(lines, i, u, j, v):
+    """Squared distance between endpoint ``u`` of segment ``i`` and endpoint ``v`` of ``j``."""
+    return (lines[i, u, 0] - lines[j, v, 0]) ** 2 + (lines[i, u, 1] - lines[j, v, 1]) ** 2
+
+
+@njit(cache=True, nogil=True)
+def duplicate_mask(lines, distance):
+    """Keep-mask of segments that do not duplicate a higher-ranked one (both endpoints
+    within ``distance`` of the other's, in either order); see
+    :func:`elsd_core.inference.refine.suppress_duplicates`. Two such segments have
+    midpoints within ``distance`` too, so pairs are taken from a sweep over the
+    midpoints sorted by x. ``lines``: (N, 2, 2) float64 in rank order. Returns (N,) bool."""
+    n = len(lines)
+    keep = np.ones(n, np.bool_)
+    mx = 0.5 * (lines[:, 0, 0] + lines[:, 1, 0])
+    my = 0.5 * (lines[:, 0, 1] + lines[:, 1, 1])
+    order = np.argsort(mx)
+    reach = distance + 1e-9
+    d2 = distance * distance
+    for a in range(n):
+        i = order[a]
+        for b in range(a + 1, n):
+            j = order[b]
+            if mx[j] - mx[i] > reach:
+                break
+            if (mx[j] - mx[i]) ** 2 + (my[j] - my[i]) ** 2 > reach * reach:
+                continue
+            same = max(_sq(lines, i, 0, j, 0), _sq(lines, i, 1, j, 1))
+            swapped = max(_sq(lines, i, 0, j, 1), _sq(lines, i, 1, j, 0))
+            if min(same, swapped) < d2:
+                keep[max(i, j)] = False  # the lower-ranked of the two
+    return keep
