@@ -16,16 +16,38 @@ float32; with samples scattered over the image that was faster in the one compar
 made, 6.2 against 7.2 ms per pass of a York photo). Points outside the image sample 0.
 
 Compiled on first use and cached on disk (``cache=True``: in ``__pycache__`` beside this
-file, or in Numba's user cache directory where that is read-only), so only the first
-refinement on a machine pays the compilation (several seconds).
+file, or in Numba's user cache directory where that is read-only, or in
+``NUMBA_CACHE_DIR``), so only the first refinement on a machine pays the compilation
+(about 10 s on the development CPU); with no writable location at all the loops are
+compiled in every process, with a warning (:data:`CACHE_ON_DISK`).
 """
 from __future__ import annotations
 
 import math
+import warnings
 
 import cv2
 import numpy as np
 from numba import njit
+
+CACHE_ON_DISK = True
+"""False when Numba found no writable cache location (a read-only install and home
+directory): the loops are then compiled again in every process."""
+
+
+def _compiled(fn):
+    """``numba.njit(nogil=True)`` with the on-disk cache where one can be written, else
+    without it (Numba refuses ``cache=True`` at decoration when no location is writable)."""
+    global CACHE_ON_DISK
+    try:
+        return njit(cache=True, nogil=True)(fn)
+    except RuntimeError:
+        if CACHE_ON_DISK:
+            warnings.warn("Numba has no writable cache directory: the refinement is compiled "
+                          "in every process (about 10 s); set NUMBA_CACHE_DIR to a writable "
+                          "folder to keep it", RuntimeWarning, stacklevel=2)
+        CACHE_ON_DISK = False
+        return njit(nogil=True)(fn)
 
 
 def padded_gradients(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
@@ -34,7 +56,7 @@ def padded_gradients(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
     return cv2.copyMakeBorder(cv2.merge([gx, gy]), 1, 2, 1, 2, cv2.BORDER_CONSTANT, value=0)
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def _gradient_at(g, x, y):
     """Bilinear sample (gx, gy) of a padded gradient at image point (x, y)."""
     h, w = g.shape[0] - 3, g.shape[1] - 3
@@ -51,7 +73,7 @@ def _gradient_at(g, x, y):
     return gx, gy
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def _response(g, x, y, nx, ny, max_tan):
     """``|grad I . n|`` at (x, y); 0 when ``max_tan`` > 0 and the gradient's component
     along the segment exceeds ``max_tan`` x the normal one."""
@@ -62,7 +84,7 @@ def _response(g, x, y, nx, ny, max_tan):
     return r
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def _band_response(g, x, y, nx, ny, max_tan, band):
     """The strongest :func:`_response` at (x, y) and ``band`` px to either side across."""
     r = _response(g, x, y, nx, ny, max_tan)
@@ -72,7 +94,7 @@ def _band_response(g, x, y, nx, ny, max_tan, band):
     return r
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def normal_responses(g, x, y, nx, ny, max_tan):
     """:func:`_response` at points ``x``, ``y`` (M,) float32 with unit normals ``nx``,
     ``ny`` (M,) float32. Returns (M,) float32."""
@@ -82,7 +104,7 @@ def normal_responses(g, x, y, nx, ny, max_tan):
     return out
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def _median(v):
     """Median of a short 1-D array (the mean of the two middle values when even)."""
     s = np.sort(v)
@@ -90,7 +112,7 @@ def _median(v):
     return 0.5 * (s[(m - 1) // 2] + s[m // 2])
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def _frame(lines, i):
     """Endpoints, length, unit direction and unit normal of segment ``i``."""
     x0, y0, x1, y1 = lines[i, 0, 0], lines[i, 0, 1], lines[i, 1, 0], lines[i, 1, 1]
@@ -100,7 +122,7 @@ def _frame(lines, i):
     return x0, y0, x1, y1, length, dx, dy, -dy, dx
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def refine_position(lines, g, samples, offsets, max_turn_cos):
     """Step 1 of :mod:`elsd_core.inference.refine` for each segment.
 
@@ -169,7 +191,7 @@ def refine_position(lines, g, samples, offsets, max_turn_cos):
     return out
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def walk_endpoint(g, ex, ey, ux, uy, nx, ny, reach, end_samples, threshold, gap,
                   max_tan, band):
     """The signed distance (px, outwards positive) from an endpoint (ex, ey) to its new
@@ -194,7 +216,7 @@ def walk_endpoint(g, ex, ey, ux, uy, nx, ny, reach, end_samples, threshold, gap,
     return (-1.0 + 2.0 * last / (end_samples - 1) if end_samples > 1 else -1.0) * reach
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def refine_endpoints(lines, g, end_samples, extend, min_extend, support, gap, max_tan, band):
     """Step 2 of :mod:`elsd_core.inference.refine` for each segment.
 
@@ -226,13 +248,13 @@ def refine_endpoints(lines, g, end_samples, extend, min_extend, support, gap, ma
     return out
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def _sq(lines, i, u, j, v):
     """Squared distance between endpoint ``u`` of segment ``i`` and endpoint ``v`` of ``j``."""
     return (lines[i, u, 0] - lines[j, v, 0]) ** 2 + (lines[i, u, 1] - lines[j, v, 1]) ** 2
 
 
-@njit(cache=True, nogil=True)
+@_compiled
 def duplicate_mask(lines, distance):
     """Keep-mask of segments that do not duplicate a higher-ranked one (both endpoints
     within ``distance`` of the other's, in either order); see

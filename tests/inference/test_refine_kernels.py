@@ -41,3 +41,31 @@ def test_walk_endpoint_alignment_and_band():
     g = gradient_row([T] * 9)
     assert walk_endpoint(g, 10.0, 4.0, 1.0, 0.0, 0.0, 1.0, 4.0, 9, 50.0, 3, 0.0, 0.0) == 0.0
     assert walk_endpoint(g, 10.0, 4.0, 1.0, 0.0, 0.0, 1.0, 4.0, 9, 50.0, 3, 0.0, 1.0) == 4.0
+
+
+def test_without_a_writable_cache_the_loops_still_compile(tmp_path):
+    """Numba refuses ``cache=True`` when no cache location is writable (a read-only
+    install and home): the kernels then compile uncached, with a warning."""
+    import os
+    import subprocess
+    import sys
+
+    from numba.core import config
+
+    if not hasattr(config, "CACHE_LOCATOR_CLASSES"):
+        pytest.skip("this Numba cannot override its cache locators")
+    (tmp_path / "no_locator.py").write_text(
+        "class Never:\n    @classmethod\n    def from_function(cls, py_func, path):\n        return None\n")
+    code = ("import warnings; warnings.simplefilter('error', RuntimeWarning)\n"
+            "try:\n    import elsd_core.inference.refine_kernels\nexcept RuntimeWarning as w:\n"
+            "    print('warned', 'NUMBA_CACHE_DIR' in str(w))\n"
+            "warnings.simplefilter('ignore')\n"
+            "import numpy as np, elsd_core.inference.refine_kernels as k\n"
+            "g = k.padded_gradients(np.zeros((8, 8), np.int16), np.full((8, 8), 9, np.int16))\n"
+            "print(k.CACHE_ON_DISK, k.walk_endpoint(g, 3.0, 3.0, 1.0, 0.0, 0.0, 1.0, 2.0, 5, 5.0, 3, 0.0, 0.0))\n")
+    env = dict(os.environ, NUMBA_CACHE_LOCATOR_CLASSES="no_locator.Never",
+               PYTHONPATH=os.pathsep.join([str(tmp_path)] + sys.path))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["warned", "True", "False", "2.0"]
