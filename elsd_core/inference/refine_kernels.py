@@ -58,7 +58,9 @@ def padded_gradients(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
 
 @_compiled
 def _gradient_at(g, x, y):
-    """Bilinear sample (gx, gy) of a padded gradient at image point (x, y)."""
+    """Bilinear sample (gx, gy) of a padded gradient at image point (x, y); (0, 0) for NaN."""
+    if x != x or y != y:  # NaN: no index may be made of it
+        return 0.0, 0.0
     h, w = g.shape[0] - 3, g.shape[1] - 3
     x = min(max(x, -1.0), float(w)) + 1.0  # clamped into the zero border: samples 0 there
     y = min(max(y, -1.0), float(h)) + 1.0

@@ -43,6 +43,12 @@ def test_gradients_of_another_layout_are_refused(box_image):
                         grads=np.stack([gx, gy]).astype(np.float32))
 
 
+def test_refine_leaves_segments_with_nan_or_far_outside_alone(box_image):
+    lines = np.array([[[np.nan, 151.0], [270.0, 153.0]], [[-1e9, 5.0], [1e9, 7.0]]])
+    out = refine_segments(box_image, lines, dataclasses.replace(CFG, passes=2))
+    assert np.isnan(out[0]).any() and np.isfinite(out[1]).all()
+
+
 def test_refine_with_precomputed_gradients_is_the_same(box_image):
     rough = np.array([[[140.0, 151.0], [270.0, 153.0]], [[95.0, 160.0], [96.0, 250.0]]])
     a = refine_segments(box_image, rough, CFG)
