@@ -169,7 +169,7 @@ def merge_collinear(lines: np.ndarray, scores: np.ndarray, grads: np.ndarray,
     Args:
         lines: (N, 2, 2) segments in descending score order, in the pixels of ``grads``.
         scores: (N,).
-        grads: (2, H, W) image gradients (:func:`elsd_core.inference.refine.image_gradients`).
+        grads: image gradients as :func:`elsd_core.inference.refine.image_gradients` gives them.
         cfg: ``merge_gap`` (0: off), ``merge_angle_deg``, ``merge_distance``,
             ``merge_support`` and ``support``.
     Returns:

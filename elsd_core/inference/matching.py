@@ -71,11 +71,6 @@ def _match_numpy(d0, d1, cross_check, max_distance, ratio, min_score=None):
     d0 = d0.reshape(0, d1.shape[-1] if d1.ndim == 2 else 0) if d0.size == 0 else d0
     d1 = d1.reshape(0, d0.shape[-1] if d0.ndim == 2 else 0) if d1.size == 0 else d1
     _check_shapes(d0.shape, d1.shape)
-    n0, n1 = len(d0), len(d1)
-    matches = np.full(n0, -1, np.int64)
-    scores = np.zeros(n0, np.float32)
-    if n0 == 0 or n1 == 0:
-        return matches, scores
     return match_similarity(d0 @ d1.T, cross_check, max_distance, ratio, min_score)
 
 

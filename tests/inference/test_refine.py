@@ -175,6 +175,7 @@ def test_refinement_split_over_threads_gives_the_same_lines(box_image, monkeypat
     one, kept_one = refine.refine_passes(lines, grads, cfg, drop_duplicates=True)
     monkeypatch.setattr(refine, "refine_threads", lambda: 2)
     monkeypatch.setattr(refine, "MIN_CHUNK", 4)
+    monkeypatch.setattr(refine, "_pool", None)
     calls = []
     original = refine._split
     monkeypatch.setattr(refine, "_split", lambda k, l, *a: calls.append(len(l)) or original(k, l, *a))
