@@ -54,7 +54,10 @@ InputSizeOpt = Annotated[
     typer.Option(help="Network input side in pixels (multiple of 32); default: the model's."),
 ]
 ThresholdOpt = Annotated[
-    Optional[float], typer.Option(min=0.0, max=1.0, help="Keep lines scoring at least this.")
+    Optional[float], typer.Option(min=0.0, max=1.0, help=(
+        "Keep lines whose network score is at least this. With the refinement, the bundled "
+        "model then re-scores each line by how much of it the image gradient supports and "
+        "drops those under its min_score (0.12)."))
 ]
 RefineOpt = Annotated[
     Optional[bool],
@@ -62,9 +65,10 @@ RefineOpt = Annotated[
         "--refine/--no-refine",
         metavar=FLAG,
         help="Snap each line onto the image edge that supports it (position, angle, "
-        "endpoints) and drop duplicates; the bundled model's 4 passes take about 20 ms "
-        "per 640x480 photo on 2 CPU cores, more with more lines; default: as the model "
-        "says (on for the bundled default model).",
+        "endpoints), drop duplicates and, for the bundled model, re-score each line by its "
+        "gradient support; about 24 ms per 640x480 photo on 2 CPU cores with the bundled "
+        "model, more with more lines; default: as the model says (on for the bundled "
+        "default model).",
         show_default=False,
     ),
 ]
@@ -208,13 +212,26 @@ def load_detector(model: str, device: str, input_size=None, threshold=None, max_
     except ImportError as e:  # pragma: no cover - broken install
         raise usage_error(f"the model code cannot be imported: {e}") from None
     try:
-        return Detector(
+        detector = Detector(
             model=model, device=device, input_size=input_size,
             threshold=threshold, max_lines=max_lines, refine=refine,
         )
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise usage_error(f"cannot load model {model!r}: {reason}") from None
+    if detector.config.decode.refine.enabled:
+        note_first_compilation()
+    return detector
+
+
+def note_first_compilation() -> None:
+    """Say so when the refinement's loops are not compiled on this machine yet: the first
+    image then waits about 30 s for Numba (once; later runs load the cache)."""
+    from elsd_core.inference.refine_kernels import compiled_on_disk
+
+    if compiled_on_disk() is False:
+        say("compiling the line refinement for this machine (about 30 s, once; later runs "
+            "load it from the cache)")
 
 
 def _load_onnx(model, device, input_size, threshold, max_lines, refine=None):

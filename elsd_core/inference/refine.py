@@ -25,21 +25,30 @@ edge that supports it:
 3. **Duplicates.** Two predictions often land on the same edge once refined; a segment
    whose two endpoints both lie within ``duplicate_distance`` px of a higher-scored
    segment's endpoints is dropped (:func:`suppress_duplicates`).
+4. **Scores** (when ``score_power`` > 0). The network's score says little about how much
+   of a refined segment the image supports. At ``score_samples`` points over its inner
+   90 %, a point is supported when its gradient lies within ``score_align_deg`` of the
+   normal (LSD's tolerance) with a normal component above ``score_gradient``; the score
+   is multiplied by the supported share ** ``score_power``, and segments scored under
+   ``min_score`` are dropped (:func:`support_scores`). On real photos this ranks the
+   lines better and drops the least repeatable ones (docs/model-card.md).
 
-Steps 1 and 2 run ``passes`` times (:func:`refine_passes`): a short piece of a long edge
+Steps 1 and 2 run ``passes`` times (:func:`refine_passes`; step 1 searches within
+``radius_later`` after the first pass, when set): a short piece of a long edge
 grows by up to ``extend`` x its length per pass and is refitted on its longer support;
 segments that have settled are not refined again, and duplicates are dropped between
 passes. On real photos more passes make the lines both more accurate and more repeatable
 (docs/model-card.md).
 
 Images larger than ``max_side`` are refined reduced to it (the distances above are meant
-at that scale) and the segments mapped back. Scores are unchanged. The inner loops, one
+at that scale) and the segments mapped back. The inner loops, one
 segment at a time, are compiled (:mod:`elsd_core.inference.refine_kernels`) and split over
 two threads; measured cost and effect on sAP in docs/model-card.md. Collinear pieces are
 then merged when ``merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`).
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -125,11 +134,15 @@ def _split(kernel, lines: np.ndarray, *args) -> np.ndarray:
         if _pool is None or _pool[0] != os.getpid():  # a forked child has no pool threads
             _pool = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="elsd-refine"))
         pool = _pool[1]
-    bounds = np.linspace(0, len(lines), n + 1).astype(int)
-    chunks = [lines[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
+    # Every n-th segment to each thread: the segments come in score order, and the better
+    # scored half of a York photo's segments took about 5 % longer to refine.
+    chunks = [np.ascontiguousarray(lines[k::n]) for k in range(n)]
     jobs = [pool.submit(kernel, chunk, *args) for chunk in chunks[1:]]
-    first = kernel(chunks[0], *args)  # the calling thread takes the first chunk
-    return np.concatenate([first] + [job.result() for job in jobs])
+    parts = [kernel(chunks[0], *args)] + [job.result() for job in jobs]  # the caller takes chunk 0
+    out = np.empty((len(lines),) + parts[0].shape[1:], parts[0].dtype)
+    for k, part in enumerate(parts):
+        out[k::n] = part
+    return out
 
 
 def refine_position(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
@@ -188,7 +201,8 @@ def refine_passes(lines: np.ndarray, grads, cfg: RefineConfig,
         if len(idx) == 0:
             break
         old = lines[idx]
-        new = refine_endpoints(refine_position(old, grads, cfg), grads, cfg)
+        placed = cfg if n == 0 or cfg.radius_later <= 0 else dataclasses.replace(cfg, radius=cfg.radius_later)
+        new = refine_endpoints(refine_position(old, grads, placed), grads, cfg)
         lines[idx] = new
         moving[idx] = np.abs(new - old).max((1, 2)) >= cfg.settle * endpoint_step(old, cfg)
     return lines, kept
@@ -252,18 +266,40 @@ def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
     return duplicate_mask(lines, float(distance))
 
 
+def support_scores(lines: np.ndarray, scores: np.ndarray, grads,
+                   cfg: RefineConfig) -> np.ndarray:
+    """Step 4 of the module docstring: ``scores`` x (the gradient-supported share of each
+    segment) ** ``cfg.score_power``. ``lines``: (N, 2, 2) in the frame of ``grads``
+    (:func:`image_gradients`); scores: (N,). Returns (N,), of the dtype of ``scores``."""
+    from elsd_core.inference.refine_kernels import support_fraction
+
+    scores = np.asarray(scores)
+    if cfg.score_power <= 0 or len(lines) == 0:
+        return scores
+    max_tan = float(np.tan(np.deg2rad(cfg.score_align_deg))) if 0 < cfg.score_align_deg < 90 else 0.0
+    share = support_fraction(np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2),
+                             _check_gradients(grads), int(cfg.score_samples),
+                             float(cfg.score_gradient), max_tan)
+    # A segment with no supported point keeps a sliver of its score (0 ** p is 0 and would
+    # tie every such segment at the bottom of the ranking).
+    return (scores * np.maximum(share, 1e-3) ** cfg.score_power).astype(scores.dtype)
+
+
 def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
                       cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
     """What ``Detector`` does after decoding when ``cfg.enabled``: refine, clip to the
-    image, drop duplicates (``cfg.duplicate_distance``), and merge collinear pieces when
-    ``cfg.merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`), all in the refinement frame
-    (:func:`refine_scale`), then back in the image's pixels.
+    image, drop duplicates (``cfg.duplicate_distance``), merge collinear pieces when
+    ``cfg.merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`), score them against the
+    gradient when ``cfg.score_power`` > 0 (:func:`support_scores`) and drop those scored
+    under ``cfg.min_score``, all in the refinement frame (:func:`refine_scale`), then back
+    in the image's pixels.
 
     Args:
         image: (H, W, 3) uint8 RGB, the original image; lines: (N, 2, 2) in its pixels,
             in descending score order; scores: (N,).
     Returns:
-        ``(lines (M, 2, 2) float32, scores (M,))``, M <= N, order kept.
+        ``(lines (M, 2, 2) float32, scores (M,))``, M <= N, in descending order of the
+        (new) scores.
     """
     from elsd_core.inference.collinear import merge_collinear
 
@@ -281,6 +317,10 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
     scores = np.asarray(scores)[kept][keep]
     unique = suppress_duplicates(lines, cfg.duplicate_distance)
     lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)
+    scores = support_scores(lines, scores, grads, cfg)
+    order = np.argsort(-scores, kind="stable")
+    order = order[scores[order] >= cfg.min_score]
+    lines, scores = lines[order], scores[order]
     if scale < 1.0:
         lines = rescale_segments(lines, frame, (w, h))
     return np.asarray(lines, np.float32), scores

@@ -3,10 +3,16 @@
 The refinement (:mod:`elsd_core.inference.refine`, whose module docstring describes the
 algorithm) samples a few hundred gradient values per segment and pass. Vectorised over
 segments in NumPy with ``cv2.remap``, the bundled model's 4 passes took 34.9 ms per York
-photo inside ``Detector`` on the development CPU; these loops give the same lines in 26.2
+photo inside ``Detector`` on the development CPU; these loops gave the same lines in 26.2
 ms on one thread and 20.3 ms split over two (docs/model-card.md): they make no large
 temporaries and stop each endpoint's walk at its first gap instead of sampling the whole
-search range. The bilinear samples themselves cost as much as in ``cv2.remap``.
+search range. Session 10 made them faster again, with the same lines: the bilinear
+sample (:func:`_gradient_at`: a conditional and a ``min`` as clamps, two-step
+interpolation, instead of ``min(max(...))`` and four corner weights) took the position
+search from 11.8 to 8.8 us per segment on one thread, inlining the sample into the loops
+(``inline="always"``) the endpoint search from 7.7 to 6.0 us, and medians sorted in a
+scratch array instead of a new one a little more (10 York photos x 7-9, interleaved;
+docs/model-card.md). The inlining makes the first compilation longer (about 30 s).
 
 The gradient is given as :func:`padded_gradients` makes it: (H + 3, W + 3, 2) int16 (or
 float32), the gradient of pixel (x, y) at ``[y + 1, x + 1]``, zero in the border, so that
@@ -18,7 +24,8 @@ made, 6.2 against 7.2 ms per pass of a York photo). Points outside the image sam
 Compiled on first use and cached on disk (``cache=True``: in ``__pycache__`` beside this
 file, or in Numba's user cache directory where that is read-only, or in
 ``NUMBA_CACHE_DIR``), so only the first refinement on a machine pays the compilation
-(about 10 s on the development CPU); with no writable location at all the loops are
+(about 30 s on the development CPU; :func:`compiled_on_disk` tells whether it is due);
+with no writable location at all the loops are
 compiled in every process, with a warning (:data:`CACHE_ON_DISK`).
 """
 from __future__ import annotations
@@ -35,19 +42,21 @@ CACHE_ON_DISK = True
 directory): the loops are then compiled again in every process."""
 
 
-def _compiled(fn):
-    """``numba.njit(nogil=True)`` with the on-disk cache where one can be written, else
-    without it (Numba refuses ``cache=True`` at decoration when no location is writable)."""
+def _compiled(fn=None, **options):
+    """``numba.njit(nogil=True, **options)`` with the on-disk cache where one can be written,
+    else without it (Numba refuses ``cache=True`` at decoration when no location is writable)."""
     global CACHE_ON_DISK
+    if fn is None:
+        return lambda f: _compiled(f, **options)
     try:
-        return njit(cache=True, nogil=True)(fn)
+        return njit(cache=True, nogil=True, **options)(fn)
     except RuntimeError:
         if CACHE_ON_DISK:
             warnings.warn("Numba has no writable cache directory: the refinement is compiled "
-                          "in every process (about 10 s); set NUMBA_CACHE_DIR to a writable "
+                          "in every process (about 30 s); set NUMBA_CACHE_DIR to a writable "
                           "folder to keep it", RuntimeWarning, stacklevel=2)
         CACHE_ON_DISK = False
-        return njit(nogil=True)(fn)
+        return njit(nogil=True, **options)(fn)
 
 
 def padded_gradients(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
@@ -56,26 +65,27 @@ def padded_gradients(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
     return cv2.copyMakeBorder(cv2.merge([gx, gy]), 1, 2, 1, 2, cv2.BORDER_CONSTANT, value=0)
 
 
-@_compiled
+@_compiled(inline="always")
 def _gradient_at(g, x, y):
     """Bilinear sample (gx, gy) of a padded gradient at image point (x, y); (0, 0) for NaN."""
-    if x != x or y != y:  # NaN: no index may be made of it
-        return 0.0, 0.0
-    h, w = g.shape[0] - 3, g.shape[1] - 3
-    x = min(max(x, -1.0), float(w)) + 1.0  # clamped into the zero border: samples 0 there
-    y = min(max(y, -1.0), float(h)) + 1.0
+    w, h = g.shape[1] - 3.0, g.shape[0] - 3.0
+    # Clamped into the zero border, which samples 0; a NaN fails the first test and lands there too.
+    x = x + 1.0 if x >= -1.0 else 0.0
+    y = y + 1.0 if y >= -1.0 else 0.0
+    x = min(x, w + 1.0)
+    y = min(y, h + 1.0)
     i, j = int(x), int(y)
     fx, fy = x - i, y - j
-    a = (1.0 - fx) * (1.0 - fy)
-    b = fx * (1.0 - fy)
-    c = (1.0 - fx) * fy
-    d = fx * fy
-    gx = a * g[j, i, 0] + b * g[j, i + 1, 0] + c * g[j + 1, i, 0] + d * g[j + 1, i + 1, 0]
-    gy = a * g[j, i, 1] + b * g[j, i + 1, 1] + c * g[j + 1, i, 1] + d * g[j + 1, i + 1, 1]
-    return gx, gy
+    a, b = g[j, i], g[j, i + 1]
+    c, d = g[j + 1, i], g[j + 1, i + 1]
+    tx = a[0] + fx * (b[0] - a[0])
+    ty = a[1] + fx * (b[1] - a[1])
+    bx = c[0] + fx * (d[0] - c[0])
+    by = c[1] + fx * (d[1] - c[1])
+    return tx + fy * (bx - tx), ty + fy * (by - ty)
 
 
-@_compiled
+@_compiled(inline="always")
 def _response(g, x, y, nx, ny, max_tan):
     """``|grad I . n|`` at (x, y); 0 when ``max_tan`` > 0 and the gradient's component
     along the segment exceeds ``max_tan`` x the normal one."""
@@ -86,7 +96,7 @@ def _response(g, x, y, nx, ny, max_tan):
     return r
 
 
-@_compiled
+@_compiled(inline="always")
 def _band_response(g, x, y, nx, ny, max_tan, band):
     """The strongest :func:`_response` at (x, y) and ``band`` px to either side across."""
     r = _response(g, x, y, nx, ny, max_tan)
@@ -107,11 +117,13 @@ def normal_responses(g, x, y, nx, ny, max_tan):
 
 
 @_compiled
-def _median(v):
-    """Median of a short 1-D array (the mean of the two middle values when even)."""
-    s = np.sort(v)
-    m = len(s)
-    return 0.5 * (s[(m - 1) // 2] + s[m // 2])
+def _median(v, scratch):
+    """Median of a short 1-D array (the mean of the two middle values when even), sorted in
+    ``scratch`` (a float64 array of the same length): no allocation per call."""
+    scratch[:] = v
+    scratch.sort()
+    m = len(scratch)
+    return 0.5 * (scratch[(m - 1) // 2] + scratch[m // 2])
 
 
 @_compiled
@@ -140,7 +152,7 @@ def refine_position(lines, g, samples, offsets, max_turn_cos):
     k_n = len(offsets)
     step = offsets[1] - offsets[0] if k_n > 1 else 1.0
     resp = np.empty(k_n)
-    shift, weight = np.empty(samples), np.empty(samples)
+    shift, weight, scratch = np.empty(samples), np.empty(samples), np.empty(samples)
     px, py = np.empty(samples), np.empty(samples)
     min_good = max(3, samples // 3)
     for i in range(len(lines)):
@@ -160,7 +172,7 @@ def refine_position(lines, g, samples, offsets, max_turn_cos):
                 if curv < -1e-6:
                     sub = min(0.5, max(-0.5, 0.5 * (a - c) / curv))
             shift[m] = offsets[k] + sub * step
-        med_shift, med_weight = _median(shift), _median(weight)
+        med_shift, med_weight = _median(shift, scratch), _median(weight, scratch)
         n_good, wsum, cx, cy = 0, 0.0, 0.0, 0.0
         for m in range(samples):  # the points that agree with the median offset
             if abs(shift[m] - med_shift) <= 1.0 and weight[m] > 0.3 * med_weight:
@@ -230,14 +242,14 @@ def refine_endpoints(lines, g, end_samples, extend, min_extend, support, gap, ma
         (N, 2, 2) float32.
     """
     out = lines.copy()
-    interior = np.empty(16)
+    interior, scratch = np.empty(16), np.empty(16)
     for i in range(len(lines)):
         x0, y0, x1, y1, length, dx, dy, nx, ny = _frame(lines, i)
         for m in range(16):  # reference: the median response over the inner 60 %
             t = 0.2 + 0.6 * m / 15
             interior[m] = _band_response(g, x0 + t * (x1 - x0), y0 + t * (y1 - y0), nx, ny,
                                          0.0, band)
-        ref = _median(interior)
+        ref = _median(interior, scratch)
         if ref <= 0:
             continue  # no support anywhere: the endpoints stay
         reach = max(min_extend, extend * length)
@@ -247,6 +259,23 @@ def refine_endpoints(lines, g, end_samples, extend, min_extend, support, gap, ma
             s = walk_endpoint(g, ex, ey, sign * dx, sign * dy, nx, ny, reach, end_samples,
                               support * ref, gap, max_tan, band)
             out[i, e, 0], out[i, e, 1] = ex + s * sign * dx, ey + s * sign * dy
+    return out
+
+
+@_compiled
+def support_fraction(lines, g, samples, min_response, max_tan):
+    """Step 4 of :mod:`elsd_core.inference.refine` for each segment: the share of
+    ``samples`` points evenly spread over its inner 90 % where :func:`_response` (with
+    ``max_tan``) exceeds ``min_response``. (N, 2, 2) float32 -> (N,) float32 in [0, 1]."""
+    out = np.zeros(len(lines), np.float32)
+    for i in range(len(lines)):
+        x0, y0, x1, y1, _, _, _, nx, ny = _frame(lines, i)
+        hits = 0
+        for m in range(samples):
+            t = 0.05 + 0.9 * m / (samples - 1) if samples > 1 else 0.5
+            if _response(g, x0 + t * (x1 - x0), y0 + t * (y1 - y0), nx, ny, max_tan) > min_response:
+                hits += 1
+        out[i] = hits / max(samples, 1)
     return out
 
 
@@ -283,3 +312,20 @@ def duplicate_mask(lines, distance):
             if min(same, swapped) < d2:
                 keep[max(i, j)] = False  # the lower-ranked of the two
     return keep
+
+
+KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_fraction)
+"""The loops the refinement calls (each compiled on its first call)."""
+
+
+def compiled_on_disk() -> bool | None:
+    """Whether Numba's on-disk cache holds code of every loop of :data:`KERNELS` for this
+    source, so that the first refinement of a process loads it (about 1 s) instead of
+    compiling it (about 30 s on the development CPU). ``None`` when it cannot be told (a
+    Numba whose cache internals differ from 0.68's)."""
+    if not CACHE_ON_DISK:
+        return False
+    try:
+        return all(len(k._cache._cache_file._load_index()) > 0 for k in KERNELS)
+    except Exception:  # noqa: BLE001 - private Numba API: unknown, not an error
+        return None

@@ -33,6 +33,7 @@ class RefineConfig:
     samples: int = 16  # points along a segment that look for the edge across it
     radius: float = 3.0  # px: how far across the segment they look
     radius_step: float = 0.5  # px between the offsets they try
+    radius_later: float = 0.0  # px: the radius in passes after the first, on segments already placed (0: radius)
     max_turn_deg: float = 5.0  # refits that turn a segment more than this are discarded
     extend: float = 0.6  # endpoints search +-extend x length along the line ...
     min_extend: float = 6.0  # ... and at least this many px
@@ -43,6 +44,14 @@ class RefineConfig:
     band: float = 0.0  # px: endpoint samples take the strongest response within +-band
     passes: int = 1  # position + endpoint rounds
     settle: float = 1.0  # a segment that moved less than this many endpoint-search steps in a round is done
+    # Step 4, the score of each refined segment: the network's score x (the share of
+    # score_samples points along its inner 90 % whose gradient is within score_align_deg of
+    # the normal with a normal component above score_gradient) ** score_power (0: kept).
+    score_power: float = 0.0
+    score_samples: int = 32
+    score_gradient: float = 48.0  # 3x3 Sobel units of 8-bit grey: a sharp step of 12 levels
+    score_align_deg: float = 22.5  # LSD's angle tolerance
+    min_score: float = 0.0  # refined segments scored below this are dropped
     max_side: int = 640  # px: larger images are refined reduced to this longer side (0: never)
     duplicate_distance: float = 4.0  # px: drop a refined segment this close to a better one
     merge_gap: float = 0.0  # px: merge collinear pieces this far apart (elsd_core.inference.collinear; 0: off)

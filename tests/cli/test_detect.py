@@ -337,3 +337,19 @@ def test_bad_usage_creates_nothing(runner, folder, tmp_path, fast_args):
     # An overlay folder that does not exist yet is fine, and created only by the run.
     r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args, "--overlay-dir", str(tmp_path / "new" / "ov")])
     assert r.exit_code == 0 and (tmp_path / "new" / "ov" / "a.png.png").is_file()
+
+
+def test_first_compilation_is_announced(runner, folder, tmp_path, fast_args, monkeypatch):
+    from elsd_core.inference import refine_kernels
+
+    out = tmp_path / "c.h5"
+    monkeypatch.setattr(refine_kernels, "compiled_on_disk", lambda: False)
+    r = run(runner, ["detect", str(folder), "-o", str(out), "--refine", *fast_args])
+    assert r.exit_code == 0, r.output
+    assert "compiling the line refinement" in r.output
+    monkeypatch.setattr(refine_kernels, "compiled_on_disk", lambda: True)
+    r = run(runner, ["detect", str(folder), "-o", str(out), "--refine", "--overwrite", *fast_args])
+    assert r.exit_code == 0 and "compiling" not in r.output
+    monkeypatch.setattr(refine_kernels, "compiled_on_disk", lambda: False)
+    r = run(runner, ["detect", str(folder), "-o", str(out), "--no-refine", "--overwrite", *fast_args])
+    assert r.exit_code == 0 and "compiling" not in r.output

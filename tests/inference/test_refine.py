@@ -126,6 +126,27 @@ def test_refine_detections_clips_and_drops_duplicates(box_image):
     assert lines[:, :, 1].max() <= 319 and lines.dtype == np.float32
 
 
+def test_support_scores_rank_and_drop_by_gradient_support(box_image):
+    from elsd_core.inference.refine import refine_detections, support_scores
+
+    lines = np.array([[[120.0, 149.5], [280.0, 149.5]],  # on the top edge
+                      [[150.0, 60.0], [250.0, 60.0]],  # on the flat background
+                      [[110.0, 149.5], [110.0, 260.0]]], np.float32)  # across the box
+    cfg = dataclasses.replace(CFG, score_power=1.0)
+    grads = image_gradients(box_image)
+    scores = support_scores(lines, np.array([0.3, 0.9, 0.6]), grads, cfg)
+    assert scores[0] == pytest.approx(0.3) and scores[1] < 0.01 and scores[2] < 0.1
+    np.testing.assert_array_equal(support_scores(lines, [0.3, 0.9, 0.6], grads, CFG), [0.3, 0.9, 0.6])
+    # refine_detections re-sorts by the new scores and drops those under min_score
+    out, out_scores = refine_detections(np.dstack([box_image] * 3), lines[[1, 0]],
+                                        np.array([0.9, 0.3]), dataclasses.replace(cfg, min_score=0.1))
+    assert len(out) == 1 and out_scores[0] == pytest.approx(0.3)
+    assert abs(out[0, :, 1] - 149.5).max() < 0.6
+    out, out_scores = refine_detections(np.dstack([box_image] * 3), lines[[1, 0]],
+                                        np.array([0.9, 0.3]), cfg)
+    assert list(np.argsort(-out_scores)) == [0, 1] and out_scores[0] == pytest.approx(0.3)
+
+
 def test_more_passes_grow_a_short_piece_to_the_whole_edge(box_image):
     piece = np.array([[[185.0, 150.5], [215.0, 150.5]]])  # 30 px of the 200 px top edge
     (p, q), = refine_segments(box_image, piece, CFG)  # one pass reaches 0.6 x 30 px
@@ -147,6 +168,20 @@ def test_settled_segments_are_not_refined_again(box_image, monkeypatch):
     grads = image_gradients(box_image)
     refine.refine_passes(lines.astype(np.float32), grads, dataclasses.replace(CFG, passes=6))
     assert seen[:2] == [2, 2] and seen[-1] == 1 and len(seen) <= 6
+
+
+def test_later_passes_search_within_radius_later(box_image, monkeypatch):
+    from elsd_core.inference import refine
+
+    radii = []
+    original = refine.refine_position
+    monkeypatch.setattr(refine, "refine_position",
+                        lambda lines, grads, cfg: radii.append(cfg.radius) or original(lines, grads, cfg))
+    piece = np.array([[[185.0, 151.5], [215.0, 151.5]]], np.float32)  # 2 px below the edge
+    cfg = dataclasses.replace(CFG, passes=4, radius_later=1.0)
+    (p, q), = refine.refine_passes(piece, image_gradients(box_image), cfg)[0]
+    assert radii[0] == 3.0 and set(radii[1:]) == {1.0} and len(radii) > 1
+    assert abs(p[1] - 149.5) < 0.6 and abs(q[1] - 149.5) < 0.6 and q[0] - p[0] > 150
 
 
 def test_refine_passes_drop_duplicates_between_passes(box_image):

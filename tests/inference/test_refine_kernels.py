@@ -62,10 +62,43 @@ def test_without_a_writable_cache_the_loops_still_compile(tmp_path):
             "warnings.simplefilter('ignore')\n"
             "import numpy as np, elsd_core.inference.refine_kernels as k\n"
             "g = k.padded_gradients(np.zeros((8, 8), np.int16), np.full((8, 8), 9, np.int16))\n"
-            "print(k.CACHE_ON_DISK, k.walk_endpoint(g, 3.0, 3.0, 1.0, 0.0, 0.0, 1.0, 2.0, 5, 5.0, 3, 0.0, 0.0))\n")
+            "print(k.CACHE_ON_DISK, k.walk_endpoint(g, 3.0, 3.0, 1.0, 0.0, 0.0, 1.0, 2.0, 5, 5.0, 3, 0.0, 0.0),\n"
+            "      k.compiled_on_disk())\n")
     env = dict(os.environ, NUMBA_CACHE_LOCATOR_CLASSES="no_locator.Never",
                PYTHONPATH=os.pathsep.join([str(tmp_path)] + sys.path))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.split() == ["warned", "True", "False", "2.0"]
+    assert out.stdout.split() == ["warned", "True", "False", "2.0", "False"]
+
+
+def test_support_fraction_counts_aligned_strong_gradient():
+    from elsd_core.inference.refine_kernels import support_fraction
+
+    # A horizontal edge along row 10 from x = 0 to 19 (d/dy = 100), weaker (30) from 20 to 39.
+    gx = np.zeros((24, 48), np.int16)
+    gy = np.zeros((24, 48), np.int16)
+    gy[10, :20] = 100
+    gy[10, 20:40] = 30
+    g = padded_gradients(gx, gy)
+    lines = np.array([[[2.0, 10.0], [17.0, 10.0]],  # on the strong part
+                      [[0.0, 10.0], [39.0, 10.0]],  # half strong, half weak
+                      [[22.0, 10.0], [38.0, 10.0]],  # on the weak part only
+                      [[5.0, 2.0], [5.0, 20.0]]], np.float32)  # across it: gradient along the segment
+    share = support_fraction(lines, g, 32, 48.0, np.tan(np.deg2rad(22.5)))
+    np.testing.assert_allclose(share[[0, 2, 3]], [1.0, 0.0, 0.0])
+    assert 0.4 < share[1] < 0.6
+    # a lower gradient threshold counts the weak part too
+    np.testing.assert_allclose(support_fraction(lines[1:3], g, 32, 20.0, 0.0), [1.0, 1.0])
+
+
+def test_compiled_on_disk_once_every_loop_has_run():
+    from elsd_core.inference import refine_kernels as k
+
+    g = padded_gradients(np.zeros((8, 8), np.int16), np.full((8, 8), 9, np.int16))
+    lines = np.array([[[1.0, 1.0], [6.0, 5.0]]], np.float32)
+    k.refine_position(lines, g, 4, np.array([-1.0, 0.0, 1.0], np.float32), 0.9)
+    k.refine_endpoints(lines, g, 8, 0.6, 2.0, 0.5, 3, 0.0, 0.0)
+    k.duplicate_mask(np.zeros((2, 2, 2)), 4.0)
+    k.support_fraction(lines, g, 4, 1.0, 0.0)
+    assert k.compiled_on_disk() is (True if k.CACHE_ON_DISK else False)

@@ -25,16 +25,19 @@ def test_bundled_model_config(detector):
     assert c.name == "tiny" and c.keep_aspect and c.length_norm == 128
     assert c.input_size == 448 and c.input_shape(640, 480) == (448, 320)
     assert c.decode.refine.enabled and c.decode.centerness_power == 0
-    assert c.decode.refine.passes == 4 and c.decode.threshold == 0.17
+    assert c.decode.refine.passes == 4 and c.decode.threshold == 0.14
+    assert c.decode.refine.score_power == 1 and c.decode.refine.min_score == 0.12
+    assert c.decode.refine.radius_later == 1.5
     assert detector.has_descriptors
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
 def test_bundled_model_finds_the_edges_of_the_examples(detector, path):
-    """Measured when model v7 shipped: 34-162 lines per example, 76-85 % of their length
-    on LSD segments (within 2 px and 5 degrees), median length 29-41 px (v6: 34-159
-    lines, 76-87 %; v5: 53-303 lines, 79-89 %). A broken decoding (lengths off by the input-size ratio, a wrong
-    aspect mapping, an untrained network) falls far below."""
+    """Measured when model v8 shipped: 36-158 lines per example, 76-93 % of their length
+    on LSD segments (within 2 px and 5 degrees), median length 29-49 px (v7: 34-162
+    lines, 76-85 %; v6: 34-159 lines, 76-87 %; v5: 53-303 lines, 79-89 %). A broken
+    decoding (lengths off by the input-size ratio, a wrong aspect mapping, an untrained
+    network) falls far below."""
     image = load_image(path)
     out = detector.detect(image, descriptors=True)
     lines = out["lines"]
