@@ -202,7 +202,15 @@ def load_detector(model: str, device: str, input_size=None, threshold=None, max_
     (exit 2) with a one-line reason."""
     backend = resolve_backend(model, backend)
     if backend == "onnxruntime":
-        return _load_onnx(model, device, input_size, threshold, max_lines, refine)
+        detector = _load_onnx(model, device, input_size, threshold, max_lines, refine)
+    else:
+        detector = _load_torch(model, device, input_size, threshold, max_lines, backend, refine)
+    if detector.config.decode.refine.enabled:
+        note_first_compilation()
+    return detector
+
+
+def _load_torch(model, device, input_size, threshold, max_lines, backend, refine):
     if backend != "torch":
         raise usage_error(f"unknown backend {backend!r}; choose torch, onnxruntime or auto")
     if str(model).lower().endswith(".onnx"):
@@ -212,16 +220,13 @@ def load_detector(model: str, device: str, input_size=None, threshold=None, max_
     except ImportError as e:  # pragma: no cover - broken install
         raise usage_error(f"the model code cannot be imported: {e}") from None
     try:
-        detector = Detector(
+        return Detector(
             model=model, device=device, input_size=input_size,
             threshold=threshold, max_lines=max_lines, refine=refine,
         )
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise usage_error(f"cannot load model {model!r}: {reason}") from None
-    if detector.config.decode.refine.enabled:
-        note_first_compilation()
-    return detector
 
 
 def note_first_compilation() -> None:

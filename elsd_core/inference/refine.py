@@ -158,10 +158,15 @@ def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 2 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
     from elsd_core.inference import refine_kernels
 
-    max_tan = float(np.tan(np.deg2rad(cfg.align_deg))) if 0 < cfg.align_deg < 90 else 0.0
     return _split(refine_kernels.refine_endpoints, np.ascontiguousarray(lines, np.float32),
                   _check_gradients(grads), int(cfg.end_samples), float(cfg.extend), float(cfg.min_extend),
-                  float(cfg.support), int(cfg.gap), max_tan, float(cfg.band))
+                  float(cfg.support), int(cfg.gap), _max_tan(cfg.align_deg), float(cfg.band))
+
+
+def _max_tan(degrees: float) -> float:
+    """The kernels' alignment test for an angle tolerance: tan of it, 0 (no test) outside
+    (0, 90) degrees."""
+    return float(np.tan(np.deg2rad(degrees))) if 0 < degrees < 90 else 0.0
 
 
 def endpoint_step(lines: np.ndarray, cfg: RefineConfig) -> np.ndarray:
@@ -276,10 +281,9 @@ def support_scores(lines: np.ndarray, scores: np.ndarray, grads,
     scores = np.asarray(scores)
     if cfg.score_power <= 0 or len(lines) == 0:
         return scores
-    max_tan = float(np.tan(np.deg2rad(cfg.score_align_deg))) if 0 < cfg.score_align_deg < 90 else 0.0
     share = support_fraction(np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2),
                              _check_gradients(grads), int(cfg.score_samples),
-                             float(cfg.score_gradient), max_tan)
+                             float(cfg.score_gradient), _max_tan(cfg.score_align_deg))
     # A segment with no supported point keeps a sliver of its score (0 ** p is 0 and would
     # tie every such segment at the bottom of the ranking).
     return (scores * np.maximum(share, 1e-3) ** cfg.score_power).astype(scores.dtype)
