@@ -5,7 +5,8 @@ setting thresholds and refines those same detections.
     python benchmarks/refine_sweep.py --york data/york-val --photos data/photos-test \\
         [--model default] [--setting 0.15:1 --setting 0.17:3 ...] [--option support=0.6]
 
-A setting is ``THRESHOLD:PASSES``; ``--option KEY=VALUE`` (repeatable) changes another
+A setting is ``THRESHOLD:PASSES``, or ``THRESHOLD:PASSES:TOP`` to refine at most the TOP
+best-scored detections; ``--option KEY=VALUE`` (repeatable) changes another
 ``RefineConfig`` field for every setting. Reported per setting, as
 ``benchmarks/real_images.py`` measures them: sAP5/10/15 and lines per image on the labelled
 YorkUrban photos (``--york``), Rep-5 / Rep-10 and lines per image on ``--photos`` under
@@ -27,10 +28,11 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
-def parse_setting(text: str) -> tuple[float, int]:
-    """``"0.17:3"`` -> (0.17, 3)."""
-    threshold, passes = text.split(":")
-    return float(threshold), int(passes)
+def parse_setting(text: str) -> tuple[float, int, int | None]:
+    """``"0.17:3"`` -> (0.17, 3, None); ``"0.1:4:600"`` -> (0.1, 4, 600), at most the 600
+    best detections (the decoding's ``max_lines``)."""
+    threshold, passes, *top = text.split(":")
+    return float(threshold), int(passes), int(top[0]) if top else None
 
 
 def parse_option(text: str) -> tuple[str, object]:
@@ -47,11 +49,12 @@ def raw_detections(det, images: list[np.ndarray]) -> list[tuple[np.ndarray, np.n
     return [(out["lines"], out["scores"]) for out in (det.detect(img) for img in images)]
 
 
-def refined(image, lines, scores, threshold: float, cfg):
-    """The detections at ``threshold``, refined as ``Detector`` does with ``cfg``."""
+def refined(image, lines, scores, threshold: float, cfg, top: int | None = None):
+    """The detections at ``threshold`` (the ``top`` best of them, if given; ``scores``
+    descend), refined as ``Detector`` does with ``cfg``."""
     from elsd_core.inference.refine import refine_detections
 
-    keep = scores >= threshold
+    keep = np.flatnonzero(scores >= threshold)[:top]
     return refine_detections(image, lines[keep], scores[keep], cfg)
 
 
@@ -90,21 +93,22 @@ def main() -> None:
           f"{args.pairs_per_image} warps; options {dict(parse_option(o) for o in args.option)}")
     print(f"{'threshold':>9s} {'passes':>6s} {'sAP5':>5s} {'sAP10':>5s} {'sAP15':>5s} "
           f"{'lines':>5s} {'Rep-5':>5s} {'Rep-10':>6s} {'lines':>5s}")
-    for threshold, passes in settings:
+    for threshold, passes, top in settings:
         if threshold < args.raw_threshold:
             print(f"{threshold:9g}: below --raw-threshold {args.raw_threshold}; skipped")
             continue
         cfg = dataclasses.replace(base, passes=passes)
         preds = []
         for (s, img), (lines, scores) in zip(york, york_raw):
-            out_lines, out_scores = refined(img, lines, scores, threshold, cfg)
+            out_lines, out_scores = refined(img, lines, scores, threshold, cfg, top)
             preds.append((s, out_lines, out_scores, (img.shape[1], img.shape[0])))
         m, *_ = score(preds, heatmap=False)
-        by_id = {id(img): refined(img, lines, scores, threshold, cfg)
+        by_id = {id(img): refined(img, lines, scores, threshold, cfg, top)
                  for img, (lines, scores) in zip(rep_images, rep_raw)}
         r = score_method(lambda img: by_id[id(img)], photos, pairs)
         york_lines = np.mean([len(p[1]) for p in preds])
-        print(f"{threshold:9g} {passes:6d} {m['sAP5']:5.1f} {m['sAP10']:5.1f} {m['sAP15']:5.1f} "
+        label = f"{threshold:g}" + (f" top {top}" if top else "")
+        print(f"{label:>9s} {passes:6d} {m['sAP5']:5.1f} {m['sAP10']:5.1f} {m['sAP15']:5.1f} "
               f"{york_lines:5.0f} {r['rep5']:5.1f} {r['rep10']:6.1f} {r['lines_per_image']:5.0f}",
               flush=True)
 

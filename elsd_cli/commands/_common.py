@@ -45,7 +45,10 @@ ModelOpt = Annotated[
     str,
     typer.Option(
         "--model", "-m",
-        help="Bundled model name, checkpoint path, or random:<preset> (untrained, for tests).",
+        help=("Bundled model name, checkpoint path, or random:<preset> (untrained, for "
+              "tests). Bundled: default (faster than OpenCV LSD on a CPU) and accurate (the "
+              "same network at input 512 with an a-contrario test of every line: more "
+              "accurate and repeatable lines, 20-40 % slower than LSD; docs/model-card.md)."),
     ),
 ]
 DeviceOpt = Annotated[str, typer.Option(help="auto (cuda if available), cpu, cuda or cuda:N.")]
@@ -56,8 +59,8 @@ InputSizeOpt = Annotated[
 ThresholdOpt = Annotated[
     Optional[float], typer.Option(min=0.0, max=1.0, help=(
         "Keep lines whose network score is at least this. With the refinement, the bundled "
-        "model then re-scores each line by how much of it the image gradient supports and "
-        "drops those under its min_score (0.12)."))
+        "models then re-score each line by how much of it the image gradient supports and "
+        "drop those under their min_score (0.12 for default, 0.10 for accurate)."))
 ]
 RefineOpt = Annotated[
     Optional[bool],

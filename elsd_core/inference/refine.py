@@ -32,6 +32,14 @@ edge that supports it:
    is multiplied by the supported share ** ``score_power``, and segments scored under
    ``min_score`` are dropped (:func:`support_scores`). On real photos this ranks the
    lines better and drops the least repeatable ones (docs/model-card.md).
+5. **A-contrario validation** (when ``nfa_log_p`` > 0), LSD's test without its number of
+   tests: of n = 0.9 L points along a segment of L px, the k whose gradient lies within
+   ``nfa_align_deg`` of the normal (with a normal component above ``nfa_gradient``; the
+   share measured at ``score_samples`` points) must be unlikely by chance, each point
+   being aligned with chance p = ``nfa_align_deg`` / 180: P[Binomial(n, p) >= k] <
+   10 ** -``nfa_log_p`` (:func:`significant`). A share that passes on a long segment fails
+   on a short one: the short segments of texture go, those of sharp edges stay, and on
+   real photos the lines become more repeatable (docs/model-card.md).
 
 Steps 1 and 2 run ``passes`` times (:func:`refine_passes`; step 1 searches within
 ``radius_later`` after the first pass, when set): a short piece of a long edge
@@ -49,6 +57,7 @@ then merged when ``merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -289,14 +298,61 @@ def support_scores(lines: np.ndarray, scores: np.ndarray, grads,
     return (scores * np.maximum(share, 1e-3) ** cfg.score_power).astype(scores.dtype)
 
 
+def aligned_counts(share: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Step 5's (n, k) of segments: n = max(1, round(0.9 x length)) points, of which
+    k = round(share x n) are aligned. (N,), (N,) -> (N,) int64, (N,) int64."""
+    n = np.maximum(1, np.round(0.9 * np.asarray(lengths, np.float64))).astype(np.int64)
+    k = np.round(np.asarray(share, np.float64) * n).astype(np.int64)
+    return n, k
+
+
+@functools.lru_cache(maxsize=8)
+def min_aligned(p: float, log_p: float, n_max: int) -> np.ndarray:
+    """For n = 0..n_max points, the least k with P[Binomial(n, p) >= k] < 10 ** -log_p
+    (n_max + 1 where even k = n is likelier): step 5's test as a table, one lookup per
+    segment. The tail is computed as 1 - the CDF, accurate for log_p up to about 12.
+    Returns (n_max + 1,) int64."""
+    n = np.arange(n_max + 1, dtype=np.float64)
+    pmf = (1.0 - p) ** n  # P[X = 0]
+    cdf = pmf.copy()
+    out = np.full(n_max + 1, n_max + 1, np.int64)
+    open_ = np.ones(n_max + 1, bool)  # rows still without their k
+    for k in range(1, n_max + 1):
+        newly = open_ & (1.0 - cdf < 10.0 ** -log_p)  # P[X >= k] = 1 - P[X <= k - 1]
+        out[newly] = k
+        open_ &= ~newly & (n >= k + 1)  # a row with n < k + 1 has no larger k to try
+        if not open_.any():
+            break
+        pmf = pmf * np.maximum(n - k + 1, 0) / k * (p / (1.0 - p))
+        cdf += pmf
+    return out
+
+
+def significant(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
+    """Step 5 of the module docstring: which segments pass the a-contrario test (all when
+    ``cfg.nfa_log_p`` <= 0). ``lines``: (N, 2, 2) in the frame of ``grads``. Returns (N,) bool."""
+    from elsd_core.inference.refine_kernels import support_fraction
+
+    if cfg.nfa_log_p <= 0 or len(lines) == 0:
+        return np.ones(len(lines), bool)
+    lines = np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2)
+    share = support_fraction(lines, _check_gradients(grads), int(cfg.score_samples),
+                             float(cfg.nfa_gradient), _max_tan(cfg.nfa_align_deg))
+    n, k = aligned_counts(share, np.hypot(*(lines[:, 1] - lines[:, 0]).T))
+    table = min_aligned(cfg.nfa_align_deg / 180.0, float(cfg.nfa_log_p),
+                        max(1024, 1 << int(n.max()).bit_length()))
+    return k >= table[n]
+
+
 def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
                       cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
     """What ``Detector`` does after decoding when ``cfg.enabled``: refine, clip to the
     image, drop duplicates (``cfg.duplicate_distance``), merge collinear pieces when
     ``cfg.merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`), score them against the
-    gradient when ``cfg.score_power`` > 0 (:func:`support_scores`) and drop those scored
-    under ``cfg.min_score``, all in the refinement frame (:func:`refine_scale`), then back
-    in the image's pixels.
+    gradient when ``cfg.score_power`` > 0 (:func:`support_scores`), drop those scored
+    under ``cfg.min_score`` and, when ``cfg.nfa_log_p`` > 0, those that fail the
+    a-contrario test (:func:`significant`), all in the refinement frame
+    (:func:`refine_scale`), then back in the image's pixels.
 
     Args:
         image: (H, W, 3) uint8 RGB, the original image; lines: (N, 2, 2) in its pixels,
@@ -324,6 +380,7 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
     scores = support_scores(lines, scores, grads, cfg)
     order = np.argsort(-scores, kind="stable")
     order = order[scores[order] >= cfg.min_score]
+    order = order[significant(lines[order], grads, cfg)]
     lines, scores = lines[order], scores[order]
     if scale < 1.0:
         lines = rescale_segments(lines, frame, (w, h))

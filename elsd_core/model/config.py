@@ -52,6 +52,14 @@ class RefineConfig:
     score_gradient: float = 48.0  # 3x3 Sobel units of 8-bit grey: a sharp step of 12 levels
     score_align_deg: float = 22.5  # LSD's angle tolerance
     min_score: float = 0.0  # refined segments scored below this are dropped
+    # Step 5, a-contrario validation (LSD's test, without its number of tests): of n points
+    # along a segment of L px (n = 0.9 L, the share measured at score_samples points), the
+    # k whose gradient is within nfa_align_deg of the normal with a normal component above
+    # nfa_gradient must be unlikely by chance: P[Binomial(n, nfa_align_deg / 180) >= k]
+    # < 10 ** -nfa_log_p, else the segment is dropped (0: off).
+    nfa_log_p: float = 0.0
+    nfa_align_deg: float = 11.25
+    nfa_gradient: float = 64.0
     max_side: int = 640  # px: larger images are refined reduced to this longer side (0: never)
     duplicate_distance: float = 4.0  # px: drop a refined segment this close to a better one
     merge_gap: float = 0.0  # px: merge collinear pieces this far apart (elsd_core.inference.collinear; 0: off)

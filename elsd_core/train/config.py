@@ -35,6 +35,11 @@ class DataConfig:
     mix_dataset: str = ""
     mix_root: str = ""
     mix_length: int = 0  # items per epoch from it
+    # Photos without labels (a folder of images, read recursively) for the cross-view
+    # consistency loss (loss.w_consistency): each item is a pair of random homographic
+    # views of one photo, cropped and augmented like the labelled items; no detector loss.
+    unlabelled_root: str = ""
+    unlabelled_length: int = 0  # items per epoch from it
     # > 0: train on random crop x crop windows of each image resized so that its longer
     # side is model.input_size (aspect kept), the scale a keep_aspect model sees at
     # inference. Needs model.length_norm = the crop's head side (crop * 2 / feature_stride).

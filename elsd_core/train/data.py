@@ -59,6 +59,22 @@ def annotated_source(samples: Sequence) -> Source:
     return source
 
 
+def photo_source(root: str) -> Source:
+    """The images under ``root`` (recursively), without lines: ``source(i)`` reads photo
+    ``i % n`` and returns it with (0, 2, 2) lines."""
+    from elsd_core.data.images import list_images, load_image
+
+    items = list_images([root], recursive=True)
+    if not items:
+        raise ValueError(f"no images in {root} (data.unlabelled_root)")
+    empty = np.zeros((0, 2, 2), np.float32)
+
+    def source(i: int):
+        return load_image(items[i % len(items)].path), empty
+
+    return source
+
+
 class TrainSamples(torch.utils.data.Dataset):
     """Items: ``image0`` (S, S, 3) uint8, ``lines0`` (N, 2, 2) float32 in input pixels; with
     pairs also ``image1``, ``lines1`` and ``matches`` (M, 2) int64 (index in lines0, in lines1).
@@ -67,7 +83,9 @@ class TrainSamples(torch.utils.data.Dataset):
     crop of the image resized so that its longer side is ``scale_to`` (the inference scale
     of a ``keep_aspect`` model). ``mix = (source, n)`` appends ``n`` items per epoch drawn
     from a second source (fresh indices every epoch), e.g. synthetic scenes beside a few
-    dozen real photos.
+    dozen real photos. ``unlabelled = (source, n)`` appends ``n`` more from photos without
+    lines (no clutter; ``labelled`` False), for the consistency loss on their pairs.
+    Every item has ``labelled`` (bool), and with pairs ``H`` (3, 3), image 0 -> image 1.
 
     ``set_epoch`` changes the data of every index (fresh synthetic scenes, new augmentations).
     """
@@ -75,34 +93,43 @@ class TrainSamples(torch.utils.data.Dataset):
     def __init__(self, source: Source, length: int, size: int, cfg: DataConfig,
                  augment: bool = True, pairs: bool = True, head_size: int | None = None,
                  reg_radius: int = 0, line_angles: bool = False, scale_to: int = 0,
-                 mix: tuple[Source, int] | None = None) -> None:
+                 mix: tuple[Source, int] | None = None,
+                 unlabelled: tuple[Source, int] | None = None) -> None:
         self.source, self.length, self.size, self.cfg = source, length, size, cfg
         self.augment, self.pairs, self.head_size = augment, pairs, head_size
         self.target_kw = dict(reg_radius=reg_radius, line_angles=line_angles)
-        self.scale_to, self.mix = scale_to, mix
+        self.scale_to, self.mix, self.unlabelled = scale_to, mix, unlabelled
         self.epoch = 0
         self.fresh_per_epoch = True
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
 
-    def __len__(self) -> int:
-        return self.length + (self.mix[1] if self.mix else 0)
+    def _n_mix(self) -> int:
+        return self.mix[1] if self.mix else 0
 
-    def _load(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Raw (image, lines) of item ``i`` (from the mix source past ``length``)."""
+    def __len__(self) -> int:
+        return self.length + self._n_mix() + (self.unlabelled[1] if self.unlabelled else 0)
+
+    def _load(self, i: int) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Raw (image, lines, labelled) of item ``i``: the main source, then the mix
+        source, then the unlabelled photos."""
+        if i >= self.length + self._n_mix():
+            source, n = self.unlabelled
+            image, _ = source(self.epoch * n + i - self.length - self._n_mix())
+            return image, np.zeros((0, 2, 2), np.float32), False
         if i >= self.length:
             source, n = self.mix
             image, lines = source(self.epoch * n + i - self.length)
         else:
             image, lines = self.source(self.epoch * self.length + i if self.fresh_per_epoch
                                        else i)
-        return image, np.asarray(lines, np.float32).reshape(-1, 2, 2)
+        return image, np.asarray(lines, np.float32).reshape(-1, 2, 2), True
 
     def __getitem__(self, i: int) -> dict:
         cfg = self.cfg
         rng = np.random.default_rng([cfg.seed, self.epoch, i, 11])
-        image, lines = self._load(i)
+        image, lines, labelled = self._load(i)
         if self.scale_to:
             image, lines = resize_longer_side(image, lines, self.scale_to)
             image, lines = random_crop(image, lines, self.size, rng if self.augment else None)
@@ -110,14 +137,15 @@ class TrainSamples(torch.utils.data.Dataset):
             image, lines = resize_sample(image, lines, self.size)
         if self.augment:
             image, lines = flip_rotate(image, lines, rng, cfg.flips, cfg.rotate)
-            if cfg.clutter > 0 and rng.random() < cfg.clutter:
+            if labelled and cfg.clutter > 0 and rng.random() < cfg.clutter:
                 image, lines = add_clutter(image, lines, rng)
-        item = {"image0": image, "lines0": lines}
+        item = {"image0": image, "lines0": lines, "labelled": labelled}
         if self.pairs:
             from elsd_core.data.synthetic.pairs import homography_pair
 
             p = homography_pair(image, lines, rng)
-            item.update(image1=p["image1"], lines1=p["lines1"], matches=p["matches"])
+            item.update(image1=p["image1"], lines1=p["lines1"], matches=p["matches"],
+                        H=p["H"].astype(np.float32))
         if self.augment and cfg.photometric:
             for k in ("image0", "image1"):
                 if k in item:
@@ -135,11 +163,14 @@ class TrainSamples(torch.utils.data.Dataset):
 
 def collate(items: list[dict]) -> dict:
     """Images stacked to (B, 3, S, S) float in [0, 1]; targets batched with
-    ``batch_targets``; lines and matches kept as lists of tensors."""
+    ``batch_targets``; ``labelled`` (B,) bool and ``H`` (B, 3, 3) stacked; lines and
+    matches kept as lists of tensors."""
     out = {}
     for key in items[0]:
         values = [it[key] for it in items]
-        if key.startswith("image"):
+        if key in ("labelled", "H"):
+            out[key] = torch.from_numpy(np.stack(values))
+        elif key.startswith("image"):
             arr = np.stack(values)
             out[key] = torch.from_numpy(arr).permute(0, 3, 1, 2).float().div_(255.0)
         elif key.startswith("targets"):
@@ -214,6 +245,19 @@ def validation_samples(cfg: TrainConfig) -> tuple[Callable, int]:
     return annotated_source(samples), len(samples)
 
 
+def _unlabelled(cfg: TrainConfig) -> tuple[Source, int] | None:
+    """(photo source, items per epoch) of ``data.unlabelled_root``, or None."""
+    d = cfg.data
+    if not d.unlabelled_root:
+        return None
+    if d.unlabelled_length <= 0:
+        raise ValueError("data.unlabelled_root needs data.unlabelled_length > 0 (items per epoch)")
+    if not (d.pairs and cfg.model.descriptor) or cfg.loss.w_consistency <= 0:
+        raise ValueError("unlabelled photos are only used by the consistency loss: set "
+                         "data.pairs=true and loss.w_consistency > 0")
+    return photo_source(d.unlabelled_root), d.unlabelled_length
+
+
 def build_datasets(cfg: TrainConfig) -> TrainSamples:
     """The training samples for ``cfg.data`` (validation: :func:`validation_samples`)."""
     d, m = cfg.data, cfg.model
@@ -234,6 +278,7 @@ def build_datasets(cfg: TrainConfig) -> TrainSamples:
     length = d.train_length if n is None else n * max(d.repeat, 1)
     train = TrainSamples(source, length, size, d, True, pairs, head,
                          reg_radius=cfg.loss.reg_radius, line_angles=cfg.loss.w_angle_line > 0,
-                         scale_to=m.input_size if d.crop else 0, mix=mix)
+                         scale_to=m.input_size if d.crop else 0, mix=mix,
+                         unlabelled=_unlabelled(cfg))
     train.fresh_per_epoch = n is None
     return train

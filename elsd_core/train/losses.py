@@ -32,6 +32,16 @@ class LossConfig:
     margin: float = 0.5  # triplet margin m on cosine similarities
     w_detector: float = 0.9  # lambda_p
     w_descriptor: float = 0.1  # lambda_d
+    # Cross-view consistency of the midpoint map on homography pairs (not in the paper;
+    # 0 = off): the squared difference of the two views' midpoint probabilities, one
+    # warped onto the other, where either is above ``consistency_floor``; added to the
+    # detector loss (so also weighted by w_detector). Needs pairs; the only detector loss
+    # of unlabelled photos (DataConfig.unlabelled_root).
+    w_consistency: float = 0.0
+    consistency_floor: float = 0.1
+    # Views of each pair that get the detector loss: 2 (paper) or 1, the unwarped view
+    # only (the warped view's borders are mirrored image content without labels).
+    detector_views: int = 2
 
 
 def _per_sample_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -108,6 +118,55 @@ def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor
     off = _per_sample_mean((maps["offset"] - targets["offset"]).abs().sum(1, keepdim=True), mask)
     total = cfg.w_mid * mid + cfg.w_cen * cen + cfg.w_geo * geo + cfg.w_off * off
     return {**out, "geo": geo, "off": off, "total": total}
+
+
+def warp_to_view(maps0: torch.Tensor, H: torch.Tensor, size: tuple[int, int]
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Maps of view 0 resampled on view 1's grid (bilinear), for homographies of the images.
+
+    Args:
+        maps0: (B, C, h, w) maps of images of ``size`` (W, H) pixels (any head resolution).
+        H: (B, 3, 3) homographies from view-0 image pixels to view-1 image pixels (the
+            convention of ``cv2.warpPerspective``: pixel centres at integers).
+    Returns:
+        (B, C, h, w) warped maps, and (B, 1, h, w) bool: the pixels whose source lies in view 0.
+    """
+    b, _, h, w = maps0.shape
+    W, Hh = size
+    dev = maps0.device
+    ys, xs = torch.meshgrid((torch.arange(h, device=dev) + 0.5) * Hh / h - 0.5,
+                            (torch.arange(w, device=dev) + 0.5) * W / w - 0.5, indexing="ij")
+    pts = torch.stack([xs, ys, torch.ones_like(xs)], -1).reshape(1, -1, 3)  # view-1 pixels
+    src = pts @ torch.linalg.inv(H.double()).to(maps0.dtype).transpose(1, 2)  # (B, hw, 3)
+    xy = src[..., :2] / src[..., 2:].clamp_min(1e-9)
+    grid = torch.stack([2 * (xy[..., 0] + 0.5) / W - 1, 2 * (xy[..., 1] + 0.5) / Hh - 1], -1)
+    grid = grid.reshape(b, h, w, 2)
+    valid = (grid.abs() <= 1).all(-1) & (src[..., 2].reshape(b, h, w) > 0)
+    warped = F.grid_sample(maps0, grid, mode="bilinear", padding_mode="zeros",
+                           align_corners=False)
+    return warped, valid[:, None]
+
+
+def consistency_loss(logits0: torch.Tensor, logits1: torch.Tensor, H: torch.Tensor,
+                     size: tuple[int, int], floor: float = 0.1) -> torch.Tensor:
+    """Cross-view consistency of a detection map on homography pairs.
+
+    The view-0 probabilities are warped onto view 1 (``warp_to_view``); both are
+    max-pooled over 3x3 (a one-pixel tolerance for the resampling); the loss is the mean
+    squared difference over the pixels inside both views where either is above ``floor``,
+    per pair, then over the batch. Gradients reach both views.
+
+    Args:
+        logits0, logits1: (B, 1, h, w) logits of the two views; H: (B, 3, 3) view 0 -> 1
+            image pixels; size: (W, H) of the images.
+    Returns:
+        a scalar (0 when the maps agree, or when no pixel is above ``floor``).
+    """
+    p0, valid = warp_to_view(torch.sigmoid(logits0), H, size)
+    p1 = torch.sigmoid(logits1)
+    p0, p1 = (F.max_pool2d(p, 3, 1, 1) for p in (p0, p1))
+    active = valid & (torch.maximum(p0, p1).detach() > floor)
+    return _per_sample_mean((p0 - p1) ** 2, active)
 
 
 def triplet_loss(desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tensor,

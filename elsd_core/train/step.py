@@ -8,17 +8,22 @@ from torch import nn
 
 from elsd_core.inference.decode import decode
 from elsd_core.geometry.lines import rescale_segments
-from elsd_core.train.losses import descriptor_loss, detector_loss, total_loss
+from elsd_core.train.losses import (consistency_loss, descriptor_loss, detector_loss,
+                                    total_loss)
 from elsd_core.train.config import TrainConfig
 from elsd_core.train.dynamic import dynamic_matches, label_dynamic
 
 
 class TrainStep(nn.Module):
     """``forward(batch, epoch)`` -> dict of loss terms with ``total``:
-    lambda_p (L_p(A) + L_p(B)) + lambda_d L_d(A, B) (paper Sec. 3.5)."""
+    lambda_p (L_p(A) + L_p(B)) + lambda_d L_d(A, B) (paper Sec. 3.5), plus
+    ``w_consistency`` times the cross-view consistency of the midpoint maps on pairs. The
+    detector loss covers the labelled items only (``batch["labelled"]``)."""
 
     def __init__(self, model: nn.Module, cfg: TrainConfig, device: torch.device) -> None:
         super().__init__()
+        if cfg.loss.detector_views not in (1, 2):
+            raise ValueError(f"loss.detector_views must be 1 or 2, got {cfg.loss.detector_views}")
         self.model, self.cfg, self.device = model, cfg, device
 
     def forward(self, batch: dict, epoch: int) -> dict[str, torch.Tensor]:
@@ -35,10 +40,19 @@ class TrainStep(nn.Module):
                        for k in targets}
         targets = {k: v.to(self.device) for k, v in targets.items()}
         maps = self.model(images, descriptors=use_desc)
-        det = detector_loss(maps, targets, cfg.loss)
+        both = pairs and cfg.loss.detector_views == 2
+        det = self._detector_losses(maps, targets, batch, pairs, both)
         # L_p(A) + L_p(B): the batch mean covers both images of each pair.
-        det_total = dict(det, total=det["total"] * (2 if pairs else 1))
+        det_total = dict(det, total=det["total"] * (2 if both else 1))
         out = {k: v.detach() for k, v in det.items() if k != "total"}
+        if pairs and cfg.loss.w_consistency > 0:
+            b = len(batch["image0"])
+            logits = maps["mid_logits"]
+            cons = consistency_loss(logits[:b], logits[b:], batch["H"].to(self.device),
+                                    tuple(batch["image0"].shape[-1:-3:-1]),
+                                    cfg.loss.consistency_floor)
+            det_total["total"] = det_total["total"] + cfg.loss.w_consistency * cons
+            out["consistency"] = cons.detach()
         desc = None
         if use_desc:
             desc = self._descriptor_losses(batch, maps, epoch)
@@ -48,6 +62,22 @@ class TrainStep(nn.Module):
         else:
             out["total"] = total_loss(det_total, None, desc, cfg.loss)
         return out
+
+    def _detector_losses(self, maps: dict, targets: dict, batch: dict, pairs: bool,
+                         both: bool) -> dict:
+        """``detector_loss`` over the labelled items (of pairs: both views, or with
+        ``both`` False the first only); zeros when the batch has none."""
+        b = len(batch["image0"])
+        labelled = batch.get("labelled", torch.ones(b, dtype=torch.bool))
+        if bool(labelled.all()) and (both or not pairs):
+            return detector_loss(maps, targets, self.cfg.loss)
+        idx = torch.nonzero(labelled).flatten().to(self.device)
+        if both:
+            idx = torch.cat([idx, idx + b])
+        if len(idx) == 0:  # the same terms, all zero
+            return {k: v * 0 for k, v in detector_loss(maps, targets, self.cfg.loss).items()}
+        return detector_loss({k: v[idx] for k, v in maps.items()},
+                             {k: v[idx] for k, v in targets.items()}, self.cfg.loss)
 
     def _descriptor_losses(self, batch: dict, maps: dict, epoch: int) -> dict:
         """Static (GT) and dynamic (predicted, close to GT) triplet losses, batch mean."""

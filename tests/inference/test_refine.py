@@ -236,3 +236,48 @@ def test_aligned_support_stops_endpoints_at_texture():
     assert q[0] > 215  # grew into the stripes
     (_, q), = refine_segments(img, piece, dataclasses.replace(cfg, align_deg=30.0))
     assert abs(q[0] - 200) < 4
+
+
+@pytest.mark.parametrize("p, log_p", [(0.0625, 5.0), (0.125, 3.0), (1 / 6, 8.0)])
+def test_min_aligned_is_the_binomial_tail_test(p, log_p):
+    from scipy.special import bdtrc
+
+    from elsd_core.inference.refine import min_aligned
+
+    table = min_aligned(p, log_p, 300)
+    for n in (1, 2, 5, 9, 17, 40, 120, 300):
+        # the least k with P[X >= k] = P[X > k - 1] < 10 ** -log_p, or n_max + 1
+        rare = [k for k in range(1, n + 1) if bdtrc(k - 1, n, p) < 10.0 ** -log_p]
+        assert table[n] == (rare[0] if rare else 301), n
+
+
+def test_significant_asks_short_segments_for_more_support(box_image):
+    from elsd_core.inference.refine import significant
+
+    grads = image_gradients(box_image)
+    lines = np.array([[[120.0, 149.5], [280.0, 149.5]],  # 160 px on the top edge
+                      [[200.0, 149.5], [204.0, 149.5]],  # 4 px of it: 4 of 4 aligned
+                      [[0.0, 149.5], [200.0, 149.5]],  # half on the edge, 200 px
+                      [[95.0, 149.5], [105.0, 149.5]],  # half on it, 10 px
+                      [[150.0, 60.0], [250.0, 60.0]]], np.float32)  # flat background
+    cfg = RefineConfig(nfa_log_p=5.0, nfa_align_deg=11.25, nfa_gradient=48.0)
+    # 4 aligned of 4 by chance: 0.0625 ** 4 = 1.5e-5, above 1e-5 and below 1e-4
+    assert significant(lines, grads, cfg).tolist() == [True, False, True, False, False]
+    loose = dataclasses.replace(cfg, nfa_log_p=4.0)
+    assert significant(lines, grads, loose).tolist() == [True, True, True, False, False]
+    assert significant(lines, grads, RefineConfig()).all()  # nfa_log_p = 0: off
+    assert significant(np.zeros((0, 2, 2)), grads, cfg).shape == (0,)
+
+
+def test_refine_detections_drops_segments_that_fail_the_a_contrario_test(box_image):
+    from elsd_core.inference.refine import refine_detections
+
+    lines = np.array([[[120.0, 149.5], [280.0, 149.5]], [[200.0, 269.5], [204.0, 269.5]]],
+                     np.float32)  # the top edge, 4 px of the bottom edge
+    image = np.dstack([box_image] * 3)
+    cfg = dataclasses.replace(CFG, passes=0, nfa_log_p=5.0, nfa_gradient=48.0)
+    out, scores = refine_detections(image, lines, np.array([0.5, 0.9]), cfg)
+    assert len(out) == 1 and scores[0] == pytest.approx(0.5)
+    out, _ = refine_detections(image, lines, np.array([0.5, 0.9]),
+                               dataclasses.replace(cfg, nfa_log_p=0.0))
+    assert len(out) == 2

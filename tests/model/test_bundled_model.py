@@ -1,11 +1,13 @@
-"""Regression test of the shipped model (elsd_core/weights/default.pt) on examples/: its
-stored config, and lines that lie on the image's edges (measured against OpenCV LSD)."""
+"""Regression test of the shipped models (elsd_core/weights/default.pt, accurate.pt) on
+examples/: their stored configs, and lines that lie on the image's edges (measured against
+OpenCV LSD)."""
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from elsd_core.data.adaptation import lsd_coverage
 from elsd_core.evaluation.baselines import make_baseline
@@ -20,6 +22,11 @@ def detector():
     return Detector(device="cpu")
 
 
+@pytest.fixture(scope="module")
+def accurate():
+    return Detector("accurate", device="cpu")
+
+
 def test_bundled_model_config(detector):
     c = detector.config
     assert c.name == "tiny" and c.keep_aspect and c.length_norm == 128
@@ -27,17 +34,31 @@ def test_bundled_model_config(detector):
     assert c.decode.refine.enabled and c.decode.centerness_power == 0
     assert c.decode.refine.passes == 4 and c.decode.threshold == 0.14
     assert c.decode.refine.score_power == 1 and c.decode.refine.min_score == 0.12
-    assert c.decode.refine.radius_later == 1.5
+    assert c.decode.refine.radius_later == 1.5 and c.decode.refine.nfa_log_p == 0
     assert detector.has_descriptors
 
 
+def test_accurate_model_is_the_default_network_at_512_with_the_a_contrario_test(detector,
+                                                                                accurate):
+    c, r = accurate.config, accurate.config.decode.refine
+    assert c.input_size == 512 and c.input_shape(640, 480) == (512, 384) and c.keep_aspect
+    assert c.decode.threshold == 0.10 and r.min_score == 0.10 and r.passes == 4
+    assert (r.nfa_log_p, r.nfa_align_deg, r.nfa_gradient) == (5.0, 11.25, 64.0)
+    default_weights = detector.net.state_dict()
+    for name, value in accurate.net.state_dict().items():
+        assert torch.equal(value, default_weights[name]), name
+
+
+@pytest.mark.parametrize("name", ["detector", "accurate"])
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
-def test_bundled_model_finds_the_edges_of_the_examples(detector, path):
+def test_bundled_model_finds_the_edges_of_the_examples(name, path, request):
     """Measured when model v8 shipped: 36-158 lines per example, 76-93 % of their length
     on LSD segments (within 2 px and 5 degrees), median length 29-49 px (v7: 34-162
     lines, 76-85 %; v6: 34-159 lines, 76-87 %; v5: 53-303 lines, 79-89 %). A broken
     decoding (lengths off by the input-size ratio, a wrong aspect mapping, an untrained
-    network) falls far below."""
+    network) falls far below. The accurate model (session 11): 33-238 lines, 90-93 %, median
+    length 30-115 px."""
+    detector = request.getfixturevalue(name)
     image = load_image(path)
     out = detector.detect(image, descriptors=True)
     lines = out["lines"]
