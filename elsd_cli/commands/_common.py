@@ -69,9 +69,9 @@ RefineOpt = Annotated[
         metavar=FLAG,
         help="Snap each line onto the image edge that supports it (position, angle, "
         "endpoints), drop duplicates and, for the bundled model, re-score each line by its "
-        "gradient support; about 24 ms per 640x480 photo on 2 CPU cores with the bundled "
-        "model, more with more lines; default: as the model says (on for the bundled "
-        "default model).",
+        "gradient support; about 24 ms per 640x480 photo on 2 CPU cores with the default "
+        "model (about 30 with accurate), more with more lines; default: as the model says "
+        "(on for both bundled models).",
         show_default=False,
     ),
 ]

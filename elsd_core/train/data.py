@@ -116,8 +116,7 @@ class TrainSamples(torch.utils.data.Dataset):
         source, then the unlabelled photos."""
         if i >= self.length + self._n_mix():
             source, n = self.unlabelled
-            image, _ = source(self.epoch * n + i - self.length - self._n_mix())
-            return image, np.zeros((0, 2, 2), np.float32), False
+            return (*source(self.epoch * n + i - self.length - self._n_mix()), False)
         if i >= self.length:
             source, n = self.mix
             image, lines = source(self.epoch * n + i - self.length)

@@ -46,10 +46,9 @@ class TrainStep(nn.Module):
         det_total = dict(det, total=det["total"] * (2 if both else 1))
         out = {k: v.detach() for k, v in det.items() if k != "total"}
         if pairs and cfg.loss.w_consistency > 0:
-            b = len(batch["image0"])
+            b, _, h, w = batch["image0"].shape
             logits = maps["mid_logits"]
-            cons = consistency_loss(logits[:b], logits[b:], batch["H"].to(self.device),
-                                    tuple(batch["image0"].shape[-1:-3:-1]),
+            cons = consistency_loss(logits[:b], logits[b:], batch["H"].to(self.device), (w, h),
                                     cfg.loss.consistency_floor)
             det_total["total"] = det_total["total"] + cfg.loss.w_consistency * cons
             out["consistency"] = cons.detach()
