@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import cv2
@@ -58,6 +59,21 @@ def override_decoding(cfg: DecodeConfig, threshold: float | None = None,
     return cfg
 
 
+def normalized_batch(images: np.ndarray) -> np.ndarray:
+    """The network's input normalization, ``(rgb / 255 - MEAN) / STD``, of a batch of
+    images, by OpenCV (a few times faster than the same arithmetic in PyTorch on a
+    channels-last tensor). (B, H, W, 3) uint8 -> (B, H, W, 3) float32."""
+    from elsd_core.model.elsd import MEAN, STD
+
+    out = np.asarray(images).astype(np.float32)
+    shift = tuple(255.0 * m for m in MEAN) + (0.0,)
+    scale = tuple(1.0 / (255.0 * s) for s in STD) + (0.0,)
+    for img in out:
+        cv2.subtract(img, shift, dst=img)
+        cv2.multiply(img, scale, dst=img)
+    return out
+
+
 class Detector:
     """An ELSD network with its decoding, ready for images.
 
@@ -73,6 +89,10 @@ class Detector:
         freeze: run the network as frozen TorchScript graphs (``elsd_core.model.frozen``,
             same outputs, faster); ``None`` (default): on CPU only.
     """
+
+    input_normalized = False
+    """Whether :meth:`_prepare` normalizes the batch (else it is RGB in [0, 1]): the
+    PyTorch network is run with ``normalized=True`` (an ONNX backend's graph normalizes)."""
 
     def __init__(self, model: str | Path = "default", device: str = "auto",
                  input_size: int | None = None, threshold: float | None = None,
@@ -112,7 +132,11 @@ class Detector:
             self.net = self.net.to(memory_format=torch.channels_last)
         if freeze is None:
             freeze = self.device.type == "cpu"
-        self._forward = FrozenForward(self.net) if freeze else self.net
+        # _prepare normalizes the images (on the CPU faster than the network's own
+        # normalization of a channels-last batch, docs/model-card.md).
+        self.input_normalized = True
+        self._forward = (FrozenForward(self.net, normalized=True) if freeze
+                         else functools.partial(self.net, normalized=True))
 
     @classmethod
     def from_network(cls, net, config: ModelConfig, name: str = "network") -> "Detector":
@@ -128,7 +152,7 @@ class Detector:
         return self
 
     def forward_maps(self, x: torch.Tensor, descriptors: bool = False) -> dict[str, torch.Tensor]:
-        """The network's dense maps (``ELSD.forward``) of a prepared batch (B, 3, H, W)."""
+        """The network's dense maps (``ELSD.forward``) of a batch from :meth:`_prepare` (B, 3, H, W)."""
         return self._forward(x, descriptors=descriptors)
 
     @classmethod
@@ -141,7 +165,8 @@ class Detector:
         return self.net.pooling is not None
 
     def _prepare(self, images: list[np.ndarray]) -> tuple[torch.Tensor, list[tuple[int, int]]]:
-        """Images of one network input shape -> batch (B, 3, H, W) in [0, 1] and the
+        """Images of one network input shape -> batch (B, 3, H, W), normalized when
+        :attr:`input_normalized` (:func:`normalized_batch`; else RGB in [0, 1]), and the
         original (w, h) of each."""
         batch, sizes = [], []
         for image in images:
@@ -151,10 +176,15 @@ class Detector:
             sw, sh = self.config.input_shape(w, h)
             interp = cv2.INTER_AREA if max(w / sw, h / sh) > 1 else cv2.INTER_LINEAR
             batch.append(cv2.resize(img, (sw, sh), interpolation=interp))
+        if self.device.type == "cpu":  # a (B, H, W, 3) array is a channels-last (B, 3, H, W)
+            batch = normalized_batch(np.stack(batch)) if self.input_normalized else \
+                np.stack(batch).astype(np.float32) / np.float32(255.0)
+            return torch.from_numpy(batch).permute(0, 3, 1, 2), sizes
         x = torch.from_numpy(np.stack(batch)).to(self.device).permute(0, 3, 1, 2)
         x = x.float().div_(255.0)
-        if self.device.type == "cpu":
-            x = x.contiguous(memory_format=torch.channels_last)
+        if self.input_normalized:
+            mean, std = self.net.mean.to(self.device), self.net.std.to(self.device)
+            x = (x - mean) / std
         return x, sizes
 
     def _shape_groups(self, images: list[np.ndarray]) -> list[list[int]]:

@@ -290,9 +290,9 @@ def support_scores(lines: np.ndarray, scores: np.ndarray, grads,
     scores = np.asarray(scores)
     if cfg.score_power <= 0 or len(lines) == 0:
         return scores
-    share = support_fraction(np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2),
-                             _check_gradients(grads), int(cfg.score_samples),
-                             float(cfg.score_gradient), _max_tan(cfg.score_align_deg))
+    share = _split(support_fraction, np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2),
+                   _check_gradients(grads), int(cfg.score_samples),
+                   float(cfg.score_gradient), _max_tan(cfg.score_align_deg))
     # A segment with no supported point keeps a sliver of its score (0 ** p is 0 and would
     # tie every such segment at the bottom of the ranking).
     return (scores * np.maximum(share, 1e-3) ** cfg.score_power).astype(scores.dtype)
@@ -336,8 +336,8 @@ def significant(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     if cfg.nfa_log_p <= 0 or len(lines) == 0:
         return np.ones(len(lines), bool)
     lines = np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2)
-    share = support_fraction(lines, _check_gradients(grads), int(cfg.score_samples),
-                             float(cfg.nfa_gradient), _max_tan(cfg.nfa_align_deg))
+    share = _split(support_fraction, lines, _check_gradients(grads), int(cfg.score_samples),
+                   float(cfg.nfa_gradient), _max_tan(cfg.nfa_align_deg))
     n, k = aligned_counts(share, np.hypot(*(lines[:, 1] - lines[:, 0]).T))
     table = min_aligned(cfg.nfa_align_deg / 180.0, float(cfg.nfa_log_p),
                         max(1024, 1 << int(n.max()).bit_length()))

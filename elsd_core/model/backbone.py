@@ -41,6 +41,7 @@ class DecoderBlock(nn.Module):
 
     def __init__(self, cin: int, cskip: int, cout: int, separable: bool = False) -> None:
         super().__init__()
+        self.in_channels = cin  # of x; the first convolution's input is x's channels, then skip's
         if separable:
             self.fuse = nn.Sequential(conv_bn_relu(cin + cskip, cout, kernel=1),
                                       SeparableBlock(cout, cout))

@@ -67,13 +67,17 @@ class ELSD(nn.Module):
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, image: torch.Tensor, descriptors: bool = True) -> dict[str, torch.Tensor]:
+    def forward(self, image: torch.Tensor, descriptors: bool = True,
+                normalized: bool = False) -> dict[str, torch.Tensor]:
         """Dense maps of a batch of images.
 
         Args:
             image: (B, 3, H, W) RGB in [0, 1]; H and W multiples of 32 (square S x S
                 for the preset's input size, or its aspect-kept shape).
             descriptors: compute ``desc_map`` (skipped when only lines are needed).
+            normalized: ``image`` is already ``(rgb - MEAN) / STD`` (as
+                :func:`elsd_core.inference.detector.normalized_batch`
+                makes it): the network skips that step.
         Returns:
             dict, with Hh = Wh = S * 2 / feature_stride (the head resolution):
             ``mid_logits`` (B, 1, Hh, Wh): midpoint logits;
@@ -90,7 +94,7 @@ class ELSD(nn.Module):
             ValueError: ``image`` is not (B, 3, H, W) with sides multiples of 32.
         """
         check_image_batch(image)
-        feat = self.backbone((image - self.mean) / self.std)
+        feat = self.backbone(image if normalized else (image - self.mean) / self.std)
         if self.fused_heads is not None:
             heads = self.fused_heads(feat)
         else:

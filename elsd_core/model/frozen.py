@@ -30,12 +30,14 @@ from elsd_core.model.elsd import ELSD
 class _TupleForward(nn.Module):
     """``ELSD.forward`` with a fixed ``descriptors`` flag and a tuple output (traceable)."""
 
-    def __init__(self, net: ELSD, descriptors: bool, names: tuple[str, ...]) -> None:
+    def __init__(self, net: ELSD, descriptors: bool, names: tuple[str, ...],
+                 normalized: bool = False) -> None:
         super().__init__()
         self.net, self.descriptors, self.names = net, descriptors, names
+        self.normalized = normalized
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        maps = self.net(image, descriptors=self.descriptors)
+        maps = self.net(image, descriptors=self.descriptors, normalized=self.normalized)
         return tuple(maps[n] for n in self.names)
 
 
@@ -49,12 +51,14 @@ class FrozenForward:
     Args:
         net: an ELSD network in eval mode; it must not change afterwards (its weights are
             copied into the graphs).
+        normalized: the images come normalized (``ELSD.forward``'s ``normalized``).
     """
 
-    def __init__(self, net: ELSD) -> None:
+    def __init__(self, net: ELSD, normalized: bool = False) -> None:
         if net.training:
             raise ValueError("FrozenForward needs a network in eval mode")
         self.net = net
+        self.normalized = normalized
         self._graphs: dict[tuple, tuple[torch.jit.ScriptModule, tuple[str, ...]]] = {}
         self._seen: dict[tuple, int] = {}
 
@@ -64,11 +68,11 @@ class FrozenForward:
         if key not in self._graphs:
             self._seen[key] = self._seen.get(key, 0) + 1
             if self._seen[key] < TRACE_AFTER:
-                return self.net(image, descriptors=descriptors)
+                return self.net(image, descriptors=descriptors, normalized=self.normalized)
             self._graphs[key] = self._trace(image, descriptors)
         graph, names = self._graphs[key]
         if graph is None:  # tracing failed: eager
-            return self.net(image, descriptors=descriptors)
+            return self.net(image, descriptors=descriptors, normalized=self.normalized)
         return dict(zip(names, graph(image)))
 
     def _trace(self, image: torch.Tensor, descriptors: bool):
@@ -77,7 +81,7 @@ class FrozenForward:
             warnings.simplefilter("ignore", DeprecationWarning)
             example = image.clone()
             names = tuple(self.net(example, descriptors=descriptors))
-            wrapper = _TupleForward(self.net, descriptors, names).eval()
+            wrapper = _TupleForward(self.net, descriptors, names, self.normalized).eval()
             try:
                 graph = torch.jit.freeze(torch.jit.trace(wrapper, example, check_trace=False))
             except Exception as e:  # noqa: BLE001 - any failure: fall back to eager

@@ -3,6 +3,7 @@ import pytest
 
 from elsd_core.model.checkpoint import CheckpointError, save_checkpoint
 from elsd_core.inference.detector import Detector, to_rgb_uint8
+from elsd_core.model.frozen import FrozenForward
 
 
 def test_random_detector_outputs_in_original_coordinates(rng):
@@ -56,7 +57,7 @@ def test_frozen_and_eager_detectors_agree(rng):
     """The default CPU path (frozen TorchScript graphs) gives the eager network's lines."""
     kw = dict(device="cpu", input_size=64, threshold=0.0, max_lines=40)
     frozen, eager = Detector.random("tiny", **kw), Detector.random("tiny", freeze=False, **kw)
-    assert frozen._forward is not frozen.net and eager._forward is eager.net
+    assert isinstance(frozen._forward, FrozenForward) and eager._forward.func is eager.net
     img = rng.integers(0, 255, (80, 100, 3), dtype=np.uint8)
     a, b = frozen.detect(img, descriptors=True), eager.detect(img, descriptors=True)
     np.testing.assert_allclose(a["lines"], b["lines"], atol=1e-3)
@@ -160,3 +161,26 @@ def test_keep_aspect_detector_runs_each_shape_and_maps_back(rng):
         assert out["lines"][..., 0].max() <= w - 1 and out["lines"][..., 1].max() <= h - 1
     np.testing.assert_allclose(both[0]["lines"], both[2]["lines"])
     np.testing.assert_allclose(both[1]["lines"], det.detect(tall)["lines"], atol=1e-3)
+
+
+def test_prepared_batch_is_the_networks_normalized_input(rng):
+    """The PyTorch detector normalizes in _prepare and runs the network with
+    normalized=True: the maps are the network's on the RGB image in [0, 1]."""
+    import torch
+
+    from elsd_core.inference.detector import normalized_batch
+
+    det = Detector.random("tiny", device="cpu", input_size=64, freeze=False)
+    img = rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    x, _ = det._prepare([img])
+    assert det.input_normalized and x.is_contiguous(memory_format=torch.channels_last)
+    rgb = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255
+    torch.testing.assert_close(x, (rgb - det.net.mean) / det.net.std, atol=1e-5, rtol=1e-5)
+    with torch.inference_mode():
+        got, want = det.forward_maps(x, descriptors=True), det.net(rgb)
+    assert got.keys() == want.keys()
+    for k in want:
+        torch.testing.assert_close(got[k], want[k], atol=1e-4, rtol=1e-4)
+    batch = np.stack([img, img[::-1]])
+    np.testing.assert_allclose(normalized_batch(batch)[1], normalized_batch(batch[1:])[0])
+

@@ -281,3 +281,25 @@ def test_refine_detections_drops_segments_that_fail_the_a_contrario_test(box_ima
     out, _ = refine_detections(image, lines, np.array([0.5, 0.9]),
                                dataclasses.replace(cfg, nfa_log_p=0.0))
     assert len(out) == 2
+
+
+def test_support_and_significance_split_over_threads_give_the_one_thread_result(box_image,
+                                                                                 monkeypatch):
+    """Steps 4 and 5 split many segments over the refinement's threads (every n-th one to
+    each); the shares are those of one call over all of them, in order."""
+    from elsd_core.inference import refine
+    from elsd_core.inference.refine_kernels import support_fraction
+
+    monkeypatch.setattr(refine, "refine_threads", lambda: 2)  # split on any machine
+    rng = np.random.default_rng(1)
+    n = 4 * refine.MIN_CHUNK + 3
+    lines = (rng.random((n, 2, 2)) * [400, 320]).astype(np.float32)
+    lines[::3] = [[120.0, 149.5], [280.0, 149.5]]  # supported ones among them
+    grads = image_gradients(box_image)
+    cfg = RefineConfig(score_power=1.0, nfa_log_p=5.0, nfa_gradient=48.0)
+    scores = rng.random(n)
+    want = support_fraction(lines, grads, cfg.score_samples, cfg.score_gradient,
+                            float(np.tan(np.deg2rad(cfg.score_align_deg))))
+    np.testing.assert_allclose(refine.support_scores(lines, scores, grads, cfg),
+                               scores * np.maximum(want, 1e-3))
+    assert refine.significant(lines, grads, cfg)[::3].all()
