@@ -48,7 +48,7 @@ ModelOpt = Annotated[
         help=("Bundled model name, checkpoint path, or random:<preset> (untrained, for "
               "tests). Bundled: default (faster than OpenCV LSD on a CPU) and accurate (the "
               "same network at input 512 with an a-contrario test of every line: more "
-              "accurate and repeatable lines, about 20-30 % slower than LSD; docs/model-card.md)."),
+              "accurate and repeatable lines, 13-25 % slower than LSD; docs/model-card.md)."),
     ),
 ]
 DeviceOpt = Annotated[str, typer.Option(help="auto (cuda if available), cpu, cuda or cuda:N.")]
@@ -69,8 +69,8 @@ RefineOpt = Annotated[
         metavar=FLAG,
         help="Snap each line onto the image edge that supports it (position, angle, "
         "endpoints), drop duplicates and, for the bundled model, re-score each line by its "
-        "gradient support; about 21 ms per 640x480 photo on 2 CPU cores with the default "
-        "model (about 28 with accurate), more with more lines; default: as the model says "
+        "gradient support; about 20 ms per 640x480 photo on 2 CPU cores with the default "
+        "model (about 27 with accurate), more with more lines; default: as the model says "
         "(on for both bundled models).",
         show_default=False,
     ),

@@ -17,9 +17,9 @@ import torch
 from elsd_core.model.checkpoint import load_model, resolve_model
 from elsd_core.model.config import DecodeConfig, ModelConfig, preset
 from elsd_core.inference.decode import decode
-from elsd_core.geometry.lines import clip_segments, rescale_segments
+from elsd_core.geometry.lines import rescale_segments
 from elsd_core.model.frozen import FrozenForward
-from elsd_core.inference.refine import refine_detections
+from elsd_core.inference.refine import clip_lines, refine_detections
 
 
 def pick_device(device: str = "auto") -> torch.device:
@@ -231,7 +231,7 @@ class Detector:
             lines_h = dec["lines"][b][valid].float().cpu().numpy()
             scores = dec["scores"][b][valid].float().cpu().numpy()
             lines = rescale_segments(lines_h, head, (w, h))
-            lines, keep = clip_segments(lines, (w, h), min_length=1.0)
+            lines, keep = clip_lines(lines, (w, h), min_length=1.0)
             scores = scores[keep]
             if refine.enabled and len(lines):
                 lines, scores = refine_detections(to_rgb_uint8(images[b]), lines, scores, refine)

@@ -66,7 +66,7 @@ import cv2
 import numpy as np
 
 from elsd_core.model.config import RefineConfig
-from elsd_core.geometry.lines import clip_segments, rescale_segments
+from elsd_core.geometry.lines import rescale_segments
 
 
 def image_gradients(image: np.ndarray) -> np.ndarray:
@@ -222,6 +222,18 @@ def refine_passes(lines: np.ndarray, grads, cfg: RefineConfig,
     return lines, kept
 
 
+def clip_lines(lines: np.ndarray, size: tuple[int, int],
+               min_length: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`elsd_core.geometry.lines.clip_segments` for NumPy segments, compiled
+    (:func:`elsd_core.inference.refine_kernels.clip_box`; the same segments to float32
+    rounding). (N, 2, 2) xy, size (w, h) -> (clipped (M, 2, 2) float32, keep (N,) bool)."""
+    from elsd_core.inference.refine_kernels import clip_box
+
+    lines = np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2)
+    out, keep = clip_box(lines, float(size[0]), float(size[1]), float(min_length))
+    return out[keep], keep
+
+
 def refine_scale(size: tuple[int, int], cfg: RefineConfig) -> float:
     """The factor (<= 1) from image pixels to the frame the refinement works in: images
     whose longer side exceeds ``cfg.max_side`` are refined reduced to it, so the search
@@ -373,7 +385,7 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
         lines = rescale_segments(lines, (w, h), frame).astype(np.float32)
     grads = image_gradients(image)
     lines, kept = refine_passes(lines, grads, cfg, drop_duplicates=True)
-    lines, keep = clip_segments(lines, frame, min_length=1.0)
+    lines, keep = clip_lines(lines, frame, min_length=1.0)
     scores = np.asarray(scores)[kept][keep]
     unique = suppress_duplicates(lines, cfg.duplicate_distance)
     lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)

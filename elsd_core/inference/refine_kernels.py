@@ -1,4 +1,5 @@
-"""Compiled (Numba) inner loops of the gradient refinement, one segment at a time.
+"""Compiled (Numba) inner loops of the gradient refinement, one segment at a time (and the
+clipping of segments to the image, :func:`clip_box`, which ``Detector`` also uses).
 
 The refinement (:mod:`elsd_core.inference.refine`, whose module docstring describes the
 algorithm) samples a few hundred gradient values per segment and pass. Vectorised over
@@ -314,7 +315,45 @@ def duplicate_mask(lines, distance):
     return keep
 
 
-KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_fraction)
+@_compiled
+def clip_box(lines, width, height, min_length):
+    """:func:`elsd_core.geometry.lines.clip_segments` of NumPy segments, one at a time
+    (Liang-Barsky on the box [0, width - 1] x [0, height - 1]; the same tests, in float64):
+    a few microseconds instead of NumPy's 0.8 ms for a photo's 900 segments. ``lines``:
+    (N, 2, 2) float. Returns (the clipped segments (N, 2, 2) of the dtype of ``lines``,
+    keep (N,) bool)."""
+    n = len(lines)
+    out = np.empty_like(lines)
+    keep = np.zeros(n, np.bool_)
+    hi = (width - 1.0, height - 1.0)
+    for i in range(n):
+        px, py = lines[i, 0, 0], lines[i, 0, 1]
+        d = (lines[i, 1, 0] - px, lines[i, 1, 1] - py)
+        p = (px, py)
+        t0, t1 = 0.0, 1.0
+        for axis in range(2):
+            for sign, bound in ((-1.0, 0.0), (1.0, hi[axis])):
+                num = sign * (bound - p[axis])
+                den = sign * d[axis]
+                if abs(den) < 1e-12:
+                    if num < 0:
+                        t1 = -1.0
+                elif den < 0:
+                    t0 = max(t0, num / den)
+                else:
+                    t1 = min(t1, num / den)
+        ax, ay = px + t0 * d[0], py + t0 * d[1]
+        bx, by = px + t1 * d[0], py + t1 * d[1]
+        length = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+        keep[i] = t1 >= t0 and length >= min_length
+        out[i, 0, 0] = min(max(ax, 0.0), hi[0])
+        out[i, 0, 1] = min(max(ay, 0.0), hi[1])
+        out[i, 1, 0] = min(max(bx, 0.0), hi[0])
+        out[i, 1, 1] = min(max(by, 0.0), hi[1])
+    return out, keep
+
+
+KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_fraction, clip_box)
 """The loops the refinement calls (each compiled on its first call)."""
 
 

@@ -102,3 +102,24 @@ def test_compiled_on_disk_once_every_loop_has_run():
     k.duplicate_mask(np.zeros((2, 2, 2)), 4.0)
     k.support_fraction(lines, g, 4, 1.0, 0.0)
     assert k.compiled_on_disk() is (True if k.CACHE_ON_DISK else False)
+
+
+def test_compiled_clip_gives_the_geometry_clip():
+    from elsd_core.geometry.lines import clip_segments
+    from elsd_core.inference.refine import clip_lines
+
+    rng = np.random.default_rng(0)
+    lines = (rng.random((600, 2, 2)) * [200, 150] - 25).astype(np.float32)
+    lines[:60, 1, 0] = lines[:60, 0, 0]  # vertical, some left or right of the box
+    lines[60:120, 1, 1] = lines[60:120, 0, 1]  # horizontal
+    lines[120:150, 1] = lines[120:150, 0]  # points
+    lines[150:160, :, 0] = -3.0  # outside, parallel to a side
+    lines = np.round(lines * 2) / 2  # endpoints exactly on the box's sides too
+    for min_length in (0.0, 1.0, 20.0):
+        want, keep = clip_segments(lines, (160, 120), min_length)
+        got, got_keep = clip_lines(lines, (160, 120), min_length)
+        np.testing.assert_array_equal(got_keep, keep)
+        np.testing.assert_allclose(got, want, atol=1e-4)
+        assert got.dtype == np.float32 and 0 < len(got) < len(lines)
+    got, got_keep = clip_lines(np.zeros((0, 2, 2)), (160, 120))
+    assert got.shape == (0, 2, 2) and got_keep.shape == (0,)
