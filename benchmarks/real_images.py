@@ -161,6 +161,9 @@ def main() -> None:
     ap.add_argument("--timing", default=None,
                     help="York-layout folder whose images time the detectors (default: --york)")
     ap.add_argument("--timing-images", type=int, default=20)
+    ap.add_argument("--timing-rounds", type=int, default=3,
+                    help="calls per timing image and method (more steady the medians on a "
+                         "noisy machine)")
     ap.add_argument("--limit", type=int, default=None, help="at most this many images each")
     ap.add_argument("--photo-limit", type=int, default=30)
     ap.add_argument("--pairs-per-image", type=int, default=2)
@@ -184,10 +187,11 @@ def main() -> None:
         samples = load_dataset("york", args.york)[:args.limit]
         timing = [s.load_image() for s in load_dataset("york", args.timing or args.york)]
         methods = detection_methods(models, args.input_size or [None], args.threshold or [None])
-        out["detection"] = detection_rows(samples, methods, timing[:args.timing_images])
+        out["detection"] = detection_rows(samples, methods, timing[:args.timing_images],
+                                          args.timing_rounds)
         print_table(f"detection on {args.york}; median ms per image of the method call, "
                     f"batch 1, over {min(len(timing), args.timing_images)} images of "
-                    f"{args.timing or args.york} x 3", out["detection"])
+                    f"{args.timing or args.york} x {args.timing_rounds}", out["detection"])
     if args.photos:
         out["repeatability"] = repeatability_rows(args.photos, models, args.pairs_per_image,
                                                   args.max_side, args.photo_limit)
