@@ -48,7 +48,8 @@ ModelOpt = Annotated[
         help=("Bundled model name, checkpoint path, or random:<preset> (untrained, for "
               "tests). Bundled: default (faster than OpenCV LSD on a CPU) and accurate (the "
               "same network at input 512 with an a-contrario test of every line: more "
-              "accurate and repeatable lines, 12-25 % slower than LSD; docs/model-card.md)."),
+              "accurate and repeatable lines, 1-25 % slower than LSD in the runs measured; "
+              "docs/model-card.md)."),
     ),
 ]
 DeviceOpt = Annotated[str, typer.Option(help="auto (cuda if available), cpu, cuda or cuda:N.")]

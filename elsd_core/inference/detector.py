@@ -74,6 +74,22 @@ def normalized_batch(images: np.ndarray) -> np.ndarray:
     return out
 
 
+def area_downscaled_batch(images: list[np.ndarray], size: tuple[int, int]) -> np.ndarray:
+    """:func:`normalized_batch` of the images downscaled by pixel area to ``size`` (w, h),
+    in one compiled pass (``elsd_core.inference.area_resize``: ``cv2.INTER_AREA``'s values
+    bit for bit, in less time). (H_i, W_i, 3) uint8 RGB, each at least ``size`` ->
+    (B, h, w, 3) float32."""
+    from elsd_core.inference.area_resize import resize_area_normalized
+    from elsd_core.model.elsd import MEAN, STD
+
+    shift = np.array([255.0 * m for m in MEAN], np.float32)
+    scale = np.array([1.0 / (255.0 * s) for s in STD], np.float32)
+    out = np.empty((len(images), size[1], size[0], 3), np.float32)
+    for img, dst in zip(images, out):
+        resize_area_normalized(img, size, shift, scale, out=dst)
+    return out
+
+
 class Detector:
     """An ELSD network with its decoding, ready for images.
 
@@ -166,14 +182,18 @@ class Detector:
 
     def _prepare(self, images: list[np.ndarray]) -> tuple[torch.Tensor, list[tuple[int, int]]]:
         """Images of one network input shape -> batch (B, 3, H, W), normalized when
-        :attr:`input_normalized` (:func:`normalized_batch`; else RGB in [0, 1]), and the
-        original (w, h) of each."""
-        batch, sizes = [], []
-        for image in images:
-            img = to_rgb_uint8(image)
-            h, w = img.shape[:2]
-            sizes.append((w, h))
-            sw, sh = self.config.input_shape(w, h)
+        :attr:`input_normalized` (:func:`normalized_batch`, or :func:`area_downscaled_batch`
+        for photos larger than the input on the CPU; else RGB in [0, 1]), and the original
+        (w, h) of each."""
+        rgb = [to_rgb_uint8(image) for image in images]
+        sizes = [(img.shape[1], img.shape[0]) for img in rgb]
+        sw, sh = self.config.input_shape(*sizes[0])  # the images share one input shape
+        if self.device.type == "cpu" and self.input_normalized and all(
+                sw <= w and sh <= h and (sw, sh) != (w, h) for w, h in sizes):
+            batch = area_downscaled_batch(rgb, (sw, sh))  # resized and normalized in one pass
+            return torch.from_numpy(batch).permute(0, 3, 1, 2), sizes
+        batch = []
+        for img, (w, h) in zip(rgb, sizes):
             interp = cv2.INTER_AREA if max(w / sw, h / sh) > 1 else cv2.INTER_LINEAR
             batch.append(cv2.resize(img, (sw, sh), interpolation=interp))
         if self.device.type == "cpu":  # a (B, H, W, 3) array is a channels-last (B, 3, H, W)

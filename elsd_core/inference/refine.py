@@ -132,17 +132,26 @@ def refine_threads() -> int:
     return max(1, min(2, cores))
 
 
+def worker_pool() -> ThreadPoolExecutor | None:
+    """The one extra thread that compiled loops (which release the GIL) share with the
+    calling thread, or None when :func:`refine_threads` is 1. Made on first use, again in a
+    forked child (which has no pool threads)."""
+    global _pool
+    if refine_threads() < 2:
+        return None
+    with _pool_lock:
+        if _pool is None or _pool[0] != os.getpid():
+            _pool = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="elsd-refine"))
+        return _pool[1]
+
+
 def _split(kernel, lines: np.ndarray, *args) -> np.ndarray:
     """``kernel(lines, *args)`` (a per-segment kernel that releases the GIL), with the
     segments split over :func:`refine_threads` threads when there are enough of them."""
-    global _pool
     n = min(refine_threads(), len(lines) // MIN_CHUNK)
     if n < 2:
         return kernel(lines, *args)
-    with _pool_lock:
-        if _pool is None or _pool[0] != os.getpid():  # a forked child has no pool threads
-            _pool = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="elsd-refine"))
-        pool = _pool[1]
+    pool = worker_pool()
     # Every n-th segment to each thread: the segments come in score order, and the better
     # scored half of a York photo's segments took about 5 % longer to refine.
     chunks = [np.ascontiguousarray(lines[k::n]) for k in range(n)]

@@ -251,9 +251,12 @@ def _unlabelled(cfg: TrainConfig) -> tuple[Source, int] | None:
         return None
     if d.unlabelled_length <= 0:
         raise ValueError("data.unlabelled_root needs data.unlabelled_length > 0 (items per epoch)")
-    if not (d.pairs and cfg.model.descriptor) or cfg.loss.w_consistency <= 0:
-        raise ValueError("unlabelled photos are only used by the consistency loss: set "
-                         "data.pairs=true and loss.w_consistency > 0")
+    consistency = d.pairs and cfg.model.descriptor and cfg.loss.w_consistency > 0
+    distill = bool(cfg.distill_from) and cfg.loss.w_distill > 0
+    if not (consistency or distill):
+        raise ValueError("unlabelled photos are only used by the consistency loss (set "
+                         "data.pairs=true and loss.w_consistency > 0) or by distillation "
+                         "(set distill_from and loss.w_distill > 0)")
     return photo_source(d.unlabelled_root), d.unlabelled_length
 
 

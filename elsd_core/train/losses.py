@@ -42,6 +42,11 @@ class LossConfig:
     # Views of each pair that get the detector loss: 2 (paper) or 1, the unwarped view
     # only (the warped view's borders are mirrored image content without labels).
     detector_views: int = 2
+    # Distillation from a teacher network (TrainConfig.distill_from; 0 = off): the
+    # teacher's detector maps on the same images as soft targets (distill_loss), on every
+    # item, labelled or not; added to the detector loss.
+    w_distill: float = 0.0
+    distill_mid: float = 25.0  # weight of the midpoint term inside distill_loss
 
 
 def _per_sample_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -118,6 +123,28 @@ def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor
     off = _per_sample_mean((maps["offset"] - targets["offset"]).abs().sum(1, keepdim=True), mask)
     total = cfg.w_mid * mid + cfg.w_cen * cen + cfg.w_geo * geo + cfg.w_off * off
     return {**out, "geo": geo, "off": off, "total": total}
+
+
+def distill_loss(student: dict[str, torch.Tensor], teacher: dict[str, torch.Tensor],
+                 w_mid: float = 25.0) -> dict[str, torch.Tensor]:
+    """How far a student's detector maps are from a teacher's on the same images (both
+    from ``ELSD.forward``, (B, *, Hh, Wh)): ``mid``, the binary cross-entropy of the
+    student's midpoint logits against the teacher's probabilities p less the teacher's
+    own (so 0 for the same maps: a KL divergence per pixel, averaged), and ``reg``, the L1
+    distance of the angle (the doubled-angle vector where both have it), the length (in
+    units of 0.1 head size) and the offset (head pixels), weighted per image by p / sum(p),
+    so at the teacher's lines; ``total`` = ``w_mid`` x mid + reg (by default the
+    detector loss's weight of its midpoint term)."""
+    p = torch.sigmoid(teacher["mid_logits"])
+    mid = (F.binary_cross_entropy_with_logits(student["mid_logits"], p)
+           - F.binary_cross_entropy_with_logits(teacher["mid_logits"], p))
+    key = "angle_vec" if "angle_vec" in teacher and "angle_vec" in student else "angle"
+    reg_map = ((student[key] - teacher[key]).abs().sum(1, keepdim=True)
+               + 10.0 * (student["length"] - teacher["length"]).abs()
+               + (student["offset"] - teacher["offset"]).abs().sum(1, keepdim=True))
+    weight = p / p.sum(dim=(1, 2, 3), keepdim=True).clamp_min(1e-6)
+    reg = (weight * reg_map).sum(dim=(1, 2, 3)).mean()
+    return {"mid": mid, "reg": reg, "total": w_mid * mid + reg}
 
 
 def warp_to_view(maps0: torch.Tensor, H: torch.Tensor, size: tuple[int, int]

@@ -9,7 +9,7 @@ from torch import nn
 from elsd_core.inference.decode import decode
 from elsd_core.geometry.lines import rescale_segments
 from elsd_core.train.losses import (consistency_loss, descriptor_loss, detector_loss,
-                                    total_loss)
+                                    distill_loss, total_loss)
 from elsd_core.train.config import TrainConfig
 from elsd_core.train.dynamic import dynamic_matches, label_dynamic
 
@@ -18,13 +18,15 @@ class TrainStep(nn.Module):
     """``forward(batch, epoch)`` -> dict of loss terms with ``total``:
     lambda_p (L_p(A) + L_p(B)) + lambda_d L_d(A, B) (paper Sec. 3.5), plus
     ``w_consistency`` times the cross-view consistency of the midpoint maps on pairs. The
-    detector loss covers the labelled items only (``batch["labelled"]``)."""
+    detector loss covers the labelled items only (``batch["labelled"]``); with a teacher
+    (``cfg.distill_from``), ``w_distill`` times :func:`distill_loss` covers every item."""
 
     def __init__(self, model: nn.Module, cfg: TrainConfig, device: torch.device) -> None:
         super().__init__()
         if cfg.loss.detector_views not in (1, 2):
             raise ValueError(f"loss.detector_views must be 1 or 2, got {cfg.loss.detector_views}")
         self.model, self.cfg, self.device = model, cfg, device
+        self.teacher = _teacher(cfg, device) if cfg.distill_from else None
 
     def forward(self, batch: dict, epoch: int) -> dict[str, torch.Tensor]:
         cfg = self.cfg
@@ -52,6 +54,12 @@ class TrainStep(nn.Module):
                                     cfg.loss.consistency_floor)
             det_total["total"] = det_total["total"] + cfg.loss.w_consistency * cons
             out["consistency"] = cons.detach()
+        if self.teacher is not None and cfg.loss.w_distill > 0:
+            with torch.no_grad():
+                teacher = self.teacher(images, descriptors=False)
+            dist = distill_loss(maps, teacher, cfg.loss.distill_mid)
+            det_total["total"] = det_total["total"] + cfg.loss.w_distill * dist["total"]
+            out.update(distill_mid=dist["mid"].detach(), distill_reg=dist["reg"].detach())
         desc = None
         if use_desc:
             desc = self._descriptor_losses(batch, maps, epoch)
@@ -108,3 +116,29 @@ class TrainStep(nn.Module):
                                           (dynamic[i], dynamic[b + i], dm),
                                           epoch, cfg.optim.epochs, cfg.loss))
         return {k: torch.stack([l[k] for l in losses]).mean() for k in losses[0]}
+
+
+def _teacher(cfg: TrainConfig, device: torch.device) -> "_Frozen":
+    """The frozen teacher network of ``cfg.distill_from``, in eval mode, not a submodule
+    (its weights are neither trained nor saved)."""
+    from elsd_core.model.checkpoint import load_model, resolve_model
+
+    net, teacher_cfg, _ = load_model(resolve_model(cfg.distill_from), device)
+    if teacher_cfg.angle_encoding != cfg.model.angle_encoding:
+        raise ValueError(f"distill_from {cfg.distill_from}: its angle encoding "
+                         f"({teacher_cfg.angle_encoding}) differs from this run's "
+                         f"({cfg.model.angle_encoding})")
+    net = net.float().eval().requires_grad_(False)
+    if cfg.channels_last:
+        net = net.to(memory_format=torch.channels_last)
+    return _Frozen(net)
+
+
+class _Frozen:
+    """Holds a network outside the module tree (so DDP and state_dict skip it)."""
+
+    def __init__(self, net: nn.Module) -> None:
+        self.net = net
+
+    def __call__(self, *args, **kwargs):
+        return self.net(*args, **kwargs)

@@ -184,3 +184,20 @@ def test_prepared_batch_is_the_networks_normalized_input(rng):
     batch = np.stack([img, img[::-1]])
     np.testing.assert_allclose(normalized_batch(batch)[1], normalized_batch(batch[1:])[0])
 
+
+
+def test_downscaled_photo_is_prepared_by_pixel_area(rng):
+    """A photo larger than the network input is resized by pixel area and normalized in one
+    pass (elsd_core.inference.area_resize): cv2.INTER_AREA's values, a level off at most."""
+    import cv2
+
+    from elsd_core.inference.detector import normalized_batch
+
+    det = Detector.random("tiny", device="cpu", input_size=64, freeze=False)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (90, 120, 3), dtype=np.uint8), (5, 5), 1)
+    x, sizes = det._prepare([img, img[::-1]])
+    assert sizes == [(120, 90)] * 2 and x.shape == (2, 3, 64, 64)
+    want = normalized_batch(np.stack([cv2.resize(im, (64, 64), interpolation=cv2.INTER_AREA)
+                                      for im in (img, img[::-1])]))
+    step = 1 / (255 * 0.224)  # one 8-bit level, normalized (the largest of the three)
+    assert np.abs(x.permute(0, 2, 3, 1).numpy() - want).max() <= step * 1.01
