@@ -14,6 +14,8 @@ YorkUrban photos (``--york``), Rep-5 / Rep-10 and lines per image on ``--photos`
 The result equals packaging the model with ``--threshold T --refine-option passes=P`` and
 running ``benchmarks/real_images.py``, except for the network's own top-k: settings below
 ``--raw-threshold`` are not measurable, and at most ``max_lines`` raw detections are kept.
+With ``score_power=1`` a line's refined score is at most its network score, so thresholds
+under ``min_score`` give the same rows (lower ``--option min_score=...`` with them).
 No timing: the refinement's cost is measured by ``real_images.py --timing``.
 """
 from __future__ import annotations
