@@ -29,10 +29,10 @@ CHAINS = {
 }
 
 
-def mean_activations(net, images: list[np.ndarray]) -> dict[str, torch.Tensor]:
+def mean_activations(net, images: list[np.ndarray], config) -> dict[str, torch.Tensor]:
     """Mean post-ReLU activation per channel of every hidden head convolution, over the
-    pixels of ``images`` (list of (H, W, 3) uint8 RGB) at the network's input size
-    (``net.config``)."""
+    pixels of ``images`` (list of (H, W, 3) uint8 RGB) at the input size of ``config``
+    (a ``ModelConfig``)."""
     import cv2
 
     sums: dict[str, torch.Tensor] = {}
@@ -48,7 +48,7 @@ def mean_activations(net, images: list[np.ndarray]) -> dict[str, torch.Tensor]:
     with torch.no_grad():
         for img in images:
             h, w = img.shape[:2]
-            sw, sh = net.config.input_shape(w, h)
+            sw, sh = config.input_shape(w, h)
             x = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA)
             x = torch.from_numpy(x).permute(2, 0, 1)[None].float() / 255.0
             net(x, descriptors=False)
@@ -117,11 +117,10 @@ def main() -> None:
     net, config, _ = load_model(args.checkpoint)
     if args.input_size:
         config = dataclasses.replace(config, input_size=args.input_size)
-        net.config = config
     if not args.channels < config.head_channels:
         raise SystemExit(f"--channels must be below the model's {config.head_channels}")
     samples = load_dataset("york", str(args.images))[:args.count]
-    acts = mean_activations(net.eval().float(), [s.load_image() for s in samples])
+    acts = mean_activations(net.eval().float(), [s.load_image() for s in samples], config)
     pruned_cfg = dataclasses.replace(config, head_channels=args.channels)
     student = ELSD(pruned_cfg)
     student.load_state_dict(prune_state(net.state_dict(), acts, args.channels))

@@ -59,15 +59,20 @@ def override_decoding(cfg: DecodeConfig, threshold: float | None = None,
     return cfg
 
 
+def _normalization() -> tuple[np.ndarray, np.ndarray]:
+    """The network's input normalization of 8-bit values, ``(v - shift) * scale``:
+    shift = 255 MEAN, scale = 1 / (255 STD), each (3,) float64."""
+    from elsd_core.model.elsd import MEAN, STD
+
+    return (np.array([255.0 * m for m in MEAN]), np.array([1.0 / (255.0 * s) for s in STD]))
+
+
 def normalized_batch(images: np.ndarray) -> np.ndarray:
     """The network's input normalization, ``(rgb / 255 - MEAN) / STD``, of a batch of
     images, by OpenCV (a few times faster than the same arithmetic in PyTorch on a
     channels-last tensor). (B, H, W, 3) uint8 -> (B, H, W, 3) float32."""
-    from elsd_core.model.elsd import MEAN, STD
-
     out = np.asarray(images).astype(np.float32)
-    shift = tuple(255.0 * m for m in MEAN) + (0.0,)
-    scale = tuple(1.0 / (255.0 * s) for s in STD) + (0.0,)
+    shift, scale = (tuple(a.tolist()) + (0.0,) for a in _normalization())
     for img in out:
         cv2.subtract(img, shift, dst=img)
         cv2.multiply(img, scale, dst=img)
@@ -80,10 +85,8 @@ def area_downscaled_batch(images: list[np.ndarray], size: tuple[int, int]) -> np
     bit for bit, in less time). (H_i, W_i, 3) uint8 RGB, each at least ``size`` ->
     (B, h, w, 3) float32."""
     from elsd_core.inference.area_resize import resize_area_normalized
-    from elsd_core.model.elsd import MEAN, STD
 
-    shift = np.array([255.0 * m for m in MEAN], np.float32)
-    scale = np.array([1.0 / (255.0 * s) for s in STD], np.float32)
+    shift, scale = _normalization()
     out = np.empty((len(images), size[1], size[0], 3), np.float32)
     for img, dst in zip(images, out):
         resize_area_normalized(img, size, shift, scale, out=dst)

@@ -188,7 +188,7 @@ def test_prepared_batch_is_the_networks_normalized_input(rng):
 
 def test_downscaled_photo_is_prepared_by_pixel_area(rng):
     """A photo larger than the network input is resized by pixel area and normalized in one
-    pass (elsd_core.inference.area_resize): cv2.INTER_AREA's values, a level off at most."""
+    pass (elsd_core.inference.area_resize): cv2.INTER_AREA's values, normalized."""
     import cv2
 
     from elsd_core.inference.detector import normalized_batch
@@ -199,5 +199,4 @@ def test_downscaled_photo_is_prepared_by_pixel_area(rng):
     assert sizes == [(120, 90)] * 2 and x.shape == (2, 3, 64, 64)
     want = normalized_batch(np.stack([cv2.resize(im, (64, 64), interpolation=cv2.INTER_AREA)
                                       for im in (img, img[::-1])]))
-    step = 1 / (255 * 0.224)  # one 8-bit level, normalized (the largest of the three)
-    assert np.abs(x.permute(0, 2, 3, 1).numpy() - want).max() <= step * 1.01
+    np.testing.assert_allclose(x.permute(0, 2, 3, 1).numpy(), want, atol=1e-5)

@@ -36,16 +36,11 @@ def test_fused_decoder_blocks_give_the_blocks_features():
         torch.testing.assert_close(b, a, atol=1e-5, rtol=1e-4)
 
 
-def test_fuse_for_inference_keeps_every_map():
+def test_fuse_for_inference_keeps_every_map(assert_same_maps):
     net = _trained_like(input_size=64)
     fused = fuse_for_inference(copy.deepcopy(net))
     assert isinstance(fused.backbone.decoder.blocks[0], FusedDecoderBlock)
-    x = torch.rand(2, 3, 64, 64)
-    with torch.no_grad():
-        a, b = net(x), fused(x)
-    assert a.keys() == b.keys()
-    for k in a:
-        torch.testing.assert_close(b[k], a[k], atol=1e-4, rtol=1e-4)
+    assert_same_maps(net, fused, torch.rand(2, 3, 64, 64), atol=1e-4, rtol=1e-4)
 
 
 def test_blocks_that_are_not_separable_stay():

@@ -21,16 +21,11 @@ def _trained_like(config):
 
 
 @pytest.mark.parametrize("encoding", ["doubled", "direct"])
-def test_fused_heads_give_the_separate_heads_maps(encoding):
+def test_fused_heads_give_the_separate_heads_maps(encoding, assert_same_maps):
     net = _trained_like(preset("tiny", input_size=64, angle_encoding=encoding))
     fused = fuse_for_inference(copy.deepcopy(net))
     assert isinstance(fused.fused_heads, FusedDetectorHeads)
-    x = torch.rand(2, 3, 64, 64)
-    with torch.no_grad():
-        a, b = net(x), fused(x)
-    assert a.keys() == b.keys()
-    for k in a:
-        torch.testing.assert_close(b[k], a[k], atol=1e-5, rtol=1e-4)
+    assert_same_maps(net, fused, torch.rand(2, 3, 64, 64), atol=1e-5, rtol=1e-4)
     # The separate heads stay (unused), with their original keys.
     heads = ("midpoint.", "centerness.", "geometry.", "offset.")
     assert {k for k in net.state_dict() if k.startswith(heads)} <= set(fused.state_dict())

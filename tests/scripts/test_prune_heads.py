@@ -1,6 +1,7 @@
 """scripts/prune_heads.py: narrower detector heads that keep the channels carrying signal."""
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import subprocess
 import sys
@@ -35,7 +36,7 @@ def outputs(net: ELSD, x: torch.Tensor) -> dict[str, torch.Tensor]:
 def test_keeping_every_channel_keeps_the_network():
     net = network()
     x = torch.rand(1, 3, 64, 64)
-    acts = prune_heads.mean_activations(net, [np.zeros((64, 64, 3), np.uint8)])
+    acts = prune_heads.mean_activations(net, [np.zeros((64, 64, 3), np.uint8)], net.config)
     assert set(acts) == {f"{h}.{c}" for h, (cs, _) in prune_heads.CHAINS.items() for c in cs}
     same = ELSD(net.config).eval()
     same.load_state_dict(prune_heads.prune_state(net.state_dict(), acts, 16))
@@ -64,8 +65,8 @@ def test_dropped_channels_are_those_without_signal(dead):
                 (nxt[8:] if following == up else nxt[:, 8:]).mul_(0.05)
     rng = np.random.default_rng(0)
     images = [rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for _ in range(2)]
-    acts = prune_heads.mean_activations(net, images)
-    cfg = net.config.__class__(**{**net.config.__dict__, "head_channels": 8})
+    acts = prune_heads.mean_activations(net, images, net.config)
+    cfg = dataclasses.replace(net.config, head_channels=8)
     small = ELSD(cfg).eval()
     small.load_state_dict(prune_heads.prune_state(net.state_dict(), acts, 8))
     x = torch.rand(1, 3, 128, 128)
