@@ -120,10 +120,22 @@ def normal_responses(g, x, y, nx, ny, max_tan):
 @_compiled
 def _median(v, scratch):
     """Median of a short 1-D array (the mean of the two middle values when even), sorted in
-    ``scratch`` (a float64 array of the same length): no allocation per call."""
-    scratch[:] = v
-    scratch.sort()
+    ``scratch`` (a float64 array of the same length): no allocation per call. An insertion
+    sort: on the dozen values of a segment about 10 times faster than ``np.sort``, which
+    took 1.1 us a call (a third of the position search); with a NaN, ``np.sort``'s order
+    (NaNs last)."""
     m = len(scratch)
+    for a in range(m):
+        x = v[a]
+        if x != x:
+            scratch[:] = v
+            scratch.sort()
+            break
+        b = a
+        while b > 0 and scratch[b - 1] > x:
+            scratch[b] = scratch[b - 1]
+            b -= 1
+        scratch[b] = x
     return 0.5 * (scratch[(m - 1) // 2] + scratch[m // 2])
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from elsd_core.inference.refine_kernels import padded_gradients, walk_endpoint
+from elsd_core.inference.refine_kernels import _median, padded_gradients, walk_endpoint
 
 
 def gradient_row(support: list[bool], strong: float = 100.0) -> np.ndarray:
@@ -123,3 +123,17 @@ def test_compiled_clip_gives_the_geometry_clip():
         assert got.dtype == np.float32 and 0 < len(got) < len(lines)
     got, got_keep = clip_lines(np.zeros((0, 2, 2)), (160, 120))
     assert got.shape == (0, 2, 2) and got_keep.shape == (0,)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 12, 16])
+def test_median_is_numpys(n):
+    rng = np.random.default_rng(n)
+    for _ in range(50):
+        v = np.round(rng.standard_normal(n) * 2) / 2  # ties included
+        scratch = np.empty(n)
+        assert _median(v, scratch) == np.median(v)
+        assert np.array_equal(scratch, np.sort(v))  # the scratch holds the sorted values
+    v = np.array([3.0, np.nan, 1.0, 2.0])  # a NaN sorts last, as in np.sort
+    scratch = np.empty(4)
+    assert _median(v, scratch) == 2.5
+    assert np.array_equal(scratch, np.sort(v), equal_nan=True)
