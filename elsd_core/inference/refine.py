@@ -163,13 +163,24 @@ def _split(kernel, lines: np.ndarray, *args) -> np.ndarray:
     return out
 
 
+def _position_args(cfg: RefineConfig) -> tuple:
+    """The arguments after (lines, grads) of ``refine_kernels.refine_position`` for ``cfg``."""
+    offsets = np.arange(-cfg.radius, cfg.radius + 1e-6, cfg.radius_step, dtype=np.float32)
+    return int(cfg.samples), offsets, float(np.cos(np.deg2rad(cfg.max_turn_deg)))
+
+
+def _endpoint_args(cfg: RefineConfig) -> tuple:
+    """The arguments after (lines, grads) of ``refine_kernels.refine_endpoints`` for ``cfg``."""
+    return (int(cfg.end_samples), float(cfg.extend), float(cfg.min_extend), float(cfg.support),
+            int(cfg.gap), _max_tan(cfg.align_deg), float(cfg.band))
+
+
 def refine_position(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 1 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
     from elsd_core.inference import refine_kernels
 
-    offsets = np.arange(-cfg.radius, cfg.radius + 1e-6, cfg.radius_step, dtype=np.float32)
     return _split(refine_kernels.refine_position, np.ascontiguousarray(lines, np.float32),
-                  _check_gradients(grads), int(cfg.samples), offsets, float(np.cos(np.deg2rad(cfg.max_turn_deg))))
+                  _check_gradients(grads), *_position_args(cfg))
 
 
 def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
@@ -177,8 +188,28 @@ def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     from elsd_core.inference import refine_kernels
 
     return _split(refine_kernels.refine_endpoints, np.ascontiguousarray(lines, np.float32),
-                  _check_gradients(grads), int(cfg.end_samples), float(cfg.extend), float(cfg.min_extend),
-                  float(cfg.support), int(cfg.gap), _max_tan(cfg.align_deg), float(cfg.band))
+                  _check_gradients(grads), *_endpoint_args(cfg))
+
+
+def _position_then_endpoints(lines: np.ndarray, grads, position_args: tuple,
+                             endpoint_args: tuple) -> np.ndarray:
+    """Steps 1 and 2 on one thread's share of the segments."""
+    from elsd_core.inference import refine_kernels
+
+    placed = refine_kernels.refine_position(lines, grads, *position_args)
+    return refine_kernels.refine_endpoints(placed, grads, *endpoint_args)
+
+
+def refine_pass(lines: np.ndarray, grads, cfg: RefineConfig,
+                position_cfg: RefineConfig | None = None) -> np.ndarray:
+    """One pass: step 1 (with ``position_cfg``'s search, default ``cfg``'s), then step 2,
+    each segment's both steps on the same thread: the same segments as
+    ``refine_endpoints(refine_position(...))`` with one hand-off to the other thread
+    instead of two (waking it took about 0.2 ms a call on the development VM).
+    (N, 2, 2) float32 -> (N, 2, 2) float32."""
+    return _split(_position_then_endpoints, np.ascontiguousarray(lines, np.float32),
+                  _check_gradients(grads), _position_args(position_cfg or cfg),
+                  _endpoint_args(cfg))
 
 
 def _max_tan(degrees: float) -> float:
@@ -225,7 +256,7 @@ def refine_passes(lines: np.ndarray, grads, cfg: RefineConfig,
             break
         old = lines[idx]
         placed = cfg if n == 0 or cfg.radius_later <= 0 else dataclasses.replace(cfg, radius=cfg.radius_later)
-        new = refine_endpoints(refine_position(old, grads, placed), grads, cfg)
+        new = refine_pass(old, grads, cfg, placed)
         lines[idx] = new
         moving[idx] = np.abs(new - old).max((1, 2)) >= cfg.settle * endpoint_step(old, cfg)
     return lines, kept

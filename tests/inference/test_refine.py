@@ -160,9 +160,9 @@ def test_settled_segments_are_not_refined_again(box_image, monkeypatch):
     from elsd_core.inference import refine
 
     seen = []
-    original = refine.refine_position
-    monkeypatch.setattr(refine, "refine_position",
-                        lambda lines, grads, cfg: seen.append(len(lines)) or original(lines, grads, cfg))
+    original = refine.refine_pass
+    monkeypatch.setattr(refine, "refine_pass", lambda lines, grads, cfg, placed=None:
+                        seen.append(len(lines)) or original(lines, grads, cfg, placed))
     lines = np.array([[[140.0, 151.0], [270.0, 153.0]],  # moves in pass 1, settles after
                       [[185.0, 150.5], [215.0, 150.5]]])  # grows for several passes
     grads = image_gradients(box_image)
@@ -174,9 +174,9 @@ def test_later_passes_search_within_radius_later(box_image, monkeypatch):
     from elsd_core.inference import refine
 
     radii = []
-    original = refine.refine_position
-    monkeypatch.setattr(refine, "refine_position",
-                        lambda lines, grads, cfg: radii.append(cfg.radius) or original(lines, grads, cfg))
+    original = refine.refine_pass
+    monkeypatch.setattr(refine, "refine_pass", lambda lines, grads, cfg, placed=None:
+                        radii.append((placed or cfg).radius) or original(lines, grads, cfg, placed))
     piece = np.array([[[185.0, 151.5], [215.0, 151.5]]], np.float32)  # 2 px below the edge
     cfg = dataclasses.replace(CFG, passes=4, radius_later=1.0)
     (p, q), = refine.refine_passes(piece, image_gradients(box_image), cfg)[0]
@@ -303,3 +303,18 @@ def test_support_and_significance_split_over_threads_give_the_one_thread_result(
     np.testing.assert_allclose(refine.support_scores(lines, scores, grads, cfg),
                                scores * np.maximum(want, 1e-3))
     assert refine.significant(lines, grads, cfg)[::3].all()
+
+
+def test_refine_pass_is_position_then_endpoints(box_image):
+    """One pass on both threads' shares (more segments than MIN_CHUNK per thread) gives the
+    segments of the two steps called one after the other."""
+    from elsd_core.inference import refine
+
+    rng = np.random.default_rng(0)
+    start = rng.uniform([100, 90], [300, 210], (300, 2))
+    lines = np.stack([start, start + rng.uniform(-40, 40, (300, 2))], 1).astype(np.float32)
+    grads = image_gradients(box_image)
+    wide = dataclasses.replace(CFG, radius=2.0)
+    want = refine.refine_endpoints(refine.refine_position(lines, grads, wide), grads, CFG)
+    np.testing.assert_array_equal(refine.refine_pass(lines, grads, CFG, wide), want)
+    assert not np.array_equal(want, lines)
