@@ -46,10 +46,11 @@ ModelOpt = Annotated[
     typer.Option(
         "--model", "-m",
         help=("Bundled model name, checkpoint path, or random:<preset> (untrained, for "
-              "tests). Bundled: default (faster than OpenCV LSD on a CPU) and accurate (the "
-              "same network at input 512 with an a-contrario test of every line: more "
-              "accurate and repeatable lines, 1-25 % slower than LSD in the runs measured; "
-              "docs/model-card.md)."),
+              "tests). Bundled: default (input 512, every line checked by LSD's "
+              "a-contrario test: more accurate and more repeatable lines than OpenCV LSD, "
+              "in about LSD's time on a CPU; also called accurate) and fast (the same "
+              "network at input 448 without the test: about a quarter faster, less "
+              "repeatable than LSD; docs/model-card.md)."),
     ),
 ]
 DeviceOpt = Annotated[str, typer.Option(help="auto (cuda if available), cpu, cuda or cuda:N.")]
@@ -61,7 +62,7 @@ ThresholdOpt = Annotated[
     Optional[float], typer.Option(min=0.0, max=1.0, help=(
         "Keep lines whose network score is at least this. With the refinement, the bundled "
         "models then re-score each line by how much of it the image gradient supports and "
-        "drop those under their min_score (0.12 for default, 0.10 for accurate)."))
+        "drop those under their min_score (0.10 for default, 0.12 for fast)."))
 ]
 RefineOpt = Annotated[
     Optional[bool],
@@ -70,8 +71,8 @@ RefineOpt = Annotated[
         metavar=FLAG,
         help="Snap each line onto the image edge that supports it (position, angle, "
         "endpoints), drop duplicates and, for the bundled model, re-score each line by its "
-        "gradient support; about 20 ms per 640x480 photo on 2 CPU cores with the default "
-        "model (about 27 with accurate), more with more lines; default: as the model says "
+        "gradient support; about 25 ms per 640x480 photo on 2 CPU cores with the default "
+        "model (about 17 with fast), more with more lines; default: as the model says "
         "(on for both bundled models).",
         show_default=False,
     ),

@@ -83,14 +83,20 @@ def load_model(path: str | Path, device: str | torch.device = "cpu"):
     return model.to(device).eval(), config, blob
 
 
+BUNDLED_ALIASES = {"accurate": "default"}
+"""Other names of bundled models: ``accurate`` was the name of the default model's
+decoding (input 512, a-contrario test) before it became the default (session 14)."""
+
+
 def resolve_model(name: str | Path) -> Path:
-    """A bundled model name (``default``, or a file stem in elsd_core/weights) or a path."""
+    """A bundled model name (``default``, ``fast``, another file stem in elsd_core/weights,
+    or one of :data:`BUNDLED_ALIASES`) or a path."""
     path = Path(name)
     if path.suffix == ".pt" or path.exists():
         if not path.is_file():
             raise CheckpointError(f"checkpoint not found: {path}")
         return path
-    bundled = WEIGHTS_DIR / f"{name}.pt"
+    bundled = WEIGHTS_DIR / f"{BUNDLED_ALIASES.get(str(name), name)}.pt"
     if bundled.is_file():
         return bundled
     available = sorted(p.stem for p in WEIGHTS_DIR.glob("*.pt"))

@@ -1,4 +1,4 @@
-"""Regression test of the shipped models (elsd_core/weights/default.pt, accurate.pt) on
+"""Regression test of the shipped models (elsd_core/weights/default.pt, fast.pt) on
 examples/: their stored configs, and lines that lie on the image's edges (measured against
 OpenCV LSD)."""
 from __future__ import annotations
@@ -13,6 +13,7 @@ from elsd_core.data.adaptation import lsd_coverage
 from elsd_core.evaluation.baselines import make_baseline
 from elsd_core.data.images import load_image
 from elsd_core.inference.detector import Detector
+from elsd_core.model.checkpoint import resolve_model
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.png"))
 
@@ -23,41 +24,45 @@ def detector():
 
 
 @pytest.fixture(scope="module")
-def accurate():
-    return Detector("accurate", device="cpu")
+def fast():
+    return Detector("fast", device="cpu")
 
 
 def test_bundled_model_config(detector):
-    c = detector.config
+    """The default model: model v8's network at input 512 with the a-contrario test
+    (called ``accurate`` in sessions 11-13, and still by that name)."""
+    c, r = detector.config, detector.config.decode.refine
     assert c.name == "tiny" and c.keep_aspect and c.length_norm == 128
-    assert c.input_size == 448 and c.input_shape(640, 480) == (448, 320)
-    assert c.decode.refine.enabled and c.decode.centerness_power == 0
-    assert c.decode.refine.passes == 4 and c.decode.threshold == 0.14
-    assert c.decode.refine.score_power == 1 and c.decode.refine.min_score == 0.12
-    assert c.decode.refine.radius_later == 1.5 and c.decode.refine.nfa_log_p == 0
-    assert detector.has_descriptors
-
-
-def test_accurate_model_is_the_default_network_at_512_with_the_a_contrario_test(detector,
-                                                                                accurate):
-    c, r = accurate.config, accurate.config.decode.refine
-    assert c.input_size == 512 and c.input_shape(640, 480) == (512, 384) and c.keep_aspect
+    assert c.input_size == 512 and c.input_shape(640, 480) == (512, 384)
+    assert r.enabled and c.decode.centerness_power == 0 and r.radius_later == 1.5
     assert c.decode.threshold == 0.10 and r.min_score == 0.10 and r.passes == 4
+    assert r.score_power == 1
     assert (r.nfa_log_p, r.nfa_align_deg, r.nfa_gradient) == (5.0, 11.25, 64.0)
+    assert detector.has_descriptors
+    assert resolve_model("accurate") == resolve_model("default")
+
+
+def test_fast_model_is_the_default_network_at_448_without_the_a_contrario_test(detector,
+                                                                               fast):
+    """Model v8's own decoding (the default model of sessions 8-13)."""
+    c, r = fast.config, fast.config.decode.refine
+    assert c.input_size == 448 and c.input_shape(640, 480) == (448, 320) and c.keep_aspect
+    assert r.enabled and r.passes == 4 and c.decode.threshold == 0.14
+    assert r.score_power == 1 and r.min_score == 0.12 and r.nfa_log_p == 0
     default_weights = detector.net.state_dict()
-    for name, value in accurate.net.state_dict().items():
+    for name, value in fast.net.state_dict().items():
         assert torch.equal(value, default_weights[name]), name
 
 
-@pytest.mark.parametrize("name", ["detector", "accurate"])
+@pytest.mark.parametrize("name", ["detector", "fast"])
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
 def test_bundled_model_finds_the_edges_of_the_examples(name, path, request):
-    """Measured when model v8 shipped: 36-158 lines per example, 76-93 % of their length
-    on LSD segments (within 2 px and 5 degrees), median length 29-49 px (v7: 34-162
-    lines, 76-85 %; v6: 34-159 lines, 76-87 %; v5: 53-303 lines, 79-89 %). A broken
+    """The default model (session 11's ``accurate``): 33-238 lines per example, 90-93 % of
+    their length on LSD segments (within 2 px and 5 degrees), median length 30-115 px. The
+    fast model (model v8's decoding): 36-158 lines, 76-93 %, median length 29-49 px (v7:
+    34-162 lines, 76-85 %; v6: 34-159 lines, 76-87 %; v5: 53-303 lines, 79-89 %). A broken
     decoding (lengths off by the input-size ratio, a wrong aspect mapping, an untrained
-    network) falls far below. The accurate model (session 11): 33-238 lines, 90-93 %, median
-    length 30-115 px."""
+    network) falls far below."""
     detector = request.getfixturevalue(name)
     image = load_image(path)
     out = detector.detect(image, descriptors=True)
