@@ -244,9 +244,12 @@ def refine_passes(lines: np.ndarray, grads, cfg: RefineConfig,
         ``(lines (M, 2, 2) float32, kept (M,) int)``: the refined segments and their
         indices in ``lines`` (all N, in order, without ``drop_duplicates``).
     """
+    from elsd_core.inference.refine_kernels import still_moving
+
     lines = np.asarray(lines, np.float32).copy()
     kept = np.arange(len(lines))
     moving = np.ones(len(lines), bool)
+    later = cfg if cfg.radius_later <= 0 else dataclasses.replace(cfg, radius=cfg.radius_later)
     for n in range(cfg.passes):
         if n > 0 and drop_duplicates:
             unique = suppress_duplicates(lines, cfg.duplicate_distance)
@@ -255,10 +258,11 @@ def refine_passes(lines: np.ndarray, grads, cfg: RefineConfig,
         if len(idx) == 0:
             break
         old = lines[idx]
-        placed = cfg if n == 0 or cfg.radius_later <= 0 else dataclasses.replace(cfg, radius=cfg.radius_later)
-        new = refine_pass(old, grads, cfg, placed)
+        new = refine_pass(old, grads, cfg, cfg if n == 0 else later)
         lines[idx] = new
-        moving[idx] = np.abs(new - old).max((1, 2)) >= cfg.settle * endpoint_step(old, cfg)
+        # |new - old| >= cfg.settle * endpoint_step(old, cfg), compiled
+        moving[idx] = still_moving(new, old, cfg.settle, cfg.extend, cfg.min_extend,
+                                   cfg.end_samples)
     return lines, kept
 
 

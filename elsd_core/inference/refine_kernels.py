@@ -293,6 +293,25 @@ def support_fraction(lines, g, samples, min_response, max_tan):
 
 
 @_compiled
+def still_moving(new, old, settle, extend, min_extend, end_samples):
+    """Which segments moved, from ``old`` to ``new``, by at least ``settle`` steps of
+    their endpoint search (spacing ``2 max(min_extend, extend L) / (end_samples - 1)``
+    for ``old``'s length L): :func:`elsd_core.inference.refine.refine_passes`' test, in
+    float32 as NumPy computes it there (one pass instead of a dozen NumPy calls, about
+    0.25 ms each pass on the development CPU). (N, 2, 2) float32 x 2 -> (N,) bool."""
+    out = np.empty(len(old), np.bool_)
+    steps = np.float32(max(end_samples - 1, 1))
+    settle, extend, min_extend = np.float32(settle), np.float32(extend), np.float32(min_extend)
+    for i in range(len(old)):
+        length = np.hypot(old[i, 1, 0] - old[i, 0, 0], old[i, 1, 1] - old[i, 0, 1])
+        step = np.float32(2.0) * max(min_extend, extend * length) / steps
+        change = max(max(abs(new[i, 0, 0] - old[i, 0, 0]), abs(new[i, 0, 1] - old[i, 0, 1])),
+                     max(abs(new[i, 1, 0] - old[i, 1, 0]), abs(new[i, 1, 1] - old[i, 1, 1])))
+        out[i] = change >= settle * step
+    return out
+
+
+@_compiled
 def _sq(lines, i, u, j, v):
     """Squared distance between endpoint ``u`` of segment ``i`` and endpoint ``v`` of ``j``."""
     return (lines[i, u, 0] - lines[j, v, 0]) ** 2 + (lines[i, u, 1] - lines[j, v, 1]) ** 2
@@ -365,7 +384,8 @@ def clip_box(lines, width, height, min_length):
     return out, keep
 
 
-KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_fraction, clip_box)
+KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_fraction, clip_box,
+           still_moving)
 """The loops the refinement calls (each compiled on its first call)."""
 
 

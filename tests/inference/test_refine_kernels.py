@@ -101,6 +101,8 @@ def test_compiled_on_disk_once_every_loop_has_run():
     k.refine_endpoints(lines, g, 8, 0.6, 2.0, 0.5, 3, 0.0, 0.0)
     k.duplicate_mask(np.zeros((2, 2, 2)), 4.0)
     k.support_fraction(lines, g, 4, 1.0, 0.0)
+    k.clip_box(lines, 8.0, 8.0, 1.0)
+    k.still_moving(lines, lines, 1.0, 0.6, 6.0, 48)
     assert k.compiled_on_disk() is (True if k.CACHE_ON_DISK else False)
 
 
@@ -137,3 +139,26 @@ def test_median_is_numpys(n):
     scratch = np.empty(4)
     assert _median(v, scratch) == 2.5
     assert np.array_equal(scratch, np.sort(v), equal_nan=True)
+
+
+def test_still_moving_is_the_numpy_test():
+    """refine_passes' settle test, compiled: the same booleans as the NumPy expression it
+    replaced, also for changes one float32 step either side of the threshold."""
+    from elsd_core.inference.refine import endpoint_step
+    from elsd_core.inference.refine_kernels import still_moving
+    from elsd_core.model.config import RefineConfig
+
+    rng = np.random.default_rng(0)
+    cfg = RefineConfig(settle=1.0, extend=0.6, min_extend=6.0, end_samples=48)
+    old = (rng.random((500, 2, 2)) * 700).astype(np.float32)
+    threshold = cfg.settle * endpoint_step(old, cfg)
+    cases = [old + (rng.standard_normal(old.shape) * 2).astype(np.float32), old.copy()]
+    for toward in (-np.inf, np.inf):
+        near = old.copy()
+        near[:, 1, 1] = np.nextafter(old[:, 1, 1] + threshold, np.float32(toward))
+        cases.append(near)
+    for new in cases:
+        want = np.abs(new - old).max((1, 2)) >= threshold
+        got = still_moving(new, old, cfg.settle, cfg.extend, cfg.min_extend, cfg.end_samples)
+        np.testing.assert_array_equal(got, want)
+    assert 0 < still_moving(cases[0], old, 1.0, 0.6, 6.0, 48).sum() < len(old)
