@@ -252,7 +252,42 @@ def _parse_pairs(path: Path, known: set[str]) -> list[tuple[str, str]]:
                 raise usage_error(f"{path}:{i}: expected 'name0 name1', got {line!r}")
             parts = list(splits[0])
         out.append((parts[0], parts[1]))
-    return out
+    return list(dict.fromkeys(out))  # a pair listed twice is matched once
+
+
+_GROUP_HINT = "(pair groups replace '/' by '-' in names, as hloc's do): rename one of the images"
+
+
+def _refuse_shared_groups(pairs: list[tuple[str, str]], pairs_path: Path, output: Path) -> None:
+    """Exit 2 when two pairs would share one HDF5 group (``a/b.png`` and ``a-b.png`` with
+    the same partner): the later would replace the earlier."""
+    from elsd_core.io.h5 import colliding_pairs, pair_key
+
+    clashes = colliding_pairs(pairs)
+    if clashes:
+        (a, b), (c, d) = clashes[0]
+        more = f" (and {len(clashes) - 1} more)" if len(clashes) > 1 else ""
+        raise usage_error(f"{pairs_path}: pairs ({a}, {b}) and ({c}, {d}) would share the group "
+                          f"{pair_key(a, b)!r} of {str(output)!r}{more} {_GROUP_HINT}")
+
+
+def _refuse_groups_of_other_pairs(pairs: list[tuple[str, str]], results, output: Path) -> None:
+    """Exit 2 when a pair's group in the existing ``output`` holds another pair (it would
+    be skipped as done)."""
+    from elsd_core.io.h5 import open_results, pair_key
+
+    held = [p for p in pairs if pair_key(*p) in results.pairs]
+    if not held:
+        return
+    with open_results(results.path, "r") as f:
+        for pair in held:
+            attrs = f[pair_key(*pair)].attrs
+            stored = tuple(str(attrs[k].decode() if isinstance(attrs[k], bytes) else attrs[k])
+                           for k in ("name0", "name1") if k in attrs)
+            if len(stored) == 2 and stored != pair:
+                raise usage_error(f"the group {pair_key(*pair)!r} of {str(output)!r} holds the pair "
+                                  f"({stored[0]}, {stored[1]}), not ({pair[0]}, {pair[1]}) "
+                                  f"{_GROUP_HINT}, or write to another file")
 
 
 def _check_pair_inputs(pairs_path, features, output) -> None:
@@ -303,9 +338,11 @@ def _match_pairs(pairs_path, features, output, overwrite, opts):
         pairs = _parse_pairs(pairs_path, known)
         if not pairs:
             raise usage_error(f"no pairs in {str(pairs_path)!r}")
+        _refuse_shared_groups(pairs, pairs_path, output)
         results = _open_matches(output, _pairs_settings(feats, features, opts), overwrite,
                                 created_by="elsd match", features=features.name,
                                 features_path=_relative_to_output(features, output), matching=opts)
+        _refuse_groups_of_other_pairs(pairs, results, output)
         todo = [p for p in pairs if overwrite or pair_key(*p) not in results.pairs]
         skipped = len(pairs) - len(todo)
         cache: dict[str, dict] = {}

@@ -50,6 +50,20 @@ def pair_key(name0: str, name1: str) -> str:
     return "/".join((name0.replace("/", "-"), name1.replace("/", "-")))
 
 
+def colliding_pairs(pairs: Iterable[tuple[str, str]]) -> list[tuple[tuple[str, str], tuple[str, str]]]:
+    """Distinct pairs that :func:`pair_key` gives the same group (``a/b.png`` and
+    ``a-b.png`` with the same partner): written to one file, the later would replace the
+    earlier. Returns ``(first, second)`` for each such clash, in the order of ``pairs``."""
+    first: dict[str, tuple[str, str]] = {}
+    clashes = []
+    for pair in pairs:
+        pair = (pair[0], pair[1])
+        seen = first.setdefault(pair_key(*pair), pair)
+        if seen != pair:
+            clashes.append((seen, pair))
+    return clashes
+
+
 def _visit_groups(f: h5py.File, marker: str) -> list[str]:
     # A manual walk over groups only: several times faster than visititems, which also
     # visits every dataset (matters for files with thousands of images).

@@ -244,3 +244,29 @@ def test_info_names_the_refinement_passes(runner, folder, tmp_path, fast_args):
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["info", str(out)])
     assert "refinement on (1 pass)" in " ".join(r.stdout.split())  # RefineConfig's default
+
+
+def test_match_pairs_that_would_share_a_group(runner, tmp_path, fast_args):
+    """hloc's pair groups replace '/' by '-': (a.png, sub/b.jpg) and (a.png, sub-b.jpg)
+    would be one group, so one pair would replace or skip the other; both are refused."""
+    for name, seed in (("a.png", 0), ("sub/b.jpg", 1), ("sub-b.jpg", 2)):
+        write_scene(tmp_path / "in" / name, 48, 36, seed=seed)
+    feats = tmp_path / "f.h5"
+    assert runner.invoke(app, ["describe", str(tmp_path / "in"), "-r", "-o", str(feats),
+                               *fast_args]).exit_code == 0
+    out = tmp_path / "m.h5"
+
+    def run(text):
+        (tmp_path / "p.txt").write_text(text)
+        return runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features",
+                                   str(feats), "-o", str(out)])
+
+    r = run("a.png sub/b.jpg\na.png sub-b.jpg\n")
+    assert r.exit_code == 2 and "would share the group 'a.png/sub-b.jpg'" in r.stderr
+    assert not out.exists()
+    r = run("a.png sub/b.jpg\na.png sub/b.jpg\n")  # listed twice: matched once
+    assert r.exit_code == 0 and "1 pairs matched" in r.stdout
+    r = run("a.png sub-b.jpg\n")  # the file's group holds the other pair
+    assert r.exit_code == 2 and "holds the pair (a.png, sub/b.jpg)" in r.stderr
+    with h5py.File(out, "r") as f:
+        assert list_pairs(f) == ["a.png/sub-b.jpg"] and f["a.png/sub-b.jpg"].attrs["name1"] == "sub/b.jpg"

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from elsd_core.io.h5 import (
-    ResultsFile, ResultsFileError, check_output, has_image, list_images, list_pairs, pair_key,
+    ResultsFile, ResultsFileError, check_output, colliding_pairs, has_image, list_images,
+    list_pairs, pair_key,
     read_features, read_file_attrs, read_matches, write_file_attrs, write_features,
 )
 
@@ -217,3 +218,11 @@ def test_output_in_a_folder_that_refuses_new_files_says_cannot_create(tmp_path, 
         h5._open_once(tmp_path / "x.h5", "a")
     with pytest.raises(ResultsFileError, match="does not exist"):
         h5._open_once(tmp_path / "x.h5", "r")
+
+
+def test_colliding_pairs():
+    pairs = [("a/x.png", "b.png"), ("a-x.png", "b.png"), ("a/x.png", "b.png"),
+             ("b.png", "a/x.png"), ("c.png", "d/e.png"), ("c.png", "d-e.png")]
+    assert colliding_pairs(pairs) == [(("a/x.png", "b.png"), ("a-x.png", "b.png")),
+                                      (("c.png", "d/e.png"), ("c.png", "d-e.png"))]
+    assert colliding_pairs([("a.png", "b.png"), ("b.png", "a.png")]) == []
