@@ -58,7 +58,9 @@ def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[di
     image (so that a slow spell of the machine hits them all alike), and ``best_ms``, the
     median over the images of each image's fastest call (what the method costs when the
     machine is not taken away from it: on a shared virtual machine the median moves with
-    the time stolen by its neighbours)."""
+    the time stolen by its neighbours), and ``x_lsd``, the median over the images and
+    rounds of the call's time over LSD's call on the same image in the same round (the
+    closest pairs in time this script has; when LSD is among the methods)."""
     from elsd_core.evaluation.detection import Method, evaluate
 
     times = {name: [[] for _ in timing_images] for name, _ in methods}
@@ -87,6 +89,8 @@ def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[di
                      "lines_per_image": round(float(np.mean(counts[1:])), 1),
                      "median_ms": round(float(np.median(times[name])), 1),
                      "best_ms": round(float(np.median(np.min(times[name], 1))), 1),
+                     **({"x_lsd": round(float(np.median(np.divide(times[name], times["lsd"]))), 3)}
+                        if "lsd" in times else {}),
                      "images": r.n_images})
     return rows
 
