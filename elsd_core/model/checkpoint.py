@@ -100,6 +100,8 @@ def resolve_model(name: str | Path) -> Path:
     if bundled.is_file():
         return bundled
     available = sorted(p.stem for p in WEIGHTS_DIR.glob("*.pt"))
+    available += [f"{alias} (another name for {target})" for alias, target in BUNDLED_ALIASES.items()
+                  if target in available]
     raise CheckpointError(
         f"no model named {str(name)!r}: pass a checkpoint path"
         + (f" or one of: {', '.join(available)}" if available
