@@ -274,17 +274,15 @@ def _refuse_shared_groups(pairs: list[tuple[str, str]], pairs_path: Path, output
 def _refuse_groups_of_other_pairs(pairs: list[tuple[str, str]], results, output: Path) -> None:
     """Exit 2 when a pair's group in the existing ``output`` holds another pair (it would
     be skipped as done)."""
-    from elsd_core.io.h5 import open_results, pair_key
+    from elsd_core.io.h5 import open_results, pair_key, stored_pair
 
     held = [p for p in pairs if pair_key(*p) in results.pairs]
     if not held:
         return
     with open_results(results.path, "r") as f:
         for pair in held:
-            attrs = f[pair_key(*pair)].attrs
-            stored = tuple(str(attrs[k].decode() if isinstance(attrs[k], bytes) else attrs[k])
-                           for k in ("name0", "name1") if k in attrs)
-            if len(stored) == 2 and stored != pair:
+            stored = stored_pair(f, pair_key(*pair))
+            if stored is not None and stored != pair:
                 raise usage_error(f"the group {pair_key(*pair)!r} of {str(output)!r} holds the pair "
                                   f"({stored[0]}, {stored[1]}), not ({pair[0]}, {pair[1]}) "
                                   f"{_GROUP_HINT}, or write to another file")

@@ -176,6 +176,16 @@ def write_matches(
     g.create_dataset(PAIR_MARKER, data=np.asarray(matches0, np.int32))
 
 
+def stored_pair(f: h5py.File, key: str) -> tuple[str, str] | None:
+    """The ``(name0, name1)`` that the pair group ``key`` records (:func:`write_matches`),
+    or None when it records none (files of older versions)."""
+    attrs = f[key].attrs
+    if "name0" not in attrs or "name1" not in attrs:
+        return None
+    return tuple(v.decode() if isinstance(v, bytes) else str(v)
+                 for v in (attrs["name0"], attrs["name1"]))
+
+
 def read_matches(f: h5py.File, name0: str, name1: str) -> tuple[np.ndarray, np.ndarray]:
     """``(matches0 (N0,), matching_scores0 (N0,))`` of a pair."""
     key = pair_key(name0, name1)

@@ -4,7 +4,7 @@ import pytest
 
 from elsd_core.io.h5 import (
     ResultsFile, ResultsFileError, check_output, colliding_pairs, has_image, list_images,
-    list_pairs, pair_key,
+    list_pairs, pair_key, stored_pair,
     read_features, read_file_attrs, read_matches, write_file_attrs, write_features,
 )
 
@@ -48,6 +48,7 @@ def test_pairs(tmp_path):
     assert pair_key("a/x.png", "b.png") == "a-x.png/b.png"
     with h5py.File(path, "r") as f:
         assert list_pairs(f) == ["a-x.png/b.png"]
+        assert stored_pair(f, "a-x.png/b.png") == ("a/x.png", "b.png")
         m, s = read_matches(f, "a/x.png", "b.png")
         assert m.tolist() == [1, -1, 0] and s.dtype == np.float32
         with pytest.raises(KeyError):
