@@ -9,7 +9,9 @@ batch 1, on decoded 512x512 synthetic images, medians over ``--n`` runs:
 - ``net``: the network alone (``Detector.forward_maps``: on the CPU a frozen TorchScript
   graph of the network with BatchNorm folded and the detector heads merged, channels-last;
   or ``InferenceSession.run``), with / without the descriptor map;
-- ``decode``: :func:`elsd_core.inference.decode.decode` on the maps (NCS, NMS, top-K, endpoints);
+- ``decode``: ``Detector.decode_maps`` on the maps (NCS, NMS, top-K, endpoints; for the
+  PyTorch network on the CPU also the regression at the midpoints, which its ``net`` leaves
+  out: ``Detector.regression_at_peaks``);
 - ``pool``: line pooling of the decoded lines (``describe``);
 - ``detect``: ``detect_batch(descriptors=True)``: resize, network, decode, clip, pool.
 
@@ -40,7 +42,6 @@ def main() -> None:
 
     from elsd_core.inference.backends.onnx import OnnxDetector
     from elsd_core.data.synthetic.dataset import generate
-    from elsd_core.inference.decode import decode
     from elsd_core.inference.export import export_onnx
     from elsd_core.inference.detector import Detector
 
@@ -66,11 +67,12 @@ def main() -> None:
                 return images[next(it) % len(images)]
 
             with torch.inference_mode():
-                net = median_ms(lambda: det.forward_maps(x, descriptors=True), args.n)
-                net_nodesc = median_ms(lambda: det.forward_maps(x, descriptors=False), args.n)
-                maps = det.forward_maps(x, descriptors=True)
-                dec_ms = median_ms(lambda: decode(maps, det.config.decode), args.n)
-                dec = decode(maps, det.config.decode)
+                dense = not det.regression_at_peaks()  # as detect runs the network
+                net = median_ms(lambda: det.forward_maps(x, True, dense), args.n)
+                net_nodesc = median_ms(lambda: det.forward_maps(x, False, dense), args.n)
+                maps = det.forward_maps(x, True, dense)
+                dec_ms = median_ms(lambda: det.decode_maps(maps), args.n)
+                dec = det.decode_maps(maps)
                 lines = [dec["lines"][0][dec["valid"][0]]]
                 pool = median_ms(lambda: det.net.describe(maps["desc_map"], lines), args.n)
             detect = median_ms(lambda: det.detect_batch([pick()], descriptors=True), args.n)

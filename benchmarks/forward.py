@@ -4,11 +4,13 @@ OpenCV LSD on the same images, in one run.
 Run on an otherwise idle machine: python benchmarks/forward.py [--n 10] [--threads 2]
 
 Times are medians over ``--n`` images, batch 1, images already decoded. "network" is the
-forward pass alone; "detect" is what ``Detector.detect`` does on a decoded 512x512 image:
-resize to the input size, forward, decoding (NCS, NMS, top-K, offsets, endpoints) and the
-mapping back to image coordinates. Untrained weights: speed does not depend on them,
-except through the number of lines above threshold, so decoding runs with threshold 0
-and the full top-K (the slowest case).
+forward pass alone, as ``Detector.detect`` runs it (on the CPU without the dense regression
+maps, which the decoding computes at its midpoints, ``Detector.regression_at_peaks``);
+"detect" is what ``Detector.detect`` does on a decoded 512x512 image: resize to the input
+size, forward, decoding (NCS, NMS, top-K, offsets, endpoints) and the mapping back to image
+coordinates. Untrained weights: speed does not depend on them, except through the number of
+lines above threshold, so decoding runs with threshold 0 and the full top-K (the slowest
+case).
 """
 from __future__ import annotations
 
@@ -54,7 +56,8 @@ def main() -> None:
         x = torch.rand(1, 3, s, s).contiguous(memory_format=torch.channels_last)
         n = args.n if name == "tiny" else max(3, args.n // 3)
         with torch.inference_mode():
-            net_ms = median_ms(lambda: det.forward_maps(x, descriptors=False), n)
+            net_ms = median_ms(lambda: det.forward_maps(
+                x, descriptors=False, dense_regression=not det.regression_at_peaks()), n)
         det_ms = median_ms(lambda: det.detect(pick(images)), n)
         print(f"{name:10s} {s:6d} {cfg.head_size:6d} {net_ms:11.1f} {det_ms:10.1f}")
     lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_ADV)

@@ -3,7 +3,7 @@ network: each image is decoded once at a low threshold with the refinement off, 
 setting thresholds and refines those same detections.
 
     python benchmarks/refine_sweep.py --york data/york-val --photos data/photos-test \\
-        [--model default] [--setting 0.15:1 --setting 0.17:3 ...] [--option support=0.6]
+        [--model default] [--input-size 480] [--setting 0.15:1 --setting 0.17:3 ...] [--option support=0.6]
 
 A setting is ``THRESHOLD:PASSES``, or ``THRESHOLD:PASSES:TOP`` to refine at most the TOP
 best-scored detections; ``--option KEY=VALUE`` (repeatable) changes another
@@ -65,6 +65,8 @@ def main() -> None:
     ap.add_argument("--york", required=True, help="labelled YorkUrban folder (sAP)")
     ap.add_argument("--photos", required=True, nargs="+", help="photos for repeatability")
     ap.add_argument("--model", default="default")
+    ap.add_argument("--input-size", type=int, default=None,
+                    help="network input side (default: the model's)")
     ap.add_argument("--setting", action="append", default=None,
                     help="THRESHOLD:PASSES (repeatable; default: the model's own)")
     ap.add_argument("--option", action="append", default=[], help="RefineConfig KEY=VALUE")
@@ -78,7 +80,8 @@ def main() -> None:
     from elsd_core.evaluation.detection import load_dataset, score
     from elsd_core.inference.detector import Detector
 
-    det = Detector(args.model, device="cpu", refine=False, threshold=args.raw_threshold)
+    det = Detector(args.model, device="cpu", refine=False, threshold=args.raw_threshold,
+                   input_size=args.input_size)
     model_cfg = Detector(args.model, device="cpu").config.decode
     base = dataclasses.replace(model_cfg.refine, enabled=True,
                                **dict(parse_option(o) for o in args.option))
@@ -91,7 +94,7 @@ def main() -> None:
     pairs = make_pairs(photos, args.pairs_per_image, seed=0)
     rep_images = [img for _, img in photos] + [warped for _, warped, _ in pairs]
     rep_raw = raw_detections(det, rep_images)
-    print(f"{args.model}: {len(york)} YorkUrban photos, {len(photos)} photos x "
+    print(f"{args.model} at input {det.config.input_size}: {len(york)} YorkUrban photos, {len(photos)} photos x "
           f"{args.pairs_per_image} warps; options {dict(parse_option(o) for o in args.option)}")
     print(f"{'threshold':>9s} {'passes':>6s} {'sAP5':>5s} {'sAP10':>5s} {'sAP15':>5s} "
           f"{'lines':>5s} {'Rep-5':>5s} {'Rep-10':>6s} {'lines':>5s}")

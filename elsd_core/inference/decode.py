@@ -5,6 +5,7 @@ training's dynamic lines."""
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import torch
 import torch.nn.functional as F
@@ -93,12 +94,28 @@ def line_nms(score: torch.Tensor, maps: dict[str, torch.Tensor], distance: float
     return score * ~suppressed[:, None]
 
 
+def gather_maps(maps: dict[str, torch.Tensor], index: torch.Tensor,
+                names: tuple[str, ...] = ("offset", "angle", "length")) -> dict[str, torch.Tensor]:
+    """The dense maps ``names`` (each (B, C, H, W)) at flat pixel indices (B, K) ->
+    each (B, C, K)."""
+    out = {}
+    for name in names:
+        m = maps[name].flatten(2)
+        out[name] = m.gather(2, index[:, None].expand(-1, m.shape[1], -1))
+    return out
+
+
 def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig(),
-           length_norm: float = 0.0) -> dict[str, torch.Tensor]:
+           length_norm: float = 0.0,
+           at_index: Callable[[torch.Tensor], dict[str, torch.Tensor]] | None = None,
+           ) -> dict[str, torch.Tensor]:
     """Segments from a batch of dense maps (the keys of ``ELSD.forward``).
 
     ``length_norm``: head pixels per unit of the length map (``ModelConfig.length_norm``);
-    0 = the longer side of the maps.
+    0 = the longer side of the maps. ``at_index``: for maps without the regression maps
+    (``ELSD.forward(..., dense_regression=False)``), a function from the midpoints' flat
+    indices (B, K) to ``offset``, ``angle`` and ``length`` there, each (B, C, K)
+    (``functools.partial(net.regression_at, maps)``); default: :func:`gather_maps`.
 
     Returns a dict of padded tensors, K = min(cfg.max_lines, H*W):
         ``lines`` (B, K, 2, 2) in head-map pixels, ``scores`` (B, K) descending,
@@ -113,15 +130,12 @@ def decode(maps: dict[str, torch.Tensor], cfg: DecodeConfig = DecodeConfig(),
     k = min(cfg.max_lines, h * w)
     scores, index = score.flatten(1).topk(k, dim=1)
 
-    def gather(name: str) -> torch.Tensor:  # (B, C, H, W) -> (B, K, C)
-        m = maps[name].flatten(2)
-        return m.gather(2, index[:, None].expand(-1, m.shape[1], -1)).transpose(1, 2)
-
-    offset = gather("offset")
+    peaks = gather_maps(maps, index) if at_index is None else at_index(index)
+    offset = peaks["offset"].transpose(1, 2)  # (B, K, 2)
     centers = torch.stack([(index % w).to(score.dtype), (index // w).to(score.dtype)], -1)
     centers = centers + offset.clamp(-OFFSET_LIMIT, OFFSET_LIMIT)
-    angles = gather("angle")[..., 0] * math.pi
-    lengths = gather("length")[..., 0] * (length_norm or max(h, w))
+    angles = peaks["angle"][:, 0] * math.pi
+    lengths = peaks["length"][:, 0] * (length_norm or max(h, w))
     lines = cal_to_segments(centers, angles, lengths)
     valid = (scores > cfg.threshold) & (lengths >= cfg.min_length)
     return {"lines": lines, "scores": scores, "valid": valid, "index": index}

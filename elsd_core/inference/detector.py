@@ -170,9 +170,30 @@ class Detector:
         self._setup(copy.deepcopy(net), config, freeze=False)
         return self
 
-    def forward_maps(self, x: torch.Tensor, descriptors: bool = False) -> dict[str, torch.Tensor]:
-        """The network's dense maps (``ELSD.forward``) of a batch from :meth:`_prepare` (B, 3, H, W)."""
-        return self._forward(x, descriptors=descriptors)
+    def forward_maps(self, x: torch.Tensor, descriptors: bool = False,
+                     dense_regression: bool = True) -> dict[str, torch.Tensor]:
+        """The network's dense maps (``ELSD.forward``) of a batch from :meth:`_prepare`
+        (B, 3, H, W); ``dense_regression=False`` (only where :meth:`regression_at_peaks`)
+        leaves the regression maps to :meth:`decode_maps`."""
+        if dense_regression:
+            return self._forward(x, descriptors=descriptors)
+        return self._forward(x, descriptors=descriptors, dense_regression=False)
+
+    def regression_at_peaks(self) -> bool:
+        """Whether detection runs the network without its dense regression maps and
+        computes them at the decoded midpoints only (``ELSD.regression_at``; on the 2-core
+        development CPU 4-5 % of the bundled models' time per photo, docs/model-card.md):
+        the PyTorch network on the CPU, with fused heads, and no line NMS (which reads the
+        dense maps)."""
+        return (self.device.type == "cpu" and getattr(self.net, "fused_heads", None) is not None
+                and self.config.decode.line_nms <= 0)
+
+    def decode_maps(self, maps: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``elsd_core.inference.decode.decode`` of :meth:`forward_maps`' output with this
+        detector's decoding config, dense regression maps or not."""
+        at_index = (functools.partial(self.net.regression_at, maps)
+                    if "regression_features" in maps else None)
+        return decode(maps, self.config.decode, self.config.length_norm, at_index)
 
     @classmethod
     def random(cls, preset: str = "tiny", seed: int = 0, **kwargs) -> "Detector":
@@ -244,8 +265,8 @@ class Detector:
                     results[i] = res
             return results
         x, sizes = self._prepare(images)
-        maps = self.forward_maps(x, descriptors)
-        dec = decode(maps, self.config.decode, self.config.length_norm)
+        maps = self.forward_maps(x, descriptors, dense_regression=not self.regression_at_peaks())
+        dec = self.decode_maps(maps)
         head = (maps["mid_logits"].shape[-1], maps["mid_logits"].shape[-2])  # (w, h)
         refine = self.config.decode.refine
         results, head_lines = [], []
@@ -284,7 +305,7 @@ class Detector:
         if not self.has_descriptors:
             raise ValueError("this model has no descriptor branch")
         x, [(w, h)] = self._prepare([image])
-        maps = self.forward_maps(x, descriptors=True)
+        maps = self.forward_maps(x, descriptors=True, dense_regression=not self.regression_at_peaks())
         head = (maps["desc_map"].shape[-1], maps["desc_map"].shape[-2])  # (w, h)
         lines_h = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), (w, h),
                                    head)

@@ -68,7 +68,7 @@ class ELSD(nn.Module):
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, image: torch.Tensor, descriptors: bool = True,
-                normalized: bool = False) -> dict[str, torch.Tensor]:
+                normalized: bool = False, dense_regression: bool = True) -> dict[str, torch.Tensor]:
         """Dense maps of a batch of images.
 
         Args:
@@ -78,6 +78,10 @@ class ELSD(nn.Module):
             normalized: ``image`` is already ``(rgb - MEAN) / STD`` (as
                 :func:`elsd_core.inference.detector.normalized_batch`
                 makes it): the network skips that step.
+            dense_regression: compute the regression maps (``angle``, ``angle_vec``,
+                ``length``, ``offset``) at every pixel; when false (a network fused for
+                inference only), return ``regression_features`` instead, from which
+                :meth:`regression_at` gives them at the pixels the decoding reads.
         Returns:
             dict, with Hh = Wh = S * 2 / feature_stride (the head resolution):
             ``mid_logits`` (B, 1, Hh, Wh): midpoint logits;
@@ -88,25 +92,41 @@ class ELSD(nn.Module):
             ``angle_encoding="doubled"``;
             ``length`` (B, 1, Hh, Wh): rho / Wh, >= 0;
             ``offset`` (B, 2, Hh, Wh): sub-pixel midpoint offset (dx, dy) in head pixels;
+            ``regression_features`` (B, C, Hh / 2, Wh / 2), instead of the four above
+            when ``dense_regression`` is false;
             ``desc_map`` (B, D_map, Hh, Wh): dense descriptor map (if the branch exists and
             ``descriptors`` is true).
         Raises:
-            ValueError: ``image`` is not (B, 3, H, W) with sides multiples of 32.
+            ValueError: ``image`` is not (B, 3, H, W) with sides multiples of 32, or
+                ``dense_regression`` is false for a network without fused heads.
         """
         check_image_batch(image)
         feat = self.backbone(image if normalized else (image - self.mean) / self.std)
         if self.fused_heads is not None:
-            heads = self.fused_heads(feat)
+            heads = self.fused_heads(feat, dense_regression)
+        elif not dense_regression:
+            raise ValueError("only a network fused for inference (elsd_core.model.fuse) "
+                             "computes its regression at the decoded midpoints")
         else:
             heads = {"mid": self.midpoint(feat), "cen": self.centerness(feat),
                      "geo": self.geometry(feat).contiguous(),  # vectorised element-wise ops
                      "offset": self.offset(feat)}
-        geo = heads["geo"]
         out = {"mid_logits": heads["mid"]}
         if "cen" in heads:
             out["cen_logits"] = heads["cen"]
-        out["length"] = nn.functional.softplus(geo[:, -1:])
-        out["offset"] = heads["offset"]
+        if dense_regression:
+            out.update(self._regression_outputs(heads["geo"], heads["offset"]))
+        else:
+            out["regression_features"] = heads["regression_features"]
+        if self.descriptor is not None and descriptors:
+            out["desc_map"] = self.descriptor(feat)
+        return out
+
+    def _regression_outputs(self, geo: torch.Tensor,
+                            offset: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The heads' raw geometry (B, G, *S) and offset (B, 2, *S) -> ``length``,
+        ``offset``, ``angle`` (and ``angle_vec``) of :meth:`forward`, each (B, C, *S)."""
+        out = {"length": nn.functional.softplus(geo[:, -1:]), "offset": offset}
         if self.doubled:
             vec = geo[:, :2]
             two_theta = torch.atan2(vec[:, 1:], vec[:, :1])  # (-pi, pi]
@@ -114,9 +134,24 @@ class ELSD(nn.Module):
             out["angle_vec"] = vec
         else:
             out["angle"] = torch.sigmoid(geo[:, :1])
-        if self.descriptor is not None and descriptors:
-            out["desc_map"] = self.descriptor(feat)
         return out
+
+    def regression_at(self, maps: dict[str, torch.Tensor],
+                      index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The regression maps of :meth:`forward` at some pixels, from the
+        ``regression_features`` of ``forward(..., dense_regression=False)`` (on the CPU).
+
+        Args:
+            maps: that call's output; index: (B, K) flat indices into the (Hh, Wh) maps.
+        Returns:
+            ``length``, ``offset``, ``angle`` (and ``angle_vec``), each (B, C, K): the
+            dense maps' values at those pixels, up to float rounding.
+        """
+        if self.fused_heads is None:
+            raise ValueError("only a network fused for inference computes its regression "
+                             "at given pixels")
+        raw = self.fused_heads.regress_at(maps["regression_features"], index)
+        return self._regression_outputs(raw["geo"], raw["offset"])
 
     def describe(self, desc_map: torch.Tensor, lines: list[torch.Tensor]) -> list[torch.Tensor]:
         """Line pooling: B tensors (N_b, 2, 2) of segments in head pixels -> B tensors

@@ -14,7 +14,11 @@ layers:
   default model (frozen, 256 input, 2 threads), the network went from 11.3 to 9.7 ms;
 - the four 4x4 deconvolutions become one deconvolution with block-diagonal weights, padded
   to a multiple of 4 output channels (faster in oneDNN); its output is made contiguous
-  so the element-wise operations on the maps run vectorised.
+  so the element-wise operations on the maps run vectorised;
+- with ``dense_regression=False`` only the localization maps go through a transposed
+  convolution; the geometry and offset heads stop at their features, and
+  :meth:`FusedDetectorHeads.regress_at` computes their last layer at the pixels the
+  decoding reads (``elsd_core.inference.peak_regression``).
 
 Only for heads with plain (non-deformable) first convolutions. Outputs match the separate
 heads up to float rounding (tests/model/test_fuse_heads.py).
@@ -61,7 +65,8 @@ class FusedDetectorHeads(nn.Module):
     """The detector heads as one module: shared feature (B, C, h, w) -> dict with
     ``mid`` (B,1,2h,2w), ``cen`` (B,1,2h,2w; absent when built with ``centerness=None``),
     ``geo`` (B,G,2h,2w), G = 2 (direct angle) or 3 (doubled angle), and ``offset``
-    (B,2,2h,2w)."""
+    (B,2,2h,2w); with ``dense_regression=False``, ``regression_features``
+    (B, C_reg, h, w) instead of ``geo`` and ``offset`` (:meth:`regress_at`)."""
 
     def __init__(self, midpoint: LocalizationHead, centerness: LocalizationHead | None,
                  geometry: RegressionHead, offset: RegressionHead) -> None:
@@ -97,9 +102,36 @@ class FusedDetectorHeads(nn.Module):
             self.up.bias.zero_()
             self.up.bias[:o] = torch.cat([u.bias for u in ups])
         self.n_loc = sum(self.split[:len(local)])
+        # The localization heads' own transposed convolution, and the regression heads'
+        # as the taps of elsd_core.inference.peak_regression (blocks of ``up``).
+        self.n_loc_out = sum(self.outs[:len(local)])
+        self.loc_up = nn.ConvTranspose2d(self.n_loc, self.n_loc_out, ups[0].kernel_size,
+                                         ups[0].stride, ups[0].padding)
+        with torch.no_grad():
+            self.loc_up.weight.copy_(self.up.weight[:self.n_loc, :self.n_loc_out])
+            self.loc_up.bias.copy_(self.up.bias[:self.n_loc_out])
+        self._taps = None  # regress_at's weights, made on first use
 
-    def forward(self, feat: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, feat: torch.Tensor,
+                dense_regression: bool = True) -> dict[str, torch.Tensor]:
         x = torch.relu(self.first(feat))
-        x = torch.cat([self.loc_body(x[:, :self.n_loc]), self.reg_body(x[:, self.n_loc:])], 1)
-        maps = self.up(x).contiguous()
+        loc, reg = self.loc_body(x[:, :self.n_loc]), self.reg_body(x[:, self.n_loc:])
+        if not dense_regression:
+            maps = self.loc_up(loc).split(self.outs[:-2], dim=1)
+            return {**dict(zip(self.names[:-2], maps)), "regression_features": reg}
+        maps = self.up(torch.cat([loc, reg], 1)).contiguous()
         return dict(zip(self.names, maps[:, :sum(self.outs)].split(self.outs, dim=1)))
+
+    def regress_at(self, features: torch.Tensor, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The ``geo`` and ``offset`` maps at some pixels, from ``regression_features``
+        (B, C_reg, h, w) of ``forward(..., dense_regression=False)``, on the CPU.
+        ``index``: (B, K) flat indices into the (2h, 2w) maps. Returns ``geo`` (B, G, K)
+        and ``offset`` (B, 2, K), equal to the dense maps there up to float rounding."""
+        from elsd_core.inference.peak_regression import regress_at, regression_taps
+
+        if self._taps is None:
+            outputs = slice(self.n_loc_out, sum(self.outs))
+            self._taps = (regression_taps(self.up.weight[self.n_loc:, outputs]),
+                          self.up.bias[outputs].detach().float().cpu().numpy())
+        values = regress_at(features, index, *self._taps)
+        return dict(zip(self.names[-2:], values.split(self.outs[-2:], dim=1)))

@@ -177,3 +177,26 @@ def test_line_nms_ties_go_to_the_earlier_pixel_in_raster_order():
     # although it is the right one of the two.
     assert kept([(8, 9), (9, 8)], 0.75) == [(8, 9)]
     assert kept([(8, 8), (9, 9)], 0.25) == [(8, 8)]
+
+
+def test_decode_at_the_midpoints_equals_the_dense_decoding():
+    import functools
+
+    from elsd_core.inference.decode import decode
+    from elsd_core.model.config import DecodeConfig, preset
+    from elsd_core.model.elsd import ELSD
+    from elsd_core.model.fuse import fuse_for_inference
+
+    torch.manual_seed(0)
+    net = fuse_for_inference(ELSD(preset("tiny", input_size=64)).eval(), centerness=False)
+    x = torch.rand(2, 3, 64, 64)
+    cfg = DecodeConfig(threshold=0.0, max_lines=300, centerness_power=0.0)
+    with torch.no_grad():
+        dense, peaks = net(x), net(x, dense_regression=False)
+        want = decode(dense, cfg, 16.0)
+        got = decode(peaks, cfg, 16.0, functools.partial(net.regression_at, peaks))
+    assert torch.equal(got["index"], want["index"]) and torch.equal(got["scores"], want["scores"])
+    assert torch.equal(got["valid"], want["valid"])
+    torch.testing.assert_close(got["lines"], want["lines"], atol=1e-4, rtol=1e-5)
+    with pytest.raises(KeyError):  # the dense gather has no maps to read
+        decode(peaks, cfg, 16.0)

@@ -103,7 +103,7 @@ def test_line_nms_drops_near_duplicate_segments(monkeypatch):
     maps = {"mid_logits": mid, "cen_logits": torch.zeros(1, 1, h, w),
             "angle": torch.full((1, 1, h, w), 0.25), "length": torch.full((1, 1, h, w), 0.3),
             "offset": offset}
-    monkeypatch.setattr(det, "forward_maps", lambda x, descriptors=False: maps)
+    monkeypatch.setattr(det, "forward_maps", lambda x, descriptors=False, **_: maps)
     img = np.zeros((64, 64, 3), np.uint8)
     d = det.config.decode
     for nms_kernel, line_nms, expected in ((1, 0.0, 9), (1, 1.0, 1), (3, 0.0, 1)):
@@ -150,8 +150,8 @@ def test_keep_aspect_detector_runs_each_shape_and_maps_back(rng):
     det.config = dataclasses.replace(det.config, keep_aspect=True, length_norm=64.0)
     shapes = []
     forward = det._forward
-    det._forward = lambda x, descriptors=False: (shapes.append(tuple(x.shape[-2:])),
-                                                 forward(x, descriptors=descriptors))[1]
+    det._forward = lambda x, descriptors=False, **kw: (shapes.append(tuple(x.shape[-2:])),
+                                                       forward(x, descriptors=descriptors, **kw))[1]
     wide = rng.integers(0, 255, (96, 192, 3), dtype=np.uint8)
     tall = rng.integers(0, 255, (160, 80, 3), dtype=np.uint8)
     both = det.detect_batch([wide, tall, wide], descriptors=True)
@@ -201,3 +201,26 @@ def test_downscaled_photo_is_prepared_by_pixel_area(rng):
     want = normalized_batch(np.stack([cv2.resize(im, (64, 64), interpolation=cv2.INTER_AREA)
                                       for im in (img, img[::-1])]))
     np.testing.assert_allclose(x.permute(0, 2, 3, 1).numpy(), want, atol=1e-5)
+
+
+def test_cpu_detection_regresses_at_the_midpoints_only_and_gives_the_same_lines(rng, monkeypatch):
+    import dataclasses
+
+    det = Detector.random("tiny", device="cpu", input_size=64, threshold=0.0)
+    assert det.regression_at_peaks()
+    img = rng.integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    calls = []
+    forward = det._forward
+    monkeypatch.setattr(det, "_forward", lambda x, **kw: (calls.append(kw), forward(x, **kw))[1])
+    got = det.detect(img, descriptors=True)
+    assert calls[-1].get("dense_regression") is False
+    monkeypatch.setattr(det, "regression_at_peaks", lambda: False)
+    want = det.detect(img, descriptors=True)
+    assert "dense_regression" not in calls[-1]
+    assert len(got["lines"]) == len(want["lines"]) > 0
+    np.testing.assert_allclose(got["lines"], want["lines"], atol=1e-3)
+    np.testing.assert_allclose(got["descriptors"], want["descriptors"], atol=1e-5)
+    monkeypatch.undo()
+    det.config = dataclasses.replace(det.config, decode=dataclasses.replace(
+        det.config.decode, line_nms=1.0))
+    assert not det.regression_at_peaks()  # line NMS reads the dense maps

@@ -57,3 +57,21 @@ def test_frozen_forward_falls_back_to_eager_when_tracing_fails(net, monkeypatch)
         got = frozen(x, descriptors=False)
     with torch.inference_mode():
         torch.testing.assert_close(got["mid_logits"], net(x, descriptors=False)["mid_logits"])
+
+
+def test_frozen_forward_traces_the_regression_flag_apart():
+    from elsd_core.model.fuse import fuse_for_inference
+
+    torch.manual_seed(0)
+    fused = fuse_for_inference(ELSD(preset("tiny", input_size=64)).eval())
+    frozen = FrozenForward(fused)
+    x = torch.rand(1, 3, 64, 64)
+    with torch.inference_mode():
+        for _ in range(2):
+            frozen(x, descriptors=False)
+            got = frozen(x, descriptors=False, dense_regression=False)
+        want = fused(x, descriptors=False, dense_regression=False)
+    assert len(frozen._graphs) == 2
+    assert got.keys() == want.keys() and "regression_features" in got and "offset" not in got
+    for name in want:
+        torch.testing.assert_close(got[name], want[name], rtol=1e-4, atol=1e-5)

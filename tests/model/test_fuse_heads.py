@@ -48,3 +48,34 @@ def test_heads_fused_without_centerness_give_the_other_maps():
     assert set(b) == set(a) - {"cen_logits"}
     for k in b:
         torch.testing.assert_close(b[k], a[k], atol=1e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("encoding,centerness", [("doubled", False), ("direct", True)])
+def test_regression_at_given_pixels_equals_the_dense_maps(encoding, centerness):
+    from elsd_core.inference.decode import gather_maps
+
+    net = _trained_like(preset("tiny", input_size=64, angle_encoding=encoding))
+    fused = fuse_for_inference(net, centerness=centerness)
+    x = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        dense, peaks = fused(x), fused(x, dense_regression=False)
+    local = {"mid_logits", "cen_logits"} & set(dense)
+    assert set(peaks) == local | {"regression_features", "desc_map"}
+    for k in local:
+        torch.testing.assert_close(peaks[k], dense[k], atol=1e-5, rtol=1e-4)
+    index = torch.stack([torch.randperm(32 * 32)[:50] for _ in range(2)])
+    index[:, 0] = 0  # a corner, whose taps fall partly outside the features
+    at = fused.regression_at(peaks, index)
+    regression = {"length", "offset", "angle"} | ({"angle_vec"} if encoding == "doubled" else set())
+    assert set(at) == regression
+    want = gather_maps(dense, index, tuple(at))
+    for k in at:
+        torch.testing.assert_close(at[k], want[k], atol=1e-5, rtol=1e-4)
+
+
+def test_only_fused_heads_compute_the_regression_at_given_pixels():
+    net = ELSD(preset("tiny", input_size=64)).eval()
+    with pytest.raises(ValueError, match="fused for inference"):
+        net(torch.rand(1, 3, 64, 64), dense_regression=False)
+    with pytest.raises(ValueError, match="fused for inference"):
+        net.regression_at({}, torch.zeros((1, 1), dtype=torch.int64))
