@@ -1,4 +1,3 @@
-import numpy as np
 import pytest
 import torch
 from torch import nn
@@ -36,5 +35,5 @@ def test_regress_at_refuses_what_it_cannot_compute():
         regression_taps(torch.randn(4, 2, 3, 3))
     assert regression_taps(up.weight).shape == (4, 4, 2, 4)
     empty = regress_at(torch.randn(1, 4, 3, 3), torch.zeros((1, 0), dtype=torch.int64), taps, bias)
-    assert empty.shape == (1, 2, 0) and np.isfinite(empty.numpy()).all()
+    assert empty.shape == (1, 2, 0)
 
