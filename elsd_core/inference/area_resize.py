@@ -62,22 +62,23 @@ def area_taps(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @_compiled(inline="always")
-def _row_sums(src, col_first, col_weight, out):
+def _row_sums(src, row, col_first, col_weight, out):
     """Horizontal pixel-area sums of one input row (3 channels interleaved) into ``out``
-    (3 x output width), in OpenCV's order."""
+    (3 x output width), in OpenCV's order; ``row``: scratch float32 of the row's length."""
+    for i in range(src.shape[0]):  # uint8 -> float32, vectorised
+        row[i] = np.float32(src[i])
     taps = col_weight.shape[1]
     for j in range(col_first.shape[0]):
         b = 3 * col_first[j]
         if taps == 3:  # ratios up to 2, the usual case: unrolled
             w0, w1, w2 = col_weight[j, 0], col_weight[j, 1], col_weight[j, 2]
             for c in range(3):
-                out[3 * j + c] = (np.float32(src[b + c]) * w0 + np.float32(src[b + 3 + c]) * w1
-                                  + np.float32(src[b + 6 + c]) * w2)
+                out[3 * j + c] = row[b + c] * w0 + row[b + 3 + c] * w1 + row[b + 6 + c] * w2
         else:
             for c in range(3):
                 acc = np.float32(0.0)
                 for u in range(taps):
-                    acc += np.float32(src[b + 3 * u + c]) * col_weight[j, u]
+                    acc += row[b + 3 * u + c] * col_weight[j, u]
                 out[3 * j + c] = acc
 
 
@@ -85,10 +86,20 @@ def _row_sums(src, col_first, col_weight, out):
 def _area_rows(flat, row_first, row_weight, col_first, col_weight, shift, scale, out, r0, r1):
     """Output rows r0..r1-1 of :func:`resize_area_normalized` into ``out`` (h, w, 3):
     each the weighted sum of its input rows' horizontal sums (:func:`_row_sums`, the last
-    one kept for the next output row), rounded, normalised. ``flat``: (H, 3 W) uint8."""
+    one kept for the next output row), rounded, normalised. ``flat``: (H, 3 W) uint8.
+    The input row is converted to float32 in one vectorised loop first, and the
+    normalisation runs over the row with per-value shift and scale instead of a loop over
+    the 3 channels: the same values, 28 % less time on one thread (docs/model-card.md)."""
     n = 3 * col_first.shape[0]
     acc = np.empty(n, np.float32)
     sums = np.empty((2, n), np.float32)
+    row = np.empty(flat.shape[1], np.float32)
+    shift_n = np.empty(n, np.float32)
+    scale_n = np.empty(n, np.float32)
+    for i in range(n):
+        shift_n[i] = shift[i % 3]
+        scale_n[i] = scale[i % 3]
+    flat_out = out.reshape(out.shape[0], n)
     held, cur = -1, 0  # the input row whose sums sums[cur] holds
     for r in range(r0, r1):
         started = False
@@ -99,7 +110,7 @@ def _area_rows(flat, row_first, row_weight, col_first, col_weight, shift, scale,
             y = row_first[r] + t
             if y != held:
                 cur = 1 - cur
-                _row_sums(flat[y], col_first, col_weight, sums[cur])
+                _row_sums(flat[y], row, col_first, col_weight, sums[cur])
                 held = y
             if started:
                 for i in range(n):
@@ -108,9 +119,8 @@ def _area_rows(flat, row_first, row_weight, col_first, col_weight, shift, scale,
                 for i in range(n):
                     acc[i] = beta * sums[cur, i]
                 started = True
-        for j in range(col_first.shape[0]):
-            for c in range(3):
-                out[r, j, c] = (np.rint(acc[3 * j + c]) - shift[c]) * scale[c]
+        for i in range(n):
+            flat_out[r, i] = (np.rint(acc[i]) - shift_n[i]) * scale_n[i]
 
 
 def resize_area_normalized(image: np.ndarray, size: tuple[int, int], shift: np.ndarray,
@@ -122,7 +132,7 @@ def resize_area_normalized(image: np.ndarray, size: tuple[int, int], shift: np.n
         image: (H, W, 3) uint8.
         size: (w, h) of the output, ``w <= W`` and ``h <= H``.
         shift, scale: (3,) float32 per channel.
-        out: an (h, w, 3) float32 array to write into (a new one if not given).
+        out: a C-contiguous (h, w, 3) float32 array to write into (a new one if not given).
     Returns:
         (h, w, 3) float32.
     """
@@ -136,6 +146,9 @@ def resize_area_normalized(image: np.ndarray, size: tuple[int, int], shift: np.n
                          f"{image.shape[1]} and 0 < {h} <= {image.shape[0]} (n_out <= n_in)")
     if out is None:
         out = np.empty((h, w, 3), np.float32)
+    elif out.shape != (h, w, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous ({h}, {w}, 3) float32 array, got "
+                         f"{out.shape} {out.dtype}")
     if image.shape[1] % w == 0 and image.shape[0] % h == 0:  # OpenCV's fast integer path
         import cv2
 

@@ -336,19 +336,32 @@ def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
     return duplicate_mask(lines, float(distance))
 
 
+def gradient_shares(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
+    """The gradient-supported shares of steps 4 and 5 of the module docstring, from one
+    sampling of each segment at ``cfg.score_samples`` points (split over the refinement's
+    threads): column 0 with step 4's test (``score_gradient``, ``score_align_deg``), column
+    1 with step 5's (``nfa_gradient``, ``nfa_align_deg``). ``lines``: (N, 2, 2) in the
+    frame of ``grads`` (:func:`image_gradients`). Returns (N, 2) float32 in [0, 1]."""
+    from elsd_core.inference.refine_kernels import support_shares
+
+    lines = np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2)
+    minimum = np.array([cfg.score_gradient, cfg.nfa_gradient], np.float64)
+    max_tan = np.array([_max_tan(cfg.score_align_deg), _max_tan(cfg.nfa_align_deg)])
+    return _split(support_shares, lines, _check_gradients(grads), int(cfg.score_samples),
+                  minimum, max_tan)
+
+
 def support_scores(lines: np.ndarray, scores: np.ndarray, grads,
-                   cfg: RefineConfig) -> np.ndarray:
+                   cfg: RefineConfig, share: np.ndarray | None = None) -> np.ndarray:
     """Step 4 of the module docstring: ``scores`` x (the gradient-supported share of each
     segment) ** ``cfg.score_power``. ``lines``: (N, 2, 2) in the frame of ``grads``
-    (:func:`image_gradients`); scores: (N,). Returns (N,), of the dtype of ``scores``."""
-    from elsd_core.inference.refine_kernels import support_fraction
-
+    (:func:`image_gradients`); scores: (N,); ``share``: the shares (N,) if already
+    measured (:func:`gradient_shares`' column 0). Returns (N,), of the dtype of ``scores``."""
     scores = np.asarray(scores)
     if cfg.score_power <= 0 or len(lines) == 0:
         return scores
-    share = _split(support_fraction, np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2),
-                   _check_gradients(grads), int(cfg.score_samples),
-                   float(cfg.score_gradient), _max_tan(cfg.score_align_deg))
+    if share is None:
+        share = gradient_shares(lines, grads, cfg)[:, 0]
     # A segment with no supported point keeps a sliver of its score (0 ** p is 0 and would
     # tie every such segment at the bottom of the ranking).
     return (scores * np.maximum(share, 1e-3) ** cfg.score_power).astype(scores.dtype)
@@ -384,16 +397,17 @@ def min_aligned(p: float, log_p: float, n_max: int) -> np.ndarray:
     return out
 
 
-def significant(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
+def significant(lines: np.ndarray, grads, cfg: RefineConfig,
+                share: np.ndarray | None = None) -> np.ndarray:
     """Step 5 of the module docstring: which segments pass the a-contrario test (all when
-    ``cfg.nfa_log_p`` <= 0). ``lines``: (N, 2, 2) in the frame of ``grads``. Returns (N,) bool."""
-    from elsd_core.inference.refine_kernels import support_fraction
-
+    ``cfg.nfa_log_p`` <= 0). ``lines``: (N, 2, 2) in the frame of ``grads``; ``share``: the
+    aligned shares (N,) if already measured (:func:`gradient_shares`' column 1). Returns
+    (N,) bool."""
     if cfg.nfa_log_p <= 0 or len(lines) == 0:
         return np.ones(len(lines), bool)
     lines = np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2)
-    share = _split(support_fraction, lines, _check_gradients(grads), int(cfg.score_samples),
-                   float(cfg.nfa_gradient), _max_tan(cfg.nfa_align_deg))
+    if share is None:
+        share = gradient_shares(lines, grads, cfg)[:, 1]
     n, k = aligned_counts(share, np.hypot(*(lines[:, 1] - lines[:, 0]).T))
     table = min_aligned(cfg.nfa_align_deg / 180.0, float(cfg.nfa_log_p),
                         max(1024, 1 << int(n.max()).bit_length()))
@@ -433,10 +447,15 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
     scores = np.asarray(scores)[kept][keep]
     unique = suppress_duplicates(lines, cfg.duplicate_distance)
     lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)
-    scores = support_scores(lines, scores, grads, cfg)
+    # Steps 4 and 5 read the same gradient samples: one sampling of each segment for both.
+    shares = (gradient_shares(lines, grads, cfg)
+              if len(lines) and (cfg.score_power > 0 or cfg.nfa_log_p > 0) else None)
+    scores = support_scores(lines, scores, grads, cfg,
+                            None if shares is None else shares[:, 0])
     order = np.argsort(-scores, kind="stable")
     order = order[scores[order] >= cfg.min_score]
-    order = order[significant(lines[order], grads, cfg)]
+    order = order[significant(lines[order], grads, cfg,
+                              None if shares is None else shares[order, 1])]
     lines, scores = lines[order], scores[order]
     if scale < 1.0:
         lines = rescale_segments(lines, frame, (w, h))

@@ -14,6 +14,9 @@ search from 11.8 to 8.8 us per segment on one thread, inlining the sample into t
 (``inline="always"``) the endpoint search from 7.7 to 6.0 us, and medians sorted in a
 scratch array instead of a new one a little more (10 York photos x 7-9, interleaved;
 docs/model-card.md). The inlining makes the first compilation longer (about 30 s).
+Session 16 read the four neighbours' values one by one at unsigned indices (no
+negative-index code per read): the passes 3.5-4.6 % faster on one thread, the same
+values; and steps 4 and 5 take their shares from one sampling (:func:`support_shares`).
 
 The gradient is given as :func:`padded_gradients` makes it: (H + 3, W + 3, 2) int16 (or
 float32), the gradient of pixel (x, y) at ``[y + 1, x + 1]``, zero in the border, so that
@@ -77,12 +80,17 @@ def _gradient_at(g, x, y):
     y = min(y, h + 1.0)
     i, j = int(x), int(y)
     fx, fy = x - i, y - j
-    a, b = g[j, i], g[j, i + 1]
-    c, d = g[j + 1, i], g[j + 1, i + 1]
-    tx = a[0] + fx * (b[0] - a[0])
-    ty = a[1] + fx * (b[1] - a[1])
-    bx = c[0] + fx * (d[0] - c[0])
-    by = c[1] + fx * (d[1] - c[1])
+    # Unsigned indices (x, y >= 0 here), each value read on its own: no negative-index
+    # wraparound code and no array views on the reads (3-5 % of the passes, same values).
+    one, z = np.uint64(1), np.uint64(0)
+    iu, ju = np.uint64(i), np.uint64(j)
+    i1, j1 = iu + one, ju + one
+    a0, a1, b0, b1 = g[ju, iu, z], g[ju, iu, one], g[ju, i1, z], g[ju, i1, one]
+    c0, c1, d0, d1 = g[j1, iu, z], g[j1, iu, one], g[j1, i1, z], g[j1, i1, one]
+    tx = a0 + fx * (b0 - a0)
+    ty = a1 + fx * (b1 - a1)
+    bx = c0 + fx * (d0 - c0)
+    by = c1 + fx * (d1 - c1)
     return tx + fy * (bx - tx), ty + fy * (by - ty)
 
 
@@ -276,19 +284,29 @@ def refine_endpoints(lines, g, end_samples, extend, min_extend, support, gap, ma
 
 
 @_compiled
-def support_fraction(lines, g, samples, min_response, max_tan):
-    """Step 4 of :mod:`elsd_core.inference.refine` for each segment: the share of
-    ``samples`` points evenly spread over its inner 90 % where :func:`_response` (with
-    ``max_tan``) exceeds ``min_response``. (N, 2, 2) float32 -> (N,) float32 in [0, 1]."""
-    out = np.zeros(len(lines), np.float32)
+def support_shares(lines, g, samples, min_response, max_tan):
+    """Steps 4 and 5 of :mod:`elsd_core.inference.refine` for each segment: for each of T
+    tests t, the share of ``samples`` points evenly spread over its inner 90 % where
+    :func:`_response` (with ``max_tan[t]``) exceeds ``min_response[t]``; every test reads
+    the same gradient samples. (N, 2, 2) float32, (T,) float64 x 2 -> (N, T) float32 in
+    [0, 1]."""
+    n_tests = len(min_response)
+    out = np.zeros((len(lines), n_tests), np.float32)
+    hits = np.zeros(n_tests, np.int64)
     for i in range(len(lines)):
         x0, y0, x1, y1, _, _, _, nx, ny = _frame(lines, i)
-        hits = 0
+        hits[:] = 0
         for m in range(samples):
             t = 0.05 + 0.9 * m / (samples - 1) if samples > 1 else 0.5
-            if _response(g, x0 + t * (x1 - x0), y0 + t * (y1 - y0), nx, ny, max_tan) > min_response:
-                hits += 1
-        out[i] = hits / max(samples, 1)
+            gx, gy = _gradient_at(g, x0 + t * (x1 - x0), y0 + t * (y1 - y0))
+            r = abs(gx * nx + gy * ny)
+            across = abs(gx * ny - gy * nx)
+            for k in range(n_tests):  # _response with max_tan[k], from the one sample
+                aligned = not (max_tan[k] > 0 and across > max_tan[k] * r)
+                if (r if aligned else 0.0) > min_response[k]:
+                    hits[k] += 1
+        for k in range(n_tests):
+            out[i, k] = hits[k] / max(samples, 1)
     return out
 
 
@@ -384,7 +402,7 @@ def clip_box(lines, width, height, min_length):
     return out, keep
 
 
-KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_fraction, clip_box,
+KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_shares, clip_box,
            still_moving)
 """The loops the refinement calls (each compiled on its first call)."""
 

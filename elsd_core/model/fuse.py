@@ -10,6 +10,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from elsd_core.model.onednn import ConvAct
+
 if TYPE_CHECKING:
     from elsd_core.model.elsd import ELSD
 
@@ -53,11 +55,12 @@ class FusedDecoderBlock(nn.Module):
         conv = block.fuse[0][0]
         cin = block.in_channels
         self.low = nn.Conv2d(cin, conv.out_channels, 1)
-        self.skip = nn.Conv2d(conv.in_channels - cin, conv.out_channels, 1, bias=False)
+        skip = nn.Conv2d(conv.in_channels - cin, conv.out_channels, 1, bias=False)
         with torch.no_grad():
             self.low.weight.copy_(conv.weight[:, :cin])
             self.low.bias.copy_(conv.bias)
-            self.skip.weight.copy_(conv.weight[:, cin:])
+            skip.weight.copy_(conv.weight[:, cin:])
+        self.skip = ConvAct(skip, relu=True)  # relu(conv(skip) + up)
         self.rest = block.fuse[1]
 
     @staticmethod
@@ -72,7 +75,7 @@ class FusedDecoderBlock(nn.Module):
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         up = F.interpolate(self.low(x), size=skip.shape[-2:], mode="bilinear", align_corners=False)
-        return self.rest(torch.relu(self.skip(skip) + up))
+        return self.rest(self.skip(skip, up))
 
 
 def fuse_decoder(module: nn.Module) -> nn.Module:

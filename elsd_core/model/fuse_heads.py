@@ -6,7 +6,8 @@ far below the arithmetic peak (measured: the merged heads took the eager tiny ne
 16.0 to 13.2 ms). :class:`FusedDetectorHeads` computes the same maps with fewer, wider
 layers:
 
-- the four first 3x3 convolutions become one convolution with their filters stacked;
+- the four first 3x3 convolutions become one convolution with their filters stacked
+  (with its ReLU, a :class:`~elsd_core.model.onednn.ConvAct`);
 - the localization bodies (midpoint + centerness) and the regression bodies (geometry +
   offset) each become one grouped convolution per layer (groups = 2);
 - the centerness head can be left out (``centerness=None``) when the decoding does not use
@@ -29,6 +30,7 @@ import torch
 from torch import nn
 
 from elsd_core.model.heads import LocalizationHead, RegressionHead
+from elsd_core.model.onednn import ConvAct
 
 
 def _convs(seq: nn.Sequential) -> list[nn.Conv2d]:
@@ -80,11 +82,12 @@ class FusedDetectorHeads(nn.Module):
         if not _same_shape(firsts) or firsts[0].groups != 1:
             raise ValueError("the heads' first convolutions differ in shape")
         self.split = [c.out_channels for c in firsts]
-        self.first = nn.Conv2d(firsts[0].in_channels, sum(self.split), firsts[0].kernel_size,
-                               firsts[0].stride, firsts[0].padding, firsts[0].dilation)
+        first = nn.Conv2d(firsts[0].in_channels, sum(self.split), firsts[0].kernel_size,
+                          firsts[0].stride, firsts[0].padding, firsts[0].dilation)
         with torch.no_grad():
-            self.first.weight.copy_(torch.cat([c.weight for c in firsts]))
-            self.first.bias.copy_(torch.cat([c.bias for c in firsts]))
+            first.weight.copy_(torch.cat([c.weight for c in firsts]))
+            first.bias.copy_(torch.cat([c.bias for c in firsts]))
+        self.first = ConvAct(first, relu=True)
         self.loc_body = _grouped_body([body[1:] for body in loc])
         self.reg_body = _grouped_body([body[1:] for body in reg])
         ups = [h.up for h in local] + [geometry.up, offset.up]
@@ -114,7 +117,7 @@ class FusedDetectorHeads(nn.Module):
 
     def forward(self, feat: torch.Tensor,
                 dense_regression: bool = True) -> dict[str, torch.Tensor]:
-        x = torch.relu(self.first(feat))
+        x = self.first(feat)
         loc, reg = self.loc_body(x[:, :self.n_loc]), self.reg_body(x[:, self.n_loc:])
         if not dense_regression:
             maps = self.loc_up(loc).split(self.outs[:-2], dim=1)

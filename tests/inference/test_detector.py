@@ -58,7 +58,7 @@ def test_frozen_and_eager_detectors_agree(rng):
     """The default CPU path (frozen TorchScript graphs) gives the eager network's lines."""
     kw = dict(device="cpu", input_size=64, threshold=0.0, max_lines=40)
     frozen, eager = Detector.random("tiny", **kw), Detector.random("tiny", freeze=False, **kw)
-    assert isinstance(frozen._forward, FrozenForward) and eager._forward.func is eager.net
+    assert isinstance(frozen._forward, FrozenForward) and eager._forward.func is eager.forward_net
     img = rng.integers(0, 255, (80, 100, 3), dtype=np.uint8)
     a, b = frozen.detect(img, descriptors=True), eager.detect(img, descriptors=True)
     np.testing.assert_allclose(a["lines"], b["lines"], atol=1e-3)

@@ -288,7 +288,7 @@ def test_support_and_significance_split_over_threads_give_the_one_thread_result(
     """Steps 4 and 5 split many segments over the refinement's threads (every n-th one to
     each); the shares are those of one call over all of them, in order."""
     from elsd_core.inference import refine
-    from elsd_core.inference.refine_kernels import support_fraction
+    from elsd_core.inference.refine_kernels import support_shares
 
     monkeypatch.setattr(refine, "refine_threads", lambda: 2)  # split on any machine
     rng = np.random.default_rng(1)
@@ -298,11 +298,16 @@ def test_support_and_significance_split_over_threads_give_the_one_thread_result(
     grads = image_gradients(box_image)
     cfg = RefineConfig(score_power=1.0, nfa_log_p=5.0, nfa_gradient=48.0)
     scores = rng.random(n)
-    want = support_fraction(lines, grads, cfg.score_samples, cfg.score_gradient,
-                            float(np.tan(np.deg2rad(cfg.score_align_deg))))
+    want = support_shares(lines, grads, cfg.score_samples,
+                          np.array([cfg.score_gradient, cfg.nfa_gradient]),
+                          np.tan(np.deg2rad([cfg.score_align_deg, cfg.nfa_align_deg])))
+    np.testing.assert_array_equal(refine.gradient_shares(lines, grads, cfg), want)
     np.testing.assert_allclose(refine.support_scores(lines, scores, grads, cfg),
-                               scores * np.maximum(want, 1e-3))
+                               scores * np.maximum(want[:, 0], 1e-3))
     assert refine.significant(lines, grads, cfg)[::3].all()
+    # given the shares, steps 4 and 5 do not measure them again, and agree
+    np.testing.assert_array_equal(refine.significant(lines, grads, cfg, share=want[:, 1]),
+                                  refine.significant(lines, grads, cfg))
 
 
 def test_refine_pass_is_position_then_endpoints(box_image):

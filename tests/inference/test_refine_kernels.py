@@ -72,8 +72,8 @@ def test_without_a_writable_cache_the_loops_still_compile(tmp_path):
     assert out.stdout.split() == ["warned", "True", "False", "2.0", "False"]
 
 
-def test_support_fraction_counts_aligned_strong_gradient():
-    from elsd_core.inference.refine_kernels import support_fraction
+def test_support_shares_count_aligned_strong_gradient():
+    from elsd_core.inference.refine_kernels import support_shares
 
     # A horizontal edge along row 10 from x = 0 to 19 (d/dy = 100), weaker (30) from 20 to 39.
     gx = np.zeros((24, 48), np.int16)
@@ -85,11 +85,18 @@ def test_support_fraction_counts_aligned_strong_gradient():
                       [[0.0, 10.0], [39.0, 10.0]],  # half strong, half weak
                       [[22.0, 10.0], [38.0, 10.0]],  # on the weak part only
                       [[5.0, 2.0], [5.0, 20.0]]], np.float32)  # across it: gradient along the segment
-    share = support_fraction(lines, g, 32, 48.0, np.tan(np.deg2rad(22.5)))
-    np.testing.assert_allclose(share[[0, 2, 3]], [1.0, 0.0, 0.0])
-    assert 0.4 < share[1] < 0.6
-    # a lower gradient threshold counts the weak part too
-    np.testing.assert_allclose(support_fraction(lines[1:3], g, 32, 20.0, 0.0), [1.0, 1.0])
+    # Two tests on the same samples: step 4's (48, 22.5 degrees) and a lower threshold
+    # with no alignment test, which counts the weak part too (not the crossing segment:
+    # the gradient along it has no component across it).
+    share = support_shares(lines, g, 32, np.array([48.0, 20.0]),
+                           np.array([np.tan(np.deg2rad(22.5)), 0.0]))
+    assert share.shape == (4, 2) and share.dtype == np.float32
+    np.testing.assert_allclose(share[[0, 2, 3], 0], [1.0, 0.0, 0.0])
+    assert 0.4 < share[1, 0] < 0.6
+    np.testing.assert_allclose(share[:, 1], [1.0, 1.0, 1.0, 0.0])
+    # each column is the share of a call with that test alone
+    np.testing.assert_array_equal(support_shares(lines, g, 32, np.array([20.0]),
+                                                 np.array([0.0]))[:, 0], share[:, 1])
 
 
 def test_compiled_on_disk_once_every_loop_has_run():
@@ -100,7 +107,7 @@ def test_compiled_on_disk_once_every_loop_has_run():
     k.refine_position(lines, g, 4, np.array([-1.0, 0.0, 1.0], np.float32), 0.9)
     k.refine_endpoints(lines, g, 8, 0.6, 2.0, 0.5, 3, 0.0, 0.0)
     k.duplicate_mask(np.zeros((2, 2, 2)), 4.0)
-    k.support_fraction(lines, g, 4, 1.0, 0.0)
+    k.support_shares(lines, g, 4, np.array([1.0]), np.array([0.0]))
     k.clip_box(lines, 8.0, 8.0, 1.0)
     k.still_moving(lines, lines, 1.0, 0.6, 6.0, 48)
     assert k.compiled_on_disk() is (True if k.CACHE_ON_DISK else False)

@@ -1,28 +1,14 @@
 import copy
 
 import torch
-from torch import nn
 
 from elsd_core.model.config import preset
 from elsd_core.model.elsd import ELSD
 from elsd_core.model.fuse import FusedDecoderBlock, fuse_batchnorm, fuse_decoder, fuse_for_inference
 
 
-def _trained_like(name: str = "tiny", **kw) -> ELSD:
-    """A network with non-trivial BatchNorm statistics and biases, as after training."""
-    torch.manual_seed(0)
-    net = ELSD(preset(name, **kw)).eval()
-    with torch.no_grad():
-        for m in net.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.running_mean.uniform_(-0.5, 0.5)
-                m.running_var.uniform_(0.5, 2.0)
-                m.bias.uniform_(-0.3, 0.3)
-    return net
-
-
-def test_fused_decoder_blocks_give_the_blocks_features():
-    net = _trained_like(input_size=64)
+def test_fused_decoder_blocks_give_the_blocks_features(trained_like):
+    net = trained_like(input_size=64)
     folded = fuse_batchnorm(copy.deepcopy(net))
     fused = fuse_decoder(copy.deepcopy(folded))
     blocks = fused.backbone.decoder.blocks
@@ -36,8 +22,8 @@ def test_fused_decoder_blocks_give_the_blocks_features():
         torch.testing.assert_close(b, a, atol=1e-5, rtol=1e-4)
 
 
-def test_fuse_for_inference_keeps_every_map(assert_same_maps):
-    net = _trained_like(input_size=64)
+def test_fuse_for_inference_keeps_every_map(assert_same_maps, trained_like):
+    net = trained_like(input_size=64)
     fused = fuse_for_inference(copy.deepcopy(net))
     assert isinstance(fused.backbone.decoder.blocks[0], FusedDecoderBlock)
     assert_same_maps(net, fused, torch.rand(2, 3, 64, 64), atol=1e-4, rtol=1e-4)
@@ -51,8 +37,8 @@ def test_blocks_that_are_not_separable_stay():
     assert not any(isinstance(m, FusedDecoderBlock) for m in net.modules())
 
 
-def test_normalized_input_skips_the_networks_normalization():
-    net = _trained_like(input_size=64)
+def test_normalized_input_skips_the_networks_normalization(trained_like):
+    net = trained_like(input_size=64)
     x = torch.rand(1, 3, 64, 64)
     with torch.no_grad():
         a = net(x)
