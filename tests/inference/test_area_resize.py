@@ -61,6 +61,17 @@ def test_rejects_other_images():
         resize_area_normalized(np.zeros((20, 20, 3), np.uint8), (30, 10), SHIFT, SCALE)
 
 
+def test_writes_into_a_given_array_of_the_output_shape_only(rng):
+    img = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    out = np.full((32, 40, 3), np.nan, np.float32)
+    assert resize_area_normalized(img, (40, 32), SHIFT, SCALE, out=out) is out
+    np.testing.assert_array_equal(out, resize_area_normalized(img, (40, 32), SHIFT, SCALE))
+    for bad in (np.empty((32, 41, 3), np.float32), np.empty((32, 40, 3), np.float64),
+                np.empty((32, 80, 3), np.float32)[:, ::2]):  # a strided view
+        with pytest.raises(ValueError, match="C-contiguous"):
+            resize_area_normalized(img, (40, 32), SHIFT, SCALE, out=bad)
+
+
 def test_equals_opencv_on_a_bundled_photo():
     from pathlib import Path
 
