@@ -48,7 +48,7 @@ ModelOpt = Annotated[
         help=("Bundled model name, checkpoint path, or random:<preset> (untrained, for "
               "tests). Bundled: default (input 512, every line checked by LSD's "
               "a-contrario test: more accurate and more repeatable lines than OpenCV LSD, "
-              "and faster than LSD on a 2-core CPU; also called accurate) and fast (the same "
+              "and faster than LSD in most runs on a 2-core CPU; also called accurate) and fast (the same "
               "network at input 448 without the test: about a quarter faster than default, less "
               "repeatable than LSD; docs/model-card.md)."),
     ),

@@ -409,12 +409,18 @@ KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_shares, cl
 
 def compiled_on_disk() -> bool | None:
     """Whether Numba's on-disk cache holds code of every loop of :data:`KERNELS` for this
-    source, so that the first refinement of a process loads it (about 1 s) instead of
-    compiling it (about 30 s on the development CPU). ``None`` when it cannot be told (a
-    Numba whose cache internals differ from 0.68's)."""
+    source, and of the other compiled loops of CPU detection (the input resize,
+    ``elsd_core.inference.area_resize``, and the regression at the midpoints,
+    ``elsd_core.inference.peak_regression``), so that the first detection of a process
+    loads them (about 1 s) instead of compiling them (about 30 s on the development CPU).
+    ``None`` when it cannot be told (a Numba whose cache internals differ from 0.68's)."""
+    from elsd_core.inference.area_resize import _area_rows
+    from elsd_core.inference.peak_regression import _tap_products
+
     if not CACHE_ON_DISK:
         return False
     try:
-        return all(len(k._cache._cache_file._load_index()) > 0 for k in KERNELS)
+        return all(len(k._cache._cache_file._load_index()) > 0
+                   for k in KERNELS + (_area_rows, _tap_products))
     except Exception:  # noqa: BLE001 - private Numba API: unknown, not an error
         return None

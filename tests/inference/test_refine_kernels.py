@@ -1,4 +1,5 @@
 import numpy as np
+import torch
 import pytest
 
 from elsd_core.inference.refine_kernels import _median, padded_gradients, walk_endpoint
@@ -110,6 +111,13 @@ def test_compiled_on_disk_once_every_loop_has_run():
     k.support_shares(lines, g, 4, np.array([1.0]), np.array([0.0]))
     k.clip_box(lines, 8.0, 8.0, 1.0)
     k.still_moving(lines, lines, 1.0, 0.6, 6.0, 48)
+    # the other loops of CPU detection: the input resize and the regression at the peaks
+    from elsd_core.inference.area_resize import resize_area_normalized
+    from elsd_core.inference.peak_regression import regress_at
+
+    resize_area_normalized(np.zeros((80, 100, 3), np.uint8), (64, 64), np.zeros(3), np.ones(3))
+    regress_at(torch.zeros(1, 4, 3, 3), torch.zeros(1, 2, dtype=torch.long),
+               np.zeros((4, 4, 2, 4), np.float32), np.zeros(2, np.float32))
     assert k.compiled_on_disk() is (True if k.CACHE_ON_DISK else False)
 
 
