@@ -16,9 +16,9 @@ call.
   inside ``nn.Sequential`` containers, the separable blocks (depth-wise + ReLU, then
   point-wise + residual + ReLU, :class:`FusedSeparableBlock`), and every :class:`ConvAct`.
 
-oneDNN computes the same sums in the same order with the post-ops or without them: the
-bundled network's maps are equal bit for bit (tests/model/test_onednn.py checks the
-``tiny`` network). Measured on the 2-core development CPU (frozen, 512x384 input, 2
+With the post-ops or without them, oneDNN gave the same maps: the bundled network's bit
+for bit on the development CPU (tests/model/test_onednn.py checks a ``tiny`` network to
+1e-5). Measured on the 2-core development CPU (frozen, 512x384 input, 2
 threads, interleaved): the bundled network 25.4 -> 22.0 ms (docs/model-card.md).
 
 The operation is private to PyTorch and exists only in builds with oneDNN (the x86 wheels
