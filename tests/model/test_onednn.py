@@ -95,14 +95,21 @@ def test_fuse_pointwise_refuses_what_it_cannot_rewrite(monkeypatch, fused_tiny):
 
 
 @needs_onednn
-def test_detector_runs_the_onednn_copy_and_keeps_its_plain_network(tiny_image):
+def test_detector_runs_the_onednn_copy_and_keeps_its_plain_network(tiny_image, monkeypatch):
     from elsd_core.inference.detector import Detector
 
-    det = Detector.random("tiny", device="cpu")
+    kw = dict(device="cpu", input_size=64, threshold=0.0, max_lines=40)
+    det = Detector.random("tiny", **kw)
     assert any(isinstance(m, OneDNNConvAct) for m in det.forward_net.modules())
     assert not any(isinstance(m, OneDNNConvAct) for m in det.net.modules())  # exportable
-    out = det.detect(tiny_image)
-    assert out["lines"].ndim == 3 and np.isfinite(out["lines"]).all()
+    monkeypatch.setattr(Detector, "_onednn_copy", lambda self: self.net)
+    plain = Detector.random("tiny", **kw)
+    assert plain.forward_net is plain.net
+    a, b = det.detect(tiny_image, descriptors=True), plain.detect(tiny_image, descriptors=True)
+    assert len(a["lines"]) == len(b["lines"]) == 40
+    np.testing.assert_allclose(a["lines"], b["lines"], atol=1e-3)
+    np.testing.assert_allclose(a["scores"], b["scores"], atol=1e-5)
+    np.testing.assert_allclose(a["descriptors"], b["descriptors"], atol=1e-4)
 
 
 def test_detector_falls_back_to_the_plain_network_when_the_rewrite_fails(monkeypatch,
