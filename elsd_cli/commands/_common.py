@@ -50,7 +50,9 @@ ModelOpt = Annotated[
               "a-contrario test: more accurate and more repeatable lines than OpenCV LSD, "
               "and faster than LSD in most runs on a 2-core CPU; also called accurate) and fast (the same "
               "network at input 448 without the test: about a quarter faster than default, less "
-              "repeatable than LSD; docs/model-card.md)."),
+              "repeatable than LSD); thorough is default with 6 refinement passes at lower "
+              "thresholds (more accurate and repeatable, about 10 % slower than default; "
+              "docs/model-card.md)."),
     ),
 ]
 DeviceOpt = Annotated[str, typer.Option(help="auto (cuda if available), cpu, cuda or cuda:N.")]
@@ -62,7 +64,8 @@ ThresholdOpt = Annotated[
     Optional[float], typer.Option(min=0.0, max=1.0, help=(
         "Keep lines whose network score is at least this. With the refinement, the bundled "
         "models then re-score each line by how much of it the image gradient supports and "
-        "drop those under their min_score (0.10 for default, 0.12 for fast)."))
+        "drop those under their min_score (0.10 for default, 0.12 for fast, 0.08 for "
+        "thorough)."))
 ]
 RefineOpt = Annotated[
     Optional[bool],
@@ -71,9 +74,9 @@ RefineOpt = Annotated[
         metavar=FLAG,
         help="Snap each line onto the image edge that supports it (position, angle, "
         "endpoints), drop duplicates and, for the bundled model, re-score each line by its "
-        "gradient support; about 25 ms per 640x480 photo on 2 CPU cores with the default "
-        "model (about 17 with fast), more with more lines; default: as the model says "
-        "(on for both bundled models).",
+        "gradient support; about 21 ms per 640x480 photo on 2 CPU cores with the default "
+        "model (about 15 with fast), more with more lines; default: as the model says "
+        "(on for every bundled model).",
         show_default=False,
     ),
 ]

@@ -1,4 +1,5 @@
-"""Regression test of the shipped models (elsd_core/weights/default.pt, fast.pt) on
+"""Regression test of the shipped models (elsd_core/weights/default.pt, fast.pt,
+thorough.pt) on
 examples/: their stored configs, and lines that lie on the image's edges (measured against
 OpenCV LSD)."""
 from __future__ import annotations
@@ -51,6 +52,23 @@ def test_fast_model_is_the_default_network_at_448_without_the_a_contrario_test(d
     assert r.score_power == 1 and r.min_score == 0.12 and r.nfa_log_p == 0
     default_weights = detector.net.state_dict()
     for name, value in fast.net.state_dict().items():
+        assert torch.equal(value, default_weights[name]), name
+
+
+def test_thorough_model_is_the_default_with_six_passes_at_lower_thresholds(detector):
+    """Session 16's third model: the default's network, input and a-contrario test, with 6
+    refinement passes instead of 4 and the network threshold and min score at 0.08."""
+    thorough = Detector("thorough", device="cpu")
+    c, r = thorough.config, thorough.config.decode.refine
+    d = detector.config
+    assert c.input_size == d.input_size == 512 and c.keep_aspect
+    assert r.passes == 6 and c.decode.threshold == 0.08 and r.min_score == 0.08
+    assert (r.nfa_log_p, r.nfa_align_deg, r.nfa_gradient) == (5.0, 11.25, 64.0)
+    other = {"passes", "min_score"}
+    assert {k: v for k, v in vars(r).items() if k not in other} == \
+        {k: v for k, v in vars(d.decode.refine).items() if k not in other}
+    default_weights = detector.net.state_dict()
+    for name, value in thorough.net.state_dict().items():
         assert torch.equal(value, default_weights[name]), name
 
 
