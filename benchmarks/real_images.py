@@ -11,10 +11,14 @@ all measured in one run on this machine, batch 1, images decoded beforehand:
 3. line matching on homography pairs of real images (``--matching``, repeatable): F of
    ELSD lines + ELSD descriptors against LSD lines + LBD (``elsd eval --task matching``).
 
+``--mlsd WEIGHTS`` (repeatable) adds M-LSD with public weights (a .pth or .tflite file;
+:mod:`elsd_core.peers.mlsd`, its authors' sAP decoding) to detection and repeatability.
+
     python benchmarks/real_images.py --york data/york-val --photos ../shared/photos \\
         --matching data/york-val --matching ../shared/photos/tum_fr1 \\
         [--model default --model runs/x/best.pt] [--input-size 384 --input-size 448]
-        [--threshold 0.1 --threshold 0.15] [--json results.json]
+        [--threshold 0.1 --threshold 0.15] [--mlsd ../shared/teachers/mlsd/M-LSD_512_tiny_fp32.tflite]
+        [--json results.json]
 
 torch runs on ``--threads`` threads (default 2); OpenCV on its default (all cores).
 """
@@ -32,13 +36,22 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
-def detection_methods(models: list[str], sizes, thresholds) -> list[tuple[str, object]]:
+def peer_methods(mlsd: list[str]) -> list[tuple[str, object]]:
+    """(name, fn(rgb) -> (lines, scores)) of M-LSD with each weights file, then LSD and FLD."""
+    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.peers.mlsd import MLSD
+
+    peers = [(f"mlsd:{Path(w).name}", MLSD(w).detect) for w in mlsd]
+    return peers + [(b, make_baseline(b)) for b in ("lsd", "fld")]
+
+
+def detection_methods(models: list[str], sizes, thresholds,
+                      mlsd: list[str] = ()) -> list[tuple[str, object]]:
     """(name, fn(rgb) -> (lines, scores)): each model at each input size and threshold
     (None: the model's own), with its refinement setting and with ``--no-refine``; then
-    LSD and FLD."""
+    the peers (:func:`peer_methods`)."""
     import itertools
 
-    from elsd_core.evaluation.baselines import make_baseline
     from elsd_core.inference.detector import Detector
 
     methods = []
@@ -49,20 +62,13 @@ def detection_methods(models: list[str], sizes, thresholds) -> list[tuple[str, o
                     + (f" --threshold {thr:g}" if thr is not None else "")
                     + (" --no-refine" if refine is False else ""))
             methods.append((name, lambda img, det=det: _lines_scores(det.detect(img))))
-    return methods + [(b, make_baseline(b)) for b in ("lsd", "fld")]
+    return methods + peer_methods(mlsd)
 
 
-def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[dict]:
-    """sAP and lines per image of every method on labelled ``samples``; median ms per
-    image over ``timing_images`` x ``repeats`` calls, the methods interleaved image by
-    image (so that a slow spell of the machine hits them all alike), and ``best_ms``, the
-    median over the images of each image's fastest call (what the method costs when the
-    machine is not taken away from it: on a shared virtual machine the median moves with
-    the time stolen by its neighbours), and ``x_lsd``, the median over the images and
-    rounds of the call's time over LSD's call on the same image in the same round (the
-    closest pairs in time this script has; when LSD is among the methods)."""
-    from elsd_core.evaluation.detection import Method, evaluate
-
+def timing(methods, timing_images, repeats: int = 3) -> dict[str, list[list[float]]]:
+    """ms of each method's call on each of ``timing_images``, ``repeats`` times, the
+    methods interleaved image by image (so that a slow spell of the machine hits them all
+    alike), after one untimed warm-up call each: ``{name: [[ms per round] per image]}``."""
     times = {name: [[] for _ in timing_images] for name, _ in methods}
     for _, fn in methods:
         fn(timing_images[0])  # warm-up: tracing, allocations
@@ -72,6 +78,13 @@ def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[di
                 t0 = time.perf_counter()
                 fn(img)
                 times[name][i].append(1000.0 * (time.perf_counter() - t0))
+    return times
+
+
+def accuracy_rows(samples, methods, dataset: str = "york") -> list[dict]:
+    """sAP^5/10/15, sF^10 and lines per image of every method on labelled ``samples``."""
+    from elsd_core.evaluation.detection import Method, evaluate
+
     rows = []
     for name, fn in methods:
         counts = []
@@ -81,17 +94,32 @@ def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[di
             counts.append(len(lines))
             return lines, scores
 
-        r = evaluate(samples, Method(name, name, counted), "york", progress=False,
+        r = evaluate(samples, Method(name, name, counted), dataset, progress=False,
                      heatmap=False)
         rows.append({"method": name, **{k: round(r.metrics[k], 2) for k in
                                         ("sAP5", "sAP10", "sAP15", "sF10")},
                      # counts[0]: evaluate()'s untimed warm-up call on the first image
                      "lines_per_image": round(float(np.mean(counts[1:])), 1),
-                     "median_ms": round(float(np.median(times[name])), 1),
-                     "best_ms": round(float(np.median(np.min(times[name], 1))), 1),
-                     **({"x_lsd": round(float(np.median(np.divide(times[name], times["lsd"]))), 3)}
-                        if "lsd" in times else {}),
                      "images": r.n_images})
+    return rows
+
+
+def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[dict]:
+    """:func:`accuracy_rows` with the median ms per image over ``timing_images`` x
+    ``repeats`` calls (:func:`timing`); ``best_ms``, the median over the images of each
+    image's fastest call (what the method costs when the machine is not taken away from
+    it: on a shared virtual machine the median moves with the time stolen by its
+    neighbours); and ``x_lsd``, the median over the images and rounds of the call's time
+    over LSD's call on the same image in the same round (the closest pairs in time this
+    script has; when LSD is among the methods)."""
+    times = timing(methods, timing_images, repeats)
+    rows = accuracy_rows(samples, methods)
+    for row in rows:
+        t = times[row["method"]]
+        row.update(median_ms=round(float(np.median(t)), 1),
+                   best_ms=round(float(np.median(np.min(t, 1))), 1))
+        if "lsd" in times:
+            row["x_lsd"] = round(float(np.median(np.divide(t, times["lsd"]))), 3)
     return rows
 
 
@@ -100,11 +128,10 @@ def _lines_scores(out: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def repeatability_rows(photos: list[str], models: list[str], pairs_per_image: int,
-                       max_side: int, limit: int | None) -> list[dict]:
+                       max_side: int, limit: int | None, mlsd: list[str] = ()) -> list[dict]:
     """Rep-5 / Rep-10 / Loc-5 / lines per image of every method on the same warps."""
     from repeatability import load_photos, make_pairs, score_method
 
-    from elsd_core.evaluation.baselines import make_baseline
     from elsd_core.inference.detector import Detector
 
     images = load_photos(photos, max_side)[:limit]
@@ -112,7 +139,7 @@ def repeatability_rows(photos: list[str], models: list[str], pairs_per_image: in
     methods = [(f"elsd:{m}", lambda img, det=Detector(m, device="cpu"): (det.detect(img)["lines"],
                                                                          None))
                for m in models]
-    methods += [(b, make_baseline(b)) for b in ("lsd", "fld")]
+    methods += peer_methods(mlsd)
     rows = []
     for name, fn in methods:
         r = score_method(fn, images, pairs)
@@ -173,6 +200,11 @@ def main() -> None:
     ap.add_argument("--pairs-per-image", type=int, default=2)
     ap.add_argument("--max-side", type=int, default=512)
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    ap.add_argument("--wireframe-form", action="append", default=[], metavar="DIR",
+                    help="also score detection on this Wireframe-form folder's labels (its "
+                         "train.json, e.g. teacher labels of held-out photos; repeatable)")
+    ap.add_argument("--mlsd", action="append", default=[],
+                    help="M-LSD weights (.pth or .tflite) to measure beside the others (repeatable)")
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
 
@@ -190,15 +222,27 @@ def main() -> None:
 
         samples = load_dataset("york", args.york)[:args.limit]
         timing = [s.load_image() for s in load_dataset("york", args.timing or args.york)]
-        methods = detection_methods(models, args.input_size or [None], args.threshold or [None])
+        methods = detection_methods(models, args.input_size or [None], args.threshold or [None],
+                                    args.mlsd)
         out["detection"] = detection_rows(samples, methods, timing[:args.timing_images],
                                           args.timing_rounds)
         print_table(f"detection on {args.york}; median ms per image of the method call, "
                     f"batch 1, over {min(len(timing), args.timing_images)} images of "
                     f"{args.timing or args.york} x {args.timing_rounds}", out["detection"])
+    if args.wireframe_form:
+        from elsd_core.evaluation.detection import load_dataset
+
+        methods = detection_methods(models, args.input_size or [None], args.threshold or [None],
+                                    args.mlsd)
+        out["detection_wireframe_form"] = [
+            {"data": root, **row} for root in args.wireframe_form
+            for row in accuracy_rows(load_dataset("wireframe", root, "train")[:args.limit],
+                                     methods, "wireframe")]
+        print_table("detection on the labels of Wireframe-form folders",
+                    out["detection_wireframe_form"])
     if args.photos:
         out["repeatability"] = repeatability_rows(args.photos, models, args.pairs_per_image,
-                                                  args.max_side, args.photo_limit)
+                                                  args.max_side, args.photo_limit, args.mlsd)
         print_table(f"repeatability (max side {args.max_side})", out["repeatability"])
     if args.matching:
         out["matching"] = matching_rows(args.matching, models, args.limit)

@@ -29,6 +29,7 @@ class MethodName(str, Enum):
     elsd = "elsd"
     lsd = "lsd"
     fld = "fld"
+    mlsd = "mlsd"  # M-LSD with public weights (--weights)
     lbd = "lbd"  # --task matching
     lbd_lsd = "lbd-lsd"  # --task matching
 
@@ -91,6 +92,18 @@ def _prepare_output(output_dir: Path, dataset: str, root: Path, tag: str, limit,
         raise fail(str(e)) from None
 
 
+def _check_task_options(task: TaskName, dataset: DatasetName, method: MethodName,
+                        weights: Path | None, cache: Path | None, pairs: Path | None) -> None:
+    """Refuse (exit 2) options that do not apply to the task or method."""
+    if weights is not None and method is not MethodName.mlsd:
+        raise fail("--weights is for --method mlsd")
+    if task is TaskName.matching:
+        if cache is not None:
+            raise fail("--cache is for --task detection")
+    elif dataset.value in ("scannet", "homography") or method.value in ("lbd", "lbd-lsd") or pairs:
+        raise fail("--dataset scannet/homography, --method lbd/lbd-lsd and --pairs need --task matching")
+
+
 def evaluate(
     task: TaskName = typer.Option(
         TaskName.detection, "--task",
@@ -100,6 +113,10 @@ def evaluate(
     data_root: Path = typer.Option(None, "--data-root", help="Dataset folder (default: data/<dataset>)."),
     method: MethodName = typer.Option(MethodName.elsd, "--method", help="Detector to evaluate."),
     model: str = typer.Option(None, "--model", help="ELSD model name or checkpoint path."),
+    weights: Path = typer.Option(
+        None, "--weights",
+        help="--method mlsd: M-LSD weights, a .pth (PyTorch) or .tflite file (TFLite needs "
+        "pip install \"elsd\\[mlsd]\"); decoded at score 0.05, minimum length 5 (256-map pixels)."),
     input_size: int = typer.Option(None, "--input-size", help="ELSD network input side."),
     device: str = typer.Option("cpu", "--device", help="ELSD device: cpu, cuda, cuda:N, auto."),
     refine: Optional[bool] = typer.Option(
@@ -128,15 +145,12 @@ def evaluate(
     With --task matching: line matching precision/recall/F/AP on --dataset scannet or
     homography with --method elsd, lbd or lbd-lsd (docs/matching.md).
     """
+    _check_task_options(task, dataset, method, weights, cache, pairs)
     if task is TaskName.matching:
         from elsd_cli.commands.eval_matching import run_matching
 
-        if cache is not None:
-            raise fail("--cache is for --task detection")
         return run_matching(dataset.value, data_root, method.value, model, input_size, device,
                             pairs, limit, json_out, plot_dir, refine, output_dir)
-    if dataset.value in ("scannet", "homography") or method.value in ("lbd", "lbd-lsd") or pairs:
-        raise fail("--dataset scannet/homography, --method lbd/lbd-lsd and --pairs need --task matching")
     from rich.console import Console
 
     from elsd_core.data.wireframe import DatasetError
@@ -154,7 +168,8 @@ def evaluate(
     if output_dir is not None and cache is not None:
         raise fail("--output-dir keeps its predictions in OUTPUT_DIR/predictions.h5; leave out --cache")
     try:
-        m = make_method(method.value, model, input_size, device, refine=refine)
+        m = make_method(method.value, model, input_size, device, refine=refine,
+                        weights=None if weights is None else str(weights))
         if output_dir is not None:
             cache = _prepare_output(output_dir, dataset.value, root, m.tag, limit, sap_only)
         result = run_eval(samples, m, dataset.value, cache, heatmap=not sap_only)

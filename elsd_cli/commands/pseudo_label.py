@@ -3,7 +3,7 @@ training set (library code in elsd_core.data.adaptation and elsd_core.data.pseud
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -51,6 +51,10 @@ def pseudo_label(
         help="Reduce larger images to this longer side (pixels) before labelling."
     )] = 512,
     seed: Annotated[int, typer.Option(help="Seeds the homographies (with each image's name).")] = 0,
+    teacher: Annotated[Optional[Path], typer.Option(
+        help="Label with M-LSD instead of an ELSD model: its public weights, a .pth or .tflite file "
+        "(TFLite needs pip install \"elsd\\[mlsd]\"); --model, --input-size, --threshold and --refine "
+        "then do not apply.", show_default=False)] = None,
 ) -> None:
     """Pseudo-label lines of unlabeled images by homographic adaptation (SOLD2/HAWPv3 style).
 
@@ -58,6 +62,8 @@ def pseudo_label(
     are mapped back and a line is kept when at least --min-support of the views containing
     it found it too. With --agree-lsd, OpenCV LSD votes on the same views and a line
     must also lie on LSD's stable lines (texture the network fires on is left out).
+    With --teacher, M-LSD (a detector trained on 5,000 labelled Wireframe photos) labels
+    the views instead: a training set for distilling it into ELSD (docs/training.md).
     The result is a Wireframe-format folder: train on it with
     `elsd train ... data.dataset=wireframe data.root=DIR` (mix it with synthetic scenes
     using scripts/merge_wireframe.py). Images already labelled are skipped, so an
@@ -78,7 +84,8 @@ def pseudo_label(
         raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
     if output.exists() and not output.is_dir():
         raise usage_error(f"{str(output)!r} exists and is not a folder")
-    detector = load_detector(model, device, input_size, threshold, None, refine=refine)
+    detector = (_teacher(teacher, model, input_size, threshold, refine) if teacher is not None
+                else load_detector(model, device, input_size, threshold, None, refine=refine))
     cfg = AdaptationConfig(homographies=homographies, tolerance=tolerance, min_support=min_support,
                            agree_lsd=agree_lsd, min_length=min_length)
 
@@ -108,3 +115,15 @@ def pseudo_label(
     )
     if s.failed:
         raise typer.Exit(EXIT_SOME_FAILED)
+
+
+def _teacher(weights: Path, model: str, input_size, threshold, refine):
+    """The M-LSD labeller of --teacher (exit 2 for options that do not apply or bad weights)."""
+    if model != "default" or input_size is not None or threshold is not None or refine is not None:
+        raise usage_error("--model, --input-size, --threshold and --refine apply to ELSD, not --teacher")
+    from elsd_core.peers.mlsd import MLSD, PeerError
+
+    try:
+        return MLSD(weights)
+    except PeerError as e:
+        raise usage_error(str(e)) from None

@@ -78,10 +78,17 @@ def _torch_threads() -> int:
     return int(torch.get_num_threads())
 
 
-def _baseline_method(name: str, model, input_size, device, detector, refine) -> Method:
-    """OpenCV's LSD or FLD (no model options)."""
+def _no_elsd_options(name: str, model, input_size, refine) -> None:
     if model is not None or input_size is not None or refine is not None:
-        raise EvalError(f"--model, --input-size and --refine apply to --method elsd, not {name}")
+        raise EvalError(f"the model, input size and refinement options apply to the elsd "
+                        f"method, not {name}")
+
+
+def _baseline_method(name: str, model, input_size, device, detector, refine, weights) -> Method:
+    """OpenCV's LSD or FLD (no model options)."""
+    _no_elsd_options(name, model, input_size, refine)
+    if weights is not None:
+        raise EvalError(f"weights apply to the mlsd method, not {name}")
     import cv2
 
     from elsd_core.evaluation.baselines import make_baseline
@@ -89,8 +96,26 @@ def _baseline_method(name: str, model, input_size, device, detector, refine) -> 
     return Method(name, name, make_baseline(name), "cpu", int(cv2.getNumThreads()))
 
 
-def _elsd_method(name: str, model, input_size, device, detector, refine) -> Method:
+def _mlsd_method(name: str, model, input_size, device, detector, refine, weights) -> Method:
+    """M-LSD with public weights (:mod:`elsd_core.peers.mlsd`; ``weights``: a .pth or .tflite file)."""
+    _no_elsd_options(name, model, input_size, refine)
+    if not weights:
+        raise EvalError("the mlsd method needs its weights file (a .pth or .tflite M-LSD model)")
+    from elsd_core.peers.mlsd import MLSD, PeerError
+
+    try:
+        peer = detector if detector is not None else MLSD(weights, threads=_torch_threads())
+    except PeerError as e:
+        raise EvalError(str(e)) from None
+    cfg = peer.config
+    tag = f"{peer.name}@{cfg.input_size}:threshold={cfg.threshold:g},min_length={cfg.min_length:g}"
+    return Method("mlsd", tag, peer.detect, "cpu", _torch_threads(), cfg.input_size)
+
+
+def _elsd_method(name: str, model, input_size, device, detector, refine, weights) -> Method:
     """The ELSD detector (a model by name or path, or an already built ``detector``)."""
+    if weights is not None:
+        raise EvalError("weights apply to the mlsd method; give an ELSD model as the model")
     if detector is None:
         from elsd_core.inference.detector import Detector
 
@@ -112,27 +137,31 @@ def _elsd_method(name: str, model, input_size, device, detector, refine) -> Meth
     return Method("elsd", tag, run, str(detector.device), _torch_threads(), size)
 
 
-METHODS = {"elsd": _elsd_method, "lsd": _baseline_method, "fld": _baseline_method}
-"""Method name -> builder ``(name, model, input_size, device, detector, refine) -> Method``."""
+METHODS = {"elsd": _elsd_method, "lsd": _baseline_method, "fld": _baseline_method,
+           "mlsd": _mlsd_method}
+"""Method name -> builder ``(name, model, input_size, device, detector, refine, weights) -> Method``."""
 
 
 def make_method(name: str, model: str | None = None, input_size: int | None = None,
-                device: str = "cpu", detector=None, refine: bool | None = None) -> Method:
+                device: str = "cpu", detector=None, refine: bool | None = None,
+                weights: str | None = None) -> Method:
     """Build a :class:`Method` from :data:`METHODS`.
 
     Args:
-        name: ``elsd``, ``lsd`` or ``fld``.
+        name: ``elsd``, ``lsd``, ``fld`` or ``mlsd``.
         model: ELSD model name or checkpoint path (default: the bundled ``default``).
         input_size: ELSD network input side; default: the model's.
         device: ELSD device.
         detector: an already built ``elsd_core.inference.detector.Detector`` (for tests).
         refine: ELSD gradient refinement on/off; default: the model's setting.
+        weights: the M-LSD weights file (``mlsd`` only; ``detector`` may be a built
+            :class:`elsd_core.peers.mlsd.MLSD` instead).
     """
     try:
         builder = METHODS[name]
     except KeyError:
         raise EvalError(f"unknown method {name!r}; choose from {', '.join(METHODS)}") from None
-    return builder(name, model, input_size, device, detector, refine)
+    return builder(name, model, input_size, device, detector, refine, weights)
 
 
 @dataclass

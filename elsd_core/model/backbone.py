@@ -5,6 +5,8 @@
   the lite preset, which adds one decoder block fed by the stem).
 - ``Hourglass``: stacked hourglass (Newell et al. 2016) at stride 4, as in L-CNN and HAWP.
 - ``TinyUNet``: a depth-wise separable encoder with the same U-shape, sized for a CPU.
+- ``MobileNetV2Backbone`` (:mod:`elsd_core.model.mobilenet`): MobileNetV2 with M-LSD's
+  decoder, at stride 4; it can start from M-LSD's public weights (``TrainConfig.init_backbone``).
 """
 from __future__ import annotations
 
@@ -226,7 +228,14 @@ def _tiny(config) -> nn.Module:
     return TinyUNet(config.feature_channels, tuple(config.tiny_widths))
 
 
-BACKBONES = {"resnet34": _resnet34, "hourglass": _hourglass, "tiny": _tiny}
+def _mbv2(config) -> nn.Module:
+    _stride4("mbv2", config)
+    from elsd_core.model.mobilenet import MobileNetV2Backbone
+
+    return MobileNetV2Backbone(config.feature_channels)
+
+
+BACKBONES = {"resnet34": _resnet34, "hourglass": _hourglass, "tiny": _tiny, "mbv2": _mbv2}
 """Backbone name (``ModelConfig.backbone``) -> builder taking the ``ModelConfig``."""
 
 

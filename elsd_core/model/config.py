@@ -91,7 +91,7 @@ class ModelConfig:
     shapes the heads. Head maps are at ``input_size * 2 / feature_stride``."""
 
     name: str = "res34"
-    backbone: str = "resnet34"  # "resnet34" | "hourglass" | "tiny"
+    backbone: str = "resnet34"  # "resnet34" | "hourglass" | "tiny" | "mbv2"
     # Network input side: images are resized to input_size x input_size, or, with
     # keep_aspect, so that their longer side is input_size (network_input_shape).
     input_size: int = 512
@@ -178,6 +178,22 @@ PRESETS: dict[str, ModelConfig] = {
         deformable=False,
         angle_encoding="doubled",
         feature_channels=32,
+        head_channels=16,
+        descriptor_map_channels=32,
+        descriptor_dim=64,
+        pooling=LinePoolingConfig(samples_along=16, samples_across=3, width=3.0),
+    ),
+    # MobileNetV2 with M-LSD's decoder (elsd_core.model.mobilenet), which can start from
+    # M-LSD's public weights (TrainConfig.init_backbone); 64-channel feature, tiny's heads
+    # twice as wide, aspect-kept input.
+    "mbv2": ModelConfig(
+        name="mbv2",
+        backbone="mbv2",
+        input_size=448,
+        keep_aspect=True,
+        deformable=False,
+        angle_encoding="doubled",
+        feature_channels=64,
         head_channels=16,
         descriptor_map_channels=32,
         descriptor_dim=64,

@@ -79,10 +79,15 @@ class TrainConfig:
     descriptor_from_epoch: int = 0  # joint training starts here (detector alone before)
     init_from: str = ""  # start from this checkpoint's weights (not its training state)
     init_skip: tuple[str, ...] = ()  # parameter-name prefixes left freshly initialised
+    # M-LSD's public PyTorch weights (a .pth) for an mbv2 backbone's encoder and decoder;
+    # the heads and the descriptor branch start fresh (ignored with init_from or a resume).
+    init_backbone: str = ""
     # A trained checkpoint whose detector maps the network learns too (loss.w_distill;
     # same input and angle encoding): a cheaper network learning a costlier one's lines.
     distill_from: str = ""
-    train_parts: str = "all"  # all | descriptor (backbone and detector heads frozen)
+    # all | heads (the backbone frozen: heads and descriptor branch train) | descriptor
+    # (backbone and detector heads frozen)
+    train_parts: str = "all"
     dynamic_max_distance: float = 10.0  # squared endpoint distance (128 frame) to a GT line
     val_every: int = 1  # epochs between validations (0 = never)
     # Validate with the gradient refinement of the lines (elsd_core.inference.refine, the model's

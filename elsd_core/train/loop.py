@@ -63,6 +63,14 @@ def _sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
+TRAINED_PARTS: dict[str, tuple[str, ...] | None] = {
+    "all": None,
+    "heads": ("midpoint", "centerness", "geometry", "offset", "descriptor", "pooling"),
+    "descriptor": ("descriptor", "pooling"),
+}
+"""``TrainConfig.train_parts`` -> the top-level modules of ELSD that train (None: all)."""
+
+
 class Trainer:
     """Trains ``ELSD(cfg.model)`` into ``run_dir``; ``resume`` continues from ``last.pt``."""
 
@@ -92,13 +100,11 @@ class Trainer:
             keep = {k: v for k, v in init.state_dict().items()
                     if not k.startswith(tuple(cfg.init_skip))}
             self.model.load_state_dict(keep, strict=not cfg.init_skip)
-        if cfg.train_parts not in ("all", "descriptor"):
-            raise ValueError(f"train_parts must be 'all' or 'descriptor', not {cfg.train_parts!r}")
-        if cfg.train_parts == "descriptor":
-            if not cfg.model.descriptor:
-                raise ValueError("train_parts=descriptor needs a model with the descriptor branch")
-            for name, p in self.model.named_parameters():
-                p.requires_grad_(name.startswith(("descriptor.", "pooling.")))
+        elif cfg.init_backbone and ckpt is None:
+            from elsd_core.model.mlsd import init_backbone_from_mlsd
+
+            init_backbone_from_mlsd(self.model, cfg.init_backbone)
+        self._freeze(cfg)
         self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad],
                                           lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
         if ckpt is not None:
@@ -241,12 +247,25 @@ class Trainer:
         dist.barrier(self.ctx)
         return metrics
 
+    def _freeze(self, cfg: TrainConfig) -> None:
+        """Stop the gradients of the parts that ``cfg.train_parts`` leaves as they are."""
+        if cfg.train_parts not in TRAINED_PARTS:
+            raise ValueError(f"train_parts must be one of {', '.join(TRAINED_PARTS)}, "
+                             f"not {cfg.train_parts!r}")
+        if cfg.train_parts == "descriptor" and not cfg.model.descriptor:
+            raise ValueError("train_parts=descriptor needs a model with the descriptor branch")
+        trained = TRAINED_PARTS[cfg.train_parts]
+        if trained is not None:
+            for name, p in self.model.named_parameters():
+                p.requires_grad_(name.split(".", 1)[0] in trained)
+
     def _train_mode(self) -> None:
         """Train mode, except frozen parts, whose BatchNorm statistics must not move."""
         self.model.train()
-        if self.cfg.train_parts == "descriptor":
+        trained = TRAINED_PARTS[self.cfg.train_parts]
+        if trained is not None:
             for name, module in self.model.named_children():
-                if name not in ("descriptor", "pooling"):
+                if name not in trained:
                     module.eval()
 
     # ---------------------------------------------------------------- files

@@ -161,3 +161,37 @@ def test_predict_then_score_equals_evaluate(dataset):
     full = evaluate(samples, method, heatmap=False, progress=False, warn=lambda m: None)
     assert n == full.n_images == 4
     assert metrics["sAP10"] == full.metrics["sAP10"] and metrics["sAP10"] > 40
+
+
+def _fake_mlsd(path):
+    """An M-LSD .pth with random weights in the public layout."""
+    import torch
+
+    from elsd_core.model.mlsd import PREFIXES, MLSDNet
+
+    torch.manual_seed(0)
+    state = {}
+    for key, value in MLSDNet().state_dict().items():
+        old, new = next((o, n) for o, n in PREFIXES if key.startswith(n))
+        state[old + key[len(new):]] = value
+    torch.save(state, path)
+    return path
+
+
+def test_eval_mlsd_runs_with_weights_and_refuses_bad_options(dataset, tmp_path):
+    weights = _fake_mlsd(tmp_path / "m.pth")
+    out = tmp_path / "r.json"
+    base = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--sap-only"]
+    res = runner.invoke(app, [*base, "--method", "mlsd", "--weights", str(weights), "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    rec = json.loads(out.read_text())
+    assert rec["method"] == "mlsd" and rec["n_images"] == 4
+    for args, message in [
+        (["--method", "mlsd"], "needs its weights file"),
+        (["--method", "lsd", "--weights", str(weights)], "--weights is for --method mlsd"),
+        (["--method", "mlsd", "--weights", str(weights), "--model", "fast"], "apply to the elsd method"),
+        (["--method", "mlsd", "--weights", str(tmp_path / "none.pth")], "no M-LSD weights file"),
+    ]:
+        res = runner.invoke(app, [*base, *args])
+        assert res.exit_code == 2, (args, res.output)
+        assert message in res.output, (args, res.output)

@@ -141,6 +141,34 @@ def test_descriptor_phase_trains_only_the_descriptor_branch(tmp_path):
     torch.testing.assert_close(third.model.state_dict()["midpoint.up.weight"], first_state["midpoint.up.weight"])
 
 
+def test_heads_phase_keeps_an_mlsd_backbone(tmp_path):
+    """train_parts=heads on the mbv2 network started from M-LSD weights (written here in
+    the public layout): the backbone, its BatchNorm statistics included, stays as loaded."""
+    from tests.peers.test_mlsd import public_layout
+
+    from elsd_core.model.mlsd import MLSDNet
+
+    torch.manual_seed(1)
+    mlsd = MLSDNet()
+    torch.save(public_layout(mlsd), tmp_path / "m.pth")
+    cfg = load_train_config("synthetic-tiny", TINY + [
+        "model.preset=mbv2", "model.keep_aspect=false", "optim.epochs=1", "train_parts=heads",
+        f"init_backbone={tmp_path / 'm.pth'}"])
+    tr = Trainer(cfg, tmp_path / "run", progress=False)
+    teacher = mlsd.state_dict()
+    loaded = tr.model.backbone.state_dict()
+    torch.testing.assert_close(loaded["encoder.features.0.0.weight"], teacher["encoder.features.0.0.weight"])
+    before = {k: v.clone() for k, v in tr.model.state_dict().items()}
+    tr.fit(max_steps=2)
+    after = tr.model.state_dict()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert any(k.startswith("midpoint.") for k in changed), changed
+    assert not any(k.startswith("backbone.") for k in changed), changed
+    with pytest.raises(ValueError, match="train_parts must be one of"):
+        Trainer(load_train_config("synthetic-tiny", TINY + ["train_parts=backbone"]),
+                tmp_path / "bad", progress=False)
+
+
 def test_sigterm_saves_last_and_resumes(tmp_path, monkeypatch):
     """A SIGTERM mid-epoch (a scheduler or `kill`) saves last.pt where the run stood."""
     import signal
