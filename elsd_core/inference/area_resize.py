@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from elsd_core.inference.refine_kernels import _compiled
+from elsd_core.compiled import compiled as _compiled
 
 
 @functools.lru_cache(maxsize=64)
@@ -136,7 +136,7 @@ def resize_area_normalized(image: np.ndarray, size: tuple[int, int], shift: np.n
     Returns:
         (h, w, 3) float32.
     """
-    from elsd_core.inference.refine import worker_pool
+    from elsd_core.inference.workers import worker_pool
 
     w, h = size
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:

@@ -58,15 +58,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
 
 from elsd_core.model.config import RefineConfig
 from elsd_core.geometry.lines import rescale_segments
+from elsd_core.inference.workers import refine_threads, worker_pool
 
 
 def image_gradients(image: np.ndarray) -> np.ndarray:
@@ -116,34 +114,6 @@ def _frames(lines: np.ndarray):
 
 MIN_CHUNK = 64
 """Segments per thread below which the refinement does not split a call over threads."""
-
-_pool: tuple[int, ThreadPoolExecutor] | None = None  # (the process it belongs to, the pool)
-_pool_lock = threading.Lock()
-
-
-def refine_threads() -> int:
-    """Threads the refinement splits its segments over: the cores this process may use,
-    at most 2 (on the 2-core development CPU two took the refinement inside ``Detector``
-    from 26.2 to 20.3 ms per photo, docs/model-card.md; more were never measured)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(2, cores))
-
-
-def worker_pool() -> ThreadPoolExecutor | None:
-    """The one extra thread that compiled loops (which release the GIL) share with the
-    calling thread, or None when :func:`refine_threads` is 1. Made on first use, again in a
-    forked child (which has no pool threads)."""
-    global _pool
-    if refine_threads() < 2:
-        return None
-    with _pool_lock:
-        if _pool is None or _pool[0] != os.getpid():
-            _pool = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="elsd-refine"))
-        return _pool[1]
-
 
 def _split(kernel, lines: np.ndarray, *args) -> np.ndarray:
     """``kernel(lines, *args)`` (a per-segment kernel that releases the GIL), with the

@@ -25,43 +25,18 @@ tests (int16 holds a 3x3 Sobel gradient of 8-bit images exactly, in half the mem
 float32; with samples scattered over the image that was faster in the one comparison
 made, 6.2 against 7.2 ms per pass of a York photo). Points outside the image sample 0.
 
-Compiled on first use and cached on disk (``cache=True``: in ``__pycache__`` beside this
-file, or in Numba's user cache directory where that is read-only, or in
-``NUMBA_CACHE_DIR``), so only the first refinement on a machine pays the compilation
-(about 30 s on the development CPU; :func:`compiled_on_disk` tells whether it is due);
-with no writable location at all the loops are
-compiled in every process, with a warning (:data:`CACHE_ON_DISK`).
+Compiled on first use and cached on disk (:mod:`elsd_core.compiled`), so only the first
+refinement on a machine pays the compilation (about 30 s on the development CPU;
+:func:`compiled_on_disk` tells whether it is due).
 """
 from __future__ import annotations
 
 import math
-import warnings
 
 import cv2
 import numpy as np
-from numba import njit
 
-CACHE_ON_DISK = True
-"""False when Numba found no writable cache location (a read-only install and home
-directory): the loops are then compiled again in every process."""
-
-
-def _compiled(fn=None, **options):
-    """``numba.njit(nogil=True, **options)`` with the on-disk cache where one can be written,
-    else without it (Numba refuses ``cache=True`` at decoration when no location is writable)."""
-    global CACHE_ON_DISK
-    if fn is None:
-        return lambda f: _compiled(f, **options)
-    try:
-        return njit(cache=True, nogil=True, **options)(fn)
-    except RuntimeError:
-        if CACHE_ON_DISK:
-            warnings.warn("Numba has no writable cache directory: the refinement is compiled "
-                          "in every process (about 30 s); set NUMBA_CACHE_DIR to a writable "
-                          "folder to keep it", RuntimeWarning, stacklevel=2)
-        CACHE_ON_DISK = False
-        return njit(nogil=True, **options)(fn)
-
+from elsd_core.compiled import compiled as _compiled, on_disk
 
 def padded_gradients(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
     """(H, W) d/dx and d/dy -> the kernels' layout (module docstring), (H + 3, W + 3, 2)
@@ -411,16 +386,10 @@ def compiled_on_disk() -> bool | None:
     """Whether Numba's on-disk cache holds code of every loop of :data:`KERNELS` for this
     source, and of the other compiled loops of CPU detection (the input resize,
     ``elsd_core.inference.area_resize``, and the regression at the midpoints,
-    ``elsd_core.inference.peak_regression``), so that the first detection of a process
+    ``elsd_core.model.peak_regression``), so that the first detection of a process
     loads them (about 1 s) instead of compiling them (about 30 s on the development CPU).
     ``None`` when it cannot be told (a Numba whose cache internals differ from 0.68's)."""
     from elsd_core.inference.area_resize import _area_rows
-    from elsd_core.inference.peak_regression import _tap_products
+    from elsd_core.model.peak_regression import _tap_products
 
-    if not CACHE_ON_DISK:
-        return False
-    try:
-        return all(len(k._cache._cache_file._load_index()) > 0
-                   for k in KERNELS + (_area_rows, _tap_products))
-    except Exception:  # noqa: BLE001 - private Numba API: unknown, not an error
-        return None
+    return on_disk(KERNELS + (_area_rows, _tap_products))

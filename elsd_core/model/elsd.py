@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from elsd_core.model.config import ModelConfig
-from elsd_core.inference.describe import LinePooling
+from elsd_core.model.pooling import LinePooling
 from elsd_core.model.backbone import build_backbone
 from elsd_core.model.heads import DescriptorHead, LocalizationHead, RegressionHead
 

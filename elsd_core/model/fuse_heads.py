@@ -19,7 +19,7 @@ layers:
 - with ``dense_regression=False`` only the localization maps go through a transposed
   convolution; the geometry and offset heads stop at their features, and
   :meth:`FusedDetectorHeads.regress_at` computes their last layer at the pixels the
-  decoding reads (``elsd_core.inference.peak_regression``).
+  decoding reads (``elsd_core.model.peak_regression``).
 
 Only for heads with plain (non-deformable) first convolutions. Outputs match the separate
 heads up to float rounding (tests/model/test_fuse_heads.py).
@@ -106,7 +106,7 @@ class FusedDetectorHeads(nn.Module):
             self.up.bias[:o] = torch.cat([u.bias for u in ups])
         self.n_loc = sum(self.split[:len(local)])
         # The localization heads' own transposed convolution, and the regression heads'
-        # as the taps of elsd_core.inference.peak_regression (blocks of ``up``).
+        # as the taps of elsd_core.model.peak_regression (blocks of ``up``).
         self.n_loc_out = sum(self.outs[:len(local)])
         self.loc_up = nn.ConvTranspose2d(self.n_loc, self.n_loc_out, ups[0].kernel_size,
                                          ups[0].stride, ups[0].padding)
@@ -130,7 +130,7 @@ class FusedDetectorHeads(nn.Module):
         (B, C_reg, h, w) of ``forward(..., dense_regression=False)``, on the CPU.
         ``index``: (B, K) flat indices into the (2h, 2w) maps. Returns ``geo`` (B, G, K)
         and ``offset`` (B, 2, K), equal to the dense maps there up to float rounding."""
-        from elsd_core.inference.peak_regression import regress_at, regression_taps
+        from elsd_core.model.peak_regression import regress_at, regression_taps
 
         if self._taps is None:
             outputs = slice(self.n_loc_out, sum(self.outs))

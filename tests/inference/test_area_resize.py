@@ -46,11 +46,11 @@ def test_equals_opencv_area_resize_normalized(rng, shape, size):
 
 
 def test_two_threads_give_the_one_thread_result(rng, monkeypatch):
-    from elsd_core.inference import refine
+    from elsd_core.inference import workers
 
     img = rng.integers(0, 256, (200, 300, 3), dtype=np.uint8)
     both = resize_area_normalized(img, (250, 150), SHIFT, SCALE)
-    monkeypatch.setattr(refine, "worker_pool", lambda: None)
+    monkeypatch.setattr(workers, "worker_pool", lambda: None)
     np.testing.assert_array_equal(resize_area_normalized(img, (250, 150), SHIFT, SCALE), both)
 
 

@@ -199,7 +199,7 @@ def test_refine_passes_drop_duplicates_between_passes(box_image):
 
 
 def test_refinement_split_over_threads_gives_the_same_lines(box_image, monkeypatch):
-    from elsd_core.inference import refine
+    from elsd_core.inference import refine, workers
 
     rng = np.random.default_rng(0)
     start = rng.uniform(60, 340, (40, 2))
@@ -209,15 +209,16 @@ def test_refinement_split_over_threads_gives_the_same_lines(box_image, monkeypat
     monkeypatch.setattr(refine, "refine_threads", lambda: 1)
     one, kept_one = refine.refine_passes(lines, grads, cfg, drop_duplicates=True)
     monkeypatch.setattr(refine, "refine_threads", lambda: 2)
+    monkeypatch.setattr(workers, "refine_threads", lambda: 2)
     monkeypatch.setattr(refine, "MIN_CHUNK", 4)
-    monkeypatch.setattr(refine, "_pool", None)
+    monkeypatch.setattr(workers, "_pool", None)
     calls = []
     original = refine._split
     monkeypatch.setattr(refine, "_split", lambda k, l, *a: calls.append(len(l)) or original(k, l, *a))
     two, kept_two = refine.refine_passes(lines, grads, cfg, drop_duplicates=True)
     np.testing.assert_array_equal(one, two)
     np.testing.assert_array_equal(kept_one, kept_two)
-    assert calls[0] == 40 and refine._pool is not None
+    assert calls[0] == 40 and workers._pool is not None
 
 
 def test_aligned_support_stops_endpoints_at_texture():
@@ -290,7 +291,10 @@ def test_support_and_significance_split_over_threads_give_the_one_thread_result(
     from elsd_core.inference import refine
     from elsd_core.inference.refine_kernels import support_shares
 
+    from elsd_core.inference import workers
+
     monkeypatch.setattr(refine, "refine_threads", lambda: 2)  # split on any machine
+    monkeypatch.setattr(workers, "refine_threads", lambda: 2)
     rng = np.random.default_rng(1)
     n = 4 * refine.MIN_CHUNK + 3
     lines = (rng.random((n, 2, 2)) * [400, 320]).astype(np.float32)

@@ -63,7 +63,8 @@ def test_without_a_writable_cache_the_loops_still_compile(tmp_path):
             "warnings.simplefilter('ignore')\n"
             "import numpy as np, elsd_core.inference.refine_kernels as k\n"
             "g = k.padded_gradients(np.zeros((8, 8), np.int16), np.full((8, 8), 9, np.int16))\n"
-            "print(k.CACHE_ON_DISK, k.walk_endpoint(g, 3.0, 3.0, 1.0, 0.0, 0.0, 1.0, 2.0, 5, 5.0, 3, 0.0, 0.0),\n"
+            "import elsd_core.compiled as c\n"
+            "print(c.CACHE_ON_DISK, k.walk_endpoint(g, 3.0, 3.0, 1.0, 0.0, 0.0, 1.0, 2.0, 5, 5.0, 3, 0.0, 0.0),\n"
             "      k.compiled_on_disk())\n")
     env = dict(os.environ, NUMBA_CACHE_LOCATOR_CLASSES="no_locator.Never",
                PYTHONPATH=os.pathsep.join([str(tmp_path)] + sys.path))
@@ -113,12 +114,14 @@ def test_compiled_on_disk_once_every_loop_has_run():
     k.still_moving(lines, lines, 1.0, 0.6, 6.0, 48)
     # the other loops of CPU detection: the input resize and the regression at the peaks
     from elsd_core.inference.area_resize import resize_area_normalized
-    from elsd_core.inference.peak_regression import regress_at
+    from elsd_core.model.peak_regression import regress_at
 
     resize_area_normalized(np.zeros((80, 100, 3), np.uint8), (64, 64), np.zeros(3), np.ones(3))
     regress_at(torch.zeros(1, 4, 3, 3), torch.zeros(1, 2, dtype=torch.long),
                np.zeros((4, 4, 2, 4), np.float32), np.zeros(2, np.float32))
-    assert k.compiled_on_disk() is (True if k.CACHE_ON_DISK else False)
+    from elsd_core import compiled
+
+    assert k.compiled_on_disk() is (True if compiled.CACHE_ON_DISK else False)
 
 
 def test_compiled_clip_gives_the_geometry_clip():

@@ -145,7 +145,7 @@ def test_backbone_table_builds_each_name_and_names_them_when_unknown(monkeypatch
     from elsd_core.model.config import preset
 
     cfg = preset("tiny")
-    with pytest.raises(ValueError, match="unknown backbone 'nosuch' \\(resnet34, hourglass, tiny\\)"):
+    with pytest.raises(ValueError, match="unknown backbone 'nosuch' \\(resnet34, hourglass, tiny, mbv2\\)"):
         backbone.build_backbone(dataclasses.replace(cfg, backbone="nosuch"))
     marker = object()
     monkeypatch.setitem(backbone.BACKBONES, "custom", lambda config: marker)

@@ -9,7 +9,7 @@ Preprocessing (resize to the input size), decoding (:func:`elsd_core.inference.d
 clipping and mapping back to image pixels, and line pooling are *the same code* as the
 PyTorch backend: :class:`OnnxDetector` is a :class:`~elsd_core.inference.detector.Detector` whose
 ``net`` is an :class:`OnnxNetwork` (onnxruntime for ``forward``, the model's own
-:class:`~elsd_core.inference.describe.LinePooling`, rebuilt from the weights stored in the file, for
+:class:`~elsd_core.model.pooling.LinePooling`, rebuilt from the weights stored in the file, for
 ``describe``). Needs ``pip install 'elsd[onnx]'`` (onnxruntime) and torch.
 """
 from __future__ import annotations
@@ -118,7 +118,7 @@ class OnnxDetector(Detector):
                  threads: int | None = None, refine: bool | None = None) -> None:
         ort = import_onnxruntime()
         from elsd_core.model.config import LinePoolingConfig, ModelConfig, from_dict
-        from elsd_core.inference.describe import LinePooling
+        from elsd_core.model.pooling import LinePooling
         from elsd_core.inference.export import decode_state
 
         path = Path(path)

@@ -1,7 +1,7 @@
 import torch
 
 from elsd_core.model.config import LinePoolingConfig
-from elsd_core.inference.describe import LinePooling, line_sample_grid
+from elsd_core.model.pooling import LinePooling, line_sample_grid
 
 
 def test_sample_grid_geometry():

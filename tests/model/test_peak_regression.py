@@ -2,7 +2,7 @@ import pytest
 import torch
 from torch import nn
 
-from elsd_core.inference.peak_regression import regress_at, regression_taps
+from elsd_core.model.peak_regression import regress_at, regression_taps
 
 
 @pytest.mark.parametrize("channels_last", [False, True])

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from elsd_core.inference.refine_kernels import _compiled
+from elsd_core.compiled import compiled as _compiled
 
 
 def regression_taps(weight: torch.Tensor) -> np.ndarray:
