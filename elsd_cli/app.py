@@ -21,9 +21,20 @@ app = typer.Typer(
 )
 
 
+def _print_version(value: bool) -> None:
+    """``--version``: print the package version and exit 0 (before any command runs)."""
+    if value:
+        from elsd_core import __version__
+
+        typer.echo(f"elsd {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
 def _root(
     verbose: bool = typer.Option(False, "--verbose", "-v", metavar=FLAG, help="Log debug messages."),
+    version: bool = typer.Option(False, "--version", metavar=FLAG, is_eager=True, callback=_print_version,
+                                 help="Print the version and exit."),
 ) -> None:
     """Detect, describe and match line segments with ELSD (ICCV 2021)."""
     logging.basicConfig(

@@ -24,12 +24,16 @@ def summarize(path: Path) -> dict:
         pairs = list_pairs(f)
         n_matches = [int((f[p]["matches0"][()] >= 0).sum()) for p in pairs]
     total = int(sum(n_lines))
+    settings = attrs.get("settings") if isinstance(attrs.get("settings"), dict) else {}
     return {
         "file": str(path),
         "elsd_version": attrs.get("elsd_version"),
         "created_by": attrs.get("created_by"),
-        "model": attrs.get("model") or (models[0] if len(models) == 1 else models or None),
-        "config": attrs.get("config"),
+        # A matches file of --pairs records its model in settings only (from the features file).
+        "model": (attrs.get("model") or settings.get("model")
+                  or (models[0] if len(models) == 1 else models or None)),
+        "lines_from": settings.get("lines_from"),
+        "config": attrs.get("config") or settings.get("config"),
         "images": len(images),
         "lines_total": total,
         "lines_mean": total / len(images) if images else 0.0,
@@ -52,9 +56,16 @@ def info(
         help="Also list every image and its number of lines."
     )] = False,
 ) -> None:
-    """Show what a results file holds: images, lines, descriptors, model, pairs."""
+    """Show what a results file holds: images, lines, descriptors, model, pairs.
+
+    Shows only what the file records: a row is left out when the file has no value for
+    it (e.g. no model in a tracks file); --json gives every key, null for those.
+    """
     from elsd_core.io.h5 import ResultsFileError, list_images, open_results
 
+    if file.is_dir():
+        raise usage_error(f"{str(file)!r} is a folder; give a results .h5 file (from elsd detect, "
+                          "describe or match)")
     if not file.is_file():
         raise usage_error(f"no such file: {str(file)!r}")
     try:
@@ -77,6 +88,8 @@ def info(
     t.add_column(style="bold")
     t.add_column()
     for k, v in s.items():
+        if v is None:  # not recorded in this file
+            continue
         if isinstance(v, float):
             v = f"{v:.1f}"
         t.add_row(k, escape(str(v)))

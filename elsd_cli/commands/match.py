@@ -219,7 +219,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
                 lines = rescale_segments(lines, (img.shape[1], img.shape[0]), size).astype("float32")
             records.append({"key": name, "lines": lines, "scores": r["scores"],
                             "image_size": size, "descriptors": r["descriptors"]})
-        results.write_images(records, model=str(det.name))
+        results.write_images(_new_images(results, records, output), model=str(det.name))
         results.write_pairs([(names[0], names[1], m, s)])
     if overlay is not None:
         from elsd_core.io.viz import draw_matches, save_png
@@ -231,6 +231,26 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
         f"match: {names[0]!r} {len(m)} lines, {names[1]!r} {len(res[1]['scores'])} lines, "
         f"{n_match} matches{where}"
     )
+
+
+def _new_images(results, records: list[dict], output: Path) -> list[dict]:
+    """The records of images not yet in the two-image matches file ``results``. An image
+    already in it (matched before with another image) is kept as stored, so that the
+    pairs that index its lines stay valid; if its stored lines differ from this run's
+    (beyond float rounding: another image of the same name), a one-line usage error."""
+    from elsd_core.io.merge import same_values
+
+    held = [r for r in records if r["key"] in results.images]
+    if not held:
+        return records
+    stored = results.read_images(r["key"] for r in held)
+    for r in held:
+        if not same_values(stored[r["key"]]["lines"], r["lines"]):
+            raise usage_error(
+                f"{str(output)!r} already holds other lines for {r['key']!r} (another image of that "
+                "name?); use another output file, or --overwrite to start a new file (drops them)"
+            )
+    return [r for r in records if r["key"] not in results.images]
 
 
 def _parse_pairs(path: Path, known: set[str]) -> list[tuple[str, str]]:

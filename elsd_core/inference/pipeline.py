@@ -140,11 +140,26 @@ def mismatch_message(output: Path, held: str, old, new: dict,
     )
 
 
+def pairs_message(output: Path, n_pairs: int, created_by: str) -> str:
+    """One line: why ``output``, a matches file (``n_pairs`` pair groups, from elsd match),
+    is not added to by ``created_by`` (image results only): its image and pair groups
+    share names ("a.png" holds the pair "a.png/b.png"), and its attributes describe the
+    matching."""
+    pairs = f"{n_pairs} pair{'s' if n_pairs != 1 else ''}"
+    return (
+        f"{str(output)!r} is a matches file ({pairs}, from elsd match); {created_by} does not write "
+        "into it: use another output file, or --overwrite to start a new file (drops them)"
+    )
+
+
 def _open_output(output: Path, settings: dict, overwrite: bool, created_by: str) -> ResultsFile:
     """The results file to add to, checked to hold only results of ``settings``; with
-    ``overwrite`` a new file instead (what was in it is dropped). Its attributes are set
-    to ``settings``, which then describe every image group in it."""
+    ``overwrite`` a new file instead (what was in it is dropped). A matches file (one
+    holding pairs) is refused (:func:`pairs_message`). Its attributes are set to
+    ``settings``, which then describe every image group in it."""
     results = ResultsFile(output, new=overwrite)
+    if results.pairs:
+        raise ResultsFileError(pairs_message(output, len(results.pairs), created_by))
     old = results.attrs.get("settings")
     if results.images and old != settings:
         raise ResultsFileError(mismatch_message(output, f"{len(results.images)} images", old, settings))

@@ -47,7 +47,10 @@ from elsd_core.inference.pipeline import (
     Outcome, Run, RunSummary, _reason, _to_decoded, draw_overlay, infer_batch, open_run, overlay_missing,
     run_settings, settings_diff,
 )
-from elsd_core.io.h5 import ResultsFileError, list_images as h5_list_images, open_results, read_file_attrs
+from elsd_core.io.h5 import (
+    ResultsFileError, list_images as h5_list_images, list_pairs as h5_list_pairs, open_results,
+    read_file_attrs,
+)
 
 INSTALL_HINT = "--engine ray needs Ray: pip install 'elsd[ray]'"
 
@@ -471,9 +474,10 @@ def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir,
         with open_results(output, "r") as f:
             keys = set(h5_list_images(f))
             old = read_file_attrs(f).get("settings")
+            has_pairs = bool(h5_list_pairs(f))
     except (ResultsFileError, OSError, RuntimeError, KeyError, ValueError):
         return True  # open_run says what is wrong (or recovers a damaged file)
-    if keys and old != settings:
+    if has_pairs or (keys and old != settings):
         return False
     if any(it.key not in keys for it in items):
         return True

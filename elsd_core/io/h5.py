@@ -97,6 +97,25 @@ def has_image(f: h5py.File, key: str) -> bool:
     return key in f and isinstance(f[key], h5py.Group) and IMAGE_MARKER in f[key]
 
 
+def _empty_group(f: h5py.File, key: str, marker: str) -> h5py.Group:
+    """The group ``key``, created if missing, else emptied of its datasets (``marker``
+    first, so that a kill leaves it unlisted) and attributes. Its sub-groups are other
+    groups and are kept: in a two-image matches file the pair ``a.png/b.png`` lies inside
+    the image group ``a.png``, so rewriting ``a.png`` must not drop it."""
+    if key not in f:
+        return f.create_group(key)
+    if f.get(key, getclass=True) is not h5py.Group:
+        del f[key]
+        return f.create_group(key)
+    g = f[key]
+    names = [n for n in g if g.get(n, getclass=True) is not h5py.Group]
+    for name in sorted(names, key=lambda n: n != marker):
+        del g[name]
+    for name in list(g.attrs):
+        del g.attrs[name]
+    return g
+
+
 def write_features(
     f: h5py.File,
     key: str,
@@ -119,12 +138,10 @@ def write_features(
     scores = np.asarray(scores, np.float32).reshape(-1)
     if len(lines) != len(scores):
         raise ValueError(f"{len(lines)} lines but {len(scores)} scores for {key!r}")
-    if key in f:
-        if not overwrite:
-            raise FileExistsError(f"{key!r} already in {f.filename}")
-        del f[key]
+    if has_image(f, key) and not overwrite:
+        raise FileExistsError(f"{key!r} already in {f.filename}")
+    g = _empty_group(f, key, IMAGE_MARKER)
     # Write the marker dataset last, so a group interrupted mid-write is not listed.
-    g = f.create_group(key)
     g.attrs["image_size"] = np.asarray(image_size, np.int64)
     g.attrs["model"] = model
     g.attrs["elsd_version"] = __version__
@@ -167,9 +184,7 @@ def write_matches(
 ) -> None:
     """Write one pair: ``matches0`` (N0,) int32 with -1 = unmatched, ``matching_scores0`` (N0,)."""
     key = pair_key(name0, name1)
-    if key in f:
-        del f[key]
-    g = f.create_group(key)
+    g = _empty_group(f, key, PAIR_MARKER)
     g.attrs["name0"] = name0
     g.attrs["name1"] = name1
     g.create_dataset("matching_scores0", data=np.asarray(scores0, np.float32))
@@ -235,6 +250,12 @@ class ResultsFileError(Exception):
     """A results file that cannot be opened or written; ``str(e)`` is one line."""
 
 
+class DamagedFileError(ResultsFileError):
+    """An HDF5 file that HDF5 cannot open because its contents are damaged (for example
+    truncated by a kill during a write); :class:`ResultsFile` recovers what it can
+    (:func:`elsd_core.io.salvage.salvage`)."""
+
+
 LOCK_WAIT_SECONDS = 30.0
 """How long a write waits for another process (e.g. a notebook reading the file) to let go."""
 
@@ -274,7 +295,7 @@ def _open_once(path: Path, mode: str) -> h5py.File:
         msg = str(e)
         if "already open" in msg.lower():
             raise ResultsFileError(f"{str(path)!r} is already open in this program; close it first") from None
-        if "lock" in msg.lower():
+        if _is_lock_error(e):
             raise ResultsFileError(
                 f"{str(path)!r} is open in another program (close it there, or use another file)"
             ) from None
@@ -282,9 +303,34 @@ def _open_once(path: Path, mode: str) -> h5py.File:
             if mode == "r":
                 raise ResultsFileError(f"{str(path)!r} is not an HDF5 results file") from None
             raise _not_hdf5(path) from None
+        if path.exists() and _is_damage(e):
+            raise DamagedFileError(f"{str(path)!r} is damaged ({_hdf5_reason(msg)})") from None
         if path.exists():
             raise ResultsFileError(f"cannot open {str(path)!r}: {msg}") from None
         raise ResultsFileError(f"cannot create {str(path)!r}: {msg}") from None
+
+
+def _is_lock_error(e: Exception) -> bool:
+    """True if HDF5 could not take the file lock (another program holds the file): it
+    says "unable to lock file, errno = 11" (EAGAIN), which h5py raises as
+    BlockingIOError. Other messages that merely contain "lock" are not lock errors: a
+    truncated file's names the superblock, "sblock->base_addr"."""
+    return isinstance(e, BlockingIOError) or "unable to lock file" in str(e).lower()
+
+
+def _is_damage(e: Exception) -> bool:
+    """True if HDF5 refused the (existing, HDF5) file for what it holds, not for a system
+    error: those carry an errno (permissions, a read-only disk, I/O errors, locks)."""
+    return getattr(e, "errno", None) is None and "errno =" not in str(e)
+
+
+def _hdf5_reason(msg: str) -> str:
+    """HDF5's reason in an h5py message: "truncated file: eof = ..." of
+    "Unable to synchronously open file (truncated file: eof = ...)"."""
+    head, sep, rest = msg.partition("(")
+    if sep and rest.endswith(")") and "open file" in head:
+        return rest[:-1]
+    return msg
 
 
 def open_results(path: str | Path, mode: str = "r") -> h5py.File:
@@ -312,8 +358,11 @@ def check_output(path: str | Path) -> None:
     if path.exists():
         if not h5py.is_hdf5(path):
             raise _not_hdf5(path)
-        with _open(path, "a"):
-            return
+        try:
+            with _open(path, "a"):
+                return
+        except DamagedFileError:
+            pass  # recovered when opened (ResultsFile): a new file beside the damaged one
     reason = creatable_reason(path)
     if reason is not None:
         raise ResultsFileError(f"cannot create {str(path)!r}: {reason}")
@@ -350,7 +399,7 @@ class ResultsFile:
             raise ResultsFileError(f"cannot create {str(self.path)!r}: {e.strerror}") from None
         try:
             self._read_contents(new, attrs)
-        except (RuntimeError, KeyError, ValueError):  # damaged by a kill during a write
+        except (DamagedFileError, RuntimeError, KeyError, ValueError):  # damaged by a kill during a write
             from elsd_core.io.salvage import salvage
 
             salvage(self.path)

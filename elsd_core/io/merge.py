@@ -27,8 +27,8 @@ import h5py
 import numpy as np
 
 from elsd_core.io.h5 import (
-    IMAGE_MARKER, PAIR_MARKER, ResultsFile, ResultsFileError, _open, list_images, list_pairs, open_results,
-    read_file_attrs,
+    IMAGE_MARKER, PAIR_MARKER, ResultsFile, ResultsFileError, _empty_group, _open, list_images, list_pairs,
+    open_results, read_file_attrs,
 )
 
 ATOL = 1e-5
@@ -97,16 +97,33 @@ def _settings_line(a: _Part, b: _Part) -> str | None:
     return None
 
 
+def _datasets(g: h5py.Group) -> set[str]:
+    """The names of a group's datasets: its data. Its sub-groups are other groups (in a
+    two-image matches file the pair "a.png/b.png" lies inside the image group "a.png"),
+    compared and copied on their own."""
+    return {name for name in g if g.get(name, getclass=True) is not h5py.Group}
+
+
 def _same(a, b) -> bool:
-    """True if two HDF5 objects (groups or datasets) hold the same data."""
+    """True if two HDF5 objects (groups, by their datasets and attributes, or datasets)
+    hold the same data."""
     if isinstance(a, h5py.Group) != isinstance(b, h5py.Group):
         return False
     if isinstance(a, h5py.Group):
-        return set(a) == set(b) and _same_attrs(a, b) and all(_same(a[k], b[k]) for k in a)
+        names = _datasets(a)
+        return names == _datasets(b) and _same_attrs(a, b) and all(_same(a[k], b[k]) for k in names)
     if a.shape != b.shape or a.dtype != b.dtype or not _same_attrs(a, b):
         return False
-    x, y = a[()], b[()]
-    if np.issubdtype(a.dtype, np.floating):
+    return same_values(a[()], b[()])
+
+
+def same_values(x, y) -> bool:
+    """True if two arrays have one shape and equal values (floats to within float32
+    rounding: :data:`ATOL`, plus 1e-5 relative)."""
+    x, y = np.asarray(x), np.asarray(y)
+    if x.shape != y.shape:
+        return False
+    if np.issubdtype(x.dtype, np.floating) and np.issubdtype(y.dtype, np.floating):
         return bool(np.allclose(x, y, rtol=1e-5, atol=ATOL, equal_nan=True))
     return bool(np.array_equal(x, y))
 
@@ -147,13 +164,13 @@ def _check_duplicates(sources: list[Path], groups: list[dict]) -> None:
 
 
 def _copy_group(src: h5py.Group, dst_file: h5py.File, key: str, marker: str) -> None:
-    """Copy one group: attributes, its datasets, the completeness marker last."""
-    if key in dst_file:  # left incomplete by a merge that was killed
-        del dst_file[key]
-    g = dst_file.create_group(key)
+    """Copy one group: attributes, its datasets, the completeness marker last (its
+    sub-groups are other groups, copied on their own)."""
+    g = _empty_group(dst_file, key, marker)  # may be left incomplete by a merge that was killed
     for k, v in src.attrs.items():
         g.attrs[k] = v
-    names = sorted(n for n in src if n != marker) + ([marker] if marker in src else [])
+    data = _datasets(src)
+    names = sorted(n for n in data if n != marker) + ([marker] if marker in data else [])
     for name in names:
         dst_file.copy(src[name], g, name=name)
 

@@ -6,6 +6,10 @@ power loss) *while* a batch is written can leave its metadata half updated. The 
 written before are still on disk. :func:`salvage` copies every group that can still be
 read whole into a new file at the same path, and keeps the damaged file beside it; a re-run
 then computes only what was lost.
+
+A file that HDF5 refuses to open at all (cut short, "truncated file: eof = ...", or with a
+damaged superblock) holds no group that can be read: it is kept beside a new, empty file
+in the same way, and the re-run computes everything.
 """
 from __future__ import annotations
 
@@ -80,25 +84,45 @@ def _backup_path(path: Path) -> Path:
     return backup
 
 
+def _unopenable_reason(path: Path) -> str | None:
+    """HDF5's reason for refusing to open the damaged file ``path`` at all (e.g.
+    "truncated file: eof = ..."), or None if it opens.
+
+    Raises:
+        ResultsFileError: it cannot be opened for a system error (permissions, I/O), not
+            for damage; nothing is moved then.
+    """
+    from elsd_core.io.h5 import ResultsFileError, _hdf5_reason, _is_damage
+
+    try:
+        h5py.File(path, "r").close()
+    except DAMAGE as e:
+        if not _is_damage(e):
+            raise ResultsFileError(f"cannot open {str(path)!r}: {e}") from None
+        return _hdf5_reason(str(e))
+    return None
+
+
 def salvage(path: str | Path) -> tuple[int, int, Path]:
     """Replace a damaged results file by a new one with every group that can be read whole.
 
     The damaged file is renamed to ``<name>.damaged`` (``.damaged2``, ... if taken) and kept.
+    A file HDF5 cannot open at all gives a new, empty file (``(0, 0, backup)``).
 
     Returns:
         ``(groups kept, groups found, path of the damaged copy)``.
+    Raises:
+        ResultsFileError: the file cannot be opened for a system error (one line).
     """
-    from elsd_core.io.h5 import ResultsFileError
-
     path = Path(path)
-    try:
-        src = h5py.File(path, "r")
-    except DAMAGE as e:
-        raise ResultsFileError(f"{str(path)!r} is damaged beyond repair ({e}); delete it or choose "
-                               "another file") from None
-    src.close()
+    reason = _unopenable_reason(path)
     backup = _backup_path(path)
     path.rename(backup)
+    if reason is not None:
+        h5py.File(path, "w").close()
+        _log.warning("%r was damaged (%s) and HDF5 cannot open it: none of its groups could be kept; "
+                     "a new file is started, the damaged file is at %r", str(path), reason, str(backup))
+        return 0, 0, backup
     kept = found = 0
     with h5py.File(backup, "r") as src, h5py.File(path, "w") as dst:
         try:

@@ -270,3 +270,93 @@ def test_match_pairs_that_would_share_a_group(runner, tmp_path, fast_args):
     assert r.exit_code == 2 and "holds the pair (a.png, sub/b.jpg)" in r.stderr
     with h5py.File(out, "r") as f:
         assert list_pairs(f) == ["a.png/sub-b.jpg"] and f["a.png/sub-b.jpg"].attrs["name1"] == "sub/b.jpg"
+
+
+def test_two_image_matches_add_up_in_one_file(runner, folder, tmp_path, fast_args):
+    """`match A B -o m.h5` then `match A C -o m.h5`: both pairs are in the file (the pair
+    group a.png/b.jpg lies inside the image group a.png, which the second run kept)."""
+    fast_args = fast_args[:-2]  # no --workers here
+    out = tmp_path / "m.h5"
+
+    def two(x, y, *extra):
+        return runner.invoke(app, ["match", str(x), str(y), "-o", str(out), *fast_args, *extra])
+
+    assert two(folder / "a.png", folder / "sub/b.jpg").exit_code == 0
+    with h5py.File(out, "r") as f:
+        ab, lines_a = read_matches(f, "a.png", "b.jpg"), read_features(f, "a.png")["lines"]
+    r = two(folder / "a.png", folder / "sub/deeper/c.png")
+    assert r.exit_code == 0, r.output
+    with h5py.File(out, "r") as f:
+        assert list_pairs(f) == ["a.png/b.jpg", "a.png/c.png"]
+        assert list_images(f) == ["a.png", "b.jpg", "c.png"]
+        np.testing.assert_array_equal(read_matches(f, "a.png", "b.jpg")[0], ab[0])
+        np.testing.assert_array_equal(read_features(f, "a.png")["lines"], lines_a)
+    r = runner.invoke(app, ["info", str(out), "--json"])
+    assert json.loads(r.stdout)["pairs"] == 2
+    # Another image named a.png: its lines differ from the stored ones, which the pairs index.
+    write_scene(tmp_path / "other" / "a.png", 72, 40, seed=7)
+    r = two(tmp_path / "other" / "a.png", folder / "sub/b.jpg")
+    assert r.exit_code == 2 and "already holds other lines for 'a.png'" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    with h5py.File(out, "r") as f:  # untouched
+        assert list_pairs(f) == ["a.png/b.jpg", "a.png/c.png"]
+        np.testing.assert_array_equal(read_features(f, "a.png")["lines"], lines_a)
+        np.testing.assert_array_equal(read_matches(f, "a.png", "b.jpg")[0], ab[0])
+
+
+def test_detect_and_describe_refuse_a_matches_file(runner, feats, folder, tmp_path, fast_args):
+    """A matches file of --pairs holds pair groups only: detect/describe into it would
+    relabel it and overwrite the pair groups (a.png/sub-b.jpg lies in a.png)."""
+    (tmp_path / "p.txt").write_text("a.png sub/b.jpg\n")
+    out = tmp_path / "matches.h5"
+    r = runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats),
+                            "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    before = out.read_bytes()
+    for command in ("detect", "describe"):
+        r = runner.invoke(app, [command, str(folder / "a.png"), "-o", str(out), *fast_args])
+        assert r.exit_code == 2, (command, r.output)
+        msg = r.stderr.strip()
+        assert len(msg.splitlines()) == 1 and "is a matches file (1 pair, from elsd match)" in msg
+        assert f"elsd {command} does not write into it" in msg and "Traceback" not in r.output
+        assert out.read_bytes() == before  # untouched
+    with h5py.File(out, "r") as f:
+        assert list_pairs(f) == ["a.png/sub-b.jpg"] and f.attrs["created_by"] == "elsd match"
+
+
+def test_info_of_a_folder_says_so(runner, tmp_path):
+    r = runner.invoke(app, ["info", str(tmp_path)])
+    assert r.exit_code == 2 and "is a folder" in r.stderr and ".h5" in r.stderr
+    assert "no such file" not in r.stderr
+
+
+def test_info_shows_what_pairs_and_tracks_files_record(runner, feats, tmp_path):
+    """No "model None" row: a --pairs matches file records its model in settings, a
+    tracks file none (the row is left out)."""
+    from elsd_core.inference.tracking import write_tracks
+
+    (tmp_path / "p.txt").write_text("a.png sub/b.jpg\n")
+    pairs = tmp_path / "matches.h5"
+    runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats), "-o", str(pairs)])
+    tracks = tmp_path / "tracks.h5"
+    write_tracks(tracks, "clip.mp4", ["clip.mp4/000000", "clip.mp4/000001"], [np.arange(2), np.arange(2)],
+                 [(np.array([0, 1]), np.ones(2))], created_by="elsd match --track", features="f.h5")
+    for path, model in ((pairs, "random:tiny"), (tracks, None)):
+        r = runner.invoke(app, ["info", str(path)])
+        assert r.exit_code == 0, r.output
+        rows = {line.split()[0]: " ".join(line.split()[1:]) for line in r.stdout.splitlines() if line.strip()}
+        assert "None" not in rows.values(), rows
+        assert rows.get("model") == model and rows["pairs"] == "1"
+        assert json.loads(runner.invoke(app, ["info", str(path), "--json"]).stdout)["model"] == model
+
+
+def test_info_shows_the_lines_file_of_describe_lines(runner, folder, tmp_path, fast_args):
+    given = tmp_path / "other.h5"
+    with h5py.File(given, "w") as f:
+        f["a.png/lines"] = np.array([[[1, 2], [40, 30]]], np.float32)
+    out = tmp_path / "desc.h5"
+    r = runner.invoke(app, ["describe", str(folder / "a.png"), "--lines", str(given), "-o", str(out), *fast_args])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["info", str(out)])
+    assert "lines_from" in r.stdout and "other.h5" in r.stdout
+    assert json.loads(runner.invoke(app, ["info", str(out), "--json"]).stdout)["lines_from"] == "other.h5"

@@ -353,3 +353,27 @@ def test_first_compilation_is_announced(runner, folder, tmp_path, fast_args, mon
     monkeypatch.setattr(refine_kernels, "compiled_on_disk", lambda: False)
     r = run(runner, ["detect", str(folder), "-o", str(out), "--no-refine", "--overwrite", *fast_args])
     assert r.exit_code == 0 and "compiling" not in r.output
+
+
+def test_a_truncated_output_is_recovered_not_waited_for(runner, folder, tmp_path, fast_args, monkeypatch,
+                                                        caplog):
+    """HDF5's message for a file cut short names the superblock ("sblock->base_addr"),
+    which was taken for a file lock: 30 s of waiting, exit 2, nothing recovered. It is
+    kept as .damaged and the run starts a new file (docs/conventions.md)."""
+    import elsd_core.io.h5 as h5
+
+    monkeypatch.setattr(h5, "LOCK_WAIT_SECONDS", 1.0)
+    out = tmp_path / "lines.h5"
+    assert run(runner, ["detect", str(folder), "-r", "-o", str(out), *fast_args]).exit_code == 0
+    data = out.read_bytes()
+    out.write_bytes(data[: len(data) // 2])
+    r = run(runner, ["info", str(out)])  # reading says so, and moves nothing
+    assert r.exit_code == 2 and "is damaged (truncated file" in r.stderr and "another program" not in r.stderr
+    with caplog.at_level("WARNING"):
+        r = run(runner, ["detect", str(folder), "-r", "-o", str(out), *fast_args])
+    assert r.exit_code == 0, r.output
+    assert "3 images processed" in r.stdout and "another program" not in r.output
+    assert (tmp_path / "lines.h5.damaged").read_bytes() == data[: len(data) // 2]
+    assert any("was damaged" in m.getMessage() for m in caplog.records)
+    with h5py.File(out, "r") as f:
+        assert list_images(f) == ["a.png", "sub/b.jpg", "sub/deeper/c.png"]

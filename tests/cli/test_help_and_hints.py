@@ -78,3 +78,11 @@ def test_corrupt_png_gives_only_the_one_line_message(tmp_path, capfd):
     leaked = captured.err + captured.out
     assert "libpng" not in leaked and "[ERROR" not in leaked and "imdecode" not in leaked, leaked
     assert cv2.utils.logging.getLogLevel() == before  # restored after decoding
+
+
+def test_version(runner):
+    from elsd_core import __version__
+
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.stdout.strip() == f"elsd {__version__}"
+    assert "--version" in _help(runner, [])

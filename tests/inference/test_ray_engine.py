@@ -155,3 +155,16 @@ def test_killed_worker_leaves_a_valid_file_that_a_rerun_completes(runs):
         assert sorted(runs["left"]) == [k for k in h5_images(f) if k != "zz_die.png"]
     assert set(runs["left"].values()) == {(12, 2, 2)}  # every group in it complete
     assert runs["rerun"].exit_code == 1 and "1 images processed, 8 already in the file" in runs["rerun"].stdout
+
+
+def test_no_ray_for_a_matches_file(tmp_path):
+    """A run into a matches file is refused by open_run: Ray is not started for it."""
+    from elsd_core.data.images import ImageItem
+    from elsd_core.inference.ray_engine import _needs_ray
+    from elsd_core.io.h5 import ResultsFile
+
+    out = tmp_path / "matches.h5"
+    ResultsFile(out, settings={"cross_check": True}).write_pairs([("a.png", "b.png", np.zeros(2), np.ones(2))])
+    items = [ImageItem(path=tmp_path / "a.png", key="a.png")]
+    assert not _needs_ray(items, out, False, None, {"model": "random:tiny"})
+    assert _needs_ray(items, tmp_path / "new.h5", False, None, {"model": "random:tiny"})

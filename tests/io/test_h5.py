@@ -5,7 +5,7 @@ import pytest
 from elsd_core.io.h5 import (
     ResultsFile, ResultsFileError, check_output, colliding_pairs, has_image, list_images,
     list_pairs, pair_key, stored_pair,
-    read_features, read_file_attrs, read_matches, write_file_attrs, write_features,
+    read_features, read_file_attrs, read_matches, write_file_attrs, write_features, write_matches,
 )
 
 
@@ -227,3 +227,50 @@ def test_colliding_pairs():
     assert colliding_pairs(pairs) == [(("a/x.png", "b.png"), ("a-x.png", "b.png")),
                                       (("c.png", "d/e.png"), ("c.png", "d-e.png"))]
     assert colliding_pairs([("a.png", "b.png"), ("b.png", "a.png")]) == []
+
+
+def _two_image_file(path, other: str, lines_a=None):
+    """A file as `elsd match a.png OTHER -o PATH` writes it: both images, then the pair
+    (whose group "a.png/OTHER" lies inside the image group "a.png")."""
+    lines_a = np.arange(8, dtype=np.float32).reshape(2, 2, 2) if lines_a is None else lines_a
+    rf = ResultsFile(path, settings={"model": "m"})
+    rf.write_images([{"key": "a.png", "lines": lines_a, "scores": np.ones(2), "image_size": (8, 8)},
+                     {"key": other, "lines": np.ones((1, 2, 2)), "scores": np.ones(1), "image_size": (8, 8)}])
+    rf.write_pairs([("a.png", other, np.array([0, -1]), np.array([0.9, 0]))])
+    return rf
+
+
+def test_rewriting_an_image_keeps_the_pairs_nested_in_its_group(tmp_path):
+    rf = _two_image_file(tmp_path / "m.h5", "b.png")
+    rf.write_images([{"key": "a.png", "lines": np.zeros((3, 2, 2)), "scores": np.ones(3), "image_size": (8, 8)}])
+    with h5py.File(tmp_path / "m.h5", "r") as f:
+        assert list_pairs(f) == ["a.png/b.png"]
+        assert read_matches(f, "a.png", "b.png")[0].tolist() == [0, -1]
+        assert read_features(f, "a.png")["lines"].shape == (3, 2, 2)
+    with h5py.File(tmp_path / "m.h5", "a") as f:
+        write_matches(f, "a.png", "b.png", np.array([-1, -1]), np.zeros(2))
+        assert read_matches(f, "a.png", "b.png")[0].tolist() == [-1, -1]
+        assert list_images(f) == ["a.png", "b.png"]
+
+
+def test_a_truncated_file_is_damaged_not_open_in_another_program(tmp_path, monkeypatch):
+    """A truncated file's HDF5 message names the superblock ("sblock->base_addr"): not a
+    file lock, so there is nothing to wait for."""
+    import time
+
+    import elsd_core.io.h5 as h5
+
+    path = tmp_path / "r.h5"
+    _two_image_file(path, "b.png")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    monkeypatch.setattr(h5, "LOCK_WAIT_SECONDS", 0.5)
+    for mode in ("r", "a"):
+        with pytest.raises(h5.DamagedFileError, match="is damaged .truncated file") as e:
+            h5._open_once(path, mode)
+        assert "another program" not in str(e.value)
+    t = time.monotonic()
+    with pytest.raises(h5.DamagedFileError):
+        h5.open_results(path, "a")
+    assert time.monotonic() - t < 0.4  # not waited for
+    check_output(path)  # recovered when opened for writing: a usable output

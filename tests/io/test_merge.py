@@ -127,3 +127,36 @@ def test_other_settings_are_refused(made, tmp_path):
     merge_results(out, [parts[0]])
     with pytest.raises(MergeConflict):  # into an output of other settings
         merge_results(out, [five])
+
+
+def _two_image_file(path, other: str, lines_a):
+    """A file as `elsd match a.png OTHER -o PATH` writes it: both images, then the pair
+    (whose group "a.png/OTHER" lies inside the image group "a.png")."""
+    from elsd_core.io.h5 import ResultsFile
+
+    rf = ResultsFile(path, settings={"model": "m", "cross_check": True}, model="m")
+    rf.write_images([{"key": "a.png", "lines": lines_a, "scores": np.ones(2), "image_size": (8, 8)},
+                     {"key": other, "lines": np.ones((1, 2, 2)), "scores": np.ones(1), "image_size": (8, 8)}])
+    rf.write_pairs([("a.png", other, np.array([0, -1]), np.array([0.9, 0]))])
+
+
+def test_two_image_matches_files_sharing_an_image_merge(tmp_path):
+    """The image group "a.png" of `elsd match a.png b.png` holds the pair a.png/b.png, that
+    of `elsd match a.png c.png` the pair a.png/c.png: the image is the same (its lines
+    equal to float32 rounding), the pairs are groups of their own."""
+    from elsd_core.io.h5 import list_pairs, read_features, read_matches
+
+    lines = np.arange(8, dtype=np.float32).reshape(2, 2, 2) * 10
+    _two_image_file(tmp_path / "ab.h5", "b.png", lines)
+    _two_image_file(tmp_path / "ac.h5", "c.png", lines + 1e-6)
+    out = tmp_path / "merged.h5"
+    s = merge_results(out, [tmp_path / "ab.h5", tmp_path / "ac.h5"])
+    assert (s.images, s.pairs, s.duplicates) == (3, 2, 1)
+    with h5py.File(out, "r") as f:
+        assert h5_images(f) == ["a.png", "b.png", "c.png"]
+        assert list_pairs(f) == ["a.png/b.png", "a.png/c.png"]
+        assert read_matches(f, "a.png", "c.png")[0].tolist() == [0, -1]
+        np.testing.assert_array_equal(read_features(f, "a.png")["lines"], lines)
+    _two_image_file(tmp_path / "other.h5", "d.png", lines + 1)  # another a.png
+    with pytest.raises(MergeConflict, match="'a.png' differs"):
+        merge_results(tmp_path / "m2.h5", [tmp_path / "ab.h5", tmp_path / "other.h5"])

@@ -47,3 +47,41 @@ def test_salvage_keeps_every_complete_group_of_a_healthy_file(tmp_path):
     kept, found, backup = salvage(path)
     assert (kept, found) == (4, 4) and backup.name == "out.h5.damaged"
     assert ResultsFile(path).images == {f"img_{i:02d}.png" for i in range(4)}
+
+
+def test_a_truncated_file_is_kept_as_damaged_and_a_new_one_started(tmp_path, caplog, monkeypatch):
+    """HDF5 refuses a file cut short as a whole ("truncated file: ..."): no group can be
+    read, so the next ResultsFile keeps it as .damaged and starts a new file (not a wait
+    for a lock that nobody holds)."""
+    import elsd_core.io.h5 as h5
+
+    monkeypatch.setattr(h5, "LOCK_WAIT_SECONDS", 0.5)
+    path = tmp_path / "out.h5"
+    _write(path, 6)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) * 2 // 3])
+    with caplog.at_level("WARNING"):
+        rf = ResultsFile(path, settings={"model": "m"})
+    assert rf.images == set()
+    assert (tmp_path / "out.h5.damaged").read_bytes() == data[: len(data) * 2 // 3]  # kept as it was
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("was damaged (truncated file" in m and "out.h5.damaged" in m for m in msgs), msgs
+    assert not any("another program" in m for m in msgs)
+    rf.write_images([{"key": "x.png", "lines": np.ones((1, 2, 2)), "scores": [1.0], "image_size": (8, 8)}])
+    with h5py.File(path, "r") as f:
+        assert list_images(f) == ["x.png"]
+
+
+def test_salvage_of_a_file_that_cannot_be_opened_for_a_system_error_moves_nothing(tmp_path, monkeypatch):
+    from elsd_core.io.h5 import ResultsFileError
+
+    path = tmp_path / "out.h5"
+    _write(path, 2)
+
+    def locked(*args, **kwargs):
+        raise BlockingIOError(11, "Unable to synchronously open file (unable to lock file, errno = 11)")
+
+    monkeypatch.setattr(h5py, "File", locked)
+    with pytest.raises(ResultsFileError, match="cannot open"):
+        salvage(path)
+    assert path.is_file() and not (tmp_path / "out.h5.damaged").exists()
