@@ -81,26 +81,42 @@ def timing(methods, timing_images, repeats: int = 3) -> dict[str, list[list[floa
     return times
 
 
-def accuracy_rows(samples, methods, dataset: str = "york") -> list[dict]:
-    """sAP^5/10/15, sF^10 and lines per image of every method on labelled ``samples``."""
+def accuracy_rows(samples, methods, dataset: str = "york", bootstrap: int = 200) -> list[dict]:
+    """sAP^5/10/15, sF^10 and lines per image of every method on labelled ``samples``,
+    and the spread of sAP^10 over the images: its 5th and 95th percentiles over
+    ``bootstrap`` resamples of the images with replacement (the same resamples for every
+    method; ``sAP10_p5``, ``sAP10_p95``)."""
     from elsd_core.evaluation.detection import Method, evaluate
+    from elsd_core.evaluation.metrics.sap import SAPAccumulator
 
+    draws = np.random.default_rng(0).integers(0, len(samples), (bootstrap, len(samples)))
     rows = []
     for name, fn in methods:
-        counts = []
+        calls = []
 
-        def counted(img, fn=fn, counts=counts):
+        def recorded(img, fn=fn, calls=calls):
             lines, scores = fn(img)
-            counts.append(len(lines))
+            calls.append((lines, scores, (img.shape[1], img.shape[0])))
             return lines, scores
 
-        r = evaluate(samples, Method(name, name, counted), dataset, progress=False,
+        r = evaluate(samples, Method(name, name, recorded), dataset, progress=False,
                      heatmap=False)
-        rows.append({"method": name, **{k: round(r.metrics[k], 2) for k in
-                                        ("sAP5", "sAP10", "sAP15", "sF10")},
-                     # counts[0]: evaluate()'s untimed warm-up call on the first image
-                     "lines_per_image": round(float(np.mean(counts[1:])), 1),
-                     "images": r.n_images})
+        row = {"method": name, **{k: round(r.metrics[k], 2) for k in
+                                  ("sAP5", "sAP10", "sAP15", "sF10")},
+               # calls[0]: evaluate()'s untimed warm-up call on the first image
+               "lines_per_image": round(float(np.mean([len(c[0]) for c in calls[1:]])), 1),
+               "images": r.n_images}
+        if bootstrap and r.n_skipped == 0 and len(calls) == len(samples) + 1:
+            spread = []
+            for draw in draws:
+                acc = SAPAccumulator()
+                for i in draw:
+                    lines, scores, size = calls[1 + i]
+                    acc.add(lines, scores, np.asarray(samples[i].lines, np.float32), size)
+                spread.append(acc.compute()["sAP10"])
+            row.update(sAP10_p5=round(float(np.percentile(spread, 5)), 2),
+                       sAP10_p95=round(float(np.percentile(spread, 95)), 2))
+        rows.append(row)
     return rows
 
 
@@ -112,8 +128,10 @@ def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[di
     neighbours); and ``x_lsd``, the median over the images and rounds of the call's time
     over LSD's call on the same image in the same round (the closest pairs in time this
     script has; when LSD is among the methods)."""
-    times = timing(methods, timing_images, repeats)
     rows = accuracy_rows(samples, methods)
+    if repeats == 0:
+        return rows
+    times = timing(methods, timing_images, repeats)
     for row in rows:
         t = times[row["method"]]
         row.update(median_ms=round(float(np.median(t)), 1),
@@ -194,15 +212,15 @@ def main() -> None:
     ap.add_argument("--timing-images", type=int, default=20)
     ap.add_argument("--timing-rounds", type=int, default=3,
                     help="calls per timing image and method (more steady the medians on a "
-                         "noisy machine)")
+                         "noisy machine; 0: accuracy only, no timing)")
     ap.add_argument("--limit", type=int, default=None, help="at most this many images each")
     ap.add_argument("--photo-limit", type=int, default=30)
     ap.add_argument("--pairs-per-image", type=int, default=2)
     ap.add_argument("--max-side", type=int, default=512)
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--wireframe-form", action="append", default=[], metavar="DIR",
-                    help="also score detection on this Wireframe-form folder's labels (its "
-                         "train.json, e.g. teacher labels of held-out photos; repeatable)")
+                    help="also score detection on this Wireframe-form folder's test labels (its "
+                         "valid.json, e.g. teacher labels of held-out photos; repeatable)")
     ap.add_argument("--mlsd", action="append", default=[],
                     help="M-LSD weights (.pth or .tflite) to measure beside the others (repeatable)")
     ap.add_argument("--json", default=None, help="also write the results here")
@@ -236,7 +254,7 @@ def main() -> None:
                                     args.mlsd)
         out["detection_wireframe_form"] = [
             {"data": root, **row} for root in args.wireframe_form
-            for row in accuracy_rows(load_dataset("wireframe", root, "train")[:args.limit],
+            for row in accuracy_rows(load_dataset("wireframe", root, "test")[:args.limit],
                                      methods, "wireframe")]
         print_table("detection on the labels of Wireframe-form folders",
                     out["detection_wireframe_form"])

@@ -288,6 +288,20 @@ def refine_segments(image: np.ndarray, lines: np.ndarray, cfg: RefineConfig = Re
     return lines.astype(np.float32)
 
 
+def contrast_adapted(cfg: RefineConfig, grads: np.ndarray) -> RefineConfig:
+    """``cfg`` with the gradient thresholds of steps 4 and 5 lowered to
+    ``cfg.gradient_contrast`` x the ``cfg.gradient_percentile``-th percentile of the
+    image's gradient magnitude ``|d/dx| + |d/dy|`` where that is lower (``cfg`` itself when
+    ``gradient_contrast`` is 0). ``grads``: (H + 3, W + 3, 2) from :func:`image_gradients`."""
+    if cfg.gradient_contrast <= 0:
+        return cfg
+    g = _check_gradients(grads)
+    magnitude = np.abs(g[..., 0].astype(np.float32)) + np.abs(g[..., 1].astype(np.float32))
+    level = cfg.gradient_contrast * float(np.percentile(magnitude, cfg.gradient_percentile))
+    return dataclasses.replace(cfg, score_gradient=min(cfg.score_gradient, level),
+                               nfa_gradient=min(cfg.nfa_gradient, level))
+
+
 def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
     """Keep-mask of segments that do not duplicate a higher-ranked one.
 
@@ -412,6 +426,7 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
         image = cv2.resize(image, frame, interpolation=cv2.INTER_AREA)
         lines = rescale_segments(lines, (w, h), frame).astype(np.float32)
     grads = image_gradients(image)
+    cfg = contrast_adapted(cfg, grads)
     lines, kept = refine_passes(lines, grads, cfg, drop_duplicates=True)
     lines, keep = clip_lines(lines, frame, min_length=1.0)
     scores = np.asarray(scores)[kept][keep]

@@ -232,7 +232,7 @@ def _mbv2(config) -> nn.Module:
     _stride4("mbv2", config)
     from elsd_core.model.mobilenet import MobileNetV2Backbone
 
-    return MobileNetV2Backbone(config.feature_channels)
+    return MobileNetV2Backbone(config.feature_channels, maps=config.mlsd_maps)
 
 
 BACKBONES = {"resnet34": _resnet34, "hourglass": _hourglass, "tiny": _tiny, "mbv2": _mbv2}

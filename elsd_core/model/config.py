@@ -60,6 +60,12 @@ class RefineConfig:
     nfa_log_p: float = 0.0
     nfa_align_deg: float = 11.25
     nfa_gradient: float = 64.0
+    # Contrast-adaptive tests (0: off): steps 4 and 5 use min(score_gradient or
+    # nfa_gradient, gradient_contrast x the image's gradient_percentile-th percentile of
+    # the gradient magnitude |d/dx| + |d/dy|), so that a dim or low-contrast image keeps
+    # its faint structure while a sharp one keeps the fixed thresholds.
+    gradient_contrast: float = 0.0
+    gradient_percentile: float = 90.0
     max_side: int = 640  # px: larger images are refined reduced to this longer side (0: never)
     duplicate_distance: float = 4.0  # px: drop a refined segment this close to a better one
     merge_gap: float = 0.0  # px: merge collinear pieces this far apart (elsd_core.inference.collinear; 0: off)
@@ -115,6 +121,9 @@ class ModelConfig:
     hourglass_stacks: int = 2
     hourglass_depth: int = 4
     tiny_widths: tuple[int, ...] = (16, 32, 64, 96)
+    # mbv2: append the M-LSD decoder's 16 output maps (line centres, displacements to the
+    # endpoints, ...) to its 64 feature channels (feature_channels 80 keeps them as they are).
+    mlsd_maps: bool = False
     decode: DecodeConfig = field(default_factory=DecodeConfig)
 
     @property

@@ -138,17 +138,23 @@ class MLSDDecoder(nn.Module):
 
 
 class MobileNetV2Backbone(nn.Module):
-    """ELSD's ``mbv2`` backbone: the encoder and the M-LSD decoder without its output
-    layer. (B, 3, S, S) -> (B, out_channels, S/4, S/4) (a 1x1 projection when
-    ``out_channels`` is not 64)."""
+    """ELSD's ``mbv2`` backbone: the encoder and the M-LSD decoder, without its output
+    layer, or (``maps``) with it, its 16 maps appended to the 64 feature channels.
+    (B, 3, S, S) -> (B, out_channels, S/4, S/4) (a 1x1 projection when ``out_channels``
+    is not 64, or 80 with ``maps``)."""
 
-    def __init__(self, out_channels: int = 64) -> None:
+    MAPS = 16
+
+    def __init__(self, out_channels: int = 64, maps: bool = False) -> None:
         super().__init__()
         self.encoder = MobileNetV2Encoder()
-        self.decoder = MLSDDecoder(head=False)
-        self.project = (None if out_channels == MLSDDecoder.CHANNELS else
-                        _conv_bn_relu(MLSDDecoder.CHANNELS, out_channels, 1))
+        self.decoder = MLSDDecoder(head=maps)
+        self.maps = maps
+        width = MLSDDecoder.CHANNELS + (self.MAPS if maps else 0)
+        self.project = None if out_channels == width else _conv_bn_relu(width, out_channels, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        feat, _ = self.decoder(self.encoder(x))
+        feat, maps = self.decoder(self.encoder(x))
+        if self.maps:
+            feat = torch.cat((feat, maps), 1)
         return feat if self.project is None else self.project(feat)

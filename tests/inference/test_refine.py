@@ -327,3 +327,28 @@ def test_refine_pass_is_position_then_endpoints(box_image):
     want = refine.refine_endpoints(refine.refine_position(lines, grads, wide), grads, CFG)
     np.testing.assert_array_equal(refine.refine_pass(lines, grads, CFG, wide), want)
     assert not np.array_equal(want, lines)
+
+
+def test_contrast_adapted_lowers_the_gradient_tests_to_the_image_percentile():
+    from elsd_core.inference.refine import contrast_adapted
+
+    grads = np.zeros((13, 13, 2), np.int16)
+    grads[1:11, 1:11, 0] = np.arange(100).reshape(10, 10)  # |d/dx| 0..99, d/dy 0
+    cfg = dataclasses.replace(CFG, gradient_contrast=0.5, gradient_percentile=100.0)
+    out = contrast_adapted(cfg, grads)
+    assert (out.score_gradient, out.nfa_gradient) == (48.0, 49.5)  # min(48, 49.5), min(64, 49.5)
+    assert contrast_adapted(CFG, grads) is CFG  # 0: the fixed tests
+
+
+def test_contrast_adaptive_tests_keep_a_faint_edge(box_image):
+    from elsd_core.inference.refine import refine_detections
+
+    faint = np.dstack([(box_image.astype(np.int16) - 40) // 10 + 60] * 3).astype(np.uint8)
+    lines = np.array([[[120.0, 149.5], [280.0, 149.5]]], np.float32)  # the top edge
+    cfg = dataclasses.replace(CFG, passes=0, nfa_log_p=5.0)
+    assert len(refine_detections(faint, lines, np.array([0.5]), cfg)[0]) == 0
+    adaptive = dataclasses.replace(cfg, gradient_contrast=1.0)
+    assert len(refine_detections(faint, lines, np.array([0.5]), adaptive)[0]) == 1
+    # on the sharp original the fixed test already passes and the adapted one agrees
+    sharp = np.dstack([box_image] * 3)
+    assert len(refine_detections(sharp, lines, np.array([0.5]), adaptive)[0]) == 1

@@ -126,6 +126,18 @@ def test_init_backbone_copies_the_encoder_and_decoder(fake_weights):
         init_backbone_from_mlsd(ELSD(preset("tiny")), path)
 
 
+def test_init_backbone_with_maps_appends_the_teachers_maps(fake_weights):
+    path, teacher = fake_weights
+    student = ELSD(preset("mbv2", mlsd_maps=True, feature_channels=80)).eval()
+    n = init_backbone_from_mlsd(student, path)
+    assert n == len([k for k in teacher.state_dict() if not k.startswith("upsample.")])
+    x = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        feat, maps = teacher.decoder(teacher.encoder(x))
+        torch.testing.assert_close(student.backbone(x), torch.cat((feat, maps), 1))
+        assert student(x)["mid_logits"].shape[-2:] == (32, 32)
+
+
 @pytest.mark.skipif(not (WEIGHTS / "mlsd_tiny_512_retrained.pth").is_file(),
                     reason="M-LSD's public weights are not here (set ELSD_MLSD_WEIGHTS)")
 def test_public_pth_finds_the_edges_of_a_drawn_box():
