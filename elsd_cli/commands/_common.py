@@ -46,13 +46,10 @@ ModelOpt = Annotated[
     typer.Option(
         "--model", "-m",
         help=("Bundled model name, checkpoint path, or random:<preset> (untrained, for "
-              "tests). Bundled: default (input 512, every line checked by LSD's "
-              "a-contrario test: more accurate and more repeatable lines than OpenCV LSD, "
-              "and faster than LSD in most runs on a 2-core CPU; also called accurate) and fast (the same "
-              "network at input 448 without the test: about a quarter faster than default, less "
-              "repeatable than LSD); thorough is default with 6 refinement passes at lower "
-              "thresholds (more accurate and repeatable, about 10 % slower than default; "
-              "docs/model-card.md)."),
+              "tests). Bundled, all the same network: default (input 512, every line "
+              "checked by LSD's a-contrario test; also called accurate), fast (input 448, "
+              "without the test) and thorough (default with 6 refinement passes at lower "
+              "thresholds). Accuracy and speed of each: docs/model-card.md."),
     ),
 ]
 DeviceOpt = Annotated[str, typer.Option(help="auto (cuda if available), cpu, cuda or cuda:N.")]

@@ -7,14 +7,14 @@ segments in NumPy with ``cv2.remap``, the bundled model's 4 passes took 34.9 ms 
 photo inside ``Detector`` on the development CPU; these loops gave the same lines in 26.2
 ms on one thread and 20.3 ms split over two (docs/model-card.md): they make no large
 temporaries and stop each endpoint's walk at its first gap instead of sampling the whole
-search range. Session 10 made them faster again, with the same lines: the bilinear
+search range. Further savings with the same lines: the bilinear
 sample (:func:`_gradient_at`: a conditional and a ``min`` as clamps, two-step
 interpolation, instead of ``min(max(...))`` and four corner weights) took the position
 search from 11.8 to 8.8 us per segment on one thread, inlining the sample into the loops
 (``inline="always"``) the endpoint search from 7.7 to 6.0 us, and medians sorted in a
 scratch array instead of a new one a little more (10 York photos x 7-9, interleaved;
 docs/model-card.md). The inlining makes the first compilation longer (about 30 s).
-Session 16 read the four neighbours' values one by one at unsigned indices (no
+The four neighbours' values are read one by one at unsigned indices (no
 negative-index code per read): the passes 3.5-4.6 % faster on one thread, the same
 values; and steps 4 and 5 take their shares from one sampling (:func:`support_shares`).
 

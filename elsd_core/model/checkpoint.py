@@ -85,7 +85,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu"):
 
 BUNDLED_ALIASES = {"accurate": "default"}
 """Other names of bundled models: ``accurate`` was the name of the default model's
-decoding (input 512, a-contrario test) before it became the default (session 14)."""
+decoding (input 512, a-contrario test) before it became the default (0.1.0, 2026-12-17)."""
 
 
 def resolve_model(name: str | Path) -> Path:

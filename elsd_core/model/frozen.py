@@ -3,7 +3,7 @@
 ``torch.jit.trace`` + ``torch.jit.freeze`` fold the weights into the graph as constants and
 run it without the eager network's Python overhead per layer. (With torch 2.13 the frozen
 graph of the bundled model still runs each ReLU and addition as its own operation after
-its convolution: 29 convolutions, 26 ReLUs; session 15 checked. On the CPU ``Detector``
+its convolution: 29 convolutions, 26 ReLUs. On the CPU ``Detector``
 therefore freezes a copy rewritten by :mod:`elsd_core.model.onednn`, whose convolutions
 take them as oneDNN post-ops.) On the 2-core development
 CPU this runs the ``tiny`` network in about three quarters of the eager time

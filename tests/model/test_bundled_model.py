@@ -31,7 +31,7 @@ def fast():
 
 def test_bundled_model_config(detector):
     """The default model: model v8's network at input 512 with the a-contrario test
-    (called ``accurate`` in sessions 11-13, and still by that name)."""
+    (also selected by its former name, ``accurate``)."""
     c, r = detector.config, detector.config.decode.refine
     assert c.name == "tiny" and c.keep_aspect and c.length_norm == 128
     assert c.input_size == 512 and c.input_shape(640, 480) == (512, 384)
@@ -45,7 +45,7 @@ def test_bundled_model_config(detector):
 
 def test_fast_model_is_the_default_network_at_448_without_the_a_contrario_test(detector,
                                                                                fast):
-    """Model v8's own decoding (the default model of sessions 8-13)."""
+    """Model v8's own decoding (the default model before 2026-12-17)."""
     c, r = fast.config, fast.config.decode.refine
     assert c.input_size == 448 and c.input_shape(640, 480) == (448, 320) and c.keep_aspect
     assert r.enabled and r.passes == 4 and c.decode.threshold == 0.14
@@ -56,7 +56,7 @@ def test_fast_model_is_the_default_network_at_448_without_the_a_contrario_test(d
 
 
 def test_thorough_model_is_the_default_with_six_passes_at_lower_thresholds(detector):
-    """Session 16's third model: the default's network, input and a-contrario test, with 6
+    """The third model: the default's network, input and a-contrario test, with 6
     refinement passes instead of 4 and the network threshold and min score at 0.08."""
     thorough = Detector("thorough", device="cpu")
     c, r = thorough.config, thorough.config.decode.refine
@@ -75,7 +75,7 @@ def test_thorough_model_is_the_default_with_six_passes_at_lower_thresholds(detec
 @pytest.mark.parametrize("name", ["detector", "fast"])
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
 def test_bundled_model_finds_the_edges_of_the_examples(name, path, request):
-    """The default model (session 11's ``accurate``): 33-238 lines per example, 90-93 % of
+    """The default model (formerly ``accurate``): 33-238 lines per example, 90-93 % of
     their length on LSD segments (within 2 px and 5 degrees), median length 30-115 px. The
     fast model (model v8's decoding): 36-158 lines, 76-93 %, median length 29-49 px (v7:
     34-162 lines, 76-85 %; v6: 34-159 lines, 76-87 %; v5: 53-303 lines, 79-89 %). A broken
