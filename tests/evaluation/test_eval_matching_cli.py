@@ -51,6 +51,14 @@ def test_lbd_on_scannet_writes_json_and_plots(data, tmp_path):
     assert all(p["n_lines0"] == 60 and p["n_lines1"] == 60 for p in s["pairs"])
     assert s["n_gt"] > 0 and 0 <= s["precision"] <= 100 and 0 <= s["recall"] <= 100
     assert s["n_pred"] == sum(p["n_pred"] for p in s["pairs"])
+    # pooled and per-pair values recomputed from the counts: correct / predicted, correct / GT
+    n_correct, n_pred, n_gt = (sum(p[k] for p in s["pairs"]) for k in ("n_correct", "n_pred", "n_gt"))
+    assert (s["n_correct"], s["n_gt"]) == (n_correct, n_gt)
+    assert s["precision"] == pytest.approx(100 * n_correct / n_pred, abs=0.006)
+    assert s["recall"] == pytest.approx(100 * n_correct / n_gt, abs=0.006)
+    for p in s["pairs"]:
+        assert p["precision"] == pytest.approx(100 * p["n_correct"] / max(p["n_pred"], 1), abs=0.006)
+        assert p["recall"] == pytest.approx(100 * p["n_correct"] / max(p["n_gt"], 1), abs=0.006)
     assert len(list(plots.glob("*.png"))) == 4
     # the selected pairs were written; a second run reads them and gives the same numbers
     assert len(pairs.read_text().splitlines()) == 4

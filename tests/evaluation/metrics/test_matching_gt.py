@@ -290,3 +290,23 @@ def test_average_precision_sorts_by_score():
     # pooled ranking: wrong .9, correct .5, correct .1 with 3 GT: precision 2/3 from recall
     # 0 to 2/3 -> 4/9 (in file order correct, wrong, correct it would be 5/9)
     assert pool_pairs([a, b])["ap"] == pytest.approx(4 / 9)
+
+
+def test_precision_over_predictions_recall_over_gt():
+    """4 counted predictions, 1 correct, 2 GT correspondences: P = 1/4, R = 1/2, F = 1/3."""
+    gt0 = np.array([0, 1, UNMATCHED, UNMATCHED, UNMATCHED])
+    gt1 = np.array([0, 1, UNMATCHED, UNMATCHED])
+    m = np.array([0, 2, 3, 1, -1])  # correct, wrong, wrong, wrong, none
+    r = score_pair(m, np.array([0.9, 0.8, 0.7, 0.6, 0.5]), gt0, gt1)
+    assert (r["n_pred"], r["n_correct"], r["n_gt"]) == (4, 1, 2)
+    p = pool_pairs([r])
+    assert p["precision"] == pytest.approx(0.25) and p["recall"] == pytest.approx(0.5)
+    assert p["f_score"] == pytest.approx(2 * 0.25 * 0.5 / 0.75)
+    # the CLI's per-pair row, in percent
+    from elsd_core.evaluation.matching import _row
+
+    class _S:
+        name0, name1, info = "a", "b", {}
+
+    row = _row(_S(), {"lines": np.zeros((5, 2, 2))}, {"lines": np.zeros((4, 2, 2))}, r)
+    assert (row["precision"], row["recall"], row["f_score"]) == (25.0, 50.0, 33.33)
