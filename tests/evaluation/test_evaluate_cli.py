@@ -195,3 +195,35 @@ def test_eval_mlsd_runs_with_weights_and_refuses_bad_options(dataset, tmp_path):
         res = runner.invoke(app, [*base, *args])
         assert res.exit_code == 2, (args, res.output)
         assert message in res.output, (args, res.output)
+
+
+def test_eval_scales_a_wide_image_by_width_and_height(tmp_path, monkeypatch):
+    """A 64x32 (w x h) image: the 128 frame scales x by 2 and y by 4. Two GT lines, two
+    predictions: the surer one 0.5 px off in y (squared distance 2 * (0.5 * 4)^2 = 8), the
+    other 0.5 px off in x (2 * (0.5 * 2)^2 = 2). At sAP5 only the second is a hit, ranked
+    after a miss: AP = 0.5 * 1/2 = 25; at 10 and 15 both are hits: 100. With w and h
+    swapped the first would be the hit (sAP5 = 50)."""
+    from elsd_core.evaluation import detection
+
+    root = tmp_path / "wide"
+    (root / "images").mkdir(parents=True)
+    img = np.full((32, 64, 3), 30, np.uint8)
+    cv2.imwrite(str(root / "images" / "0.png"), img)
+    gt = [[8.0, 8.0, 56.0, 8.0], [40.0, 4.0, 40.0, 28.0]]
+    (root / "valid.json").write_text(json.dumps([{"filename": "0.png", "lines": gt}]))
+
+    def fn(rgb):
+        assert rgb.shape[:2] == (32, 64)
+        lines = np.array([[[8, 8.5], [56, 8.5]], [[40.5, 4], [40.5, 28]]], np.float32)
+        return lines, np.array([0.9, 0.8], np.float32)
+
+    monkeypatch.setitem(detection.METHODS, "lsd", lambda *a: detection.Method("lsd", "fake", fn))
+    out, cache = tmp_path / "r.json", tmp_path / "pred.h5"
+    args = ["eval", "--dataset", "synthetic", "--data-root", str(root), "--method", "lsd",
+            "--json", str(out), "--cache", str(cache), "--sap-only"]
+    for _ in range(2):  # run, then re-scored from the cache
+        res = runner.invoke(app, args)
+        assert res.exit_code == 0, res.output
+        rec = json.loads(out.read_text())
+        assert (rec["sAP5"], rec["sAP10"], rec["sAP15"]) == pytest.approx((25.0, 100.0, 100.0))
+        assert rec["msAP"] == pytest.approx(75.0)
