@@ -47,6 +47,7 @@ def test_refine_leaves_segments_with_nan_or_far_outside_alone(box_image):
     lines = np.array([[[np.nan, 151.0], [270.0, 153.0]], [[-1e9, 5.0], [1e9, 7.0]]])
     out = refine_segments(box_image, lines, dataclasses.replace(CFG, passes=2))
     assert np.isnan(out[0]).any() and np.isfinite(out[1]).all()
+    np.testing.assert_array_equal(out[1], lines[1].astype(np.float32))  # no support: unchanged
 
 
 def test_refine_with_precomputed_gradients_is_the_same(box_image):
@@ -327,3 +328,19 @@ def test_refine_pass_is_position_then_endpoints(box_image):
     want = refine.refine_endpoints(refine.refine_position(lines, grads, wide), grads, CFG)
     np.testing.assert_array_equal(refine.refine_pass(lines, grads, CFG, wide), want)
     assert not np.array_equal(want, lines)
+
+
+def test_a_contrario_counts_nine_tenths_of_the_length():
+    """n = round(0.9 L) points, k = round(share x n) aligned; with p = 11.25 / 180 = 1/16
+    and 10 ** -5: 18 of 90 is likelier than that by chance (P[Bin(90, 1/16) >= 18] =
+    1.02e-5), 19 of 90 is not; 20 of 100 (n = L) would be."""
+    from scipy.special import bdtrc
+
+    from elsd_core.inference.refine import aligned_counts, significant
+
+    n, k = aligned_counts(np.array([1.0, 0.5, 0.2, 0.0]), np.array([10.0, 100.0, 100.0, 0.4]))
+    assert n.tolist() == [9, 90, 90, 1] and k.tolist() == [9, 45, 18, 0]
+    assert bdtrc(17, 90, 1 / 16) > 1e-5 > bdtrc(18, 90, 1 / 16) and bdtrc(19, 100, 1 / 16) < 1e-5
+    lines = np.array([[[0.0, 0.0], [100.0, 0.0]]] * 2, np.float32)
+    cfg = RefineConfig(nfa_log_p=5.0, nfa_align_deg=11.25)
+    assert significant(lines, None, cfg, share=np.array([0.2, 0.21])).tolist() == [False, True]

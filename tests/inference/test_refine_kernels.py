@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import torch
 import pytest
@@ -180,3 +182,66 @@ def test_still_moving_is_the_numpy_test():
         got = still_moving(new, old, cfg.settle, cfg.extend, cfg.min_extend, cfg.end_samples)
         np.testing.assert_array_equal(got, want)
     assert 0 < still_moving(cases[0], old, 1.0, 0.6, 6.0, 48).sum() < len(old)
+
+
+def _rows(values: dict, width: int = 48, height: int = 24, columns=slice(None)) -> np.ndarray:
+    """A float32 padded gradient with d/dy = ``values[y]`` on row y (over ``columns``)."""
+    gx = np.zeros((height, width), np.float32)
+    gy = np.zeros((height, width), np.float32)
+    for y, v in values.items():
+        gy[y, columns] = v
+    return padded_gradients(gx, gy)
+
+
+def test_position_peak_is_sub_pixel_in_steps_of_radius_step():
+    """Rows 10, 11, 12 have d/dy = 60, 100, 80; from a segment on y = 10 the offsets
+    -3..3 in steps of 0.5 sample (bilinearly) 60, 80, 100, 90, 80 at y = 10 .. 12. The
+    peak is at offset 1 with neighbours 80 and 90: the parabola's vertex lies
+    0.5 (80 - 90) / (80 - 200 + 90) = 1/6 of a step beyond, a step being 0.5 px:
+    y = 11 + 1/12."""
+    from elsd_core.inference.refine import refine_position
+    from elsd_core.model.config import RefineConfig
+
+    g = _rows({10: 60.0, 11: 100.0, 12: 80.0})
+    lines = np.array([[[4.0, 10.0], [40.0, 10.0]]], np.float32)
+    cfg = RefineConfig(enabled=True, radius=3.0, radius_step=0.5)
+    out = refine_position(lines, g, cfg)
+    np.testing.assert_allclose(out[0], [[4.0, 11 + 1 / 12], [40.0, 11 + 1 / 12]], atol=1e-4)
+    # with steps of 1 px the neighbours are 60 and 80: 0.5 (60 - 80) / (60 - 200 + 80) = 1/6 px
+    out = refine_position(lines, g, dataclasses.replace(cfg, radius_step=1.0))
+    np.testing.assert_allclose(out[0], [[4.0, 11 + 1 / 6], [40.0, 11 + 1 / 6]], atol=1e-4)
+
+
+def test_position_fit_leaves_out_points_off_the_median_offset():
+    """An edge on row 10 for x < 30 and a stronger one on row 12 from x = 30 on. From a
+    segment on y = 10.5, 12 of its 16 points find row 10 (offset -0.5) and 4 find row 12
+    (offset 1.5, 2 px from the median): the fit through the 12 is y = 10."""
+    from elsd_core.inference.refine import refine_position
+    from elsd_core.model.config import RefineConfig
+
+    gx = np.zeros((24, 48), np.float32)
+    gy = np.zeros((24, 48), np.float32)
+    gy[10, :30] = 100.0
+    gy[12, 30:] = 150.0
+    g = padded_gradients(gx, gy)
+    lines = np.array([[[0.0, 10.5], [40.0, 10.5]]], np.float32)
+    out = refine_position(lines, g, RefineConfig(enabled=True, samples=16, radius=3.0,
+                                                 radius_step=0.5, max_turn_deg=10.0))
+    np.testing.assert_allclose(out[0], [[0.0, 10.0], [40.0, 10.0]], atol=1e-4)
+
+
+def test_endpoint_search_reaches_at_least_min_extend():
+    """A 4 px segment on an edge from x = 2 to 40: with extend 0.5 its search would reach
+    2 px; min_extend 6 makes it 6 px (13 samples, 1 px apart), so both endpoints move out
+    by 6 px."""
+    from elsd_core.inference.refine import refine_endpoints
+    from elsd_core.model.config import RefineConfig
+
+    g = _rows({5: 100.0}, columns=slice(2, 41))
+    lines = np.array([[[12.0, 5.0], [16.0, 5.0]]], np.float32)
+    cfg = RefineConfig(enabled=True, extend=0.5, min_extend=6.0, end_samples=13, gap=3)
+    np.testing.assert_allclose(refine_endpoints(lines, g, cfg)[0], [[6.0, 5.0], [22.0, 5.0]], atol=1e-5)
+    # a long one reaches extend x length: 20 px -> 10 px (21 samples)
+    lines = np.array([[[12.0, 5.0], [32.0, 5.0]]], np.float32)
+    cfg = dataclasses.replace(cfg, end_samples=21)
+    np.testing.assert_allclose(refine_endpoints(lines, g, cfg)[0], [[2.0, 5.0], [40.0, 5.0]], atol=1e-5)
