@@ -131,3 +131,38 @@ def test_min_score_and_the_default_matcher():
     m, _ = link_frames({"descriptors": d0, "lines": lines}, {"descriptors": d1, "lines": lines},
                        min_score=0.6, max_displacement=5)
     assert m.tolist() == [0, 1, -1]
+
+
+RATIOS = [0.70, 0.79, 0.798, 0.802, 0.81, 0.90]
+
+
+def ratio_descriptors():
+    """Line i of image 0 is e_{2i}; image 1 holds, in the plane of e_{2i} and e_{2i+1}, a
+    nearest candidate at angle a_i and a second at 60 degrees (chord 2 sin 30 = 1), so the
+    distance ratio is 2 sin(a_i / 2) = RATIOS[i]."""
+    n = len(RATIOS)
+    d0 = np.zeros((n, 2 * n), np.float32)
+    d1 = np.zeros((2 * n, 2 * n), np.float32)
+    for i, r in enumerate(RATIOS):
+        a, b = 2 * np.arcsin(r / 2), np.pi / 3
+        d0[i, 2 * i] = 1
+        d1[2 * i, 2 * i:2 * i + 2] = np.cos(a), np.sin(a)
+        d1[2 * i + 1, 2 * i:2 * i + 2] = np.cos(b), -np.sin(b)
+    return d0, d1
+
+
+@pytest.mark.parametrize("as_torch", [False, True])
+@pytest.mark.parametrize("cross_check", [False, True])
+def test_ratio_test_at_the_threshold(as_torch, cross_check):
+    """Ratios just below 0.8 pass, just above it fail, on numpy and torch alike."""
+    d0, d1 = ratio_descriptors()
+    if as_torch:
+        d0, d1 = torch.from_numpy(d0), torch.from_numpy(d1)
+    m, s = match_nn(d0, d1, cross_check=cross_check, ratio=0.8)
+    m, s = np.asarray(m), np.asarray(s)
+    expected = [2 * i if r < 0.8 else -1 for i, r in enumerate(RATIOS)]
+    assert m.tolist() == expected
+    cos_a = 1 - np.array(RATIOS) ** 2 / 2  # chord r: cos a = 1 - r^2 / 2
+    np.testing.assert_allclose(s, np.where(np.array(expected) >= 0, cos_a, 0), atol=1e-6)
+    m, _ = match_nn(d0, d1, cross_check=cross_check)  # no ratio test: all matched
+    assert np.asarray(m).tolist() == [2 * i for i in range(len(RATIOS))]
