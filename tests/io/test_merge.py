@@ -160,3 +160,75 @@ def test_two_image_matches_files_sharing_an_image_merge(tmp_path):
     _two_image_file(tmp_path / "other.h5", "d.png", lines + 1)  # another a.png
     with pytest.raises(MergeConflict, match="'a.png' differs"):
         merge_results(tmp_path / "m2.h5", [tmp_path / "ab.h5", tmp_path / "other.h5"])
+
+
+def _one_image_file(path, lines, key="a.png"):
+    """A results file holding one image ``key`` with ``lines`` (N, 2, 2)."""
+    from elsd_core.io.h5 import ResultsFile
+
+    rf = ResultsFile(path, settings={"model": "m"}, model="m")
+    rf.write_images([{"key": key, "lines": np.asarray(lines, np.float32),
+                      "scores": np.ones(len(lines), np.float32), "image_size": (8, 8)}])
+
+
+LINES = np.array([[[1.0, 1.0], [2.0, 1.0]], [[1.0, 2.0], [1.0, 1.5]]], np.float32)
+
+
+@pytest.mark.parametrize("delta, same", [(0.0, True), (4e-6, True), (1e-4, False), (0.05, False)])
+def test_duplicates_equal_to_float32_rounding_only(tmp_path, delta, same):
+    """Values near 1 agree within 1e-5 + 1e-5 x 1 = 2e-5: 4e-6 apart they are one image,
+    1e-4 or 0.05 apart a conflict."""
+    from elsd_core.io.merge import same_values
+
+    assert same_values(LINES, LINES + delta) is same
+    _one_image_file(tmp_path / "p1.h5", LINES)
+    _one_image_file(tmp_path / "p2.h5", LINES + delta)
+    out = tmp_path / "out.h5"
+    if same:
+        assert merge_results(out, [tmp_path / "p1.h5", tmp_path / "p2.h5"]).duplicates == 1
+    else:
+        with pytest.raises(MergeConflict, match="'a.png' differs"):
+            merge_results(out, [tmp_path / "p1.h5", tmp_path / "p2.h5"])
+        assert not out.exists()
+
+
+def test_a_part_conflicting_with_the_output_is_refused(tmp_path):
+    """The output holds a.png; a part with another a.png is refused and the output kept."""
+    from elsd_core.io.h5 import read_features
+
+    out = tmp_path / "out.h5"
+    _one_image_file(tmp_path / "p1.h5", LINES)
+    _one_image_file(tmp_path / "p2.h5", LINES + 1, key="a.png")
+    _one_image_file(tmp_path / "p3.h5", LINES, key="b.png")
+    merge_results(out, [tmp_path / "p1.h5"])
+    with pytest.raises(MergeConflict, match="'a.png' differs"):
+        merge_results(out, [tmp_path / "p2.h5", tmp_path / "p3.h5"])
+    with h5py.File(out, "r") as f:
+        assert h5_images(f) == ["a.png"]
+        np.testing.assert_array_equal(read_features(f, "a.png")["lines"], LINES)
+
+
+def test_groups_are_copied_with_their_marker_last(tmp_path, monkeypatch):
+    """Each group's datasets are copied with ``lines`` (image) and ``matches0`` (pair)
+    after all the others: a merge killed in between leaves the group unlisted."""
+    from elsd_core.io.h5 import list_pairs
+
+    _two_image_file(tmp_path / "ab.h5", "b.png", LINES)
+    copied = []
+    real_copy = h5py.Group.copy
+
+    def recording_copy(self, source, dest, name=None, **kw):
+        copied.append((dest.name.strip("/"), name))
+        return real_copy(self, source, dest, name=name, **kw)
+
+    monkeypatch.setattr(h5py.Group, "copy", recording_copy)
+    merge_results(tmp_path / "out.h5", [tmp_path / "ab.h5"])
+    groups = {}
+    for g, name in copied:
+        groups.setdefault(g, []).append(name)
+    assert set(groups) == {"a.png", "b.png", "a.png/b.png"}
+    for g, names in groups.items():
+        marker = "matches0" if "/" in g else "lines"
+        assert names[-1] == marker and names.count(marker) == 1 and len(names) > 1, (g, names)
+    with h5py.File(tmp_path / "out.h5", "r") as f:
+        assert h5_images(f) == ["a.png", "b.png"] and list_pairs(f) == ["a.png/b.png"]
