@@ -168,3 +168,52 @@ def test_no_ray_for_a_matches_file(tmp_path):
     items = [ImageItem(path=tmp_path / "a.png", key="a.png")]
     assert not _needs_ray(items, out, False, None, {"model": "random:tiny"})
     assert _needs_ray(items, tmp_path / "new.h5", False, None, {"model": "random:tiny"})
+
+
+def test_the_driver_writes_each_batch_as_it_comes(tmp_path, monkeypatch):
+    """The driver's loop (_run_on_ray) with Ray's dataset replaced by batches of 2 run
+    in-process through _Worker: before each batch is handed over, the file already holds
+    the batches before it; a crash at the third batch leaves the first two in the file."""
+    from types import SimpleNamespace
+
+    from elsd_core.data.images import ImageItem
+    from elsd_core.inference import ray_engine
+    from elsd_core.inference.pipeline import open_run
+
+    paths = [tmp_path / "imgs" / f"im{i}.png" for i in range(6)]
+    for i, p in enumerate(paths):
+        write_scene(p, 40, 32, seed=i)
+    items = [ImageItem(p.name, p) for p in paths]
+    keys = [p.name for p in paths]
+    out = tmp_path / "out.h5"
+    seen_before = []
+
+    class Crash(Exception):
+        pass
+
+    class Batches:
+        def __init__(self, rows, constructor):
+            self.rows, self.worker = rows, ray_engine._Worker(**constructor)
+
+        def iter_batches(self, batch_size=None, batch_format="numpy"):
+            for n, i in enumerate(range(0, len(self.rows), 2)):
+                with h5py.File(out, "r") as f:
+                    seen_before.append(h5_images(f))
+                if n == 2:
+                    raise Crash("the driver died")
+                rows = self.rows[i:i + 2]
+                yield self.worker({k: np.array([r[k] for r in rows], dtype=object)
+                                   for k in ("key", "path", "stored")})
+
+    monkeypatch.setattr(ray_engine, "_dataset", lambda ray, rows, *a: Batches(rows, a[-2]))
+    monkeypatch.setattr(ray_engine, "_plan_workers", lambda *a, **k: (1, 0))
+    fake_ray = SimpleNamespace(exceptions=SimpleNamespace(RayError=RuntimeError))
+    with pytest.raises(Crash):
+        with open_run(SPEC(), items, out, queue_overlays=False) as run:
+            ray_engine._run_on_ray(fake_ray, SPEC, run, num_workers=1, threads=1, gpus=0, batch_size=2,
+                                   decode_threads=0, lines_from=None, overlay_dir=None, max_pixels=None,
+                                   max_task_retries=0)
+    assert seen_before == [[], keys[:2], keys[:4]]
+    with h5py.File(out, "r") as f:
+        assert h5_images(f) == keys[:4]
+        assert all(read_features(f, k)["lines"].shape == (12, 2, 2) for k in keys[:4])
