@@ -1,5 +1,6 @@
 import cv2
 import numpy as np
+import pytest
 import torch
 
 from elsd_core.model.config import preset
@@ -135,3 +136,73 @@ def test_doubled_angle_loss_is_periodic():
     # Across the wrap (0.995 vs 0.005) it is as small as anywhere else.
     across = angle_error(maps_for(torch.full_like(target, 0.995)), torch.full_like(target, 0.005))
     assert across.max() < 0.02
+
+
+def _softplus(x: float) -> float:
+    return float(np.log1p(np.exp(x)))
+
+
+def test_balanced_bce_by_hand():
+    """2x2 centerness targets (1, 0.25 | 0, 0): the on-line pixels are those above 0 (two),
+    the off-line ones the zeros (two), each half of the loss. BCE less the target's entropy
+    is the KL divergence: softplus(-l) for t = 1, softplus(l) for t = 0, and for the soft t
+    t log(t / p) + (1 - t) log((1 - t) / (1 - p))."""
+    from elsd_core.train.losses import balanced_bce
+
+    logits = torch.tensor([[[[0.5, -1.0], [2.0, -0.3]]]], dtype=torch.float64)
+    target = torch.tensor([[[[1.0, 0.25], [0.0, 0.0]]]], dtype=torch.float64)
+    p, t = 1 / (1 + np.exp(1.0)), 0.25
+    kl_soft = t * np.log(t / p) + (1 - t) * np.log((1 - t) / (1 - p))
+    on = (_softplus(-0.5) + kl_soft) / 2
+    off = (_softplus(2.0) + _softplus(-0.3)) / 2
+    assert float(balanced_bce(logits, target)) == pytest.approx(0.5 * (on + off), rel=1e-6)
+
+
+def test_descriptor_loss_weights_by_epoch():
+    """At epoch 1 of 16 lambda_D = sqrt(1 / 16) = 0.25 and lambda_S = 0.75. The static
+    pair (identity against its first two rows swapped) costs 0.75 each way (two of four
+    anchors at 0.5 - 0 + 1), the dynamic pair (identity against itself) nothing: the total
+    is 0.75 x 1.5."""
+    eye = torch.eye(4)
+    swapped = eye[[1, 0, 2, 3]]
+    matches = torch.tensor([[0, 0], [1, 1], [2, 2], [3, 3]])
+    desc = descriptor_loss((eye, swapped, matches), (eye, eye, matches), epoch=1, epochs=16)
+    assert float(desc["static"]) == pytest.approx(1.5) and float(desc["dynamic"]) == 0.0
+    assert float(desc["total"]) == pytest.approx(0.75 * 1.5)
+    late = descriptor_loss((eye, swapped, matches), (eye, eye, matches), epoch=16, epochs=16)
+    assert float(late["total"]) == pytest.approx(0.0)
+    alone = descriptor_loss((eye, swapped, matches), None, epoch=16, epochs=16)
+    assert float(alone["total"]) == pytest.approx(1.5)
+
+
+def _line_targets(rng):
+    lines = rng.uniform(0, 63, (12, 2, 2)).astype(np.float32)
+    t = make_targets(lines, 64, line_angles=True)
+    return targets_as_maps(t), batch_targets([t])
+
+
+def test_offset_term_weighted_by_w_off(rng):
+    """Offsets 0.1 off in x and y at every midpoint: off = 0.2, and the total grows by
+    w_off x 0.2 (w_off = 3, w_geo = 1 by default; with w_geo = 5 still 0.6)."""
+    maps, targets = _line_targets(rng)
+    for cfg in (LossConfig(), LossConfig(w_geo=5.0)):
+        perfect = detector_loss(maps, targets, cfg)
+        off = detector_loss(dict(maps, offset=maps["offset"] + 0.1), targets, cfg)
+        assert float(off["off"]) == pytest.approx(0.2, rel=1e-5)
+        assert float(off["total"] - perfect["total"]) == pytest.approx(3.0 * 0.2, rel=1e-4)
+
+
+def test_length_loss_only_at_the_midpoints(rng):
+    """Lengths wrong on line pixels away from the midpoints cost nothing; 0.1 off at every
+    midpoint they cost smooth-L1(0.1, beta 0.02) = 0.1 - 0.01 = 0.09, x w_geo x w_length."""
+    maps, targets = _line_targets(rng)
+    mask, line = targets["mask"], targets["line_mask"]
+    assert (line & ~mask).any()
+    perfect = detector_loss(maps, targets)
+    off_mid = detector_loss(dict(maps, length=torch.where(line & ~mask, maps["length"] + 0.5,
+                                                          maps["length"])), targets)
+    assert abs(float(off_mid["length"])) < 1e-7
+    at_mid = detector_loss(dict(maps, length=torch.where(mask, maps["length"] + 0.1, maps["length"])),
+                           targets)
+    assert float(at_mid["length"]) == pytest.approx(0.09, rel=1e-4)
+    assert float(at_mid["total"] - perfect["total"]) == pytest.approx(10.0 * 0.09, rel=1e-3)
