@@ -182,3 +182,64 @@ def test_corrupt_png_is_refused_without_decoder_noise(capfd):
     decode_image(png + b"trailing bytes")  # data after IEND is allowed
     level = _cv2.utils.logging.getLogLevel()
     assert level != _cv2.utils.logging.LOG_LEVEL_SILENT  # restored after decoding
+
+
+def test_16_bit_scaled_by_its_high_byte():
+    """v * 255 / 65535 = v / 257, rounded: 0x1234 -> 18 (0x12), 0xABCD -> 171 (0xAB),
+    0x00FF -> 1, 0xFFFF -> 255, in each channel (BGR in the file, RGB out)."""
+    bgr = np.zeros((8, 8, 3), np.uint16)
+    bgr[..., 0], bgr[..., 1], bgr[..., 2] = 0x1234, 0xABCD, 0x00FF
+    bgr[0, 0] = 0xFFFF
+    img, _ = decode_image(enc(".png", bgr))
+    assert img.dtype == np.uint8
+    assert img[1, 1].tolist() == [1, 171, 18] and img[0, 0].tolist() == [255, 255, 255]
+
+
+def test_float_images_are_taken_as_0_to_1():
+    """A float32 TIFF: 0.5 -> 128, 0.25 -> 64 (63.75 rounded), 1.5 -> 255 and -0.2 -> 0
+    (clipped)."""
+    row = np.array([0.5, 0.25, 1.5, -0.2, 0.0, 1.0, 0.5, 0.5], np.float32)
+    img, _ = decode_image(enc(".tiff", np.tile(row, (8, 1))))
+    assert img.dtype == np.uint8 and img.shape == (8, 8, 3)
+    assert img[3, :, 1].tolist() == [128, 64, 255, 0, 0, 255, 128, 128]
+
+
+@pytest.mark.parametrize("ext", [".png", ".jpg", ".bmp"])
+def test_smallest_accepted_side_is_8(ext):
+    img, size = decode_image(enc(ext, np.zeros((8, 8, 3), np.uint8)))
+    assert img.shape == (8, 8, 3) and size == (8, 8)
+    img, size = decode_image(enc(ext, np.zeros((8, 30, 3), np.uint8)))
+    assert size == (30, 8)
+    with pytest.raises(ImageError, match="8x8"):
+        decode_image(enc(ext, np.zeros((7, 30, 3), np.uint8)))
+
+
+def _png_header_only(w: int, h: int) -> bytes:
+    """A PNG whose chunks are sound (IHDR of w x h grey, a tiny IDAT, IEND) but whose data
+    is far too short for its size."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\0")) + chunk(b"IEND", b""))
+
+
+def test_non_jpeg_above_400_megapixels_is_refused_before_decoding(monkeypatch):
+    """20000 x 20000 = 4e8 pixels is decoded (here: handed to the decoder, stubbed);
+    20000 x 20001 is refused from its header alone."""
+    decoded = []
+
+    def fake_imdecode(buf, flags):
+        decoded.append(len(buf))
+        return None
+
+    monkeypatch.setattr(cv2, "imdecode", fake_imdecode)
+    with pytest.raises(ImageError, match="not a readable image"):
+        decode_image(_png_header_only(20000, 20000))
+    assert len(decoded) == 1
+    with pytest.raises(ImageError, match="20000x20001; more than 400000000 pixels"):
+        decode_image(_png_header_only(20000, 20001))
+    assert len(decoded) == 1
