@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import sys
+from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -155,13 +156,36 @@ def usage_error(message: str) -> typer.Exit:
     return fail(escape(message), EXIT_USAGE)
 
 
-def check_overlay_dir(path) -> None:
-    """A usage error (exit 2) if overlays cannot be written under ``path``; creates nothing."""
+def check_output_folder(path, what: str) -> None:
+    """A usage error (exit 2) if files cannot be written under the folder ``path`` (``what``
+    names them in the message: "overlays", "the dataset"); creates nothing.
+
+    Every command checks its output paths with this or :func:`check_output_file` before
+    any work starts."""
     from elsd_core.io.paths import folder_reason
 
     reason = folder_reason(path)
     if reason is not None:
-        raise usage_error(f"cannot write overlays to {str(path)!r}: {reason}")
+        raise usage_error(f"cannot write {what} to {str(path)!r}: {reason}")
+
+
+def check_output_file(path, what: str, suffixes: tuple[str, ...] | None = None) -> None:
+    """A usage error (exit 2) if the file ``path`` cannot be written (``what`` names it in
+    the message, e.g. "--overlay"), or, with ``suffixes``, if its suffix is not one of
+    them (lower case, with the dot); creates nothing."""
+    from elsd_core.io.paths import file_reason
+
+    if suffixes is not None and Path(path).suffix.lower() not in suffixes:
+        raise usage_error(f"{what} {str(path)!r}: the file name must end in "
+                          f"{', '.join(suffixes[:-1])}{' or ' if len(suffixes) > 1 else ''}{suffixes[-1]}")
+    reason = file_reason(path)
+    if reason is not None:
+        raise usage_error(f"cannot write {what} {str(path)!r}: {reason}")
+
+
+def check_overlay_dir(path) -> None:
+    """A usage error (exit 2) if overlays cannot be written under ``path``; creates nothing."""
+    check_output_folder(path, "overlays")
 
 
 def check_output(path) -> None:

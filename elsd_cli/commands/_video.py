@@ -6,9 +6,20 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_overlay_dir, load_detector,
+    EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_output_file, check_overlay_dir, load_detector,
     make_progress, out_console, say, sigterm_as_interrupt, usage_error,
 )
+
+
+def _check_outputs(output: Path, overlay_dir: Path | None, overlay_video: Path | None) -> None:
+    """A usage error (exit 2) unless every output path can be written."""
+    from elsd_core.inference.video import VIDEO_SUFFIXES
+
+    check_output(output)
+    if overlay_dir is not None:
+        check_overlay_dir(overlay_dir)
+    if overlay_video is not None:
+        check_output_file(overlay_video, "--overlay-video", VIDEO_SUFFIXES)
 
 
 def run_videos(
@@ -33,9 +44,7 @@ def run_videos(
             infos.append(video_info(v))
         except VideoError as e:
             raise usage_error(str(e)) from None
-    check_output(output)
-    if overlay_dir is not None:
-        check_overlay_dir(overlay_dir)
+    _check_outputs(output, overlay_dir, overlay_video)
     detector = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if descriptors and not getattr(detector, "has_descriptors", True):
         raise usage_error(f"model {detector.name!r} has no descriptor branch")

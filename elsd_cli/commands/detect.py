@@ -50,7 +50,8 @@ def detect(
     gpus_per_worker: GpusPerWorkerOpt = None,
     every: Annotated[int, typer.Option(min=1, help="Videos: process every N-th frame (0, N, 2N, ...).")] = 1,
     overlay_video: Annotated[
-        Optional[Path], typer.Option(help="Videos: write the frames with their lines as a video (.mp4 or .avi).")
+        Optional[Path], typer.Option(help="Videos: write the frames with their lines as a video (.mp4, .m4v, "
+                                     ".mov or .avi).")
     ] = None,
 ) -> None:
     """Detect line segments and write them to an HDF5 file.

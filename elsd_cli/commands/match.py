@@ -10,7 +10,7 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, FLAG, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
-    RefineOpt, ThresholdOpt, load_detector, make_progress, out_console, say, sigterm_as_interrupt,
+    RefineOpt, ThresholdOpt, check_output_file, load_detector, make_progress, out_console, say, sigterm_as_interrupt,
     usage_error,
 )
 
@@ -35,8 +35,8 @@ def match(
     ] = None,
     overlay: Annotated[
         Optional[Path],
-        typer.Option(help="Two-image mode: write a side-by-side PNG of the matches (thin lines coloured by "
-                     "match score)."),
+        typer.Option(help="Two-image mode: write a side-by-side image of the matches (thin lines coloured by "
+                     "match score), as PNG or JPEG as its name says (.png, .jpg or .jpeg)."),
     ] = None,
     max_draw: Annotated[
         int, typer.Option(min=0, help="With --overlay: draw at most this many matches, the best by score (0: all).")
@@ -177,7 +177,6 @@ def _open_matches(output: Path, settings: dict, overwrite: bool, **attrs):
 def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
                backend, refine=None, overwrite=False, max_draw=100):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
-    from elsd_core.io.h5 import ResultsFileError, check_output
     from elsd_core.geometry.lines import rescale_segments
     from elsd_core.inference.matching import match_nn
 
@@ -193,11 +192,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
     if names[0] == names[1]:
         names = [Path(p).as_posix() for p in images]
     results = None
-    if output is not None:
-        try:
-            check_output(output)
-        except ResultsFileError as e:
-            raise usage_error(str(e)) from None
+    _check_two_outputs(output, overlay)
     det = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if not getattr(det, "has_descriptors", True):
         raise usage_error(f"model {det.name!r} has no descriptor branch")
@@ -222,15 +217,38 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
         results.write_images(_new_images(results, records, output), model=str(det.name))
         results.write_pairs([(names[0], names[1], m, s)])
     if overlay is not None:
-        from elsd_core.io.viz import draw_matches, save_png
-
-        save_png(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"], m, s,
-                                       max_draw=max_draw or None))
+        _write_overlay(overlay, loaded, res, m, s, max_draw)
     where = f" -> {output}" if output is not None else ""
     out_console().print(
         f"match: {names[0]!r} {len(m)} lines, {names[1]!r} {len(res[1]['scores'])} lines, "
         f"{n_match} matches{where}"
     )
+    if overlay is not None:
+        out_console().print(f"overlay -> {overlay}")
+
+
+def _check_two_outputs(output: Path | None, overlay: Path | None) -> None:
+    """A usage error (exit 2) unless the results file and the overlay can be written."""
+    from elsd_core.io.h5 import ResultsFileError, check_output
+    from elsd_core.io.viz import IMAGE_SUFFIXES
+
+    if output is not None:
+        try:
+            check_output(output)
+        except ResultsFileError as e:
+            raise usage_error(str(e)) from None
+    if overlay is not None:
+        check_output_file(overlay, "--overlay", IMAGE_SUFFIXES)
+
+
+def _write_overlay(overlay: Path, loaded, res, m, s, max_draw: int) -> None:
+    from elsd_core.io.viz import draw_matches, save_image
+
+    try:
+        save_image(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"],
+                                         m, s, max_draw=max_draw or None))
+    except OSError as e:
+        raise usage_error(f"cannot write --overlay {str(overlay)!r}: {e.strerror or e}") from None
 
 
 def _new_images(results, records: list[dict], output: Path) -> list[dict]:

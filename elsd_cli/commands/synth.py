@@ -5,7 +5,7 @@ from pathlib import Path
 
 import typer
 
-from elsd_cli.commands._common import FLAG, Command, Group
+from elsd_cli.commands._common import FLAG, Command, Group, check_output_folder
 from elsd_cli.errors import fail
 
 app = typer.Typer(cls=Group, help="Render synthetic line-segment data (no downloads needed).", no_args_is_help=True)
@@ -61,8 +61,7 @@ def wireframe(
     bad = [f for f in fams or [] if f not in FAMILIES]
     if bad:
         raise fail(f"unknown families {', '.join(bad)}; choose from {', '.join(FAMILIES)}")
-    if out.exists() and not out.is_dir():
-        raise fail(f"{out} exists and is not a directory")
+    check_output_folder(out, "the dataset")
     prog, task = _progress(n, "wireframe")
     with prog:
         counts = write_wireframe(out, n, size, seed, val_fraction, fams,
@@ -92,8 +91,7 @@ def scannet(
         raise fail(f"--scene must be a plain directory name, got {scene!r}")
     cs = _parse_size(color_size, "--color-size")
     ds = _parse_size(depth_size, "--depth-size")
-    if out.exists() and not out.is_dir():
-        raise fail(f"{out} exists and is not a directory")
+    check_output_folder(out / scene, "the scene")
     prog, task = _progress(frames, "scannet")
     with prog:
         root = write_scannet(out, frames, seed, scene, cs, ds, family, progress=lambda k: prog.advance(task, k))

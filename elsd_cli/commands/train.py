@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from elsd_cli.commands._common import FLAG
+from elsd_cli.commands._common import FLAG, check_output_folder
 from elsd_cli.errors import err_console, fail
 
 
@@ -42,6 +42,7 @@ def train(
         cfg = load_train_config(config, overrides)
     except ValueError as exc:
         raise fail(str(exc))
+    check_output_folder(run_dir, "the run")
     try:
         trainer = Trainer(cfg, run_dir, resume=resume, device=device, progress=progress)
     except (CheckpointError, ValueError, FileNotFoundError) as exc:

@@ -197,11 +197,22 @@ def run_video(detector, path: str | Path, output: str | Path, *, key: str | None
                          max_pixels=max_pixels, **kwargs)
 
 
+# The file name suffixes :func:`video_writer` writes (mp4v for the first three, MJPG for .avi).
+VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi")
+
+
 def video_writer(path: str | Path, fps: float, size: tuple[int, int]):
-    """An opened ``cv2.VideoWriter`` (mp4v for .mp4/.m4v/.mov, MJPG otherwise)."""
+    """An opened ``cv2.VideoWriter`` (mp4v for .mp4/.m4v/.mov, MJPG for .avi).
+
+    Raises:
+        VideoError: a suffix not in :data:`VIDEO_SUFFIXES`, or the writer did not open.
+    """
     import cv2
 
     path = Path(path)
+    if path.suffix.lower() not in VIDEO_SUFFIXES:
+        raise VideoError(f"cannot write video {str(path)!r}: the file name must end in "
+                         f"{', '.join(VIDEO_SUFFIXES)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     codec = "mp4v" if path.suffix.lower() in (".mp4", ".m4v", ".mov") else "MJPG"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*codec), max(fps, 1.0), size)

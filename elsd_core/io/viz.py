@@ -256,13 +256,34 @@ def draw_matches(
     return canvas
 
 
+# The file name suffixes :func:`save_image` writes, each in its own format.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
 def save_png(path: str | Path, image: np.ndarray) -> None:
     """Write (H, W, 3) uint8 RGB as a PNG (parent folders created; any file name)."""
+    _save(path, image, ".png")
+
+
+def save_image(path: str | Path, image: np.ndarray) -> None:
+    """Write (H, W, 3) uint8 RGB in the format its suffix names (one of
+    :data:`IMAGE_SUFFIXES`: PNG or JPEG); parent folders created.
+
+    Raises:
+        ValueError: another suffix (the message names ``path``).
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise ValueError(f"path {str(path)!r}: the file name must end in .png, .jpg or .jpeg")
+    _save(path, image, ".jpg" if suffix == ".jpeg" else suffix)
+
+
+def _save(path: str | Path, image: np.ndarray, ext: str) -> None:
     import cv2
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
+    ok, buf = cv2.imencode(ext, cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
     if not ok:
         raise OSError(f"cannot encode {path}")
     tmp = path.with_name(path.name + ".tmp")

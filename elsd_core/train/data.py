@@ -184,8 +184,13 @@ def collate(items: list[dict]) -> dict:
 DATASETS = ("synthetic", "wireframe", "york")
 
 
-def _annotated_samples(name: str, root: str, split: str) -> list:
-    """Samples of a labelled dataset folder (``split`` for the Wireframe form)."""
+def _annotated_samples(name: str, root: str, split: str, key: str = "data.root") -> list:
+    """Samples of a labelled dataset folder (``split`` for the Wireframe form).
+
+    Raises:
+        ValueError: one line that starts with ``key``, the setting that named ``root``.
+    """
+    from elsd_core.data.wireframe import DatasetError
     from elsd_core.data.york import load_york
     from elsd_core.evaluation.detection import load_dataset
 
@@ -194,8 +199,11 @@ def _annotated_samples(name: str, root: str, split: str) -> list:
                          f"(wireframe: any folder in the Wireframe L-CNN or HAWP json form, "
                          f"such as `elsd synth wireframe` output; york: YorkUrban's own layout)")
     if not root:
-        raise ValueError(f"the {name} dataset needs a folder: set its root")
-    return load_york(root) if name == "york" else load_dataset("wireframe", root, split)
+        raise ValueError(f"{key}: the {name} dataset needs a folder: set {key}")
+    try:
+        return load_york(root) if name == "york" else load_dataset("wireframe", root, split)
+    except DatasetError as e:
+        raise ValueError(f"{key}: {e}") from None
 
 
 def _stem(sample) -> str:
@@ -203,13 +211,13 @@ def _stem(sample) -> str:
 
 
 def _source(cfg: TrainConfig, name: str, root: str, seed_offset: int = 0,
-            shuffle: bool = False):
+            shuffle: bool = False, key: str = "data.root"):
     """(source, number of distinct items or None for an unbounded synthetic source).
     ``shuffle``: a fixed random order of the samples (for the mix source, which is read
     in consecutive windows of ``mix_length`` items, so that each window mixes all kinds)."""
     if name == "synthetic":
         return synthetic_source(cfg.data, cfg.model.input_size, seed_offset), None
-    samples = [s for s in _annotated_samples(name, root, "train")
+    samples = [s for s in _annotated_samples(name, root, "train", key)
                if _stem(s) not in set(cfg.data.holdout)]
     if not samples:
         raise ValueError(f"no training images left in {root} after data.holdout")
@@ -224,12 +232,13 @@ def validation_samples(cfg: TrainConfig) -> tuple[Callable, int]:
     pixels)``, chosen by ``data.val_dataset`` / ``val_root`` / ``holdout`` (DataConfig)."""
     d = cfg.data
     name, root = d.val_dataset or d.dataset, d.val_root or d.root
+    key = "data.val_root" if d.val_root else "data.root"
     if name == "synthetic":
         return synthetic_source(d, cfg.model.input_size, seed_offset=1_000_003), d.val_length
     same = (name, root) == (d.dataset, d.root) or (name, root) == (d.mix_dataset, d.mix_root)
     if same and d.holdout:
         held = set(d.holdout)
-        samples = [s for s in _annotated_samples(name, root, "train") if _stem(s) in held]
+        samples = [s for s in _annotated_samples(name, root, "train", key) if _stem(s) in held]
         missing = held - {_stem(s) for s in samples}
         if missing:
             raise ValueError(f"data.holdout names not in {root}: {', '.join(sorted(missing))}")
@@ -237,7 +246,7 @@ def validation_samples(cfg: TrainConfig) -> tuple[Callable, int]:
         raise ValueError("YorkUrban has no validation split: name the validation images in "
                          "data.holdout, or validate on another set (data.val_dataset)")
     else:
-        samples = _annotated_samples(name, root, "test")
+        samples = _annotated_samples(name, root, "test", key)
     samples = samples[:d.val_length]
     if not samples:
         raise ValueError(f"no validation images in {root}")
@@ -275,7 +284,8 @@ def build_datasets(cfg: TrainConfig) -> TrainSamples:
     if d.mix_dataset:
         if d.mix_length <= 0:
             raise ValueError("data.mix_dataset needs data.mix_length > 0 (items per epoch)")
-        mix = (_source(cfg, d.mix_dataset, d.mix_root, seed_offset=2_000_003, shuffle=True)[0],
+        mix = (_source(cfg, d.mix_dataset, d.mix_root, seed_offset=2_000_003, shuffle=True,
+                       key="data.mix_root")[0],
                d.mix_length)
     length = d.train_length if n is None else n * max(d.repeat, 1)
     train = TrainSamples(source, length, size, d, True, pairs, head,

@@ -99,3 +99,11 @@ def test_train_on_york_validates_on_the_holdout(york, tmp_path):
 
     det = Detector(tmp_path / "run" / "best.pt", device="cpu")
     assert det.config.keep_aspect and det.config.input_shape(160, 120) == (96, 64)
+
+
+def test_a_missing_data_folder_names_its_setting(york, tmp_path):
+    with pytest.raises(ValueError, match=r"^data\.mix_root: .*does not exist"):
+        build_datasets(config(york, "data.mix_dataset=wireframe", "data.mix_length=4",
+                              f"data.mix_root={tmp_path / 'no-mix'}"))
+    with pytest.raises(ValueError, match=r"^data\.root: .*does not exist"):
+        build_datasets(config(york, f"data.root={tmp_path / 'no-york'}"))
