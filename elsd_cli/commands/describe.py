@@ -9,7 +9,7 @@ import typer
 from elsd_cli.commands._common import (
     BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
     RefineOpt, ThresholdOpt, WorkersOpt, AddressOpt, EngineOpt, GpusPerWorkerOpt, NumWorkersOpt, ShardOpt,
-    ThreadsPerWorkerOpt,
+    ThreadsPerWorkerOpt, usage_error,
 )
 
 
@@ -24,7 +24,7 @@ def describe(
     lines: Annotated[
         Optional[Path],
         typer.Option("--lines", help="Describe the lines stored in this HDF5 file (from elsd detect or another "
-                     "detector) instead of detecting."),
+                     "detector) instead of detecting (then --threshold, --max-lines and --refine are refused)."),
     ] = None,
     recursive: RecursiveOpt = False,
     model: ModelOpt = "default",
@@ -62,6 +62,13 @@ def describe(
     """
     from elsd_cli.commands._run import run_images
 
+    if lines is not None:
+        given = [flag for flag, value in (("--threshold", threshold), ("--max-lines", max_lines),
+                                          ("--refine/--no-refine", refine)) if value is not None]
+        if given:
+            raise usage_error(f"{', '.join(given)} {'selects' if len(given) == 1 else 'select'} detected "
+                              f"lines; with --lines the given lines are described as they are: drop "
+                              f"{'it' if len(given) == 1 else 'them'}")
     run_images(
         command="describe", inputs=inputs, output=output, recursive=recursive, model=model,
         device=device, batch_size=batch_size, workers=workers, input_size=input_size,

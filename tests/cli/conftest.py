@@ -19,6 +19,13 @@ def fast_args():
 
 
 @pytest.fixture
+def lines_args():
+    """FAST without the detection options (--threshold, --max-lines): for describe --lines."""
+    return [a for i, a in enumerate(FAST)
+            if a not in ("--threshold", "--max-lines") and FAST[i - 1] not in ("--threshold", "--max-lines")]
+
+
+@pytest.fixture
 def runner():
     from typer.testing import CliRunner
 

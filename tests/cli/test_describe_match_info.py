@@ -24,13 +24,13 @@ def test_describe_own_lines(feats):
             assert feat["descriptors"].shape == (len(feat["lines"]), 64)
 
 
-def test_describe_given_lines(runner, folder, tmp_path, fast_args):
+def test_describe_given_lines(runner, folder, tmp_path, lines_args):
     given = tmp_path / "other_detector.h5"
     rf = ResultsFile(given)
     lines = np.array([[[1, 2], [40, 30]], [[5, 40], [60, 40]], [[10, 10], [10, 40]]], np.float32)
     rf.write_images([{"key": "a.png", "lines": lines, "scores": [0.9, 0.8, 0.7], "image_size": (64, 48)}])
     out = tmp_path / "desc.h5"
-    r = runner.invoke(app, ["describe", str(folder), "-r", "--lines", str(given), "-o", str(out), *fast_args])
+    r = runner.invoke(app, ["describe", str(folder), "-r", "--lines", str(given), "-o", str(out), *lines_args])
     assert r.exit_code == 1  # two images have no lines in the given file
     assert "no lines for it" in r.stderr and "sub/b.jpg" in r.stderr
     with h5py.File(out, "r") as f:
@@ -39,11 +39,11 @@ def test_describe_given_lines(runner, folder, tmp_path, fast_args):
     np.testing.assert_allclose(feat["lines"], lines)
     np.testing.assert_allclose(feat["scores"], [0.9, 0.8, 0.7])
     assert feat["descriptors"].shape == (3, 64)
-    r = runner.invoke(app, ["describe", str(folder), "--lines", str(tmp_path / "nope.h5"), *fast_args])
+    r = runner.invoke(app, ["describe", str(folder), "--lines", str(tmp_path / "nope.h5"), *lines_args])
     assert r.exit_code == 2
 
 
-def test_describe_lines_of_a_plain_h5py_file(runner, folder, tmp_path, fast_args):
+def test_describe_lines_of_a_plain_h5py_file(runner, folder, tmp_path, lines_args):
     """The minimum layout of docs/conventions.md: ``lines`` per group, nothing else (#17)."""
     given = tmp_path / "other.h5"
     lines = np.array([[[1, 2], [40, 30]], [[5, 40], [60, 40]]], np.float64)
@@ -54,7 +54,7 @@ def test_describe_lines_of_a_plain_h5py_file(runner, folder, tmp_path, fast_args
         f["sub/b.jpg"].attrs["image_size"] = (80, 60)
         f["sub/deeper/c.png/lines"] = np.zeros((2, 3))  # not (N, 2, 2)
     out = tmp_path / "desc.h5"
-    r = runner.invoke(app, ["describe", str(folder), "-r", "--lines", str(given), "-o", str(out), *fast_args])
+    r = runner.invoke(app, ["describe", str(folder), "-r", "--lines", str(given), "-o", str(out), *lines_args])
     assert r.exit_code == 1, r.output  # c.png only
     msgs = [m for m in r.stderr.splitlines() if m.startswith("skipped")]
     assert len(msgs) == 1 and "sub/deeper/c.png" in msgs[0] and "expected (N, 2, 2)" in msgs[0], msgs
@@ -70,13 +70,13 @@ def test_describe_lines_of_a_plain_h5py_file(runner, folder, tmp_path, fast_args
     assert r.exit_code == 0 and json.loads(r.stdout)["lines_total"] == 5
 
 
-def test_describe_lines_of_another_image_size(runner, folder, tmp_path, fast_args):
+def test_describe_lines_of_another_image_size(runner, folder, tmp_path, lines_args):
     given = tmp_path / "other.h5"
     with h5py.File(given, "w") as f:
         f["a.png/lines"] = np.ones((1, 2, 2))
         f["a.png"].attrs["image_size"] = (640, 480)  # made on another copy of the image
     r = runner.invoke(app, ["describe", str(folder / "a.png"), "--lines", str(given),
-                            "-o", str(tmp_path / "d.h5"), *fast_args])
+                            "-o", str(tmp_path / "d.h5"), *lines_args])
     assert r.exit_code == 1 and "(640, 480)" in r.stderr and "(64, 48)" in r.stderr
 
 
@@ -350,13 +350,30 @@ def test_info_shows_what_pairs_and_tracks_files_record(runner, feats, tmp_path):
         assert json.loads(runner.invoke(app, ["info", str(path), "--json"]).stdout)["model"] == model
 
 
-def test_info_shows_the_lines_file_of_describe_lines(runner, folder, tmp_path, fast_args):
+def test_info_shows_the_lines_file_of_describe_lines(runner, folder, tmp_path, lines_args):
     given = tmp_path / "other.h5"
     with h5py.File(given, "w") as f:
         f["a.png/lines"] = np.array([[[1, 2], [40, 30]]], np.float32)
     out = tmp_path / "desc.h5"
-    r = runner.invoke(app, ["describe", str(folder / "a.png"), "--lines", str(given), "-o", str(out), *fast_args])
+    r = runner.invoke(app, ["describe", str(folder / "a.png"), "--lines", str(given), "-o", str(out), *lines_args])
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["info", str(out)])
     assert "lines_from" in r.stdout and "other.h5" in r.stdout
     assert json.loads(runner.invoke(app, ["info", str(out), "--json"]).stdout)["lines_from"] == "other.h5"
+
+
+def test_describe_lines_refuses_the_detection_options(runner, folder, tmp_path, lines_args):
+    """With --lines nothing is detected: --threshold, --max-lines and --refine would be
+    ignored but recorded in the file's settings, so they are refused."""
+    given = tmp_path / "other.h5"
+    with h5py.File(given, "w") as f:
+        f["a.png/lines"] = np.array([[[1, 2], [40, 30]]], np.float32)
+    out = tmp_path / "desc.h5"
+    for extra in (["--threshold", "0.5"], ["--max-lines", "10"], ["--no-refine"],
+                  ["--threshold", "0.5", "--max-lines", "10"]):
+        r = runner.invoke(app, ["describe", str(folder / "a.png"), "--lines", str(given), "-o", str(out),
+                                *lines_args, *extra])
+        assert r.exit_code == 2, r.output
+        lines = [ln for ln in r.output.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "--lines" in lines[0] and extra[0] in lines[0], r.output
+        assert not out.exists()

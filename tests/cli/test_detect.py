@@ -332,7 +332,7 @@ def test_bad_usage_creates_nothing(runner, folder, tmp_path, fast_args):
         r = run(runner, ["detect", str(folder), "-o", str(out), *extra])
         assert r.exit_code == 2 and message in r.stderr, (extra, r.output)
         assert not (tmp_path / "new").exists(), extra
-    r = run(runner, ["describe", str(folder), "-o", str(out), "--lines", str(blocker), *fast_args])
+    r = run(runner, ["describe", str(folder), "-o", str(out), "--lines", str(blocker), *fast_args[:6]])
     assert r.exit_code == 2 and "not an HDF5" in r.stderr and not (tmp_path / "new").exists()
     # An overlay folder that does not exist yet is fine, and created only by the run.
     r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args, "--overlay-dir", str(tmp_path / "new" / "ov")])
