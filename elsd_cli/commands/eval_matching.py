@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from elsd_cli.commands._common import usage_error as fail
+import typer
+
+from elsd_cli.commands._common import say, usage_error as fail
 
 DATASETS = ("scannet", "homography")
 DEFAULT_ROOTS = {"scannet": "data/scannet", "homography": "data/homography"}
@@ -91,25 +93,40 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
     if input_size is not None and (input_size < 32 or input_size % 32):
         raise fail(f"--input-size must be a positive multiple of 32, got {input_size}")
     root = _root(dataset, data_root)
+    skipped: list[str] = []
+    progress = make_progress("pair")
+    state = {"task": None}
+
+    def on_skip(name: str, reason: str) -> None:
+        # as elsd detect: report the file, leave its pair out, count it, exit 1 at the end
+        say(f"skipped {name!r}: {reason}")
+        skipped.append(name)
+        if state["task"] is not None:
+            progress.advance(state["task"])
+
     try:
         if dataset == "scannet":
             specs = _scannet_pairs(root, pairs, limit)
-            n, samples = len(specs), scannet_samples(root, specs)
+            n, samples = len(specs), scannet_samples(root, specs, on_skip=on_skip)
         else:
             if pairs is not None:
                 raise fail("--pairs is for --dataset scannet (homography pairs come from a seed)")
-            n, samples = homography_samples(root, limit)
+            n, samples = homography_samples(root, limit, on_skip=on_skip)
         m = make_matching_method(method, model, input_size, device, refine)
         cache = None
         if output_dir is not None:
             cache = _prepare_output(output_dir, dataset, root, m.description, limit, pairs)
-        with make_progress("pair") as progress:
-            task = progress.add_task(f"{method} {dataset}", total=n)
+        with progress:
+            state["task"] = progress.add_task(f"{method} {dataset}", total=n)
             result = evaluate_matching(samples, m, method, dataset, plot_dir,
-                                       on_pair=lambda: progress.advance(task), cache=cache)
+                                       on_pair=lambda: progress.advance(state["task"]), cache=cache)
     except MatchingEvalError as e:
         raise fail(str(e)) from None
+    if not result.per_pair:
+        raise fail(f"no pair could be read ({len(skipped)} unreadable images skipped)")
     _print(result, Console())
+    if skipped:
+        say(f"{len(skipped)} unreadable image(s) skipped: their pairs are not scored")
     if output_dir is not None:
         from elsd_core.evaluation.pipeline import save_summary
 
@@ -117,3 +134,5 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(result.summary(), indent=2) + "\n")
+    if skipped:
+        raise typer.Exit(1)

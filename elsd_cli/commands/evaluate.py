@@ -75,7 +75,8 @@ def _print_table(result, console) -> None:
                   f"{result.method} threads {result.threads}{size}, descriptors "
                   f"{'on' if result.descriptors else 'off'}; {fps_note}", highlight=False)
     console.print(f"mid-point AP {result.metrics['mAPmid']:.1f}"
-                  + (f"; {result.n_skipped} unreadable images skipped" if result.n_skipped else ""),
+                  + (f"; {result.n_skipped} unreadable images skipped (not scored)"
+                     if result.n_skipped else ""),
                   highlight=False)
 
 
@@ -187,3 +188,5 @@ def evaluate(
         from elsd_core.evaluation.pipeline import save_summary
 
         typer.echo(f"wrote {save_summary(output_dir, result.summary())}")
+    if result.n_skipped:
+        raise typer.Exit(1)  # as elsd detect: the others are scored, each skipped one reported

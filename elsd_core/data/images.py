@@ -305,6 +305,46 @@ def _fit(img: np.ndarray, max_pixels: int) -> np.ndarray:
     return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
 
 
+def image_problem(data: bytes) -> str | None:
+    """Why the encoded image ``data`` is damaged (empty, a truncated JPEG or PNG, a PNG
+    chunk CRC error), or None; OpenCV would decode such a file without a word (a grey
+    bottom) or with libpng's own error on stderr."""
+    if len(data) == 0:
+        return "empty file (0 bytes)"
+    if _is_jpeg(data) and _jpeg_truncated(data):
+        return "truncated JPEG (no end-of-image marker)"
+    if data[:8] == _PNG_SIGNATURE:
+        return _png_problem(data)
+    return None
+
+
+def read_checked(path: str | Path, flags: int | None = None) -> np.ndarray:
+    """``cv2.imread(path, flags)`` (default: colour, EXIF orientation ignored), the same
+    pixels, but a damaged file (:func:`image_problem`) or one OpenCV cannot decode raises.
+
+    Returns:
+        the array OpenCV decodes (BGR for colour flags).
+    Raises:
+        ImageError: one-line reason.
+    """
+    import cv2
+
+    data = _read_bytes(path)
+    problem = image_problem(data)
+    if problem is not None:
+        raise ImageError(problem)
+    if flags is None:
+        flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
+    try:
+        with quiet_opencv():
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error as e:
+        raise ImageError(f"cannot decode: {str(e).strip().splitlines()[-1]}") from None
+    if img is None:
+        raise ImageError("not a readable image (unknown format or corrupt data)")
+    return img
+
+
 def decode_image(
     data: bytes, max_pixels: int | None = DEFAULT_MAX_PIXELS
 ) -> tuple[np.ndarray, tuple[int, int]]:
@@ -322,14 +362,9 @@ def decode_image(
     """
     import cv2
 
-    if len(data) == 0:
-        raise ImageError("empty file (0 bytes)")
-    if _is_jpeg(data) and _jpeg_truncated(data):
-        raise ImageError("truncated JPEG (no end-of-image marker)")
-    if data[:8] == _PNG_SIGNATURE:
-        problem = _png_problem(data)
-        if problem is not None:
-            raise ImageError(problem)
+    problem = image_problem(data)
+    if problem is not None:
+        raise ImageError(problem)
     header = read_header_size(data)
     if header is not None:
         w, h = header

@@ -44,12 +44,20 @@ class ScanNetScene:
         return np.loadtxt(self.root / "pose" / f"{i}.txt").reshape(4, 4)
 
     def color(self, i: int) -> np.ndarray:
-        """(H, W, 3) uint8 RGB image of frame i."""
+        """(H, W, 3) uint8 RGB image of frame i.
+
+        Raises:
+            FileNotFoundError: no such frame; ImageError: the file is damaged.
+        """
         import cv2
 
-        img = cv2.imread(str(self.root / "color" / f"{i}.jpg"), cv2.IMREAD_COLOR)
-        if img is None:
-            raise FileNotFoundError(self.root / "color" / f"{i}.jpg")
+        from elsd_core.data.images import read_checked
+
+        path = self.root / "color" / f"{i}.jpg"
+        if not path.is_file():
+            raise FileNotFoundError(path)
+        # ImageError for a damaged file (a truncated JPEG decodes with a grey bottom)
+        img = read_checked(path, cv2.IMREAD_COLOR)
         return np.ascontiguousarray(img[..., ::-1])
 
     def depth(self, i: int) -> np.ndarray:

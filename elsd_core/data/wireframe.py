@@ -57,6 +57,19 @@ class Sample:
         """(H, W, 3) uint8 RGB, or None if the file cannot be decoded."""
         return read_image(self.image)
 
+    def read(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB, the pixels of :meth:`load_image`.
+
+        Raises:
+            ImageError: the file cannot be read, or is damaged (a truncated JPEG or PNG,
+                which OpenCV decodes without a word): a one-line reason.
+        """
+        import cv2
+
+        from elsd_core.data.images import read_checked
+
+        return cv2.cvtColor(read_checked(self.image), cv2.COLOR_BGR2RGB)
+
 
 def read_image(path: str | Path) -> np.ndarray | None:
     """Decode an image with OpenCV (EXIF orientation ignored) -> (H, W, 3) uint8 RGB or None."""

@@ -234,6 +234,7 @@ class PredictionStats:
     seconds: float = 0.0
     n_cached: int = 0
     n_skipped: int = 0
+    skipped: list = field(default_factory=list)  # their keys
 
     @property
     def fps(self) -> float | None:
@@ -250,13 +251,16 @@ def predict(samples: list[Sample], method: Method, cache: str | Path | None = No
         samples: from :func:`load_dataset`; method: from :func:`make_method`.
         cache: HDF5 predictions file in the results layout (created if missing; refused
             if another method made it).
-        warn: one-line warning sink (unreadable images are skipped).
+        warn: one-line warning sink: an unreadable or damaged image (a truncated JPEG
+            too) is reported as ``skipped 'KEY': reason`` and skipped, as ``elsd detect``
+            does.
         stats: filled in as the images go (timing: batch 1, method call only, after one
             untimed warm-up call).
         on_image: called once per sample (progress).
     Yields:
         ``(sample, lines (N, 2, 2) float32, scores (N,), (width, height))``.
     """
+    from elsd_core.data.images import ImageError
     from elsd_core.io.h5 import has_image, read_features, write_features
 
     stats = stats if stats is not None else PredictionStats()
@@ -269,10 +273,14 @@ def predict(samples: list[Sample], method: Method, cache: str | Path | None = No
                 stats.n_cached += 1
                 yield s, pred["lines"], pred["scores"], pred["image_size"]
             else:
-                image = s.load_image()
+                try:
+                    image, reason = s.read(), None
+                except ImageError as e:
+                    image, reason = None, str(e)
                 if image is None:
-                    warn(f"cannot read image {s.image}; skipped")
+                    warn(f"skipped {s.key!r}: {reason}")
                     stats.n_skipped += 1
+                    stats.skipped.append(s.key)
                 else:
                     if not warmed:
                         method.fn(image)  # untimed warm-up (lazy init, allocator)

@@ -53,23 +53,28 @@ class PairSample:
     image1: np.ndarray
     gt: Callable[[np.ndarray, np.ndarray], dict]
     info: dict = field(default_factory=dict)
+    index: int = -1  # the pair's number in its list (-1: its place in the samples)
 
 
 # ----------------------------------------------------------------------------- datasets
 
-def scannet_samples(root: str | Path, pairs: list, n_samples: int = 50) -> Iterator[PairSample]:
+def scannet_samples(root: str | Path, pairs: list, n_samples: int = 50,
+                    on_skip: Callable[[str, str], None] | None = None) -> Iterator[PairSample]:
     """Lazily load the pairs (``scannet_pairs.PairSpec``) of a ScanNet-format root.
 
     Each pair's K0, K1 and T_0to1 come from the pair list; the depth intrinsics from the
     scene's ``intrinsic/intrinsic_depth.txt``. Raises MatchingEvalError for a missing file.
+    A damaged image (corrupt, truncated): with ``on_skip``, ``on_skip(name, reason)`` and
+    the pair is left out; without, MatchingEvalError.
     """
+    from elsd_core.data.images import ImageError
     from elsd_core.data.scannet import ScanNetScene
     from elsd_core.data.scannet_pairs import scene_and_frame
     from elsd_core.evaluation.matching_gt import gt_from_depth
 
     root = Path(root)
     scenes: dict[Path, ScanNetScene] = {}
-    for p in pairs:
+    for index, p in enumerate(pairs):
         if p.rot0 or p.rot1:
             raise MatchingEvalError(f"pair {p.name0} {p.name1}: rotated images (rot0/rot1 != 0) "
                                     "are not supported")
@@ -81,15 +86,22 @@ def scannet_samples(root: str | Path, pairs: list, n_samples: int = 50) -> Itera
                     scenes[sdir] = ScanNetScene(sdir)
                 sc = scenes[sdir]
                 loaded.append((sc.color(frame), sc.depth(frame), sc.K_depth))
+            except ImageError as e:
+                if on_skip is None:
+                    raise MatchingEvalError(f"{name!r}: {e}") from None
+                on_skip(name, str(e))
+                break
             except (FileNotFoundError, OSError, ValueError) as e:
                 raise MatchingEvalError(f"cannot read {name!r} under {root}: {e}") from None
+        if len(loaded) < 2:
+            continue
         (im0, d0, Kd0), (im1, d1, Kd1) = loaded
         K0, K1, T = p.K0, p.K1, p.T_0to1
 
         def gt(l0, l1, d0=d0, d1=d1, K0=K0, K1=K1, Kd0=Kd0, Kd1=Kd1, T=T):
             return gt_from_depth(l0, l1, d0, d1, K0, K1, Kd0, Kd1, T, n_samples=n_samples)
 
-        yield PairSample(p.name0, p.name1, im0, im1, gt, dict(p.info))
+        yield PairSample(p.name0, p.name1, im0, im1, gt, dict(p.info), index)
 
 
 def _fit_side(image: np.ndarray, max_side: int) -> np.ndarray:
@@ -103,14 +115,17 @@ def _fit_side(image: np.ndarray, max_side: int) -> np.ndarray:
 
 
 def homography_samples(root: str | Path, n_pairs: int | None = None, seed: int = 0,
-                       max_side: int = HOMOGRAPHY_MAX_SIDE,
-                       n_samples: int = 50) -> tuple[int, Iterator[PairSample]]:
+                       max_side: int = HOMOGRAPHY_MAX_SIDE, n_samples: int = 50,
+                       on_skip: Callable[[str, str], None] | None = None,
+                       ) -> tuple[int, Iterator[PairSample]]:
     """Pairs (image, image warped by a random homography) from the images under ``root``.
 
     Images are found recursively and sorted by path; pair k uses image ``k % n_images``
     (shrunk to at most ``max_side`` pixels on its long side) and the homography
     ``sample_homography(size, default_rng([seed, k]), **HOMOGRAPHY_PARAMS)``.
     Returns ``(number of pairs, iterator)``; default one pair per image, at most 1000.
+    An unreadable image: with ``on_skip``, ``on_skip(key, reason)`` and its pair is left
+    out (the others keep their numbers and homographies); without, MatchingEvalError.
     """
     import cv2
 
@@ -132,7 +147,10 @@ def homography_samples(root: str | Path, n_pairs: int | None = None, seed: int =
             try:
                 img = _fit_side(load_image(item.path), max_side)
             except ImageError as e:
-                raise MatchingEvalError(f"{item.key}: {e}") from None
+                if on_skip is None:
+                    raise MatchingEvalError(f"{item.key}: {e}") from None
+                on_skip(item.key, str(e))
+                continue
             h, w = img.shape[:2]
             Hm = sample_homography((w, h), np.random.default_rng([seed, k]), **HOMOGRAPHY_PARAMS)
             warped = cv2.warpPerspective(img, Hm, (w, h), flags=cv2.INTER_LINEAR,
@@ -141,7 +159,7 @@ def homography_samples(root: str | Path, n_pairs: int | None = None, seed: int =
             def gt(l0, l1, Hm=Hm, size=(w, h)):
                 return gt_from_homography(l0, l1, Hm, size, size, n_samples=n_samples)
 
-            yield PairSample(item.key, f"{item.key}#H{k}", img, warped, gt, {"H": Hm.tolist()})
+            yield PairSample(item.key, f"{item.key}#H{k}", img, warped, gt, {"H": Hm.tolist()}, k)
 
     return n, gen()
 
@@ -320,7 +338,7 @@ def predict_pairs(samples, method, cache: str | Path | None = None):
     f = h5py.File(cache, "a") if cache is not None else None
     try:
         for k, s in enumerate(samples):
-            key = f"{k:05d}"
+            key = f"{s.index if s.index >= 0 else k:05d}"
             g = f.get(key) if f is not None else None
             if g is not None and "matches0" in g and g.attrs.get("name1") == s.name1:
                 f0, f1, m, sc = _read_prediction(g)

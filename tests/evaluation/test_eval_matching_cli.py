@@ -147,3 +147,24 @@ def test_output_dir_predictions_first_then_scoring(data, tmp_path, monkeypatch):
         k: first[k] for k in ("precision", "recall", "f_score", "n_gt")}
     r, text = _run(*base, "--method", "lbd", "--model", data[1])
     assert r.exit_code == 2 and "another config" in text
+
+
+def test_a_corrupt_image_skips_its_pair_not_the_evaluation(data, tmp_path):
+    """As elsd detect: the damaged image is reported on one line, its pair left out and
+    counted; the other pairs are scored (with the homographies they have without it)."""
+    import shutil
+
+    root, _ = data
+    imgs = tmp_path / "imgs"
+    frames = sorted((root / "scans").rglob("color/*.jpg"))[:3]
+    imgs.mkdir()
+    for i, f in enumerate(frames):
+        shutil.copy(f, imgs / f"{i}.jpg")
+    (imgs / "1b.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40)  # corrupt PNG
+    out = tmp_path / "h.json"
+    r, text = _run("--dataset", "homography", "--data-root", imgs, "--method", "lbd-lsd",
+                   "--json", out)
+    assert r.exit_code == 1, text
+    assert "skipped '1b.png'" in text and "1 unreadable image(s) skipped" in text
+    s = json.loads(out.read_text())
+    assert s["n_pairs"] == 3 and [p["name1"] for p in s["pairs"]] == ["0.jpg#H0", "1.jpg#H1", "2.jpg#H3"]

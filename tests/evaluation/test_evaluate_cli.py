@@ -36,8 +36,6 @@ def dataset(tmp_path_factory):
             lines += rect_lines(x0, y0, x1, y1)
         cv2.imwrite(str(root / "images" / f"{i}.png"), img)
         entries.append({"filename": f"{i}.png", "lines": lines})
-    (root / "images" / "broken.png").write_bytes(b"not an image")
-    entries.append({"filename": "broken.png", "lines": rect_lines(1, 1, 9, 9)})
     (root / "valid.json").write_text(json.dumps(entries))
     return root
 
@@ -49,7 +47,6 @@ def test_eval_lsd_table_json_plots_cache(dataset, tmp_path):
     res = runner.invoke(app, [*args, "--plot-dir", str(tmp_path / "plots")])
     assert res.exit_code == 0, res.output
     assert "sAP10" in res.output and "FPS" in res.output and "device cpu" in res.output
-    assert res.output.count("broken.png") == 1  # one warning line, then skipped
     rec = json.loads(out.read_text())
     assert tuple(rec) == SUMMARY_KEYS
     assert rec["n_images"] == 4 and rec["method"] == "lsd" and rec["dataset"] == "synthetic"
@@ -195,3 +192,27 @@ def test_eval_mlsd_runs_with_weights_and_refuses_bad_options(dataset, tmp_path):
         res = runner.invoke(app, [*base, *args])
         assert res.exit_code == 2, (args, res.output)
         assert message in res.output, (args, res.output)
+
+
+def test_bad_images_are_reported_skipped_counted_exit_1(dataset, tmp_path):
+    """As elsd detect: a truncated JPEG (which OpenCV decodes without a word) and a corrupt
+    PNG are each reported on one line and left out of the scores; exit code 1."""
+    import shutil
+
+    root = tmp_path / "wf"
+    shutil.copytree(dataset, root)
+    noise = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    data = cv2.imencode(".jpg", noise)[1].tobytes()
+    (root / "images" / "cut.jpg").write_bytes(data[:len(data) // 2])
+    (root / "images" / "broken.png").write_bytes(b"not an image")
+    entries = json.loads((root / "valid.json").read_text())
+    entries += [{"filename": name, "lines": rect_lines(1, 1, 9, 9)} for name in ("broken.png", "cut.jpg")]
+    (root / "valid.json").write_text(json.dumps(entries))
+    out = tmp_path / "r.json"
+    res = runner.invoke(app, ["eval", "--dataset", "synthetic", "--data-root", str(root),
+                              "--method", "lsd", "--sap-only", "--json", str(out)])
+    assert res.exit_code == 1, res.output
+    skipped = [ln for ln in res.output.splitlines() if "skipped '" in ln]
+    assert len(skipped) == 2 and "truncated JPEG" in skipped[1] and "broken.png" in skipped[0], res.output
+    assert "2 unreadable images skipped" in res.output
+    assert json.loads(out.read_text())["n_images"] == 4
