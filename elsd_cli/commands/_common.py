@@ -96,8 +96,8 @@ NewFileOpt = Annotated[
     typer.Option(
         metavar=FLAG,
         help="Replace the output file: start a new one (everything in the old one is "
-        "dropped) and process every image (default: add to the file, skipping images "
-        "already in it).",
+        "dropped; the summary says how many groups of images not in this run) and process "
+        "every image (default: add to the file, skipping images already in it).",
     ),
 ]
 
@@ -323,6 +323,12 @@ def make_progress(unit: str = "img"):
         TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
         console=err_console, disable=not err_console.is_terminal, transient=False,
     )
+
+
+def dropped_report(n: int) -> str:
+    """The summary line of the groups that --overwrite dropped from the old file."""
+    return (f"--overwrite dropped {n} group{'s' if n != 1 else ''} of the old file "
+            f"(not among this run's inputs)")
 
 
 def out_console():

@@ -7,7 +7,7 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_overlay_dir, load_detector,
-    make_progress, out_console, parse_shard, resolve_backend, say, sigterm_as_interrupt, usage_error,
+    dropped_report, make_progress, out_console, parse_shard, resolve_backend, say, sigterm_as_interrupt, usage_error,
 )
 
 ENGINES = ("local", "ray")
@@ -163,6 +163,8 @@ def report(command: str, s, output: Path, overlay_dir: Path | None) -> None:
         f"{len(s.failed)} failed; {s.lines} lines ({mean:.1f}/image); "
         f"{s.seconds:.1f} s ({s.images_per_second:.1f} images/s) -> {output}"
     )
+    if s.dropped:
+        con.print(dropped_report(s.dropped))
     if overlay_dir is not None:
         con.print(overlay_report(s, overlay_dir))
     if s.failed or s.overlay_failed:
@@ -173,3 +175,4 @@ def overlay_report(s, overlay_dir: Path) -> str:
     """The summary line of a run's overlays."""
     return (f"overlays: {s.overlays} written ({s.overlays_from_file} of images already in "
             f"the file), {len(s.overlay_failed)} not written -> {overlay_dir}")
+

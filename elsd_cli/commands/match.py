@@ -10,8 +10,8 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, FLAG, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
-    RefineOpt, ThresholdOpt, check_output_file, load_detector, make_progress, out_console, say, sigterm_as_interrupt,
-    usage_error,
+    RefineOpt, ThresholdOpt, check_output_file, dropped_report, load_detector, make_progress, out_console, say,
+    sigterm_as_interrupt, usage_error,
 )
 
 
@@ -70,8 +70,9 @@ def match(
     overwrite: Annotated[
         bool,
         typer.Option(metavar=FLAG, help="Replace the output file: start a new one (everything in the old one "
-                     "is dropped) and match every pair (default: add to the file, skipping pairs already in "
-                     "it; refused if the file was made with other settings)."),
+                     "is dropped; the summary says how many groups not in this run) and match every pair "
+                     "(default: add to the file, skipping pairs already in it; refused if the file was made "
+                     "with other settings)."),
     ] = False,
     backend: BackendOpt = "auto",
     track: Annotated[
@@ -223,6 +224,13 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
         f"match: {names[0]!r} {len(m)} lines, {names[1]!r} {len(res[1]['scores'])} lines, "
         f"{n_match} matches{where}"
     )
+    if results is not None and (results.dropped_images or results.dropped_pairs):
+        from elsd_core.io.h5 import pair_key
+
+        n = (len(results.dropped_images - set(names))
+             + len(results.dropped_pairs - {pair_key(names[0], names[1])}))
+        if n:
+            out_console().print(dropped_report(n))
     if overlay is not None:
         out_console().print(f"overlay -> {overlay}")
 
@@ -425,5 +433,8 @@ def _match_pairs(pairs_path, features, output, overwrite, opts):
         f"match: {done} pairs matched, {skipped} already in the file, {failed} failed; "
         f"{n_matches} matches ({n_matches / done if done else 0:.1f}/pair); {secs:.1f} s -> {output}"
     )
+    dropped = len(results.dropped_images) + len(results.dropped_pairs - {pair_key(*p) for p in pairs})
+    if dropped:
+        out_console().print(dropped_report(dropped))
     if failed:
         raise typer.Exit(EXIT_SOME_FAILED)

@@ -42,7 +42,9 @@ class RunSummary:
     ``failed`` holds ``(key, one-line reason)`` of the images not written to the file;
     ``overlay_failed`` those of images in the file whose overlay could not be written.
     ``overlays`` counts the overlays written, ``overlays_from_file`` those of them drawn
-    from the stored lines of images that were already in the file.
+    from the stored lines of images that were already in the file. ``dropped``: groups of
+    the old file that ``overwrite`` dropped and this run does not write again (images not
+    among its inputs).
     """
 
     total: int = 0
@@ -55,6 +57,7 @@ class RunSummary:
     lines: int = 0
     seconds: float = 0.0
     write_seconds: float = 0.0
+    dropped: int = 0
 
     @property
     def images_per_second(self) -> float:
@@ -579,6 +582,7 @@ def open_run(detector, items: Sequence[ImageItem], output: str | Path, *, descri
     try:
         results = _open_output(output, settings, overwrite, created_by)
         summary = RunSummary(total=len(items))
+        summary.dropped = len(results.dropped_images - {it.key for it in items}) + len(results.dropped_pairs)
         writer = ResultsWriter(results, summary, model=str(detector.name), hooks=hooks)
         todo = [it for it in items if it.key not in results.images]
         summary.skipped = len(items) - len(todo)

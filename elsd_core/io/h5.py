@@ -377,7 +377,8 @@ class ResultsFile:
     Args:
         path: the ``.h5`` file; created (with its parent folders) if missing.
         new: start a new file: an existing HDF5 file at ``path`` is emptied (its groups
-            and attributes dropped); any other existing file is never touched.
+            and attributes dropped: their keys are kept in ``dropped_images`` and
+            ``dropped_pairs``); any other existing file is never touched.
         attrs: file attributes to set (see :func:`write_file_attrs`).
     Raises:
         ResultsFileError: the path cannot be created or is not an HDF5 file.
@@ -397,6 +398,10 @@ class ResultsFile:
             ) from None
         except OSError as e:
             raise ResultsFileError(f"cannot create {str(self.path)!r}: {e.strerror}") from None
+        self.dropped_images: set[str] = set()
+        self.dropped_pairs: set[str] = set()
+        if new and self.path.is_file():
+            self._note_dropped()
         try:
             self._read_contents(new, attrs)
         except (DamagedFileError, RuntimeError, KeyError, ValueError):  # damaged by a kill during a write
@@ -405,6 +410,16 @@ class ResultsFile:
             salvage(self.path)
             self._read_contents(new, attrs)
         self.write_seconds = 0.0
+
+    def _note_dropped(self) -> None:
+        """``dropped_images`` / ``dropped_pairs``: the groups of the file that ``new``
+        drops (none known if it cannot be read)."""
+        try:
+            with _open(self.path, "r") as f:
+                self.dropped_images = set(list_images(f))
+                self.dropped_pairs = set(list_pairs(f))
+        except (DamagedFileError, ResultsFileError, OSError, RuntimeError, KeyError, ValueError):
+            pass
 
     def _read_contents(self, new: bool, attrs: dict) -> None:
         with _open(self.path, "w" if new else "a") as f:

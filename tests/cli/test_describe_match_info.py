@@ -377,3 +377,14 @@ def test_describe_lines_refuses_the_detection_options(runner, folder, tmp_path, 
         lines = [ln for ln in r.output.splitlines() if ln.strip()]
         assert len(lines) == 1 and "--lines" in lines[0] and extra[0] in lines[0], r.output
         assert not out.exists()
+
+
+def test_match_overwrite_says_how_many_groups_it_dropped(runner, feats, tmp_path):
+    pairs, one = tmp_path / "pairs.txt", tmp_path / "one.txt"
+    pairs.write_text("a.png sub/b.jpg\nsub/b.jpg sub/deeper/c.png\n")
+    one.write_text("a.png sub/b.jpg\n")
+    out = tmp_path / "m.h5"
+    assert runner.invoke(app, ["match", "--pairs", str(pairs), "--features", str(feats), "-o", str(out)]).exit_code == 0
+    r = runner.invoke(app, ["match", "--pairs", str(one), "--features", str(feats), "-o", str(out), "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert "--overwrite dropped 1 group of the old file" in r.stdout

@@ -377,3 +377,13 @@ def test_a_truncated_output_is_recovered_not_waited_for(runner, folder, tmp_path
     assert any("was damaged" in m.getMessage() for m in caplog.records)
     with h5py.File(out, "r") as f:
         assert list_images(f) == ["a.png", "sub/b.jpg", "sub/deeper/c.png"]
+
+
+def test_overwrite_says_how_many_groups_it_dropped(runner, folder, tmp_path, fast_args):
+    out = tmp_path / "o.h5"
+    assert run(runner, ["detect", str(folder), "-r", "-o", str(out), *fast_args]).exit_code == 0
+    r = run(runner, ["detect", str(folder / "a.png"), "-o", str(out), "--overwrite", *fast_args])
+    assert r.exit_code == 0, r.output
+    assert "--overwrite dropped 2 groups of the old file" in r.stdout
+    r = run(runner, ["detect", str(folder / "a.png"), "-o", str(out), "--overwrite", *fast_args])
+    assert r.exit_code == 0 and "dropped" not in r.output  # a.png is written again

@@ -274,3 +274,12 @@ def test_a_truncated_file_is_damaged_not_open_in_another_program(tmp_path, monke
         h5.open_results(path, "a")
     assert time.monotonic() - t < 0.4  # not waited for
     check_output(path)  # recovered when opened for writing: a usable output
+
+
+def test_a_new_file_knows_the_groups_it_dropped(tmp_path):
+    path = tmp_path / "r.h5"
+    rec = {"lines": np.zeros((1, 2, 2), np.float32), "scores": [1.0], "image_size": (8, 8)}
+    ResultsFile(path).write_images([{"key": k, **rec} for k in ("a.png", "b.png")])
+    assert ResultsFile(path).dropped_images == set()  # adding drops nothing
+    assert ResultsFile(path, new=True).dropped_images == {"a.png", "b.png"}
+    assert ResultsFile(path, new=True).dropped_images == set()
