@@ -179,7 +179,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
                backend, refine=None, overwrite=False, max_draw=100):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
     from elsd_core.geometry.lines import rescale_segments
-    from elsd_core.inference.matching import match_nn
+    from elsd_core.inference.matching import match_nn, match_quality
 
     loaded = []
     for p in images:
@@ -207,6 +207,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
     res = det.detect_batch([img for img, _ in loaded], descriptors=True)
     m, s = match_nn(res[0]["descriptors"], res[1]["descriptors"], **opts)
     n_match = int((m >= 0).sum())
+    quality = match_quality(res[0]["lines"], res[1]["lines"], m, s, (loaded[1][0].shape[1], loaded[1][0].shape[0]))
     if results is not None:
         records = []
         for name, (img, size), r in zip(names, loaded, res):
@@ -216,14 +217,17 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
             records.append({"key": name, "lines": lines, "scores": r["scores"],
                             "image_size": size, "descriptors": r["descriptors"]})
         results.write_images(_new_images(results, records, output), model=str(det.name))
-        results.write_pairs([(names[0], names[1], m, s)])
+        results.write_pairs([(names[0], names[1], m, s, _quality_attrs(quality))])
     if overlay is not None:
         _write_overlay(overlay, loaded, res, m, s, max_draw)
     where = f" -> {output}" if output is not None else ""
     out_console().print(
         f"match: {names[0]!r} {len(m)} lines, {names[1]!r} {len(res[1]['scores'])} lines, "
-        f"{n_match} matches{where}"
+        f"{n_match} matches{_quality_text(quality)}{where}"
     )
+    if n_match and quality["inlier_ratio"] < WEAK_INLIER_RATIO:
+        say(f"few matches agree on one geometry ({100 * quality['inlier_ratio']:.0f} % fit one "
+            f"homography): the two images may not show the same scene (docs/matching.md)")
     if results is not None and (results.dropped_images or results.dropped_pairs):
         from elsd_core.io.h5 import pair_key
 
@@ -233,6 +237,27 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
             out_console().print(dropped_report(n))
     if overlay is not None:
         out_console().print(f"overlay -> {overlay}")
+
+
+# Below this share of matches that fit one homography, two-image mode says the images may
+# be unrelated (unrelated photos: 10-23 %; consecutive video frames and warped copies:
+# 65-94 %; docs/matching.md).
+WEAK_INLIER_RATIO = 0.4
+
+
+def _quality_text(q: dict) -> str:
+    """`` (median score 0.71; 35 fit one homography, 95 %)`` for the summary line."""
+    if not q["matches"]:
+        return ""
+    fit = (f"; {q['homography_inliers']} fit one homography, {100 * q['inlier_ratio']:.0f} %"
+           if q["matches"] >= 5 else "; too few to fit a homography")
+    return f" (median score {q['score_median']:.2f}{fit})"
+
+
+def _quality_attrs(q: dict) -> dict:
+    """The pair group attributes of the match quality (docs/matching.md)."""
+    return {"homography_inliers": q["homography_inliers"], "inlier_ratio": float(q["inlier_ratio"]),
+            "homography_tolerance_px": q["tolerance_px"], "score_median": q["score_median"]}
 
 
 def _check_two_outputs(output: Path | None, overlay: Path | None) -> None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["match_nn", "mutual_matches", "DEFAULT_MATCHING"]
+__all__ = ["match_nn", "mutual_matches", "match_quality", "DEFAULT_MATCHING"]
 
 DEFAULT_MATCHING = {"cross_check": True, "max_distance": None, "ratio": None, "min_score": 0.6}
 """The matcher of ``elsd match`` and ``elsd_core.match``: mutual nearest neighbours with a
@@ -167,3 +167,51 @@ def invert_matches(matches0, scores0, n1: int):
     out_m[m[i]] = i
     out_s[m[i]] = s[i]
     return out_m, out_s
+
+
+HOMOGRAPHY_TOLERANCE = 0.02
+"""The reprojection tolerance of :func:`match_quality`, as a fraction of image 1's
+diagonal (13 px at 640x480)."""
+
+
+def match_quality(lines0, lines1, matches0, scores0, size1: tuple[int, int]) -> dict:
+    """How much the matches of two images agree with each other: a signal that they show
+    the same scene, since descriptor matching alone finds "confident" matches between
+    unrelated photos too.
+
+    One homography is fitted to the midpoints of the matched lines with RANSAC
+    (``cv2.findHomography``, tolerance :data:`HOMOGRAPHY_TOLERANCE` of image 1's
+    diagonal); its inliers are the matches it carries. A homography holds for a planar
+    scene or a camera that turned in place; for a 3D scene seen from two places part of
+    the right matches are outliers too, so read the number as a relative signal.
+
+    Args:
+        lines0, lines1: (N0, 2, 2) and (N1, 2, 2) xy in each image's pixels.
+        matches0, scores0: (N0,) from :func:`match_nn`.
+        size1: (width, height) of image 1.
+    Returns:
+        ``{"matches", "homography_inliers", "inlier_ratio", "tolerance_px",
+        "score_median", "score_min", "score_max"}``: inliers 0 and ratio 0.0 with fewer
+        than 5 matches (4 points fit any homography); scores NaN without matches.
+    """
+    import cv2
+
+    pairs = mutual_matches(matches0)
+    s = np.asarray(scores0, np.float64).reshape(-1)[pairs[:, 0]] if len(pairs) else np.zeros(0)
+    tol = float(HOMOGRAPHY_TOLERANCE * np.hypot(*size1))
+    out = {"matches": int(len(pairs)), "homography_inliers": 0, "inlier_ratio": 0.0,
+           "tolerance_px": round(tol, 1),
+           "score_median": float(np.median(s)) if len(s) else float("nan"),
+           "score_min": float(s.min()) if len(s) else float("nan"),
+           "score_max": float(s.max()) if len(s) else float("nan")}
+    if len(pairs) < 5:
+        return out
+    mid0 = np.asarray(lines0, np.float64).reshape(-1, 2, 2)[pairs[:, 0]].mean(1)
+    mid1 = np.asarray(lines1, np.float64).reshape(-1, 2, 2)[pairs[:, 1]].mean(1)
+    cv2.setRNGSeed(0)  # the same matches give the same count
+    H, mask = cv2.findHomography(mid0.astype(np.float32), mid1.astype(np.float32), cv2.RANSAC, tol,
+                                 maxIters=2000, confidence=0.999)
+    if H is not None and mask is not None:
+        out["homography_inliers"] = int(mask.sum())
+        out["inlier_ratio"] = out["homography_inliers"] / len(pairs)
+    return out

@@ -180,13 +180,17 @@ def read_features(f: h5py.File, key: str) -> dict:
 
 
 def write_matches(
-    f: h5py.File, name0: str, name1: str, matches0: np.ndarray, scores0: np.ndarray
+    f: h5py.File, name0: str, name1: str, matches0: np.ndarray, scores0: np.ndarray,
+    attrs: dict | None = None,
 ) -> None:
-    """Write one pair: ``matches0`` (N0,) int32 with -1 = unmatched, ``matching_scores0`` (N0,)."""
+    """Write one pair: ``matches0`` (N0,) int32 with -1 = unmatched, ``matching_scores0`` (N0,),
+    and ``attrs`` as group attributes (e.g. the match quality of ``elsd match``)."""
     key = pair_key(name0, name1)
     g = _empty_group(f, key, PAIR_MARKER)
     g.attrs["name0"] = name0
     g.attrs["name1"] = name1
+    for k, v in (attrs or {}).items():
+        g.attrs[k] = v
     g.create_dataset("matching_scores0", data=np.asarray(scores0, np.float32))
     g.create_dataset(PAIR_MARKER, data=np.asarray(matches0, np.int32))
 
@@ -456,14 +460,15 @@ class ResultsFile:
                 self.images.add(r["key"])
         self.write_seconds += time.perf_counter() - t
 
-    def write_pairs(self, records: Iterable[tuple[str, str, np.ndarray, np.ndarray]]) -> None:
-        """Write pair groups from ``(name0, name1, matches0, scores0)`` tuples."""
+    def write_pairs(self, records: Iterable[tuple]) -> None:
+        """Write pair groups from ``(name0, name1, matches0, scores0)`` tuples, or
+        ``(name0, name1, matches0, scores0, attrs)`` (group attributes)."""
         records = list(records)
         if not records:
             return
         t = time.perf_counter()
         with _open(self.path, "a") as f:
-            for name0, name1, m, s in records:
-                write_matches(f, name0, name1, m, s)
+            for name0, name1, m, s, *attrs in records:
+                write_matches(f, name0, name1, m, s, attrs[0] if attrs else None)
                 self.pairs.add(pair_key(name0, name1))
         self.write_seconds += time.perf_counter() - t

@@ -388,3 +388,33 @@ def test_match_overwrite_says_how_many_groups_it_dropped(runner, feats, tmp_path
     r = runner.invoke(app, ["match", "--pairs", str(one), "--features", str(feats), "-o", str(out), "--overwrite"])
     assert r.exit_code == 0, r.output
     assert "--overwrite dropped 1 group of the old file" in r.stdout
+
+
+def test_match_two_images_reports_and_stores_the_match_quality(runner, folder, tmp_path, fast_args):
+    """The share of matches that fit one homography, and the median score, in the summary
+    line and as attributes of the pair group; matching an image with itself fits."""
+    a = str(folder / "a.png")
+    out = tmp_path / "self.h5"
+    r = runner.invoke(app, ["match", a, a, "-o", str(out), *fast_args[:-2], "--max-lines", "40"])
+    assert r.exit_code == 0, r.output
+    assert "median score 1.00" in r.stdout and "fit one homography" in r.stdout, r.stdout
+    with h5py.File(out, "r") as f:
+        attrs = dict(f[list_pairs(f)[0]].attrs)
+    assert {"homography_inliers", "inlier_ratio", "score_median"} <= set(attrs)
+    assert attrs["inlier_ratio"] > 0.5 and "may not show the same scene" not in r.output
+
+
+def test_match_two_images_warns_when_few_matches_agree(runner, folder, tmp_path, fast_args, monkeypatch):
+    import elsd_core.inference.matching as matching
+
+    real = matching.match_quality
+
+    def weak(*args):
+        q = real(*args)
+        return {**q, "homography_inliers": 1, "inlier_ratio": 1 / max(q["matches"], 1)}
+
+    monkeypatch.setattr(matching, "match_quality", weak)
+    a = str(folder / "a.png")
+    r = runner.invoke(app, ["match", a, a, *fast_args[:-2]])
+    assert r.exit_code == 0, r.output
+    assert "may not show the same scene" in r.stderr

@@ -131,3 +131,24 @@ def test_min_score_and_the_default_matcher():
     m, _ = link_frames({"descriptors": d0, "lines": lines}, {"descriptors": d1, "lines": lines},
                        min_score=0.6, max_displacement=5)
     assert m.tolist() == [0, 1, -1]
+
+
+def test_match_quality_separates_a_warp_from_random_matches():
+    from elsd_core.inference.matching import match_quality
+
+    rng = np.random.default_rng(0)
+    lines0 = rng.uniform(0, 320, (40, 2, 2))
+    H = np.array([[0.9, 0.1, 12.0], [-0.05, 1.0, 4.0], [1e-4, 0.0, 1.0]])
+    pts = np.concatenate([lines0.reshape(-1, 2), np.ones((80, 1))], 1) @ H.T
+    lines1 = (pts[:, :2] / pts[:, 2:]).reshape(-1, 2, 2)[:, ::-1]  # endpoints swapped: no matter
+    matches = np.arange(40)
+    scores = np.full(40, 0.8, np.float32)
+    right = match_quality(lines0, lines1, matches, scores, (320, 320))
+    assert right["matches"] == 40 and right["homography_inliers"] == 40 and right["inlier_ratio"] == 1.0
+    assert right["score_median"] == pytest.approx(0.8)
+    wrong = match_quality(lines0, lines1, rng.permutation(40), scores, (320, 320))
+    assert wrong["inlier_ratio"] < 0.3
+    few = match_quality(lines0, lines1, np.r_[np.arange(4), np.full(36, -1)], scores, (320, 320))
+    assert few["matches"] == 4 and few["homography_inliers"] == 0
+    none = match_quality(lines0, lines1, np.full(40, -1), scores, (320, 320))
+    assert none["matches"] == 0 and np.isnan(none["score_median"])
