@@ -228,10 +228,18 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
     return k_i, n_i
 
 
+def parameter_message(e) -> str:
+    """A core ``ParameterError`` (``input_size: reason``) as the flag says it
+    (``--input-size: reason``)."""
+    return f"--{e.param.replace('_', '-')}: {e.reason}"
+
+
 def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None,
                   backend: str = "auto", refine: bool | None = None):
     """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
     (exit 2) with a one-line reason."""
+    if input_size is not None and (input_size < 32 or input_size % 32):
+        raise usage_error(f"--input-size: must be a positive multiple of 32, got {input_size}")
     backend = resolve_backend(model, backend)
     if backend == "onnxruntime":
         detector = _load_onnx(model, device, input_size, threshold, max_lines, refine)
@@ -249,6 +257,7 @@ def _load_torch(model, device, input_size, threshold, max_lines, backend, refine
         raise usage_error(f"{model!r} is an ONNX file: add --backend onnxruntime")
     try:
         from elsd_core.inference.detector import Detector
+        from elsd_core.inference.params import ParameterError
     except ImportError as e:  # pragma: no cover - broken install
         raise usage_error(f"the model code cannot be imported: {e}") from None
     try:
@@ -256,6 +265,8 @@ def _load_torch(model, device, input_size, threshold, max_lines, backend, refine
             model=model, device=device, input_size=input_size,
             threshold=threshold, max_lines=max_lines, refine=refine,
         )
+    except ParameterError as e:
+        raise usage_error(parameter_message(e)) from None
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise usage_error(f"cannot load model {model!r}: {reason}") from None

@@ -16,11 +16,13 @@ DEFAULT_ROOTS = {"scannet": "data/scannet", "homography": "data/homography"}
 
 def _root(dataset: str, data_root: Path | None) -> Path:
     root = Path(data_root) if data_root is not None else Path(DEFAULT_ROOTS[dataset])
+    what = ("ScanNet scenes (scene*/color, depth, pose, intrinsic) or one scene"
+            if dataset == "scannet" else "a folder of images (searched recursively)")
     if not root.exists():
-        what = ("ScanNet scenes (scene*/color, depth, pose, intrinsic) or one scene"
-                if dataset == "scannet" else "a folder of images (searched recursively)")
         where = "" if data_root is not None else " (the default); pass --data-root PATH"
         raise fail(f"no {dataset} data at {root}{where}; expected {what}")
+    if root.is_file():
+        raise fail(f"--data-root {root} is a file, not a folder: expected {what}")
     return root
 
 
@@ -73,6 +75,18 @@ def _prepare_output(output_dir: Path, dataset: str, root: Path, description: str
         raise fail(str(e)) from None
 
 
+def _samples(dataset: str, root: Path, pairs: Path | None, limit: int | None, on_skip):
+    """``(number of pairs, iterator of PairSample)`` of the dataset."""
+    from elsd_core.evaluation.matching import homography_samples, scannet_samples
+
+    if dataset == "scannet":
+        specs = _scannet_pairs(root, pairs, limit)
+        return len(specs), scannet_samples(root, specs, on_skip=on_skip)
+    if pairs is not None:
+        raise fail("--pairs is for --dataset scannet (homography pairs come from a seed)")
+    return homography_samples(root, limit, on_skip=on_skip)
+
+
 def run_matching(dataset: str, data_root: Path | None, method: str, model: str | None,
                  input_size: int | None, device: str, pairs: Path | None, limit: int | None,
                  json_out: Path | None, plot_dir: Path | None, refine: bool | None = None,
@@ -80,10 +94,10 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
     """Evaluate line matching; see docs/matching.md. Exit 2 with one line on bad usage."""
     from rich.console import Console
 
-    from elsd_cli.commands._common import make_progress
+    from elsd_cli.commands._common import make_progress, parameter_message
+    from elsd_core.inference.params import ParameterError
     from elsd_core.evaluation.matching import (
-        METHODS, MatchingEvalError, evaluate_matching, homography_samples, make_matching_method,
-        scannet_samples,
+        METHODS, MatchingEvalError, evaluate_matching, make_matching_method,
     )
 
     if dataset not in DATASETS:
@@ -105,13 +119,7 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
             progress.advance(state["task"])
 
     try:
-        if dataset == "scannet":
-            specs = _scannet_pairs(root, pairs, limit)
-            n, samples = len(specs), scannet_samples(root, specs, on_skip=on_skip)
-        else:
-            if pairs is not None:
-                raise fail("--pairs is for --dataset scannet (homography pairs come from a seed)")
-            n, samples = homography_samples(root, limit, on_skip=on_skip)
+        n, samples = _samples(dataset, root, pairs, limit, on_skip)
         m = make_matching_method(method, model, input_size, device, refine)
         cache = None
         if output_dir is not None:
@@ -122,6 +130,8 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
                                        on_pair=lambda: progress.advance(state["task"]), cache=cache)
     except MatchingEvalError as e:
         raise fail(str(e)) from None
+    except ParameterError as e:
+        raise fail(parameter_message(e)) from None
     if not result.per_pair:
         raise fail(f"no pair could be read ({len(skipped)} unreadable images skipped)")
     _print(result, Console())

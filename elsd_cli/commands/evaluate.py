@@ -45,6 +45,9 @@ def _data_root(dataset: str, root: Path | None) -> Path:
     from elsd_core.evaluation.detection import DEFAULT_ROOTS
 
     if root is not None:
+        if root.is_file() and root.suffix.lower() != ".json":
+            raise fail(f"--data-root {root} is a file, not a folder: expected a folder with "
+                       f"{_WHERE[dataset]} (or the annotation .json itself)")
         return root
     default = Path(DEFAULT_ROOTS[dataset])
     if default.exists():
@@ -154,7 +157,9 @@ def evaluate(
                             pairs, limit, json_out, plot_dir, refine, output_dir)
     from rich.console import Console
 
+    from elsd_cli.commands._common import parameter_message
     from elsd_core.data.wireframe import DatasetError
+    from elsd_core.inference.params import ParameterError
     from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, load_dataset, make_method, plot_curves
 
     root = _data_root(dataset.value, data_root)
@@ -174,6 +179,8 @@ def evaluate(
         if output_dir is not None:
             cache = _prepare_output(output_dir, dataset.value, root, m.tag, limit, sap_only)
         result = run_eval(samples, m, dataset.value, cache, heatmap=not sap_only)
+    except ParameterError as e:
+        raise fail(parameter_message(e)) from None
     except (EvalError, DatasetError) as e:
         raise fail(str(e)) from None
     _print_table(result, Console())

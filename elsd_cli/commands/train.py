@@ -6,13 +6,14 @@ from typing import Annotated, Optional
 
 import typer
 
-from elsd_cli.commands._common import FLAG, check_output_folder
+from elsd_cli.commands._common import FLAG, check_output_folder, parameter_message
 from elsd_cli.errors import err_console, fail
 
 
 def train(
     config: Annotated[str, typer.Argument(
-        help="A shipped preset (synthetic-tiny, wireframe-res34, wireframe-lite) or a YAML file.")],
+        help="A shipped preset (synthetic-tiny, york-tiny, wireframe-res34, wireframe-lite, "
+             "mbv2-distill) or a YAML file.")],
     overrides: Annotated[Optional[list[str]], typer.Argument(
         help="key=value overrides with dotted keys, e.g. optim.lr=5e-4 model.input_size=320.",
         show_default=False)] = None,
@@ -28,6 +29,7 @@ def train(
 ) -> None:
     """Train ELSD. Multi-GPU / multi-machine: `torchrun --nproc_per_node N -m elsd_cli train
     ...` (DistributedDataParallel; the effective batch is optim.batch_size x processes)."""
+    from elsd_core.inference.params import ParameterError
     from elsd_core.model.checkpoint import CheckpointError
     from elsd_core.train.config import load_train_config
     from elsd_core.train.distributed import cleanup
@@ -45,6 +47,8 @@ def train(
     check_output_folder(run_dir, "the run")
     try:
         trainer = Trainer(cfg, run_dir, resume=resume, device=device, progress=progress)
+    except ParameterError as exc:
+        raise fail(parameter_message(exc))
     except (CheckpointError, ValueError, FileNotFoundError) as exc:
         raise fail(str(exc))
     try:

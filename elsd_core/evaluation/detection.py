@@ -117,11 +117,13 @@ def _elsd_method(name: str, model, input_size, device, detector, refine, weights
     if weights is not None:
         raise EvalError("weights apply to the mlsd method; give an ELSD model as the model")
     if detector is None:
-        from elsd_core.inference.detector import Detector
+        from elsd_core.inference.detector import Detector, ParameterError
 
         try:
             detector = Detector(model or "default", device=device, input_size=input_size,
                                 refine=refine)
+        except ParameterError:
+            raise  # names the parameter (device, input_size), not the model
         except (FileNotFoundError, ValueError, KeyError) as e:
             raise EvalError(f"cannot load model {model or 'default'!r}: {e}") from None
 

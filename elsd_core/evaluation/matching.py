@@ -205,10 +205,12 @@ class _LbdMethod:
 
 
 def _load_detector(model, input_size, device, refine):
-    from elsd_core.inference.detector import Detector
+    from elsd_core.inference.detector import Detector, ParameterError
 
     try:
         return Detector(model or "default", device=device, input_size=input_size, refine=refine)
+    except ParameterError:
+        raise  # names the parameter (device, input_size), not the model
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise MatchingEvalError(f"cannot load model {model or 'default'!r}: {reason}") from None

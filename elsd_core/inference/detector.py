@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 from pathlib import Path
 
 import cv2
@@ -20,14 +21,31 @@ from elsd_core.inference.decode import decode
 from elsd_core.geometry.lines import rescale_segments
 from elsd_core.model.frozen import FrozenForward
 from elsd_core.inference.refine import clip_lines, refine_detections
+from elsd_core.inference.params import ParameterError
+
+
+_DEVICE = re.compile(r"(cpu|cuda(:\d+)?|mps)")
 
 
 def pick_device(device: str = "auto") -> torch.device:
-    """``auto`` -> cuda if available else cpu; otherwise the named device."""
+    """``auto`` -> cuda if available else cpu; otherwise the named device (cpu, cuda,
+    cuda:N, mps).
+
+    Raises:
+        ParameterError: an unknown device, or cuda without a CUDA device.
+    """
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError("--device cuda was asked for but no CUDA device is available")
+    if not _DEVICE.fullmatch(str(device)):
+        raise ParameterError("device", f"unknown device {device!r}: use auto, cpu, cuda or cuda:N")
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ParameterError("device", f"{device!r} was asked for but no CUDA device is available "
+                                 "(use cpu or auto)")
+        index = int(device.partition(":")[2] or 0)
+        if index >= torch.cuda.device_count():
+            raise ParameterError("device", f"{device!r}: there are {torch.cuda.device_count()} CUDA "
+                                 "devices (cuda:0 ...)")
     return torch.device(device)
 
 
@@ -134,7 +152,7 @@ class Detector:
         decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
         if input_size is not None:
             if input_size < 32 or input_size % 32:
-                raise ValueError(f"input size must be a positive multiple of 32, got {input_size}")
+                raise ParameterError("input_size", f"must be a positive multiple of 32, got {input_size}")
         config = dataclasses.replace(config, decode=decode_cfg,
                                      input_size=input_size or config.input_size)
         self._setup(net, config, freeze)

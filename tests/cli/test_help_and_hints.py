@@ -86,3 +86,34 @@ def test_version(runner):
     r = runner.invoke(app, ["--version"])
     assert r.exit_code == 0 and r.stdout.strip() == f"elsd {__version__}"
     assert "--version" in _help(runner, [])
+
+
+def _one_line(r) -> str:
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert r.exit_code == 2 and len(lines) == 1, r.output
+    return lines[0]
+
+
+def test_device_and_input_size_errors_say_what_is_wrong_with_the_option(runner, tmp_path, fast_args):
+    import torch
+
+    write_scene(tmp_path / "a.png", 64, 48, seed=0)
+    base = ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "o.h5")]
+    line = _one_line(runner.invoke(app, [*base, *fast_args, "--input-size", "100"]))
+    assert line == "error: --input-size: must be a positive multiple of 32, got 100"
+    line = _one_line(runner.invoke(app, [*base, *fast_args, "--device", "gpu"]))
+    assert line == "error: --device: unknown device 'gpu': use auto, cpu, cuda or cuda:N"
+    if not torch.cuda.is_available():
+        line = _one_line(runner.invoke(app, [*base, *fast_args, "--device", "cuda"]))
+        assert line.startswith("error: --device: 'cuda' was asked for but no CUDA device")
+    line = _one_line(runner.invoke(app, ["train", "synthetic-tiny", "--device", "gpu",
+                                         "--run-dir", str(tmp_path / "run")]))
+    assert "--device: unknown device 'gpu'" in line and not (tmp_path / "run").exists()
+
+
+def test_train_help_lists_every_shipped_preset(runner):
+    presets = Path(__file__).resolve().parents[2] / "elsd_core" / "presets"
+    text = _help(runner, ["train"])
+    docs = (Path(__file__).resolve().parents[2] / "docs" / "training.md").read_text()
+    for p in presets.glob("*.yaml"):
+        assert p.stem in text and f"`{p.stem}`" in docs, p.stem

@@ -216,3 +216,14 @@ def test_bad_images_are_reported_skipped_counted_exit_1(dataset, tmp_path):
     assert len(skipped) == 2 and "truncated JPEG" in skipped[1] and "broken.png" in skipped[0], res.output
     assert "2 unreadable images skipped" in res.output
     assert json.loads(out.read_text())["n_images"] == 4
+
+
+@pytest.mark.parametrize("task", ["detection", "matching"])
+def test_a_file_as_data_root_says_it_is_a_file(tmp_path, task):
+    (tmp_path / "notes.txt").write_text("x")
+    dataset = "wireframe" if task == "detection" else "homography"
+    res = runner.invoke(app, ["eval", "--task", task, "--dataset", dataset, "--data-root",
+                              str(tmp_path / "notes.txt"), "--method", "lsd" if task == "detection" else "lbd-lsd"])
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert "is a file, not a folder" in lines[0]
