@@ -106,5 +106,9 @@ def info(
         ))
     con.print(t)
     if per_image:
+        rows = Table(box=None, pad_edge=False, padding=(0, 2))
+        rows.add_column("image")
+        rows.add_column("lines", justify="right")
         for k, n in per_image.items():
-            con.print(f"  {escape(k)}\t{n}")
+            rows.add_row(escape(k), str(n))
+        con.print(rows)

@@ -418,3 +418,13 @@ def test_match_two_images_warns_when_few_matches_agree(runner, folder, tmp_path,
     r = runner.invoke(app, ["match", a, a, *fast_args[:-2]])
     assert r.exit_code == 0, r.output
     assert "may not show the same scene" in r.stderr
+
+
+def test_info_images_columns_are_aligned(runner, feats):
+    r = runner.invoke(app, ["info", str(feats), "--images"])
+    assert r.exit_code == 0, r.output
+    rows = [ln.rstrip() for ln in r.stdout.splitlines()
+            if ln.rstrip().endswith(" 12") and (".png" in ln or ".jpg" in ln)]
+    assert len(rows) == 3 and "\t" not in r.stdout
+    assert len({len(ln) for ln in rows}) == 1, rows  # the counts end in one column
+    assert any(ln.split()[:2] == ["image", "lines"] for ln in r.stdout.splitlines())
