@@ -25,7 +25,8 @@ def train(
     device: Annotated[str, typer.Option(help="auto, cpu, cuda or cuda:N.")] = "auto",
     max_steps: Annotated[Optional[int], typer.Option(
         help="Stop (and save last.pt) after this many steps; for smoke tests.")] = None,
-    progress: Annotated[bool, typer.Option(metavar=FLAG, help="Show the progress bar.")] = True,
+    progress: Annotated[bool, typer.Option(metavar=FLAG, help="Show the progress bar (--no-progress: one "
+                                                              "line per epoch instead).")] = True,
 ) -> None:
     """Train ELSD. Multi-GPU / multi-machine: `torchrun --nproc_per_node N -m elsd_cli train
     ...` (DistributedDataParallel; the effective batch is optim.batch_size x processes)."""
@@ -46,7 +47,8 @@ def train(
         raise fail(str(exc))
     check_output_folder(run_dir, "the run")
     try:
-        trainer = Trainer(cfg, run_dir, resume=resume, device=device, progress=progress)
+        trainer = Trainer(cfg, run_dir, resume=resume, device=device, progress=progress,
+                          on_epoch=None if progress else _epoch_line)
     except ParameterError as exc:
         raise fail(parameter_message(exc))
     except (CheckpointError, ValueError, FileNotFoundError) as exc:
@@ -64,3 +66,10 @@ def train(
                 else "no validation run")
         typer.echo(f"done: epoch {state.epoch}, step {state.global_step}, {best}; "
                    f"checkpoints in {run_dir}")
+
+
+def _epoch_line(s: dict) -> None:
+    """--no-progress: one line on stderr per epoch."""
+    val = f", val sAP10 {s['val_sAP10']:.1f}" if "val_sAP10" in s else ""
+    err_console.print(f"epoch {s['epoch']}/{s['epochs']}: step {s['step']}, loss {s['loss']:.4f}, "
+                      f"{s['samples_per_s']:.1f} samples/s, {s['seconds']:.0f} s{val}", highlight=False)

@@ -14,6 +14,7 @@ import signal
 import threading
 import time
 import warnings
+from typing import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,7 +76,13 @@ class Trainer:
     """Trains ``ELSD(cfg.model)`` into ``run_dir``; ``resume`` continues from ``last.pt``."""
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
-                 device: str = "cpu", progress: bool = True) -> None:
+                 device: str = "cpu", progress: bool = True,
+                 on_epoch: Callable[[dict], None] | None = None) -> None:
+        """``on_epoch(summary)``: called in the main process after each epoch (and its
+        validation) with ``epoch`` (1-based, as in metrics.jsonl), ``epochs``, ``step``,
+        ``loss`` (the mean total loss of the epoch's steps), ``samples_per_s``,
+        ``seconds`` and the validation's ``val_sAP10`` etc. when it ran."""
+        self.on_epoch = on_epoch
         self.run_dir = Path(run_dir)
         self.ctx = dist.setup(device)
         self.device = self.ctx.device
@@ -167,7 +174,7 @@ class Trainer:
                         g["lr"] = lr
                     self._train_mode()
                     bar.start_epoch(st.epoch, st.step_in_epoch)
-                    t0, epoch_steps = time.perf_counter(), 0
+                    t0, epoch_steps, epoch_loss = time.perf_counter(), 0, 0.0
                     for batch in self._loader(st.epoch, st.step_in_epoch):
                         losses = self.step_losses(batch, st.epoch)
                         self.optimizer.zero_grad(set_to_none=True)
@@ -182,10 +189,13 @@ class Trainer:
                         epoch_steps += 1
                         record = {k: float(v.detach()) for k, v in losses.items()}
                         st.history.append(record["total"])
+                        epoch_loss += record["total"]
                         rate = (cfg.optim.batch_size * self.ctx.world_size * epoch_steps
                                 / max(time.perf_counter() - t0, 1e-9))
                         bar.advance(record, rate)
-                        unlogged = {"step": st.global_step, "epoch": st.epoch, "lr": lr,
+                        # "epoch" counts from 1 (the bar's "epoch 1/N"); validation
+                        # records carry the number of the epoch they follow
+                        unlogged = {"step": st.global_step, "epoch": st.epoch + 1, "lr": lr,
                                     "world_size": self.ctx.world_size,
                                     "samples_per_s": rate, **record}
                         if st.global_step % cfg.log_every == 0:
@@ -196,9 +206,18 @@ class Trainer:
                             return st
                     st.epoch += 1
                     st.step_in_epoch = 0
+                    val = {}
                     if cfg.val_every and st.epoch % cfg.val_every == 0:
-                        self.validate()
+                        val = self.validate()
                     self.save("last")
+                    if self.on_epoch is not None and self.ctx.is_main:
+                        secs = time.perf_counter() - t0
+                        self.on_epoch({
+                            "epoch": st.epoch, "epochs": cfg.optim.epochs, "step": st.global_step,
+                            "loss": epoch_loss / epoch_steps if epoch_steps else float("nan"),
+                            "samples_per_s": cfg.optim.batch_size * self.ctx.world_size * epoch_steps
+                            / max(secs, 1e-9),
+                            "seconds": secs, **{f"val_{k}": v for k, v in val.items()}})
         except KeyboardInterrupt:
             self.save("last")
             raise

@@ -190,3 +190,21 @@ def test_sigterm_saves_last_and_resumes(tmp_path, monkeypatch):
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is restored
     resumed = Trainer(cfg, tmp_path / "r", resume=True, progress=False)
     assert resumed.state.global_step == 2 and resumed.state.step_in_epoch == 2
+
+
+def test_no_progress_prints_one_line_per_epoch_and_epochs_agree_in_metrics(tmp_path):
+    """--no-progress: a line per epoch on stderr; in metrics.jsonl a training step and the
+    validation after its epoch carry the same epoch number (from 1)."""
+    runner = CliRunner()
+    res = runner.invoke(app, ["train", "synthetic-tiny", *TINY, "--run-dir", str(tmp_path / "r"),
+                              "--no-progress", "--device", "cpu"])
+    assert res.exit_code == 0, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("epoch ")]
+    assert [ln.split(":")[0] for ln in lines] == ["epoch 1/2", "epoch 2/2"], res.stderr
+    assert "loss" in lines[0] and "val sAP10" in lines[0]
+    rows = [json.loads(ln) for ln in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
+    train = [r for r in rows if "total" in r]
+    val = [r for r in rows if "val_sAP10" in r]
+    assert [r["epoch"] for r in train] == [1] * 4 + [2] * 4
+    assert [r["epoch"] for r in val] == [1, 2]
+    assert max(r["step"] for r in train if r["epoch"] == 1) == val[0]["step"]
