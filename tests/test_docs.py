@@ -24,3 +24,22 @@ def test_api_is_lazy():
             "from elsd_core import Detector, match, load_image; assert Detector.__name__ == 'Detector'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
+
+
+def test_getting_started_commands_write_only_to_the_scratch_folder():
+    """Every file that docs/getting-started.md's `elsd` commands write (-o, --overlay,
+    --overlay-dir, a shell redirect) is under $OUT, so the checkout stays clean."""
+    import re
+    import shlex
+
+    text = (ROOT / "docs" / "getting-started.md").read_text()
+    commands = [ln[2:] for ln in text.splitlines() if ln.startswith("$ ") and "pip install" not in ln]
+    assert "OUT=$(mktemp -d)" in commands
+    outputs = []
+    for cmd in commands:
+        words = shlex.split(cmd.split("#")[0] if "printf" not in cmd else cmd.replace("\\n", ""))
+        for flag, value in zip(words, words[1:]):
+            if flag in ("-o", "--output", "--overlay", "--overlay-dir", ">"):
+                outputs.append(value)
+    assert len(outputs) >= 6, outputs
+    assert all(re.match(r"\$OUT/", o) for o in outputs), outputs
