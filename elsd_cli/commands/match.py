@@ -227,7 +227,8 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
     )
     if n_match and quality["inlier_ratio"] < WEAK_INLIER_RATIO:
         say(f"few matches agree on one geometry ({100 * quality['inlier_ratio']:.0f} % fit one "
-            f"homography): the two images may not show the same scene (docs/matching.md)")
+            f"homography): the two images may not show the same scene, or many matches are wrong "
+            f"(repeated structures; docs/matching.md)")
     if results is not None and (results.dropped_images or results.dropped_pairs):
         from elsd_core.io.h5 import pair_key
 
