@@ -96,6 +96,20 @@ def _prepare_output(output_dir: Path, dataset: str, root: Path, tag: str, limit,
         raise fail(str(e)) from None
 
 
+def _check_outputs(json_out, plot_dir, cache, output_dir) -> None:
+    """A usage error (exit 2) before any work unless every output path can be written."""
+    from elsd_cli.commands._common import check_output_file, check_output_folder
+
+    if json_out is not None:
+        check_output_file(json_out, "--json")
+    if cache is not None:
+        check_output_file(cache, "--cache")
+    if plot_dir is not None:
+        check_output_folder(plot_dir, "plots (--plot-dir)")
+    if output_dir is not None:
+        check_output_folder(output_dir, "results (--output-dir)")
+
+
 def _check_task_options(task: TaskName, dataset: DatasetName, method: MethodName,
                         weights: Path | None, cache: Path | None, pairs: Path | None) -> None:
     """Refuse (exit 2) options that do not apply to the task or method."""
@@ -150,6 +164,7 @@ def evaluate(
     homography with --method elsd, lbd or lbd-lsd (docs/matching.md).
     """
     _check_task_options(task, dataset, method, weights, cache, pairs)
+    _check_outputs(json_out, plot_dir, cache, output_dir)
     if task is TaskName.matching:
         from elsd_cli.commands.eval_matching import run_matching
 

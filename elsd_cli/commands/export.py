@@ -7,7 +7,9 @@ from typing import Annotated
 
 import typer
 
-from elsd_cli.commands._common import FLAG, InputSizeOpt, ModelOpt, out_console, usage_error
+from elsd_cli.commands._common import (
+    FLAG, InputSizeOpt, ModelOpt, check_output_file, out_console, usage_error,
+)
 
 EXIT_CHECK_FAILED = 1
 
@@ -51,6 +53,7 @@ def export(
         raise usage_error("export needs onnx and onnxruntime: pip install 'elsd[onnx]'") from None
     if output.is_dir():
         raise usage_error(f"{str(output)!r} is a folder; give a .onnx file path")
+    check_output_file(output, "--output")
     from elsd_cli.commands._common import load_detector
     from elsd_core.inference.export import ExportError, export_onnx
 

@@ -9,7 +9,7 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, DeviceOpt, InputSizeOpt, ModelOpt, RecursiveOpt,
-    RefineOpt, ThresholdOpt, WorkersOpt, load_detector, make_progress, out_console, say,
+    RefineOpt, ThresholdOpt, WorkersOpt, check_output_folder, load_detector, make_progress, out_console, say,
     sigterm_as_interrupt, usage_error,
 )
 
@@ -82,8 +82,7 @@ def pseudo_label(
     if not items:
         hint = " (use --recursive for sub-folders)" if not recursive and has_subfolders(inputs) else ""
         raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
-    if output.exists() and not output.is_dir():
-        raise usage_error(f"{str(output)!r} exists and is not a folder")
+    check_output_folder(output, "the labels")
     detector = (_teacher(teacher, model, input_size, threshold, refine) if teacher is not None
                 else load_detector(model, device, input_size, threshold, None, refine=refine))
     cfg = AdaptationConfig(homographies=homographies, tolerance=tolerance, min_support=min_support,

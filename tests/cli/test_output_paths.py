@@ -112,3 +112,23 @@ def test_train_run_dir_checked_and_missing_data_root_is_one_line(tmp_path, runne
     _one_line_usage_error(r, "data.root", "does not exist")
     assert not (tmp_path / "run").exists()
 
+
+
+@needs_proc
+@pytest.mark.parametrize("option", ["--json", "--plot-dir", "--cache", "--output-dir"])
+def test_eval_outputs_checked_before_the_evaluation(tmp_path, runner, option):
+    value = f"{UNWRITABLE}/x.json" if option in ("--json", "--cache") else f"{UNWRITABLE}/d"
+    r = runner.invoke(app, ["eval", "--dataset", "synthetic", "--data-root", str(tmp_path / "none"),
+                            "--method", "lsd", option, value])
+    _one_line_usage_error(r, option, "not writable")
+
+
+@needs_proc
+def test_export_and_pseudo_label_outputs_checked_up_front(tmp_path, runner, folder, a_file, monkeypatch):
+    pytest.importorskip("onnx")
+    _no_detection(monkeypatch)
+    r = runner.invoke(app, ["export", "--model", "random:tiny", "-o", f"{UNWRITABLE}/m.onnx"])
+    _one_line_usage_error(r, "--output", "not writable")
+    for out in (f"{UNWRITABLE}/pl", str(a_file)):
+        r = runner.invoke(app, ["pseudo-label", str(folder), "-r", "-o", out, "--model", "random:tiny"])
+        _one_line_usage_error(r, "cannot write the labels")
