@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import sys
+from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -92,8 +93,8 @@ NewFileOpt = Annotated[
     typer.Option(
         metavar=FLAG,
         help="Replace the output file: start a new one (everything in the old one is "
-        "dropped) and process every image (default: add to the file, skipping images "
-        "already in it).",
+        "dropped; the summary says how many groups of images not in this run) and process "
+        "every image (default: add to the file, skipping images already in it).",
     ),
 ]
 
@@ -152,13 +153,36 @@ def usage_error(message: str) -> typer.Exit:
     return fail(escape(message), EXIT_USAGE)
 
 
-def check_overlay_dir(path) -> None:
-    """A usage error (exit 2) if overlays cannot be written under ``path``; creates nothing."""
+def check_output_folder(path, what: str) -> None:
+    """A usage error (exit 2) if files cannot be written under the folder ``path`` (``what``
+    names them in the message: "overlays", "the dataset"); creates nothing.
+
+    Every command checks its output paths with this or :func:`check_output_file` before
+    any work starts."""
     from elsd_core.io.paths import folder_reason
 
     reason = folder_reason(path)
     if reason is not None:
-        raise usage_error(f"cannot write overlays to {str(path)!r}: {reason}")
+        raise usage_error(f"cannot write {what} to {str(path)!r}: {reason}")
+
+
+def check_output_file(path, what: str, suffixes: tuple[str, ...] | None = None) -> None:
+    """A usage error (exit 2) if the file ``path`` cannot be written (``what`` names it in
+    the message, e.g. "--overlay"), or, with ``suffixes``, if its suffix is not one of
+    them (lower case, with the dot); creates nothing."""
+    from elsd_core.io.paths import file_reason
+
+    if suffixes is not None and Path(path).suffix.lower() not in suffixes:
+        raise usage_error(f"{what} {str(path)!r}: the file name must end in "
+                          f"{', '.join(suffixes[:-1])}{' or ' if len(suffixes) > 1 else ''}{suffixes[-1]}")
+    reason = file_reason(path)
+    if reason is not None:
+        raise usage_error(f"cannot write {what} {str(path)!r}: {reason}")
+
+
+def check_overlay_dir(path) -> None:
+    """A usage error (exit 2) if overlays cannot be written under ``path``; creates nothing."""
+    check_output_folder(path, "overlays")
 
 
 def check_output(path) -> None:
@@ -201,10 +225,18 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
     return k_i, n_i
 
 
+def parameter_message(e) -> str:
+    """A core ``ParameterError`` (``input_size: reason``) as the flag says it
+    (``--input-size: reason``)."""
+    return f"--{e.param.replace('_', '-')}: {e.reason}"
+
+
 def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None,
                   backend: str = "auto", refine: bool | None = None):
     """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
     (exit 2) with a one-line reason."""
+    if input_size is not None and (input_size < 32 or input_size % 32):
+        raise usage_error(f"--input-size: must be a positive multiple of 32, got {input_size}")
     backend = resolve_backend(model, backend)
     if backend == "onnxruntime":
         detector = _load_onnx(model, device, input_size, threshold, max_lines, refine)
@@ -222,6 +254,7 @@ def _load_torch(model, device, input_size, threshold, max_lines, backend, refine
         raise usage_error(f"{model!r} is an ONNX file: add --backend onnxruntime")
     try:
         from elsd_core.inference.detector import Detector
+        from elsd_core.inference.params import ParameterError
     except ImportError as e:  # pragma: no cover - broken install
         raise usage_error(f"the model code cannot be imported: {e}") from None
     try:
@@ -229,6 +262,8 @@ def _load_torch(model, device, input_size, threshold, max_lines, backend, refine
             model=model, device=device, input_size=input_size,
             threshold=threshold, max_lines=max_lines, refine=refine,
         )
+    except ParameterError as e:
+        raise usage_error(parameter_message(e)) from None
     except (ValueError, FileNotFoundError, KeyError, OSError, RuntimeError) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise usage_error(f"cannot load model {model!r}: {reason}") from None
@@ -296,6 +331,12 @@ def make_progress(unit: str = "img"):
         TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
         console=err_console, disable=not err_console.is_terminal, transient=False,
     )
+
+
+def dropped_report(n: int) -> str:
+    """The summary line of the groups that --overwrite dropped from the old file."""
+    return (f"--overwrite dropped {n} group{'s' if n != 1 else ''} of the old file "
+            f"(not among this run's inputs)")
 
 
 def out_console():

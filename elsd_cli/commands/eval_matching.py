@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from elsd_cli.commands._common import usage_error as fail
+import typer
+
+from elsd_cli.commands._common import say, usage_error as fail
 
 DATASETS = ("scannet", "homography")
 DEFAULT_ROOTS = {"scannet": "data/scannet", "homography": "data/homography"}
@@ -14,11 +16,13 @@ DEFAULT_ROOTS = {"scannet": "data/scannet", "homography": "data/homography"}
 
 def _root(dataset: str, data_root: Path | None) -> Path:
     root = Path(data_root) if data_root is not None else Path(DEFAULT_ROOTS[dataset])
+    what = ("ScanNet scenes (scene*/color, depth, pose, intrinsic) or one scene"
+            if dataset == "scannet" else "a folder of images (searched recursively)")
     if not root.exists():
-        what = ("ScanNet scenes (scene*/color, depth, pose, intrinsic) or one scene"
-                if dataset == "scannet" else "a folder of images (searched recursively)")
         where = "" if data_root is not None else " (the default); pass --data-root PATH"
         raise fail(f"no {dataset} data at {root}{where}; expected {what}")
+    if root.is_file():
+        raise fail(f"--data-root {root} is a file, not a folder: expected {what}")
     return root
 
 
@@ -71,6 +75,18 @@ def _prepare_output(output_dir: Path, dataset: str, root: Path, description: str
         raise fail(str(e)) from None
 
 
+def _samples(dataset: str, root: Path, pairs: Path | None, limit: int | None, on_skip):
+    """``(number of pairs, iterator of PairSample)`` of the dataset."""
+    from elsd_core.evaluation.matching import homography_samples, scannet_samples
+
+    if dataset == "scannet":
+        specs = _scannet_pairs(root, pairs, limit)
+        return len(specs), scannet_samples(root, specs, on_skip=on_skip)
+    if pairs is not None:
+        raise fail("--pairs is for --dataset scannet (homography pairs come from a seed)")
+    return homography_samples(root, limit, on_skip=on_skip)
+
+
 def run_matching(dataset: str, data_root: Path | None, method: str, model: str | None,
                  input_size: int | None, device: str, pairs: Path | None, limit: int | None,
                  json_out: Path | None, plot_dir: Path | None, refine: bool | None = None,
@@ -78,10 +94,10 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
     """Evaluate line matching; see docs/matching.md. Exit 2 with one line on bad usage."""
     from rich.console import Console
 
-    from elsd_cli.commands._common import make_progress
+    from elsd_cli.commands._common import make_progress, parameter_message
+    from elsd_core.inference.params import ParameterError
     from elsd_core.evaluation.matching import (
-        METHODS, MatchingEvalError, evaluate_matching, homography_samples, make_matching_method,
-        scannet_samples,
+        METHODS, MatchingEvalError, evaluate_matching, make_matching_method,
     )
 
     if dataset not in DATASETS:
@@ -91,25 +107,36 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
     if input_size is not None and (input_size < 32 or input_size % 32):
         raise fail(f"--input-size must be a positive multiple of 32, got {input_size}")
     root = _root(dataset, data_root)
+    skipped: list[str] = []
+    progress = make_progress("pair")
+    state = {"task": None}
+
+    def on_skip(name: str, reason: str) -> None:
+        # as elsd detect: report the file, leave its pair out, count it, exit 1 at the end
+        say(f"skipped {name!r}: {reason}")
+        skipped.append(name)
+        if state["task"] is not None:
+            progress.advance(state["task"])
+
     try:
-        if dataset == "scannet":
-            specs = _scannet_pairs(root, pairs, limit)
-            n, samples = len(specs), scannet_samples(root, specs)
-        else:
-            if pairs is not None:
-                raise fail("--pairs is for --dataset scannet (homography pairs come from a seed)")
-            n, samples = homography_samples(root, limit)
+        n, samples = _samples(dataset, root, pairs, limit, on_skip)
         m = make_matching_method(method, model, input_size, device, refine)
         cache = None
         if output_dir is not None:
             cache = _prepare_output(output_dir, dataset, root, m.description, limit, pairs)
-        with make_progress("pair") as progress:
-            task = progress.add_task(f"{method} {dataset}", total=n)
+        with progress:
+            state["task"] = progress.add_task(f"{method} {dataset}", total=n)
             result = evaluate_matching(samples, m, method, dataset, plot_dir,
-                                       on_pair=lambda: progress.advance(task), cache=cache)
+                                       on_pair=lambda: progress.advance(state["task"]), cache=cache)
     except MatchingEvalError as e:
         raise fail(str(e)) from None
+    except ParameterError as e:
+        raise fail(parameter_message(e)) from None
+    if not result.per_pair:
+        raise fail(f"no pair could be read ({len(skipped)} unreadable images skipped)")
     _print(result, Console())
+    if skipped:
+        say(f"{len(skipped)} unreadable image(s) skipped: their pairs are not scored")
     if output_dir is not None:
         from elsd_core.evaluation.pipeline import save_summary
 
@@ -117,3 +144,5 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(result.summary(), indent=2) + "\n")
+    if skipped:
+        raise typer.Exit(1)

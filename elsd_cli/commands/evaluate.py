@@ -45,6 +45,9 @@ def _data_root(dataset: str, root: Path | None) -> Path:
     from elsd_core.evaluation.detection import DEFAULT_ROOTS
 
     if root is not None:
+        if root.is_file() and root.suffix.lower() != ".json":
+            raise fail(f"--data-root {root} is a file, not a folder: expected a folder with "
+                       f"{_WHERE[dataset]} (or the annotation .json itself)")
         return root
     default = Path(DEFAULT_ROOTS[dataset])
     if default.exists():
@@ -75,7 +78,8 @@ def _print_table(result, console) -> None:
                   f"{result.method} threads {result.threads}{size}, descriptors "
                   f"{'on' if result.descriptors else 'off'}; {fps_note}", highlight=False)
     console.print(f"mid-point AP {result.metrics['mAPmid']:.1f}"
-                  + (f"; {result.n_skipped} unreadable images skipped" if result.n_skipped else ""),
+                  + (f"; {result.n_skipped} unreadable images skipped (not scored)"
+                     if result.n_skipped else ""),
                   highlight=False)
 
 
@@ -90,6 +94,20 @@ def _prepare_output(output_dir: Path, dataset: str, root: Path, tag: str, limit,
         return prepare_run(output_dir, config)
     except EvalDirError as e:
         raise fail(str(e)) from None
+
+
+def _check_outputs(json_out, plot_dir, cache, output_dir) -> None:
+    """A usage error (exit 2) before any work unless every output path can be written."""
+    from elsd_cli.commands._common import check_output_file, check_output_folder
+
+    if json_out is not None:
+        check_output_file(json_out, "--json")
+    if cache is not None:
+        check_output_file(cache, "--cache")
+    if plot_dir is not None:
+        check_output_folder(plot_dir, "plots (--plot-dir)")
+    if output_dir is not None:
+        check_output_folder(output_dir, "results (--output-dir)")
 
 
 def _check_task_options(task: TaskName, dataset: DatasetName, method: MethodName,
@@ -146,6 +164,7 @@ def evaluate(
     homography with --method elsd, lbd or lbd-lsd (docs/matching.md).
     """
     _check_task_options(task, dataset, method, weights, cache, pairs)
+    _check_outputs(json_out, plot_dir, cache, output_dir)
     if task is TaskName.matching:
         from elsd_cli.commands.eval_matching import run_matching
 
@@ -153,7 +172,9 @@ def evaluate(
                             pairs, limit, json_out, plot_dir, refine, output_dir)
     from rich.console import Console
 
+    from elsd_cli.commands._common import parameter_message
     from elsd_core.data.wireframe import DatasetError
+    from elsd_core.inference.params import ParameterError
     from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, load_dataset, make_method, plot_curves
 
     root = _data_root(dataset.value, data_root)
@@ -173,6 +194,8 @@ def evaluate(
         if output_dir is not None:
             cache = _prepare_output(output_dir, dataset.value, root, m.tag, limit, sap_only)
         result = run_eval(samples, m, dataset.value, cache, heatmap=not sap_only)
+    except ParameterError as e:
+        raise fail(parameter_message(e)) from None
     except (EvalError, DatasetError) as e:
         raise fail(str(e)) from None
     _print_table(result, Console())
@@ -187,3 +210,5 @@ def evaluate(
         from elsd_core.evaluation.pipeline import save_summary
 
         typer.echo(f"wrote {save_summary(output_dir, result.summary())}")
+    if result.n_skipped:
+        raise typer.Exit(1)  # as elsd detect: the others are scored, each skipped one reported

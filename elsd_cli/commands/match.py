@@ -10,8 +10,8 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, FLAG, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
-    RefineOpt, ThresholdOpt, load_detector, make_progress, out_console, say, sigterm_as_interrupt,
-    usage_error,
+    RefineOpt, ThresholdOpt, check_output_file, dropped_report, load_detector, make_progress, out_console, say,
+    sigterm_as_interrupt, usage_error,
 )
 
 
@@ -35,8 +35,8 @@ def match(
     ] = None,
     overlay: Annotated[
         Optional[Path],
-        typer.Option(help="Two-image mode: write a side-by-side PNG of the matches (thin lines coloured by "
-                     "match score)."),
+        typer.Option(help="Two-image mode: write a side-by-side image of the matches (thin lines coloured by "
+                     "match score), as PNG or JPEG as its name says (.png, .jpg or .jpeg)."),
     ] = None,
     max_draw: Annotated[
         int, typer.Option(min=0, help="With --overlay: draw at most this many matches, the best by score (0: all).")
@@ -70,8 +70,9 @@ def match(
     overwrite: Annotated[
         bool,
         typer.Option(metavar=FLAG, help="Replace the output file: start a new one (everything in the old one "
-                     "is dropped) and match every pair (default: add to the file, skipping pairs already in "
-                     "it; refused if the file was made with other settings)."),
+                     "is dropped; the summary says how many groups not in this run) and match every pair "
+                     "(default: add to the file, skipping pairs already in it; refused if the file was made "
+                     "with other settings)."),
     ] = False,
     backend: BackendOpt = "auto",
     track: Annotated[
@@ -177,9 +178,8 @@ def _open_matches(output: Path, settings: dict, overwrite: bool, **attrs):
 def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
                backend, refine=None, overwrite=False, max_draw=100):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
-    from elsd_core.io.h5 import ResultsFileError, check_output
     from elsd_core.geometry.lines import rescale_segments
-    from elsd_core.inference.matching import match_nn
+    from elsd_core.inference.matching import match_nn, match_quality
 
     loaded = []
     for p in images:
@@ -193,11 +193,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
     if names[0] == names[1]:
         names = [Path(p).as_posix() for p in images]
     results = None
-    if output is not None:
-        try:
-            check_output(output)
-        except ResultsFileError as e:
-            raise usage_error(str(e)) from None
+    _check_two_outputs(output, overlay)
     det = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
     if not getattr(det, "has_descriptors", True):
         raise usage_error(f"model {det.name!r} has no descriptor branch")
@@ -211,6 +207,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
     res = det.detect_batch([img for img, _ in loaded], descriptors=True)
     m, s = match_nn(res[0]["descriptors"], res[1]["descriptors"], **opts)
     n_match = int((m >= 0).sum())
+    quality = match_quality(res[0]["lines"], res[1]["lines"], m, s, (loaded[1][0].shape[1], loaded[1][0].shape[0]))
     if results is not None:
         records = []
         for name, (img, size), r in zip(names, loaded, res):
@@ -220,17 +217,72 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
             records.append({"key": name, "lines": lines, "scores": r["scores"],
                             "image_size": size, "descriptors": r["descriptors"]})
         results.write_images(_new_images(results, records, output), model=str(det.name))
-        results.write_pairs([(names[0], names[1], m, s)])
+        results.write_pairs([(names[0], names[1], m, s, _quality_attrs(quality))])
     if overlay is not None:
-        from elsd_core.io.viz import draw_matches, save_png
-
-        save_png(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"], m, s,
-                                       max_draw=max_draw or None))
+        _write_overlay(overlay, loaded, res, m, s, max_draw)
     where = f" -> {output}" if output is not None else ""
     out_console().print(
         f"match: {names[0]!r} {len(m)} lines, {names[1]!r} {len(res[1]['scores'])} lines, "
-        f"{n_match} matches{where}"
+        f"{n_match} matches{_quality_text(quality)}{where}"
     )
+    if n_match and quality["inlier_ratio"] < WEAK_INLIER_RATIO:
+        say(f"few matches agree on one geometry ({100 * quality['inlier_ratio']:.0f} % fit one "
+            f"homography): the two images may not show the same scene, or many matches are wrong "
+            f"(repeated structures; docs/matching.md)")
+    if results is not None and (results.dropped_images or results.dropped_pairs):
+        from elsd_core.io.h5 import pair_key
+
+        n = (len(results.dropped_images - set(names))
+             + len(results.dropped_pairs - {pair_key(names[0], names[1])}))
+        if n:
+            out_console().print(dropped_report(n))
+    if overlay is not None:
+        out_console().print(f"overlay -> {overlay}")
+
+
+# Below this share of matches that fit one homography, two-image mode says the images may
+# be unrelated (unrelated photos: 10-23 %; consecutive video frames and warped copies:
+# 65-94 %; docs/matching.md).
+WEAK_INLIER_RATIO = 0.4
+
+
+def _quality_text(q: dict) -> str:
+    """`` (median score 0.71; 35 fit one homography, 95 %)`` for the summary line."""
+    if not q["matches"]:
+        return ""
+    fit = (f"; {q['homography_inliers']} fit one homography, {100 * q['inlier_ratio']:.0f} %"
+           if q["matches"] >= 5 else "; too few to fit a homography")
+    return f" (median score {q['score_median']:.2f}{fit})"
+
+
+def _quality_attrs(q: dict) -> dict:
+    """The pair group attributes of the match quality (docs/matching.md)."""
+    return {"homography_inliers": q["homography_inliers"], "inlier_ratio": float(q["inlier_ratio"]),
+            "homography_tolerance_px": q["tolerance_px"], "score_median": q["score_median"]}
+
+
+def _check_two_outputs(output: Path | None, overlay: Path | None) -> None:
+    """A usage error (exit 2) unless the results file and the overlay can be written."""
+    from elsd_core.io.h5 import ResultsFileError, check_output
+    from elsd_core.io.viz import IMAGE_SUFFIXES
+
+    if output is not None:
+        try:
+            check_output(output)
+        except ResultsFileError as e:
+            raise usage_error(str(e)) from None
+    if overlay is not None:
+        check_output_file(overlay, "--overlay", IMAGE_SUFFIXES)
+
+
+def _write_overlay(overlay: Path, loaded, res, m, s, max_draw: int) -> None:
+    from elsd_core.io.viz import draw_matches, save_image
+
+    try:
+        save_image(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"],
+                                         m, s, max_draw=max_draw or None))
+    except OSError as e:
+        raise usage_error(f"cannot write --overlay {str(overlay)!r}: {e.strerror or e}") from None
 
 
 def _new_images(results, records: list[dict], output: Path) -> list[dict]:
@@ -407,5 +459,8 @@ def _match_pairs(pairs_path, features, output, overwrite, opts):
         f"match: {done} pairs matched, {skipped} already in the file, {failed} failed; "
         f"{n_matches} matches ({n_matches / done if done else 0:.1f}/pair); {secs:.1f} s -> {output}"
     )
+    dropped = len(results.dropped_images) + len(results.dropped_pairs - {pair_key(*p) for p in pairs})
+    if dropped:
+        out_console().print(dropped_report(dropped))
     if failed:
         raise typer.Exit(EXIT_SOME_FAILED)
