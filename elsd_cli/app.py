@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 import logging
-import os
 
 import typer
 
+from elsd_core.threads import OMP_VARIABLES, set_thread_defaults  # noqa: F401 (OMP_VARIABLES: re-exported)
 from elsd_cli.commands._common import FLAG, Command, Group
 from elsd_cli.commands import (
     describe, detect, evaluate, export, info, match, merge, pseudo_label, synth, train,
@@ -55,20 +55,18 @@ app.command("pseudo-label", cls=Command)(pseudo_label.pseudo_label)
 app.add_typer(synth.app, name="synth")
 
 
-OMP_VARIABLES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")
-
-
 def _thread_defaults() -> None:
-    """Thread settings for a shared machine, set before torch is imported.
+    """Thread settings for a shared machine, set before torch is imported
+    (:func:`elsd_core.threads.set_thread_defaults`, the settings ``Detector`` applies too).
 
     torch's OpenMP threads spin-wait for about 300k iterations at every barrier (libgomp's
     default); beside another busy process they then wait for each other's time slices
     (``elsd detect`` ran 4x slower with one of two cores busy). Passive waiting gives the
     core back at once (docs/deployment.md has the measured table). Nothing is changed when
-    the user set any of :data:`OMP_VARIABLES`.
+    the user set any of :data:`OMP_VARIABLES`. The command sets them in its own environment,
+    so that the processes it starts (a local Ray instance) inherit them.
     """
-    if not any(k in os.environ for k in OMP_VARIABLES):
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    set_thread_defaults()
 
 
 def main() -> None:

@@ -12,14 +12,37 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
+# torch through elsd_core.threads: loaded with passive OpenMP waiting unless the user chose
+# (os.environ is left as it was; docs/api.md, "Threads").
+from elsd_core.threads import torch
 from elsd_core.model.checkpoint import load_model, resolve_model
 from elsd_core.model.config import DecodeConfig, ModelConfig, preset
 from elsd_core.inference.decode import decode
 from elsd_core.geometry.lines import rescale_segments
 from elsd_core.model.frozen import FrozenForward
 from elsd_core.inference.refine import clip_lines, refine_detections
+
+
+def _thread_policy() -> dict:
+    """:func:`elsd_core.threads.thread_policy`, logged (debug) once per process when torch
+    spin-waits because it was imported before elsd."""
+    from elsd_core import threads
+
+    policy = threads.thread_policy()
+    global _POLICY_LOGGED
+    if policy["source"] == "before elsd" and not _POLICY_LOGGED:
+        import logging
+
+        logging.getLogger(__name__).debug(
+            "torch was imported before elsd_core: its OpenMP threads keep the wait policy "
+            "they were loaded with (%s); set OMP_WAIT_POLICY=PASSIVE before importing torch "
+            "on a machine whose cores other processes use", policy["wait_policy"] or "libgomp default")
+        _POLICY_LOGGED = True
+    return policy
+
+
+_POLICY_LOGGED = False
 
 
 def pick_device(device: str = "auto") -> torch.device:
@@ -107,6 +130,12 @@ class Detector:
             off; default: as the model's decoding config says.
         freeze: run the network as frozen TorchScript graphs (``elsd_core.model.frozen``,
             same outputs, faster); ``None`` (default): on CPU only.
+
+    torch's OpenMP threads wait passively at barriers (they do not spin-wait for a core
+    that another process holds) unless the user set ``OMP_WAIT_POLICY``,
+    ``GOMP_SPINCOUNT`` or ``OMP_NUM_THREADS``, or imported torch before elsd
+    (:mod:`elsd_core.threads`; ``os.environ`` is not changed). :attr:`thread_policy` says
+    what is in effect.
     """
 
     input_normalized = False
@@ -117,6 +146,7 @@ class Detector:
                  input_size: int | None = None, threshold: float | None = None,
                  max_lines: int | None = None, seed: int = 0,
                  freeze: bool | None = None, refine: bool | None = None) -> None:
+        self.thread_policy = _thread_policy()
         self.device = pick_device(device)
         model_str = str(model)
         if model_str.startswith("random:"):

@@ -92,9 +92,9 @@ class DetectorSpec:
     threads: int = 1
 
     def __call__(self):
-        import torch
+        from elsd_core.threads import import_torch
 
-        torch.set_num_threads(max(1, self.threads))
+        import_torch().set_num_threads(max(1, self.threads))
         if self.backend == "onnxruntime":
             from elsd_core.inference.backends.onnx import OnnxDetector
 
@@ -123,9 +123,9 @@ class _Worker:
         # with that one line) rather than by raising, which Ray would retry and print at length.
         self.fatal = ""
         try:
-            import torch
+            from elsd_core.threads import import_torch
 
-            torch.set_num_threads(max(1, threads))
+            import_torch().set_num_threads(max(1, threads))
             self.detector = make_detector()
             got = run_settings(self.detector, descriptors, lines_from)
             if got != settings:

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-import torch
+from elsd_core.threads import torch
 
 from elsd_core.inference.detector import Detector, override_decoding
 
