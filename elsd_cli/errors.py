@@ -1,10 +1,26 @@
-"""One-line user errors for the CLI (exit code 2 for bad usage, as click does)."""
+"""One-line user errors for the CLI (exit code 2 for bad usage, as click does).
+
+``err_console`` (a rich Console on stderr) is made on first use, so that a start that
+prints nothing of its own (``elsd --version``) does not import rich's console.
+"""
 from __future__ import annotations
 
-import typer
-from rich.console import Console
+import functools
 
-err_console = Console(stderr=True)
+import typer
+
+
+@functools.lru_cache(maxsize=None)
+def _err_console():
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+def __getattr__(name: str):
+    if name == "err_console":
+        return _err_console()
+    raise AttributeError(f"module 'elsd_cli.errors' has no attribute {name!r}")
 
 
 def fail(message: str, code: int = 2) -> "typer.Exit":
@@ -12,7 +28,7 @@ def fail(message: str, code: int = 2) -> "typer.Exit":
 
     Usage: ``raise fail("no images found in 'imgs/'")``.
     """
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    _err_console().print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     return typer.Exit(code)
 
 

@@ -13,9 +13,9 @@ import sys
 from typing import Annotated, Optional
 
 import typer
-from rich.markup import escape
 
-from elsd_cli.errors import err_console, fail
+from elsd_cli import errors
+from elsd_cli.errors import fail
 
 EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -145,9 +145,16 @@ ShardOpt = Annotated[
 ]
 
 
+def escape(text: str) -> str:
+    """``rich.markup.escape`` (rich imported on first use)."""
+    from rich.markup import escape as _escape
+
+    return _escape(text)
+
+
 def say(message: str) -> None:
     """A one-line note on stderr (file names are printed literally)."""
-    err_console.print(escape(message), highlight=False, soft_wrap=True)
+    errors.err_console.print(escape(message), highlight=False, soft_wrap=True)
 
 
 def usage_error(message: str) -> typer.Exit:
@@ -297,7 +304,7 @@ def make_progress(unit: str = "img"):
     return Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
         TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
-        console=err_console, disable=not err_console.is_terminal, transient=False,
+        console=errors.err_console, disable=not errors.err_console.is_terminal, transient=False,
     )
 
 

@@ -7,7 +7,8 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import FLAG
-from elsd_cli.errors import err_console, fail
+from elsd_cli import errors
+from elsd_cli.errors import fail
 
 
 def train(
@@ -49,7 +50,7 @@ def train(
     try:
         state = trainer.fit(max_steps=max_steps)
     except KeyboardInterrupt:
-        err_console.print(f"interrupted: saved {run_dir / 'last.pt'}; continue with "
+        errors.err_console.print(f"interrupted: saved {run_dir / 'last.pt'}; continue with "
                           f"`elsd train {config} --run-dir {run_dir} --resume`")
         raise typer.Exit(130)
     finally:
