@@ -1,8 +1,9 @@
 """Run a detector over many images into a results file (what ``elsd detect`` and
 ``elsd describe`` do, usable from Python).
 
-Decoding overlaps inference (:func:`elsd_core.data.images.iter_images`), results are
-written one batch at a time (:class:`elsd_core.io.h5.ResultsFile`), images already in the
+Decoding overlaps inference (:func:`elsd_core.data.images.iter_images`), and so does
+writing: results are written one batch at a time (:class:`elsd_core.io.h5.ResultsFile`) on
+a writer thread (:func:`run_local`), images already in the
 file are skipped (``overwrite`` starts a new file instead), overlays missing for images
 already in the file are drawn from their stored lines, and a bad image is reported through
 ``on_error`` and skipped without stopping the run.
@@ -24,6 +25,7 @@ import contextlib
 import dataclasses
 import json
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -604,19 +606,73 @@ def open_run(detector, items: Sequence[ImageItem], output: str | Path, *, descri
             lines_file.close()
 
 
+class _WriterThread:
+    """The writer's calls (writes, counts, progress hooks), run in order on one background
+    thread, at most ``pending`` of them queued: the HDF5 writes of one batch overlap the
+    inference of the next (which releases the GIL in torch and in the compiled loops).
+
+    An exception of a call is raised in the caller, at its next :meth:`submit` or at
+    :meth:`close`; the calls queued after it are cancelled (one that has started is
+    finished), as the single-threaded loop stopped at the first error.
+    """
+
+    def __init__(self, pending: int = 2):
+        self.pending = max(1, pending)
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="elsd-write")
+        self.jobs: deque[Future] = deque()
+
+    def submit(self, fn: Callable, *args, **kwargs) -> None:
+        self._wait(self.pending - 1)
+        self.jobs.append(self.pool.submit(fn, *args, **kwargs))
+
+    def _wait(self, limit: int) -> None:
+        while len(self.jobs) > limit:
+            job = self.jobs[0]
+            try:
+                job.result()
+            except BaseException:
+                if job.done() and not job.cancelled() and job.exception() is not None:
+                    for later in self.jobs:  # the call failed: cancel those queued after it
+                        later.cancel()
+                    self.jobs.clear()
+                raise  # else interrupted while waiting: close() still finishes the queue
+            self.jobs.popleft()
+
+    def close(self, raise_errors: bool = True) -> None:
+        """Wait for every queued call (what was finished is written), then stop the thread;
+        ``raise_errors=False`` (the caller is already raising): their errors are dropped."""
+        try:
+            self._wait(0)
+        except Exception:  # noqa: BLE001
+            if raise_errors:
+                raise
+        finally:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
 def run_local(detector, run: Run, frames: Iterable[LoadedImage], batch_size: int) -> None:
-    """The single-process loop: decoded images from ``frames`` (those of ``run.stream``)
-    through :func:`work_batches`, :func:`infer_batch` and the run's writer."""
+    """The single-process loop: decoded images from ``frames`` (those of ``run.stream``,
+    decoded ahead in threads) through :func:`work_batches` and :func:`infer_batch` on this
+    thread, and the run's writer on one more thread (:class:`_WriterThread`), so that
+    decoding, inference and writing overlap. The writer's calls keep their order, and
+    every call queued is finished before this returns or raises (an interrupted run keeps
+    what it finished)."""
     writer = run.writer
-    for kind, batch in work_batches(frames, run.redraw, batch_size):
-        if kind == "unreadable":
-            writer.unreadable(batch[0], in_file=batch[0].item.key in run.redraw)
-        elif kind == "redraw":
-            writer.redraw(batch)
-        else:
-            outcomes = infer_batch(detector, batch, descriptors=run.descriptors,
-                                   lines_file=run.lines_file, lines_name=run.lines_name)
-            writer.write(outcomes, batch)
+    queue = _WriterThread()
+    try:
+        for kind, batch in work_batches(frames, run.redraw, batch_size):
+            if kind == "unreadable":
+                queue.submit(writer.unreadable, batch[0], in_file=batch[0].item.key in run.redraw)
+            elif kind == "redraw":
+                queue.submit(writer.redraw, batch)
+            else:
+                outcomes = infer_batch(detector, batch, descriptors=run.descriptors,
+                                       lines_file=run.lines_file, lines_name=run.lines_name)
+                queue.submit(writer.write, outcomes, batch)
+    except BaseException:
+        queue.close(raise_errors=False)
+        raise
+    queue.close()
 
 
 def shard(items: Sequence[ImageItem], k: int, n: int) -> list[ImageItem]:
