@@ -125,7 +125,19 @@ def run_images(
     state = {"task": None}
 
     def on_start(n: int) -> None:
-        state["task"] = progress.add_task(command, total=n)
+        if state["task"] is None:
+            state["task"] = progress.add_task(command, total=n)
+        else:
+            progress.update(state["task"], total=n)
+
+    def on_phase(text: str | None) -> None:
+        """--engine ray: what the first seconds are (Ray starting, the actors loading the
+        model), in the progress line's description."""
+        description = command if text is None else f"{command} ({text})"
+        if state["task"] is None:
+            state["task"] = progress.add_task(description, total=None)
+        else:
+            progress.update(state["task"], description=description)
 
     def on_image(key: str, n_lines: int) -> None:
         progress.advance(state["task"])
@@ -143,7 +155,7 @@ def run_images(
                 descriptors=descriptors, lines_from=lines_from, overlay_dir=overlay_dir,
                 overwrite=overwrite, created_by=f"elsd {command}",
                 on_start=on_start, on_image=on_image, on_error=on_error,
-                on_overlay_error=on_overlay_error,
+                on_overlay_error=on_overlay_error, **({"on_phase": on_phase} if engine == "ray" else {}),
             )
     except engine_errors as e:
         raise usage_error(str(e)) from None

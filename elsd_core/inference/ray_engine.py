@@ -52,6 +52,8 @@ from elsd_core.io.h5 import (
     read_file_attrs,
 )
 
+logger = logging.getLogger(__name__)
+
 INSTALL_HINT = "--engine ray needs Ray: pip install 'elsd[ray]'"
 
 MAX_TASK_RETRIES = 2
@@ -403,6 +405,7 @@ def run_detection_ray(
     on_image: Callable[[str, int], None] | None = None,
     on_error: Callable[[str, str], None] | None = None,
     on_overlay_error: Callable[[str, str], None] | None = None,
+    on_phase: Callable[[str | None], None] | None = None,
 ) -> RunSummary:
     """:func:`elsd_core.inference.pipeline.run_detection` on a Ray cluster: the same file,
     the same skipping, failures and hooks, with inference in Ray actors.
@@ -422,6 +425,10 @@ def run_detection_ray(
         threads_per_worker: CPU threads (and Ray CPUs) per actor.
         gpus_per_worker: GPUs per actor (default: 1 when the cluster has GPUs, else 0).
         max_task_retries: reruns of a batch whose actor died before its images are failed.
+        on_phase(text): what the run waits for before its first results, as it begins:
+            ``"starting a local Ray instance"`` (or connecting to ``address``), then ``"N Ray
+            actors loading the model"``; ``None`` when the first results come. Each phase
+            is logged (INFO) with the seconds it took.
     Returns:
         a :class:`~elsd_core.inference.pipeline.RunSummary`; images of a batch lost after
         its reruns are in ``failed`` (a re-run computes them).
@@ -437,9 +444,10 @@ def run_detection_ray(
     hooks = {"on_image": on_image, "on_error": on_error, "on_overlay_error": on_overlay_error}
     # Ray first (a cluster that cannot be reached leaves no output file behind), unless the
     # run needs none: a finished file run again, or one that open_run will refuse.
+    phases = _Phases(on_phase)
     started = False
     if _needs_ray(items, output, overwrite, overlay_dir, run_settings(detector, descriptors, lines_from)):
-        started = connect(address, num_cpus)
+        started = _connect(ray, address, num_cpus, phases)
     try:
         with open_run(detector, items, output, descriptors=descriptors, lines_from=lines_from,
                       overlay_dir=overlay_dir, overwrite=overwrite, created_by=created_by,
@@ -448,18 +456,54 @@ def run_detection_ray(
                 on_start(len(run.stream))
             if run.stream:
                 if not ray.is_initialized():
-                    started = connect(address, num_cpus)
+                    started = _connect(ray, address, num_cpus, phases)
                 _run_on_ray(ray, make_detector, run, num_workers=num_workers, threads=threads_per_worker,
                             gpus=gpus_per_worker, batch_size=max(1, batch_size),
                             decode_threads=max(0, workers), lines_from=lines_from, overlay_dir=overlay_dir,
-                            max_pixels=max_pixels, max_task_retries=max_task_retries)
+                            max_pixels=max_pixels, max_task_retries=max_task_retries, phases=phases)
     finally:
+        phases.done()
         if started:
             ray.shutdown()
     summary = run.summary
     summary.seconds = time.perf_counter() - t_start
     summary.write_seconds = run.writer.results.write_seconds
     return summary
+
+
+class _Phases:
+    """The phases of a Ray run before its first results (``on_phase`` of
+    :func:`run_detection_ray`), each logged with the seconds it took."""
+
+    def __init__(self, hook: Callable[[str | None], None] | None):
+        self.hook, self.text, self.t0 = hook, None, time.perf_counter()
+
+    def begin(self, text: str) -> None:
+        self._end()
+        self.text, self.t0 = text, time.perf_counter()
+        logger.info("%s ...", text)
+        if self.hook:
+            self.hook(text)
+
+    def _end(self) -> None:
+        if self.text is not None:
+            logger.info("%s: %.1f s", self.text, time.perf_counter() - self.t0)
+            self.text = None
+
+    def done(self) -> None:
+        """The first results came (or the run ended)."""
+        if self.text is not None:
+            self._end()
+            if self.hook:
+                self.hook(None)
+
+
+def _connect(ray, address: str | None, num_cpus: int | None, phases: _Phases) -> bool:
+    """:func:`connect`, reported as a phase."""
+    if not ray.is_initialized():
+        phases.begin(f"connecting to the Ray cluster at {address}" if address and address != "local"
+                     else "starting a local Ray instance")
+    return connect(address, num_cpus)
 
 
 def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir, settings: dict) -> bool:
@@ -485,9 +529,10 @@ def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir,
 
 
 def _run_on_ray(ray, make_detector, run: Run, *, num_workers, threads, gpus, batch_size, decode_threads,
-                lines_from, overlay_dir, max_pixels, max_task_retries) -> None:
+                lines_from, overlay_dir, max_pixels, max_task_retries, phases: _Phases | None = None) -> None:
     """Stream the run's images through the actors and the outcomes into its writer; report
     the images lost."""
+    phases = phases or _Phases(None)
     seen: set[str] = set()
     rows = _rows(run)
     device = getattr(make_detector, "device", "cpu")
@@ -504,10 +549,12 @@ def _run_on_ray(ray, make_detector, run: Run, *, num_workers, threads, gpus, bat
         "overlay_dir": os.path.abspath(overlay_dir) if overlay_dir is not None else None,
         "max_pixels": max_pixels, "decode_threads": decode_threads, "threads": threads,
     }
+    phases.begin(f"{actors} Ray actor{'s' if actors != 1 else ''} loading the model")
     with _quiet_ray_data():
         ds = _dataset(ray, rows, batch_size, actors, threads, gpus, constructor, max_task_retries)
         try:
             for block in ds.iter_batches(batch_size=None, batch_format="numpy"):
+                phases.done()
                 fatal = [str(f) for f in block["fatal"] if f]
                 if fatal:
                     raise RayEngineError(fatal[0])

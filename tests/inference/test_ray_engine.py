@@ -110,15 +110,22 @@ def runs(ray_cluster, tmp_path_factory):
 
     markers = tmp / "markers"
     markers.mkdir()
+    phases = []
     killed = run_detection_ray(DyingSpec(str(markers), DIE_SHAPE, deaths=2), list_images([d], recursive=True),
                                tmp / "ray.h5", num_workers=1, batch_size=2, workers=1, descriptors=True,
-                               max_task_retries=1, created_by="elsd detect")
+                               max_task_retries=1, created_by="elsd detect", on_phase=phases.append)
     with h5py.File(tmp / "ray.h5", "r") as f:  # a normal open: the file is valid
         left = {k: read_features(f, k)["lines"].shape for k in h5_images(f)}
     deaths = len(list(markers.iterdir()))
     rerun = runner.invoke(app, [*common, "-o", str(tmp / "ray.h5"), "--engine", "ray", "--num-workers", "2",
                                 "--overlay-dir", str(tmp / "ov")])
-    return {"tmp": tmp, "local": local, "killed": killed, "left": left, "deaths": deaths, "rerun": rerun}
+    return {"tmp": tmp, "local": local, "killed": killed, "left": left, "deaths": deaths, "rerun": rerun,
+            "phases": phases}
+
+
+def test_the_first_seconds_are_reported_as_phases(runs):
+    # Ray was already running (the module's cluster): only the actors' start is a phase.
+    assert runs["phases"] == ["1 Ray actor loading the model", None]
 
 
 def test_ray_run_writes_the_file_of_a_single_process_run(runs):
