@@ -212,15 +212,16 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
 
 
 def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None,
-                  backend: str = "auto", refine: bool | None = None):
+                  backend: str = "auto", refine: bool | None = None, note: bool = True):
     """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
-    (exit 2) with a one-line reason."""
+    (exit 2) with a one-line reason. ``note``: say so when the refinement is not compiled
+    for this machine yet (:func:`note_first_compilation`)."""
     backend = resolve_backend(model, backend)
     if backend == "onnxruntime":
         detector = _load_onnx(model, device, input_size, threshold, max_lines, refine)
     else:
         detector = _load_torch(model, device, input_size, threshold, max_lines, backend, refine)
-    if detector.config.decode.refine.enabled:
+    if note and detector.config.decode.refine.enabled:
         note_first_compilation()
     return detector
 

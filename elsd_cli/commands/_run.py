@@ -7,8 +7,10 @@ import typer
 
 from elsd_cli.commands._common import (
     EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_overlay_dir, load_detector,
-    make_progress, out_console, parse_shard, resolve_backend, say, sigterm_as_interrupt, usage_error,
+    make_progress, note_first_compilation, out_console, parse_shard, resolve_backend, say,
+    sigterm_as_interrupt, usage_error,
 )
+from elsd_cli.errors import fail
 
 ENGINES = ("local", "ray")
 
@@ -110,16 +112,16 @@ def run_images(
     if overlay_dir is not None:
         check_overlay_dir(overlay_dir)
 
-    # With Ray the driver's copy only checks the model and gives the run's settings: on the
-    # CPU (the driver needs no GPU; the actors use --device).
-    detector = load_detector(model, "cpu" if engine == "ray" else device,
-                             input_size, threshold, max_lines, backend, refine)
-    if descriptors and not getattr(detector, "has_descriptors", True):
-        raise usage_error(f"model {detector.name!r} has no descriptor branch")
     run_detection, engine_errors = engine_runner(
         engine, model=model, backend=backend, device=device, input_size=input_size, threshold=threshold,
         max_lines=max_lines, refine=refine, address=address, num_workers=num_workers,
         threads_per_worker=threads_per_worker, gpus_per_worker=gpus_per_worker)
+    load = dict(model=model, device=device, input_size=input_size, threshold=threshold,
+                max_lines=max_lines, backend=backend, refine=refine)
+    detector = None
+    if engine != "ray":
+        detector = load_detector(**load)
+        check_descriptors(detector, descriptors)
 
     progress = make_progress("img")
     state = {"task": None}
@@ -148,8 +150,14 @@ def run_images(
     def on_overlay_error(key: str, reason: str) -> None:
         say(f"overlay of {key!r} not written: {reason}")
 
+    started = False
     try:
         with sigterm_as_interrupt(), progress:
+            if detector is None:  # --engine ray
+                detector, started = load_while_ray_starts(
+                    load, items=items, output=output, overwrite=overwrite, overlay_dir=overlay_dir,
+                    address=address, on_phase=on_phase)
+                check_descriptors(detector, descriptors)
             summary = run_detection(
                 detector, items, output, batch_size=batch_size, workers=workers,
                 descriptors=descriptors, lines_from=lines_from, overlay_dir=overlay_dir,
@@ -163,7 +171,56 @@ def run_images(
         say(f"interrupted: finished images are saved in {str(output)!r}; "
             f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
         raise typer.Exit(EXIT_INTERRUPTED) from None
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
     report(command, summary, output, overlay_dir)
+
+
+def check_descriptors(detector, descriptors: bool) -> None:
+    if descriptors and not getattr(detector, "has_descriptors", True):
+        raise usage_error(f"model {detector.name!r} has no descriptor branch")
+
+
+def check_model_name(model: str, backend: str) -> None:
+    """A usage error, before Ray starts, for a bundled-model name or checkpoint path that
+    does not exist (what loading the model would say, without importing torch)."""
+    if resolve_backend(model, backend) != "torch" or str(model).startswith("random:") \
+            or str(model).lower().endswith(".onnx"):
+        return  # loading says what is wrong
+    from elsd_core.model.checkpoint import resolve_model
+
+    try:
+        resolve_model(model)
+    except (ValueError, OSError) as e:
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise usage_error(f"cannot load model {model!r}: {reason}") from None
+
+
+def load_while_ray_starts(load: dict, *, items, output, overwrite, overlay_dir, address, on_phase):
+    """--engine ray: the driver's copy of the model loaded on a thread while Ray starts (or
+    is reached) here (:func:`elsd_core.inference.ray_engine.start_ray_while`);
+    ``(detector, started)``. The driver's copy only checks the model and gives the run's
+    settings: on the CPU (the driver needs no GPU; the actors use --device)."""
+    from elsd_cli.errors import DeferredExit
+    from elsd_core.inference.ray_engine import RayEngineError, start_ray_while
+
+    def load_model():
+        return load_detector(**{**load, "device": "cpu"}, note=False)
+
+    check_model_name(load["model"], load["backend"])
+    try:
+        detector, started = start_ray_while(load_model, items=items, output=output, overwrite=overwrite,
+                                            overlay_dir=overlay_dir, address=address, on_phase=on_phase)
+    except DeferredExit as e:  # a bad model, found on the loading thread: said here
+        raise fail(e.message, e.exit_code) from None
+    except RayEngineError as e:
+        raise usage_error(str(e)) from None
+    if detector.config.decode.refine.enabled:
+        note_first_compilation()
+    return detector, started
 
 
 def report(command: str, s, output: Path, overlay_dir: Path | None) -> None:

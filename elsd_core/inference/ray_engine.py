@@ -506,9 +506,47 @@ def _connect(ray, address: str | None, num_cpus: int | None, phases: _Phases) ->
     return connect(address, num_cpus)
 
 
-def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir, settings: dict) -> bool:
+def start_ray_while(load: Callable, *, items: Sequence[ImageItem], output, overwrite: bool = False,
+                    overlay_dir=None, address: str | None = None, num_cpus: int | None = None,
+                    on_phase: Callable[[str | None], None] | None = None):
+    """``load()`` (the driver's copy of the model, say) on a thread while Ray starts, or is
+    reached, on this one, so that the two waits overlap; Ray is not started when the run
+    surely needs none (every item already in ``output``, with its overlay).
+
+    Returns ``(load's result, started)``; ``started``: Ray was started here, and the caller
+    shuts it down (:func:`run_detection_ray` then uses it as it finds it). An exception of
+    ``load`` is raised first (Ray shut down again), then Ray's (:class:`RayEngineError`).
+    ``on_phase``: as :func:`run_detection_ray`'s.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    ray = import_ray()
+    phases = _Phases(on_phase)
+    started, ray_error = False, None
+    with ThreadPoolExecutor(1, thread_name_prefix="elsd-load") as pool:
+        job = pool.submit(load)
+        try:
+            if not ray.is_initialized() and _needs_ray(items, output, overwrite, overlay_dir, None):
+                started = _connect(ray, address, num_cpus, phases)
+        except RayEngineError as e:
+            ray_error = e
+        finally:
+            phases.done()
+        try:
+            result = job.result()
+        except BaseException:
+            if started:
+                ray.shutdown()
+            raise
+    if ray_error is not None:
+        raise ray_error
+    return result, started
+
+
+def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir, settings: dict | None) -> bool:
     """False if the run has nothing for Ray: every item already in ``output`` (with its
-    overlay), or ``output`` holds results of other settings (the run is refused)."""
+    overlay), or ``output`` holds results of other settings (the run is refused; not
+    checked when ``settings`` is None)."""
     if not items:
         return False
     output = Path(output)
@@ -521,7 +559,7 @@ def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir,
             has_pairs = bool(h5_list_pairs(f))
     except (ResultsFileError, OSError, RuntimeError, KeyError, ValueError):
         return True  # open_run says what is wrong (or recovers a damaged file)
-    if has_pairs or (keys and old != settings):
+    if has_pairs or (settings is not None and keys and old != settings):
         return False
     if any(it.key not in keys for it in items):
         return True

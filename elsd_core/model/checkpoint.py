@@ -1,14 +1,18 @@
 """Checkpoints: the weights plus the full model config and package version, so a model is
-rebuilt from the file alone. Loaded with ``torch.load(..., weights_only=True)``."""
+rebuilt from the file alone. Loaded with ``torch.load(..., weights_only=True)``.
+
+torch is imported where a checkpoint is read or written (:func:`resolve_model` needs none:
+a command checks a model's name before it loads torch)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from elsd_core import __version__
 from elsd_core.model.config import ModelConfig, from_dict, to_dict
+
+if TYPE_CHECKING:
+    import torch
 
 FORMAT = "elsd-checkpoint"
 FORMAT_VERSION = 1
@@ -24,6 +28,9 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, config: ModelConfi
     """Write ``model``'s weights with ``config``. ``half`` stores float tensors as fp16
     (for shipping); ``extra`` entries (optimizer state, epoch, metrics, ...) must be
     weights_only-loadable (tensors, numbers, strings, lists, dicts). Written atomically."""
+    from elsd_core.threads import import_torch
+
+    torch = import_torch()
     state = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu()
              for k, v in model.state_dict().items()}
     blob = {"format": FORMAT, "format_version": FORMAT_VERSION, "elsd_version": __version__,
@@ -45,6 +52,9 @@ def read_checkpoint(path: str | Path) -> dict:
         if fh.read(4) != b"PK\x03\x04":  # torch.save writes a zip archive
             raise CheckpointError(f"{path} is not a readable checkpoint (not a torch file, or "
                                   f"corrupt)")
+    from elsd_core.threads import import_torch
+
+    torch = import_torch()
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for bad files

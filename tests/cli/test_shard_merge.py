@@ -87,3 +87,23 @@ def test_engine_ray_without_ray_says_what_to_install(runner, folder, tmp_path, f
     assert r.exit_code == 2, r.output
     assert r.stderr.count("\n") == 1 and "pip install 'elsd[ray]'" in r.stderr
     assert not out.exists()
+
+
+def test_engine_ray_with_a_bad_model_fails_before_ray_starts(runner, folder, tmp_path, fast_args):
+    ray = pytest.importorskip("ray")
+    out = tmp_path / "o.h5"
+    r = run(runner, ["detect", str(folder), "-o", str(out), "--engine", "ray", "--model", "nosuchmodel"])
+    assert r.exit_code == 2, r.output
+    assert r.stderr.count("\n") == 1 and "cannot load model 'nosuchmodel': no model named" in r.stderr
+    assert not ray.is_initialized() and not out.exists()
+
+
+def test_an_error_off_the_main_thread_is_said_on_it(capsys):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from elsd_cli.errors import DeferredExit, fail
+
+    with ThreadPoolExecutor(1) as pool:
+        e = pool.submit(fail, "bad model").result()
+    assert isinstance(e, DeferredExit) and e.exit_code == 2 and e.message == "bad model"
+    assert capsys.readouterr().err == ""
