@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.markup import escape
 
-from elsd_cli.errors import err_console, fail
+from elsd_cli import errors
+from elsd_cli.errors import fail
 
 EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -143,9 +143,16 @@ ShardOpt = Annotated[
 ]
 
 
+def escape(text: str) -> str:
+    """``rich.markup.escape`` (rich imported on first use)."""
+    from rich.markup import escape as _escape
+
+    return _escape(text)
+
+
 def say(message: str) -> None:
     """A one-line note on stderr (file names are printed literally)."""
-    err_console.print(escape(message), highlight=False, soft_wrap=True)
+    errors.err_console.print(escape(message), highlight=False, soft_wrap=True)
 
 
 def usage_error(message: str) -> typer.Exit:
@@ -232,9 +239,10 @@ def parameter_message(e) -> str:
 
 
 def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None,
-                  backend: str = "auto", refine: bool | None = None):
+                  backend: str = "auto", refine: bool | None = None, note: bool = True):
     """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
-    (exit 2) with a one-line reason."""
+    (exit 2) with a one-line reason. ``note``: say so when the refinement is not compiled
+    for this machine yet (:func:`note_first_compilation`)."""
     if input_size is not None and (input_size < 32 or input_size % 32):
         raise usage_error(f"--input-size: must be a positive multiple of 32, got {input_size}")
     backend = resolve_backend(model, backend)
@@ -242,7 +250,7 @@ def load_detector(model: str, device: str, input_size=None, threshold=None, max_
         detector = _load_onnx(model, device, input_size, threshold, max_lines, refine)
     else:
         detector = _load_torch(model, device, input_size, threshold, max_lines, backend, refine)
-    if detector.config.decode.refine.enabled:
+    if note and detector.config.decode.refine.enabled:
         note_first_compilation()
     return detector
 
@@ -329,7 +337,7 @@ def make_progress(unit: str = "img"):
     return Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
         TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
-        console=err_console, disable=not err_console.is_terminal, transient=False,
+        console=errors.err_console, disable=not errors.err_console.is_terminal, transient=False,
     )
 
 

@@ -6,14 +6,15 @@ from typing import Annotated, Optional
 
 import typer
 
+from elsd_cli import errors
 from elsd_cli.commands._common import FLAG, check_output_folder, parameter_message
-from elsd_cli.errors import err_console, fail
+from elsd_cli.errors import fail
 
 
 def train(
     config: Annotated[str, typer.Argument(
         help="A shipped preset (synthetic-tiny, york-tiny, wireframe-res34, wireframe-lite, "
-             "mbv2-distill) or a YAML file.")],
+             "mbv2-distill, mbv2-maps) or a YAML file.")],
     overrides: Annotated[Optional[list[str]], typer.Argument(
         help="key=value overrides with dotted keys, e.g. optim.lr=5e-4 model.input_size=320.",
         show_default=False)] = None,
@@ -56,7 +57,7 @@ def train(
     try:
         state = trainer.fit(max_steps=max_steps)
     except KeyboardInterrupt:
-        err_console.print(f"interrupted: saved {run_dir / 'last.pt'}; continue with "
+        errors.err_console.print(f"interrupted: saved {run_dir / 'last.pt'}; continue with "
                           f"`elsd train {config} --run-dir {run_dir} --resume`")
         raise typer.Exit(130)
     finally:
@@ -71,5 +72,5 @@ def train(
 def _epoch_line(s: dict) -> None:
     """--no-progress: one line on stderr per epoch."""
     val = f", val sAP10 {s['val_sAP10']:.1f}" if "val_sAP10" in s else ""
-    err_console.print(f"epoch {s['epoch']}/{s['epochs']}: step {s['step']}, loss {s['loss']:.4f}, "
+    errors.err_console.print(f"epoch {s['epoch']}/{s['epochs']}: step {s['step']}, loss {s['loss']:.4f}, "
                       f"{s['samples_per_s']:.1f} samples/s, {s['seconds']:.0f} s{val}", highlight=False)
