@@ -51,7 +51,7 @@ def method(model: str, factor: float):
 
 def sets(york: list[str], wireframe: list[str]):
     """(name, samples, dataset kind) of each folder."""
-    from elsd_core.evaluation.detection import load_dataset
+    from elsd_core.data.registry import load_dataset
 
     return ([(r, load_dataset("york", r), "york") for r in york]
             + [(r, load_dataset("wireframe", r, "test"), "wireframe") for r in wireframe])
@@ -87,7 +87,7 @@ def main() -> None:
 
     import torch
 
-    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.peers.classical import make_baseline
     from real_images import accuracy_rows, print_table
 
     torch.set_num_threads(2)

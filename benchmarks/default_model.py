@@ -129,7 +129,8 @@ def main() -> None:
 
     import torch
 
-    from elsd_core.evaluation.detection import evaluate, load_dataset
+    from elsd_core.data.registry import load_dataset
+    from elsd_core.evaluation.detection import evaluate
 
     samples = load_dataset("synthetic", args.data_root, "test")[: args.limit]
     print(f"{len(samples)} test images from {args.data_root}; torch {torch.get_num_threads()} "

@@ -40,14 +40,14 @@ def old_image_counts(pred_lines, scores, gt_lines, image_size, thresholds, toler
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("root", help="YorkUrban folder (elsd_core.evaluation.detection.load_dataset('york'))")
+    ap.add_argument("root", help="YorkUrban folder (elsd_core.data.registry.load_dataset('york'))")
     ap.add_argument("--method", default="lsd", choices=["lsd", "fld"])
     ap.add_argument("--limit", type=int, default=None, help="first N images only")
     ap.add_argument("--skip-old", action="store_true", help="do not run the old matching")
     args = ap.parse_args()
 
-    from elsd_core.evaluation.baselines import make_baseline
-    from elsd_core.evaluation.detection import load_dataset
+    from elsd_core.peers.classical import make_baseline
+    from elsd_core.data.registry import load_dataset
 
     samples = load_dataset("york", args.root)[: args.limit]
     images = [s.load_image() for s in samples]

@@ -38,7 +38,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 def peer_methods(mlsd: list[str]) -> list[tuple[str, object]]:
     """(name, fn(rgb) -> (lines, scores)) of M-LSD with each weights file, then LSD and FLD."""
-    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.peers.classical import make_baseline
     from elsd_core.peers.mlsd import MLSD
 
     peers = [(f"mlsd:{Path(w).name}", MLSD(w).detect) for w in mlsd]
@@ -236,7 +236,7 @@ def main() -> None:
                        "opencv": cv2.__version__}, "date": time.strftime("%Y-%m-%d %H:%M")}
     print(json.dumps(out))
     if args.york:
-        from elsd_core.evaluation.detection import load_dataset
+        from elsd_core.data.registry import load_dataset
 
         samples = load_dataset("york", args.york)[:args.limit]
         timing = [s.load_image() for s in load_dataset("york", args.timing or args.york)]
@@ -248,7 +248,7 @@ def main() -> None:
                     f"batch 1, over {min(len(timing), args.timing_images)} images of "
                     f"{args.timing or args.york} x {args.timing_rounds}", out["detection"])
     if args.wireframe_form:
-        from elsd_core.evaluation.detection import load_dataset
+        from elsd_core.data.registry import load_dataset
 
         methods = detection_methods(models, args.input_size or [None], args.threshold or [None],
                                     args.mlsd)

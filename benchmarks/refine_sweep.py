@@ -77,7 +77,8 @@ def main() -> None:
 
     from repeatability import load_photos, make_pairs, score_method
 
-    from elsd_core.evaluation.detection import load_dataset, score
+    from elsd_core.data.registry import load_dataset
+    from elsd_core.evaluation.detection import score
     from elsd_core.inference.detector import Detector
 
     det = Detector(args.model, device="cpu", refine=False, threshold=args.raw_threshold,

@@ -86,7 +86,7 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
 
-    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.peers.classical import make_baseline
     from elsd_core.inference.detector import Detector
 
     photos = load_photos(args.photos, args.max_side)

@@ -123,12 +123,12 @@ def same_file(a: Path, b: Path, atol: float = 1e-3) -> bool:
     import h5py
     import numpy as np
 
-    from elsd_core.io.h5 import list_images, read_file_attrs
+    from elsd_core.io.h5 import image_keys, read_file_attrs
 
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        if read_file_attrs(fa) != read_file_attrs(fb) or list_images(fa) != list_images(fb):
+        if read_file_attrs(fa) != read_file_attrs(fb) or image_keys(fa) != image_keys(fb):
             return False
-        for k in list_images(fa):
+        for k in image_keys(fa):
             if dict(fa[k].attrs).keys() != dict(fb[k].attrs).keys():
                 return False
             for name in ("lines", "scores"):

@@ -100,7 +100,7 @@ def prune_state(state: dict, acts: dict[str, torch.Tensor], channels: int) -> di
 
 
 def main() -> None:
-    from elsd_core.evaluation.detection import load_dataset
+    from elsd_core.data.registry import load_dataset
     from elsd_core.model.checkpoint import load_model, save_checkpoint
     from elsd_core.model.elsd import ELSD
 

@@ -11,7 +11,7 @@ def run_tracking(features: Path, output: Path, video_key: str | None, opts: dict
     """Read the video's frames from ``features``, track, write ``output``, report."""
     import time
 
-    from elsd_core.io.h5 import ResultsFileError, list_images, open_results, read_features
+    from elsd_core.io.h5 import ResultsFileError, image_keys as list_images, open_results, read_features
     from elsd_core.inference.tracking import track_lines, track_stats, write_tracks
     from elsd_core.inference.video import frame_keys, video_keys
 

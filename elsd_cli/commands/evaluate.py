@@ -42,7 +42,7 @@ _WHERE = {
 
 
 def _data_root(dataset: str, root: Path | None) -> Path:
-    from elsd_core.evaluation.detection import DEFAULT_ROOTS
+    from elsd_core.data.registry import DEFAULT_ROOTS
 
     if root is not None:
         return root
@@ -153,8 +153,9 @@ def evaluate(
                             pairs, limit, json_out, plot_dir, refine, output_dir)
     from rich.console import Console
 
+    from elsd_core.data.registry import load_dataset
     from elsd_core.data.wireframe import DatasetError
-    from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, load_dataset, make_method, plot_curves
+    from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, make_method, plot_curves
 
     root = _data_root(dataset.value, data_root)
     try:

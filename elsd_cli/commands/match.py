@@ -339,7 +339,7 @@ def _relative_to_output(features, output) -> str:
 def _match_pairs(pairs_path, features, output, overwrite, opts):
     import time
 
-    from elsd_core.io.h5 import ResultsFileError, list_images, open_results, pair_key, read_features
+    from elsd_core.io.h5 import ResultsFileError, image_keys as list_images, open_results, pair_key, read_features
     from elsd_core.inference.matching import match_nn
 
     _check_pair_inputs(pairs_path, features, output)

@@ -208,7 +208,7 @@ class LsdViews:
     """OpenCV LSD with the ``detect_batch`` interface of a Detector (for :func:`detect_views`)."""
 
     def __init__(self) -> None:
-        from elsd_core.evaluation.baselines import lsd_detector
+        from elsd_core.peers.classical import lsd_detector
 
         self._lsd = lsd_detector()
 

@@ -19,19 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from elsd_core.data.wireframe import DatasetError, Sample, load_wireframe
-from elsd_core.data.york import load_york
+from elsd_core.data.wireframe import Sample
 from elsd_core.evaluation.metrics.heatmap import HeatmapAccumulator
 from elsd_core.evaluation.metrics.midpoint import MidpointAPAccumulator
 from elsd_core.evaluation.metrics.sap import SAPAccumulator
 
-DATASETS: dict[str, Callable[[str | Path, str], list[Sample]]] = {
-    "wireframe": load_wireframe,
-    "york": lambda root, split: load_york(root),  # YorkUrban: all images, no split
-    "synthetic": load_wireframe,  # the synthetic engine writes the L-CNN raw (Wireframe) form
-}
-"""Dataset name -> loader ``(root, split) -> samples``."""
-DEFAULT_ROOTS = {"wireframe": "data/wireframe", "york": "data/york", "synthetic": "data/synthetic"}
 SUMMARY_KEYS = ("sAP5", "sAP10", "sAP15", "msAP", "sF10", "APH", "FH", "fps", "n_images",
                 "method", "dataset")
 CACHE_ATTR = "eval_method"
@@ -39,16 +31,6 @@ CACHE_ATTR = "eval_method"
 
 class EvalError(Exception):
     """A user-facing evaluation problem; ``str(e)`` is one line."""
-
-
-def load_dataset(name: str, root: str | Path, split: str = "test") -> list[Sample]:
-    """Samples of a dataset by name (:data:`DATASETS`): ``wireframe`` / ``synthetic``
-    (``split`` of the L-CNN raw form) or ``york`` (all images)."""
-    try:
-        loader = DATASETS[name]
-    except KeyError:
-        raise DatasetError(f"unknown dataset {name!r}; choose from {', '.join(DATASETS)}") from None
-    return loader(root, split)
 
 
 @dataclass
@@ -91,7 +73,7 @@ def _baseline_method(name: str, model, input_size, device, detector, refine, wei
         raise EvalError(f"weights apply to the mlsd method, not {name}")
     import cv2
 
-    from elsd_core.evaluation.baselines import make_baseline
+    from elsd_core.peers.classical import make_baseline
 
     return Method(name, name, make_baseline(name), "cpu", int(cv2.getNumThreads()))
 
@@ -203,9 +185,9 @@ def _open_cache(path: Path, tag: str):
         raise EvalError(f"cannot open cache {path}: {e}") from None
     made_by = f.attrs.get(CACHE_ATTR)
     if made_by is None:
-        from elsd_core.io.h5 import list_images
+        from elsd_core.io.h5 import image_keys
 
-        if list_images(f):
+        if image_keys(f):
             f.close()
             raise EvalError(f"cache {path} holds results of unknown origin; use another file")
         f.attrs[CACHE_ATTR] = tag
@@ -227,12 +209,11 @@ def _progress(console, enabled: bool = True):
 
 @dataclass
 class PredictionStats:
-    """What :func:`predict` did: images run (and their total method time), images read
-    from the predictions file, unreadable images skipped."""
+    """What :func:`predict` did: images run (and their total method time), unreadable
+    images skipped."""
 
     n_timed: int = 0
     seconds: float = 0.0
-    n_cached: int = 0
     n_skipped: int = 0
 
     @property
@@ -247,7 +228,7 @@ def predict(samples: list[Sample], method: Method, cache: str | Path | None = No
     (images already there are read back instead of run).
 
     Args:
-        samples: from :func:`load_dataset`; method: from :func:`make_method`.
+        samples: from :func:`elsd_core.data.registry.load_dataset`; method: from :func:`make_method`.
         cache: HDF5 predictions file in the results layout (created if missing; refused
             if another method made it).
         warn: one-line warning sink (unreadable images are skipped).
@@ -266,7 +247,6 @@ def predict(samples: list[Sample], method: Method, cache: str | Path | None = No
         for s in samples:
             if f is not None and has_image(f, s.key):
                 pred = read_features(f, s.key)
-                stats.n_cached += 1
                 yield s, pred["lines"], pred["scores"], pred["image_size"]
             else:
                 image = s.load_image()
@@ -328,7 +308,7 @@ def evaluate(samples: list[Sample], method: Method, dataset: str = "",
     ``cache``) and score it.
 
     Args:
-        samples: from :func:`load_dataset`.
+        samples: from :func:`elsd_core.data.registry.load_dataset`.
         method: from :func:`make_method`.
         dataset: name recorded in the result.
         cache: HDF5 predictions file (created if missing).

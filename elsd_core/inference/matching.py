@@ -148,22 +148,3 @@ def mutual_matches(matches0) -> np.ndarray:
     m = np.asarray(matches0.cpu() if _is_torch(matches0) else matches0).astype(np.int64)
     idx = np.flatnonzero(m >= 0)
     return np.stack([idx, m[idx]], 1) if len(idx) else np.zeros((0, 2), np.int64)
-
-
-def invert_matches(matches0, scores0, n1: int):
-    """The same matches seen from image 1: (N0,) ``matches0`` (index into image 1's ``n1``
-    lines, -1 unmatched) and (N0,) ``scores0`` -> ``(matches1 (n1,) int32, scores1 (n1,)
-    float32)`` with ``matches1[matches0[i]] = i``; where several ``i`` share one line of
-    image 1, the best-scoring one."""
-    m = np.asarray(matches0, np.int64).reshape(-1)
-    s = np.asarray(scores0, np.float32).reshape(-1)
-    out_m = np.full(n1, -1, np.int32)
-    out_s = np.zeros(n1, np.float32)
-    i = np.flatnonzero(m >= 0)
-    if len(i) and m[i].max() >= n1:
-        raise ValueError(f"the matches point at line {int(m[i].max())} of an image with {n1} lines "
-                         "(another features file?)")
-    i = i[np.argsort(s[i], kind="stable")]  # best written last
-    out_m[m[i]] = i
-    out_s[m[i]] = s[i]
-    return out_m, out_s

@@ -33,6 +33,7 @@ import numpy as np
 
 from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageItem, LoadedImage, iter_images
 from elsd_core.io.h5 import ResultsFile, ResultsFileError, has_image, open_results, read_features
+from elsd_core.io.settings import MAX_DIFFS_SHOWN, settings_diff
 
 
 @dataclass
@@ -77,47 +78,6 @@ def detector_settings(detector, descriptors: bool) -> dict:
     config = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config or {})
     settings = {"model": str(detector.name), "config": config, "descriptors": bool(descriptors)}
     return json.loads(json.dumps(settings, sort_keys=True, default=str))
-
-
-MAX_DIFFS_SHOWN = 5
-"""How many differing settings an error message names (then "and N more")."""
-
-_UNSET = object()
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and v:
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-def _flat_settings(settings: dict) -> dict:
-    """One entry per leaf setting; config entries named by their dotted path in the config."""
-    config = settings.get("config")
-    flat = {k: v for k, v in settings.items() if k != "config"}
-    flat.update(_flatten(config) if isinstance(config, dict) else {"config": config})
-    return flat
-
-
-def _show(value) -> str:
-    if value is _UNSET:
-        return "unset"
-    return repr(value) if isinstance(value, str) else str(value)
-
-
-def settings_diff(old: dict, new: dict) -> list[str]:
-    """The settings that differ, one ``"name old -> new"`` each, e.g.
-    ``"decode.threshold 0.15 -> 0.3"`` (config entries by their dotted path)."""
-    fo, fn = _flat_settings(old), _flat_settings(new)
-    return [
-        f"{k} {_show(fo.get(k, _UNSET))} -> {_show(fn.get(k, _UNSET))}"
-        for k in sorted(set(fo) | set(fn))
-        if fo.get(k, _UNSET) != fn.get(k, _UNSET)
-    ]
 
 
 def mismatch_message(output: Path, held: str, old, new: dict,

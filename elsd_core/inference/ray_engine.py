@@ -45,12 +45,13 @@ import numpy as np
 from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageItem, iter_images
 from elsd_core.inference.pipeline import (
     Outcome, Run, RunSummary, _reason, _to_decoded, draw_overlay, infer_batch, open_run, overlay_missing,
-    run_settings, settings_diff,
+    run_settings,
 )
 from elsd_core.io.h5 import (
-    ResultsFileError, list_images as h5_list_images, list_pairs as h5_list_pairs, open_results,
+    ResultsFileError, image_keys as h5_list_images, list_pairs as h5_list_pairs, open_results,
     read_file_attrs,
 )
+from elsd_core.io.settings import settings_diff
 
 INSTALL_HINT = "--engine ray needs Ray: pip install 'elsd[ray]'"
 

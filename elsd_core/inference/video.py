@@ -223,12 +223,12 @@ def write_overlay_video(video_path: str | Path, results_path: str | Path, out_pa
     """
     import cv2
 
-    from elsd_core.io.h5 import list_images, open_results, read_features
+    from elsd_core.io.h5 import image_keys, open_results, read_features
     from elsd_core.io.viz import draw_lines
 
     key = key or Path(video_path).name
     with open_results(results_path, "r") as f:
-        keys = frame_keys(list_images(f), key)
+        keys = frame_keys(image_keys(f), key)
         feats = {parse_frame_key(k)[1]: read_features(f, k) for k in keys}
     if not feats:
         raise VideoError(f"no frames of {key!r} in {str(results_path)!r}")

@@ -37,12 +37,12 @@ import h5py
 import numpy as np
 
 from elsd_core import __version__
+from elsd_core.io.errors import DamagedFileError, ResultsFileError, hdf5_reason, is_damage
+from elsd_core.io.markers import IMAGE_MARKER, PAIR_MARKER
 from elsd_core.io.paths import creatable_reason
+from elsd_core.io.salvage import salvage
 
 _log = logging.getLogger(__name__)
-
-IMAGE_MARKER = "lines"
-PAIR_MARKER = "matches0"
 
 
 def pair_key(name0: str, name1: str) -> str:
@@ -82,8 +82,9 @@ def _visit_groups(f: h5py.File, marker: str) -> list[str]:
     return sorted(names)
 
 
-def list_images(f: h5py.File) -> list[str]:
-    """Keys of all image groups in an open file."""
+def image_keys(f: h5py.File) -> list[str]:
+    """Keys of all (complete) image groups in an open file, sorted (not image files on
+    disk: :func:`elsd_core.data.images.list_images` lists those)."""
     return _visit_groups(f, IMAGE_MARKER)
 
 
@@ -213,7 +214,7 @@ def read_matches(f: h5py.File, name0: str, name1: str) -> tuple[np.ndarray, np.n
 def read_all_features(path: str | Path, keys: Iterable[str] | None = None) -> dict[str, dict]:
     """Every (or the given) image group of a file, as ``{key: read_features(...)}``."""
     with h5py.File(path, "r") as f:
-        names = list(keys) if keys is not None else list_images(f)
+        names = list(keys) if keys is not None else image_keys(f)
         return {k: read_features(f, k) for k in names}
 
 
@@ -244,16 +245,6 @@ def read_file_attrs(f: h5py.File) -> dict[str, Any]:
             v = v.item()
         out[k] = v
     return out
-
-
-class ResultsFileError(Exception):
-    """A results file that cannot be opened or written; ``str(e)`` is one line."""
-
-
-class DamagedFileError(ResultsFileError):
-    """An HDF5 file that HDF5 cannot open because its contents are damaged (for example
-    truncated by a kill during a write); :class:`ResultsFile` recovers what it can
-    (:func:`elsd_core.io.salvage.salvage`)."""
 
 
 LOCK_WAIT_SECONDS = 30.0
@@ -303,8 +294,8 @@ def _open_once(path: Path, mode: str) -> h5py.File:
             if mode == "r":
                 raise ResultsFileError(f"{str(path)!r} is not an HDF5 results file") from None
             raise _not_hdf5(path) from None
-        if path.exists() and _is_damage(e):
-            raise DamagedFileError(f"{str(path)!r} is damaged ({_hdf5_reason(msg)})") from None
+        if path.exists() and is_damage(e):
+            raise DamagedFileError(f"{str(path)!r} is damaged ({hdf5_reason(msg)})") from None
         if path.exists():
             raise ResultsFileError(f"cannot open {str(path)!r}: {msg}") from None
         raise ResultsFileError(f"cannot create {str(path)!r}: {msg}") from None
@@ -316,21 +307,6 @@ def _is_lock_error(e: Exception) -> bool:
     BlockingIOError. Other messages that merely contain "lock" are not lock errors: a
     truncated file's names the superblock, "sblock->base_addr"."""
     return isinstance(e, BlockingIOError) or "unable to lock file" in str(e).lower()
-
-
-def _is_damage(e: Exception) -> bool:
-    """True if HDF5 refused the (existing, HDF5) file for what it holds, not for a system
-    error: those carry an errno (permissions, a read-only disk, I/O errors, locks)."""
-    return getattr(e, "errno", None) is None and "errno =" not in str(e)
-
-
-def _hdf5_reason(msg: str) -> str:
-    """HDF5's reason in an h5py message: "truncated file: eof = ..." of
-    "Unable to synchronously open file (truncated file: eof = ...)"."""
-    head, sep, rest = msg.partition("(")
-    if sep and rest.endswith(")") and "open file" in head:
-        return rest[:-1]
-    return msg
 
 
 def open_results(path: str | Path, mode: str = "r") -> h5py.File:
@@ -400,15 +376,13 @@ class ResultsFile:
         try:
             self._read_contents(new, attrs)
         except (DamagedFileError, RuntimeError, KeyError, ValueError):  # damaged by a kill during a write
-            from elsd_core.io.salvage import salvage
-
             salvage(self.path)
             self._read_contents(new, attrs)
         self.write_seconds = 0.0
 
     def _read_contents(self, new: bool, attrs: dict) -> None:
         with _open(self.path, "w" if new else "a") as f:
-            self.images = set(list_images(f))
+            self.images = set(image_keys(f))
             self.pairs = set(list_pairs(f))
             self.attrs = read_file_attrs(f)
             if attrs:

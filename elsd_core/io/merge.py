@@ -27,9 +27,10 @@ import h5py
 import numpy as np
 
 from elsd_core.io.h5 import (
-    IMAGE_MARKER, PAIR_MARKER, ResultsFile, ResultsFileError, _empty_group, _open, list_images, list_pairs,
+    IMAGE_MARKER, PAIR_MARKER, ResultsFile, ResultsFileError, _empty_group, _open, image_keys, list_pairs,
     open_results, read_file_attrs,
 )
+from elsd_core.io.settings import MAX_DIFFS_SHOWN, settings_diff
 
 ATOL = 1e-5
 """Two copies of a value are the same when they differ by at most this (plus 1e-5 relative)."""
@@ -70,15 +71,13 @@ class _Part:
 
 def _read_part(path: Path) -> _Part:
     with open_results(path, "r") as f:
-        groups = {k: IMAGE_MARKER for k in list_images(f)}
+        groups = {k: IMAGE_MARKER for k in image_keys(f)}
         groups.update({k: PAIR_MARKER for k in list_pairs(f)})
         return _Part(path, read_file_attrs(f), dict(f.attrs.items()), groups)
 
 
 def _settings_line(a: _Part, b: _Part) -> str | None:
     """Why ``b`` cannot join ``a`` (other settings or model), or None."""
-    from elsd_core.inference.pipeline import MAX_DIFFS_SHOWN, settings_diff
-
     sa, sb = a.attrs.get("settings"), b.attrs.get("settings")
     if isinstance(sa, dict) and isinstance(sb, dict):
         diffs = settings_diff(sa, sb)
@@ -283,6 +282,6 @@ def merge_results(output: str | Path, parts: Sequence[str | Path], *,
         on_start(sum(len(k) for _, k in plan))
     _copy(output, loaded[0], plan, summary, on_group)
     with open_results(output, "r") as f:
-        summary.images, summary.pairs = len(list_images(f)), len(list_pairs(f))
+        summary.images, summary.pairs = len(image_keys(f)), len(list_pairs(f))
     summary.seconds = time.perf_counter() - t0
     return summary

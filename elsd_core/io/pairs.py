@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from elsd_core.io.h5 import ResultsFileError, has_image, open_results, pair_key, read_matches as _read
 
 
@@ -37,8 +39,6 @@ def read_pair(path: str | Path, name0: str, name1: str, features: str | Path | N
         attrs = dict(f.attrs)
     if n0 is None:
         n0 = _num_lines_in_features(Path(path), name0, name1, features, attrs)
-    from elsd_core.inference.matching import invert_matches
-
     return invert_matches(stored, stored_scores, n0)
 
 
@@ -67,3 +67,22 @@ def _num_lines_in_features(path: Path, key: str, other: str, features, attrs: di
     raise ValueError(f"pair ({key!r}, {other!r}) is stored the other way round; inverting it needs the "
                      f"number of lines of {key!r}, not found in {where}: pass features= (the features "
                      "file it was matched from)")
+
+
+def invert_matches(matches0, scores0, n1: int):
+    """The same matches seen from image 1: (N0,) ``matches0`` (index into image 1's ``n1``
+    lines, -1 unmatched) and (N0,) ``scores0`` -> ``(matches1 (n1,) int32, scores1 (n1,)
+    float32)`` with ``matches1[matches0[i]] = i``; where several ``i`` share one line of
+    image 1, the best-scoring one."""
+    m = np.asarray(matches0, np.int64).reshape(-1)
+    s = np.asarray(scores0, np.float32).reshape(-1)
+    out_m = np.full(n1, -1, np.int32)
+    out_s = np.zeros(n1, np.float32)
+    i = np.flatnonzero(m >= 0)
+    if len(i) and m[i].max() >= n1:
+        raise ValueError(f"the matches point at line {int(m[i].max())} of an image with {n1} lines "
+                         "(another features file?)")
+    i = i[np.argsort(s[i], kind="stable")]  # best written last
+    out_m[m[i]] = i
+    out_s[m[i]] = s[i]
+    return out_m, out_s

@@ -18,6 +18,9 @@ from pathlib import Path
 
 import h5py
 
+from elsd_core.io.errors import ResultsFileError, hdf5_reason, is_damage
+from elsd_core.io.markers import IMAGE_MARKER, PAIR_MARKER
+
 _log = logging.getLogger(__name__)
 
 DAMAGE = (OSError, RuntimeError, KeyError, ValueError)
@@ -28,8 +31,6 @@ for EOA")."""
 def _complete_groups(f: h5py.File, strict: bool = False) -> list[str]:
     """Keys of the groups holding a completeness marker (``lines`` or ``matches0``);
     unreadable entries are skipped (``strict``: raised)."""
-    from elsd_core.io.h5 import IMAGE_MARKER, PAIR_MARKER
-
     out: list[str] = []
 
     def walk(group: h5py.Group, prefix: str) -> None:
@@ -58,8 +59,6 @@ def _complete_groups(f: h5py.File, strict: bool = False) -> list[str]:
 def _copy_group(src: h5py.File, dst: h5py.File, key: str) -> bool:
     """Copy one complete group, leaf by leaf (its marker last); False if any part of it
     cannot be read (then nothing of it is kept)."""
-    from elsd_core.io.h5 import IMAGE_MARKER, PAIR_MARKER
-
     try:
         g = src[key]
         data = {name: g[name][()] for name in g if isinstance(g[name], h5py.Dataset)}
@@ -92,14 +91,12 @@ def _unopenable_reason(path: Path) -> str | None:
         ResultsFileError: it cannot be opened for a system error (permissions, I/O), not
             for damage; nothing is moved then.
     """
-    from elsd_core.io.h5 import ResultsFileError, _hdf5_reason, _is_damage
-
     try:
         h5py.File(path, "r").close()
     except DAMAGE as e:
-        if not _is_damage(e):
+        if not is_damage(e):
             raise ResultsFileError(f"cannot open {str(path)!r}: {e}") from None
-        return _hdf5_reason(str(e))
+        return hdf5_reason(str(e))
     return None
 
 

@@ -186,8 +186,8 @@ DATASETS = ("synthetic", "wireframe", "york")
 
 def _annotated_samples(name: str, root: str, split: str) -> list:
     """Samples of a labelled dataset folder (``split`` for the Wireframe form)."""
+    from elsd_core.data.registry import load_dataset
     from elsd_core.data.york import load_york
-    from elsd_core.evaluation.detection import load_dataset
 
     if name not in DATASETS[1:]:
         raise ValueError(f"unknown training dataset {name!r}: use {', '.join(DATASETS)} "

@@ -6,7 +6,7 @@ import pytest
 from image_factory import write_scene
 
 from elsd_cli.app import app
-from elsd_core.io.h5 import ResultsFile, list_images, list_pairs, read_features, read_matches
+from elsd_core.io.h5 import ResultsFile, image_keys, list_pairs, read_features, read_matches
 
 
 @pytest.fixture
@@ -19,7 +19,7 @@ def feats(runner, folder, tmp_path, fast_args):
 
 def test_describe_own_lines(feats):
     with h5py.File(feats, "r") as f:
-        for k in list_images(f):
+        for k in image_keys(f):
             feat = read_features(f, k)
             assert feat["descriptors"].shape == (len(feat["lines"]), 64)
 
@@ -34,7 +34,7 @@ def test_describe_given_lines(runner, folder, tmp_path, fast_args):
     assert r.exit_code == 1  # two images have no lines in the given file
     assert "no lines for it" in r.stderr and "sub/b.jpg" in r.stderr
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["a.png"]
+        assert image_keys(f) == ["a.png"]
         feat = read_features(f, "a.png")
     np.testing.assert_allclose(feat["lines"], lines)
     np.testing.assert_allclose(feat["scores"], [0.9, 0.8, 0.7])
@@ -206,7 +206,7 @@ def test_match_two_images(runner, folder, tmp_path, fast_args):
     assert r.exit_code == 0, r.output
     assert "12 lines" in r.stdout and "matches" in r.stdout
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["a.png", "b.jpg"] and list_pairs(f) == ["a.png/b.jpg"]
+        assert image_keys(f) == ["a.png", "b.jpg"] and list_pairs(f) == ["a.png/b.jpg"]
         assert f["a.png"]["descriptors"].shape == (12, 64)
     img = cv2.imread(str(ov))
     assert img.shape == (60, 64 + 10 + 80, 3)
@@ -288,7 +288,7 @@ def test_two_image_matches_add_up_in_one_file(runner, folder, tmp_path, fast_arg
     assert r.exit_code == 0, r.output
     with h5py.File(out, "r") as f:
         assert list_pairs(f) == ["a.png/b.jpg", "a.png/c.png"]
-        assert list_images(f) == ["a.png", "b.jpg", "c.png"]
+        assert image_keys(f) == ["a.png", "b.jpg", "c.png"]
         np.testing.assert_array_equal(read_matches(f, "a.png", "b.jpg")[0], ab[0])
         np.testing.assert_array_equal(read_features(f, "a.png")["lines"], lines_a)
     r = runner.invoke(app, ["info", str(out), "--json"])

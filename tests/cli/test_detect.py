@@ -8,7 +8,7 @@ import pytest
 from image_factory import scene, write_scene
 
 from elsd_cli.app import app
-from elsd_core.io.h5 import list_images, read_features, read_file_attrs
+from elsd_core.io.h5 import image_keys, read_features, read_file_attrs
 
 
 def run(runner, args):
@@ -21,7 +21,7 @@ def test_detect_folder_schema(runner, folder, tmp_path, fast_args):
     assert r.exit_code == 0, r.output
     assert "3 images processed" in r.stdout and "Traceback" not in r.output
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["a.png", "sub/b.jpg", "sub/deeper/c.png"]
+        assert image_keys(f) == ["a.png", "sub/b.jpg", "sub/deeper/c.png"]
         feat = read_features(f, "sub/b.jpg")
         assert feat["lines"].shape == (12, 2, 2) and feat["lines"].dtype == np.float32
         assert feat["scores"].shape == (12,) and feat["image_size"] == (80, 60)
@@ -39,7 +39,7 @@ def test_not_recursive_and_descriptors(runner, folder, tmp_path, fast_args):
     r = run(runner, ["detect", str(folder), "-o", str(out), "--descriptors", *fast_args])
     assert r.exit_code == 0, r.output
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["a.png"]
+        assert image_keys(f) == ["a.png"]
         d = f["a.png"]["descriptors"][()]
         assert d.shape == (12, 64) and np.allclose(np.linalg.norm(d, axis=1), 1, atol=1e-4)
 
@@ -60,7 +60,7 @@ def test_skip_existing_and_overwrite(runner, folder, tmp_path, fast_args):
     r = run(runner, [*args, "--overwrite"])
     assert r.exit_code == 0 and "4 images processed" in r.stdout
     with h5py.File(out, "r") as f:
-        assert "marker" not in f["a.png"].attrs and len(list_images(f)) == 4
+        assert "marker" not in f["a.png"].attrs and len(image_keys(f)) == 4
 
 
 def test_other_settings_refused(runner, folder, tmp_path, fast_args):
@@ -115,7 +115,7 @@ def test_bad_inputs_are_skipped(runner, tmp_path, fast_args):
     for k in bad:
         assert any(repr(k) in m for m in msgs), (k, msgs)
     with h5py.File(out, "r") as f:
-        assert list_images(f) == sorted(k for k, v in expected.items() if v == "ok")
+        assert image_keys(f) == sorted(k for k, v in expected.items() if v == "ok")
         assert read_features(f, "deep16.png")["image_size"] == (48, 40)
     # The failures are retried on the next run; the good ones are not recomputed.
     r = run(runner, ["detect", str(d), "-o", str(out), *fast_args])
@@ -128,7 +128,7 @@ def test_same_name_in_two_subfolders(runner, tmp_path, fast_args):
     out = tmp_path / "o.h5"
     assert run(runner, ["detect", str(tmp_path / "in"), "-r", "-o", str(out), *fast_args]).exit_code == 0
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["x/img.png", "y/img.png"]
+        assert image_keys(f) == ["x/img.png", "y/img.png"]
         assert read_features(f, "y/img.png")["image_size"] == (30, 40)
     # Given as two files they would collide: a usage error, nothing written.
     r = run(runner, ["detect", str(tmp_path / "in/x/img.png"), str(tmp_path / "in/y/img.png"),
@@ -240,7 +240,7 @@ def test_overwrite_starts_a_new_file(runner, folder, tmp_path, fast_args):
     assert r.exit_code == 0, r.output
     assert "1 images processed, 0 already in the file" in r.stdout
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["a.png"]  # the 0.15 groups are gone
+        assert image_keys(f) == ["a.png"]  # the 0.15 groups are gone
         attrs = read_file_attrs(f)
     assert attrs["settings"]["config"]["decode"]["threshold"] == 0.3
     assert attrs["config"]["decode"]["threshold"] == 0.3
@@ -250,7 +250,7 @@ def test_overwrite_starts_a_new_file(runner, folder, tmp_path, fast_args):
     r = run(runner, ["detect", str(folder), "-o", str(out), "--model", "nosuch", "--overwrite"])
     assert r.exit_code == 2
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["a.png"]
+        assert image_keys(f) == ["a.png"]
 
 
 def test_settings_mismatch_names_only_what_differs(runner, folder, tmp_path, fast_args):
@@ -272,7 +272,7 @@ def test_file_without_settings_is_not_added_to(runner, folder, tmp_path, fast_ar
     r = run(runner, ["detect", str(folder), "-o", str(out), *fast_args])
     assert r.exit_code == 2 and "1 images without a record of the settings" in " ".join(r.stderr.split())
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["x.png"] and "settings" not in f.attrs
+        assert image_keys(f) == ["x.png"] and "settings" not in f.attrs
 
 
 def test_overlay_names_do_not_collide_and_missing_ones_are_written(runner, tmp_path, fast_args):
@@ -376,4 +376,4 @@ def test_a_truncated_output_is_recovered_not_waited_for(runner, folder, tmp_path
     assert (tmp_path / "lines.h5.damaged").read_bytes() == data[: len(data) // 2]
     assert any("was damaged" in m.getMessage() for m in caplog.records)
     with h5py.File(out, "r") as f:
-        assert list_images(f) == ["a.png", "sub/b.jpg", "sub/deeper/c.png"]
+        assert image_keys(f) == ["a.png", "sub/b.jpg", "sub/deeper/c.png"]

@@ -9,7 +9,7 @@ import h5py
 import pytest
 from image_factory import write_scene
 
-from elsd_core.io.h5 import ResultsFile, list_images, read_features
+from elsd_core.io.h5 import ResultsFile, image_keys, read_features
 
 N = 40
 
@@ -18,7 +18,7 @@ def count_images(path):
     """Images in the file right now, reading without taking the file lock."""
     try:
         with h5py.File(path, "r", locking=False) as f:
-            return len(list_images(f))
+            return len(image_keys(f))
     except (OSError, KeyError, RuntimeError):
         return 0
 
@@ -52,11 +52,11 @@ def test_sigkill_then_resume(tmp_path, kill_after):
     done = sorted(ResultsFile(out).images)
     assert 0 < len(done) < N
     with h5py.File(out, "r") as f:  # a normal open: no lock or "file open" flag left behind
-        assert list_images(f) == done
+        assert image_keys(f) == done
         for k in done:
             assert read_features(f, k)["lines"].shape == (20, 2, 2)
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert f"{N - len(done)} images processed, {len(done)} already in the file, 0 failed" in r.stdout
     with h5py.File(out, "r") as f:
-        assert len(list_images(f)) == N
+        assert len(image_keys(f)) == N

@@ -10,7 +10,7 @@ import pytest
 
 from elsd_cli.app import app
 from elsd_cli.commands.info import summarize
-from elsd_core.io.h5 import list_images, read_file_attrs
+from elsd_core.io.h5 import image_keys, read_file_attrs
 
 
 def run(runner, args):
@@ -35,8 +35,8 @@ def test_three_shards_merged_equal_the_unsharded_run(runner, folder, tmp_path, f
     assert a == b
     with h5py.File(out, "r") as fo, h5py.File(full, "r") as ff:
         assert read_file_attrs(fo) == read_file_attrs(ff)
-        assert list_images(fo) == list_images(ff)
-        for k in list_images(ff):
+        assert image_keys(fo) == image_keys(ff)
+        for k in image_keys(ff):
             for name in ff[k]:
                 # float tolerance: torch's threaded kernels may differ in the last bits between runs
                 np.testing.assert_allclose(fo[k][name][()], ff[k][name][()], rtol=1e-5, atol=1e-4)

@@ -40,7 +40,7 @@ def moving_camera(n: int = 8, step: int = 3) -> list[np.ndarray]:
 
 def test_video_detect_every_resume_overlays(tmp_path, runner, fast_args):
     from elsd_cli.app import app
-    from elsd_core.io.h5 import list_images, open_results, read_features
+    from elsd_core.io.h5 import image_keys, open_results, read_features
     from elsd_core.inference.video import video_info
 
     clip = tmp_path / "clip.mp4"
@@ -49,7 +49,7 @@ def test_video_detect_every_resume_overlays(tmp_path, runner, fast_args):
     r = runner.invoke(app, ["detect", str(clip), "-o", str(out), "--every", "3", *fast_args])
     assert r.exit_code == 0, r.output
     with open_results(out) as f:
-        assert list_images(f) == [f"clip.mp4/{i:06d}" for i in (0, 3, 6, 9)]
+        assert image_keys(f) == [f"clip.mp4/{i:06d}" for i in (0, 3, 6, 9)]
         feats = read_features(f, "clip.mp4/000003")
     assert feats["image_size"] == (W, H) and len(feats["lines"]) == 12
     assert (feats["lines"] >= -0.5).all() and (feats["lines"][..., 0] <= W - 0.5).all()
@@ -60,7 +60,7 @@ def test_video_detect_every_resume_overlays(tmp_path, runner, fast_args):
     assert r.exit_code == 0, r.output
     assert "6 frames processed, 4 already in the file" in r.output
     with open_results(out) as f:
-        assert len(list_images(f)) == 10
+        assert len(image_keys(f)) == 10
     # The overlay video covers every frame in the file, also those of the first run; so
     # do the PNGs: those of the first run's frames are drawn from their stored lines.
     assert video_info(ov).frames == 10 and video_info(ov).size == (W, H)
@@ -88,7 +88,7 @@ def test_video_usage_errors(tmp_path, runner, fast_args, folder):
 
 def test_video_glob_pattern(tmp_path, runner, fast_args):
     from elsd_cli.app import app
-    from elsd_core.io.h5 import list_images, open_results
+    from elsd_core.io.h5 import image_keys, open_results
 
     (tmp_path / "clips").mkdir()
     for name in ("b.mp4", "a.mp4"):
@@ -98,12 +98,12 @@ def test_video_glob_pattern(tmp_path, runner, fast_args):
     assert r.exit_code == 0, r.output
     assert "2 video(s), 4 frames processed" in r.output
     with open_results(out) as f:
-        assert sorted(list_images(f)) == [f"{v}.mp4/00000{i}" for v in "ab" for i in (0, 1)]
+        assert sorted(image_keys(f)) == [f"{v}.mp4/00000{i}" for v in "ab" for i in (0, 1)]
 
 
 def test_video_overwrite_keeps_every_video_of_the_run(tmp_path, runner, fast_args):
     from elsd_cli.app import app
-    from elsd_core.io.h5 import list_images, open_results
+    from elsd_core.io.h5 import image_keys, open_results
 
     for name in ("a.mp4", "b.mp4"):
         write_video(tmp_path / name, moving_rectangles(2))
@@ -114,7 +114,7 @@ def test_video_overwrite_keeps_every_video_of_the_run(tmp_path, runner, fast_arg
     assert r.exit_code == 0, r.output
     assert "4 frames processed, 0 already in the file" in r.output
     with open_results(out) as f:
-        assert len(list_images(f)) == 4  # b.mp4 did not drop a.mp4's frames
+        assert len(image_keys(f)) == 4  # b.mp4 did not drop a.mp4's frames
 
 
 def test_video_bad_usage_creates_nothing(tmp_path, runner, fast_args):

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from elsd_core.data.adaptation import AdaptationConfig, aggregate_views, homographic_adaptation
-from elsd_core.evaluation.baselines import lsd_detector
+from elsd_core.peers.classical import lsd_detector
 from elsd_core.evaluation.metrics.sap import segment_distances
 
 TRUE = np.array([[[40, 40], [160, 40]], [[40, 40], [40, 120]], [[60, 150], [170, 100]]], np.float32)

@@ -153,7 +153,8 @@ def test_output_dir_holds_config_predictions_and_scores_and_refuses_another_conf
 
 
 def test_predict_then_score_equals_evaluate(dataset):
-    from elsd_core.evaluation.detection import evaluate, load_dataset, make_method, predict, score
+    from elsd_core.data.registry import load_dataset
+    from elsd_core.evaluation.detection import evaluate, make_method, predict, score
 
     samples = load_dataset("synthetic", dataset)
     method = make_method("lsd")

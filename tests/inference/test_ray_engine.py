@@ -22,7 +22,7 @@ from elsd_cli.app import app  # noqa: E402
 from elsd_cli.commands.info import summarize  # noqa: E402
 from elsd_core.data.images import list_images  # noqa: E402
 from elsd_core.inference.ray_engine import DetectorSpec, run_detection_ray  # noqa: E402
-from elsd_core.io.h5 import list_images as h5_images, read_features, read_file_attrs  # noqa: E402
+from elsd_core.io.h5 import image_keys, read_features, read_file_attrs  # noqa: E402
 
 FAST = ["--model", "random:tiny", "--input-size", "64", "--device", "cpu",
         "--threshold", "0", "--max-lines", "12", "--workers", "1"]
@@ -77,8 +77,8 @@ def assert_same_results(a, b, atol=ATOL):
     """Same groups and attributes (file and group), data equal within ``atol``."""
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
         assert read_file_attrs(fa) == read_file_attrs(fb)
-        assert h5_images(fa) == h5_images(fb)
-        for k in h5_images(fa):
+        assert image_keys(fa) == image_keys(fb)
+        for k in image_keys(fa):
             assert sorted(fa[k]) == sorted(fb[k])
             assert {n: np.asarray(v).tolist() for n, v in fa[k].attrs.items()} == \
                    {n: np.asarray(v).tolist() for n, v in fb[k].attrs.items()}
@@ -114,7 +114,7 @@ def runs(ray_cluster, tmp_path_factory):
                                tmp / "ray.h5", num_workers=1, batch_size=2, workers=1, descriptors=True,
                                max_task_retries=1, created_by="elsd detect")
     with h5py.File(tmp / "ray.h5", "r") as f:  # a normal open: the file is valid
-        left = {k: read_features(f, k)["lines"].shape for k in h5_images(f)}
+        left = {k: read_features(f, k)["lines"].shape for k in image_keys(f)}
     deaths = len(list(markers.iterdir()))
     rerun = runner.invoke(app, [*common, "-o", str(tmp / "ray.h5"), "--engine", "ray", "--num-workers", "2",
                                 "--overlay-dir", str(tmp / "ov")])
@@ -131,7 +131,7 @@ def test_ray_run_writes_the_file_of_a_single_process_run(runs):
     # overlays, drawn by the actors: of the image computed, and of those already in the file
     pngs = sorted(p.relative_to(tmp / "ov").as_posix() for p in (tmp / "ov").rglob("*.png"))
     with h5py.File(tmp / "ray.h5", "r") as f:
-        assert pngs == sorted(k + ".png" for k in h5_images(f))
+        assert pngs == sorted(k + ".png" for k in image_keys(f))
     assert "overlays: 9 written (8 of images already in the file), 0 not written" in rerun.stdout
 
 
@@ -152,7 +152,7 @@ def test_killed_worker_leaves_a_valid_file_that_a_rerun_completes(runs):
     lost = {k: r for k, r in killed.failed if r.startswith("lost: ")}
     assert list(lost) == ["zz_die.png"] and killed.processed == 8
     with h5py.File(runs["tmp"] / "local.h5", "r") as f:
-        assert sorted(runs["left"]) == [k for k in h5_images(f) if k != "zz_die.png"]
+        assert sorted(runs["left"]) == [k for k in image_keys(f) if k != "zz_die.png"]
     assert set(runs["left"].values()) == {(12, 2, 2)}  # every group in it complete
     assert runs["rerun"].exit_code == 1 and "1 images processed, 8 already in the file" in runs["rerun"].stdout
 
@@ -198,7 +198,7 @@ def test_the_driver_writes_each_batch_as_it_comes(tmp_path, monkeypatch):
         def iter_batches(self, batch_size=None, batch_format="numpy"):
             for n, i in enumerate(range(0, len(self.rows), 2)):
                 with h5py.File(out, "r") as f:
-                    seen_before.append(h5_images(f))
+                    seen_before.append(image_keys(f))
                 if n == 2:
                     raise Crash("the driver died")
                 rows = self.rows[i:i + 2]
@@ -215,5 +215,5 @@ def test_the_driver_writes_each_batch_as_it_comes(tmp_path, monkeypatch):
                                    max_task_retries=0)
     assert seen_before == [[], keys[:2], keys[:4]]
     with h5py.File(out, "r") as f:
-        assert h5_images(f) == keys[:4]
+        assert image_keys(f) == keys[:4]
         assert all(read_features(f, k)["lines"].shape == (12, 2, 2) for k in keys[:4])

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from elsd_core.io.h5 import (
-    ResultsFile, ResultsFileError, check_output, colliding_pairs, has_image, list_images,
+    ResultsFile, ResultsFileError, check_output, colliding_pairs, has_image, image_keys,
     list_pairs, pair_key, stored_pair,
     read_features, read_file_attrs, read_matches, write_file_attrs, write_features, write_matches,
 )
@@ -19,7 +19,7 @@ def test_features_roundtrip_and_nesting(tmp_path):
         {"key": "empty.png", "lines": np.zeros((0, 2, 2)), "scores": np.zeros(0), "image_size": (8, 8)},
     ], model="m")
     with h5py.File(path, "r") as f:
-        assert list_images(f) == ["empty.png", "sub/ü x.png"]
+        assert image_keys(f) == ["empty.png", "sub/ü x.png"]
         r = read_features(f, "sub/ü x.png")
         assert r["lines"].dtype == np.float32 and r["lines"].shape == (3, 2, 2)
         assert r["descriptors"].shape == (3, 8) and r["image_size"] == (40, 30)
@@ -34,7 +34,7 @@ def test_features_roundtrip_and_nesting(tmp_path):
 def test_incomplete_group_not_listed(tmp_path):
     with h5py.File(tmp_path / "r.h5", "w") as f:
         f.create_group("half.png").create_dataset("scores", data=np.ones(2))
-        assert list_images(f) == [] and not has_image(f, "half.png")
+        assert image_keys(f) == [] and not has_image(f, "half.png")
         write_features(f, "half.png", np.zeros((2, 2, 2)), np.ones(2), (10, 10))
         assert has_image(f, "half.png")
         with pytest.raises(ValueError):
@@ -84,7 +84,7 @@ def test_read_features_of_another_program(tmp_path):
         f["sub/b.jpg/scores"] = [0.5]
         f["sub/b.jpg"].attrs["image_size"] = [80, 60]
     with h5py.File(path, "r") as f:
-        assert list_images(f) == ["a.png", "sub/b.jpg"]
+        assert image_keys(f) == ["a.png", "sub/b.jpg"]
         a = read_features(f, "a.png")
         assert a["lines"].shape == (3, 2, 2) and a["scores"] is None and a["image_size"] is None
         assert a["model"] == "" and "descriptors" not in a
@@ -101,7 +101,7 @@ def test_new_file_drops_what_was_there(tmp_path):
     rf = ResultsFile(path, new=True, model="new")
     assert rf.images == set() and rf.pairs == set() and rf.attrs.get("model") is None
     with h5py.File(path, "r") as f:
-        assert list_images(f) == [] and list_pairs(f) == [] and read_file_attrs(f)["model"] == "new"
+        assert image_keys(f) == [] and list_pairs(f) == [] and read_file_attrs(f)["model"] == "new"
     text = tmp_path / "notes.h5"
     text.write_text("x")
     with pytest.raises(ResultsFileError, match="not an HDF5 file"):
@@ -157,7 +157,7 @@ def test_marker_dataset_is_written_last(tmp_path, monkeypatch):
             write_features(f, "c.png", np.zeros((2, 2, 2)), np.ones(2), (10, 10),
                            descriptors=np.ones((2, 4)))
         assert "c.png" in f and not has_image(f, "c.png")
-        assert list_images(f) == ["a.png", "b.png"]
+        assert image_keys(f) == ["a.png", "b.png"]
 
 
 def _hold_open(path, seconds: float):
@@ -250,7 +250,7 @@ def test_rewriting_an_image_keeps_the_pairs_nested_in_its_group(tmp_path):
     with h5py.File(tmp_path / "m.h5", "a") as f:
         write_matches(f, "a.png", "b.png", np.array([-1, -1]), np.zeros(2))
         assert read_matches(f, "a.png", "b.png")[0].tolist() == [-1, -1]
-        assert list_images(f) == ["a.png", "b.png"]
+        assert image_keys(f) == ["a.png", "b.png"]
 
 
 def test_a_truncated_file_is_damaged_not_open_in_another_program(tmp_path, monkeypatch):

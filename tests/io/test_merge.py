@@ -13,7 +13,7 @@ from image_factory import write_scene  # noqa: E402
 from elsd_core.data.images import list_images  # noqa: E402
 from elsd_core.inference.detector import Detector  # noqa: E402
 from elsd_core.inference.pipeline import run_detection, shard  # noqa: E402
-from elsd_core.io.h5 import list_images as h5_images, read_file_attrs  # noqa: E402
+from elsd_core.io.h5 import image_keys, read_file_attrs  # noqa: E402
 from elsd_core.io.merge import MergeConflict, merge_results  # noqa: E402
 
 FAST = dict(device="cpu", input_size=64, threshold=0.0, max_lines=12)
@@ -23,8 +23,8 @@ def assert_same_file(a, b, atol=0.0):
     """Same groups, file and group attributes, and data (within ``atol``)."""
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
         assert read_file_attrs(fa) == read_file_attrs(fb)
-        keys = h5_images(fa)
-        assert keys == h5_images(fb)
+        keys = image_keys(fa)
+        assert keys == image_keys(fb)
         for k in keys:
             ga, gb = fa[k], fb[k]
             assert sorted(ga) == sorted(gb), k
@@ -80,12 +80,12 @@ def test_merge_cut_short_is_completed_by_running_it_again(made, tmp_path):
     out = tmp_path / "merged.h5"
     merge_results(out, parts[:1])
     with h5py.File(parts[1], "r") as f:
-        key = h5_images(f)[0]
+        key = image_keys(f)[0]
     with h5py.File(out, "a") as f:  # a group left without its marker by a killed merge
         g = f.create_group(key)
         g.create_dataset("scores", data=np.zeros(3, np.float32))
     with h5py.File(out, "r") as f:
-        assert len(h5_images(f)) == 2  # the half-written group is not listed
+        assert len(image_keys(f)) == 2  # the half-written group is not listed
     s = merge_results(out, parts)
     assert (s.copied, s.already) == (5, 2)
     assert_same_file(out, tmp / "full.h5")
@@ -104,7 +104,7 @@ def test_conflicting_duplicate_is_refused(made, tmp_path):
     other = tmp_path / "other.h5"
     merge_results(other, [parts[0]])
     with h5py.File(other, "a") as f:
-        key = h5_images(f)[0]
+        key = image_keys(f)[0]
         f[key]["lines"][0, 0, 0] += 1.0
     out = tmp_path / "merged.h5"
     with pytest.raises(MergeConflict) as e:
@@ -153,7 +153,7 @@ def test_two_image_matches_files_sharing_an_image_merge(tmp_path):
     s = merge_results(out, [tmp_path / "ab.h5", tmp_path / "ac.h5"])
     assert (s.images, s.pairs, s.duplicates) == (3, 2, 1)
     with h5py.File(out, "r") as f:
-        assert h5_images(f) == ["a.png", "b.png", "c.png"]
+        assert image_keys(f) == ["a.png", "b.png", "c.png"]
         assert list_pairs(f) == ["a.png/b.png", "a.png/c.png"]
         assert read_matches(f, "a.png", "c.png")[0].tolist() == [0, -1]
         np.testing.assert_array_equal(read_features(f, "a.png")["lines"], lines)
@@ -204,7 +204,7 @@ def test_a_part_conflicting_with_the_output_is_refused(tmp_path):
     with pytest.raises(MergeConflict, match="'a.png' differs"):
         merge_results(out, [tmp_path / "p2.h5", tmp_path / "p3.h5"])
     with h5py.File(out, "r") as f:
-        assert h5_images(f) == ["a.png"]
+        assert image_keys(f) == ["a.png"]
         np.testing.assert_array_equal(read_features(f, "a.png")["lines"], LINES)
 
 
@@ -231,4 +231,4 @@ def test_groups_are_copied_with_their_marker_last(tmp_path, monkeypatch):
         marker = "matches0" if "/" in g else "lines"
         assert names[-1] == marker and names.count(marker) == 1 and len(names) > 1, (g, names)
     with h5py.File(tmp_path / "out.h5", "r") as f:
-        assert h5_images(f) == ["a.png", "b.png"] and list_pairs(f) == ["a.png/b.png"]
+        assert image_keys(f) == ["a.png", "b.png"] and list_pairs(f) == ["a.png/b.png"]

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from elsd_core import read_matches
-from elsd_core.inference.matching import invert_matches
+from elsd_core.io.pairs import invert_matches
 from elsd_core.io.h5 import ResultsFile
 
 M_AB = np.array([2, -1, 0])  # a has 3 lines, b has 4: a0 -> b2, a2 -> b0

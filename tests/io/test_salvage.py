@@ -3,7 +3,7 @@ import h5py
 import numpy as np
 import pytest
 
-from elsd_core.io.h5 import ResultsFile, list_images, read_features
+from elsd_core.io.h5 import ResultsFile, image_keys, read_features
 from elsd_core.io.salvage import salvage
 
 
@@ -30,7 +30,7 @@ def test_a_damaged_file_is_recovered_on_open_and_the_damaged_copy_kept(tmp_path,
     _damage(path, "img_03.png")
     with pytest.raises((RuntimeError, KeyError, OSError, ValueError)):
         with h5py.File(path, "r") as f:  # what a reader (and the old code) hit
-            [read_features(f, k) for k in list_images(f)]
+            [read_features(f, k) for k in image_keys(f)]
     with caplog.at_level("WARNING"):
         rf = ResultsFile(path)
     assert rf.images == {f"img_{i:02d}.png" for i in range(6)} - {"img_03.png"}
@@ -69,7 +69,7 @@ def test_a_truncated_file_is_kept_as_damaged_and_a_new_one_started(tmp_path, cap
     assert not any("another program" in m for m in msgs)
     rf.write_images([{"key": "x.png", "lines": np.ones((1, 2, 2)), "scores": [1.0], "image_size": (8, 8)}])
     with h5py.File(path, "r") as f:
-        assert list_images(f) == ["x.png"]
+        assert image_keys(f) == ["x.png"]
 
 
 def test_salvage_of_a_file_that_cannot_be_opened_for_a_system_error_moves_nothing(tmp_path, monkeypatch):

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from elsd_core.data.adaptation import lsd_coverage
-from elsd_core.evaluation.baselines import make_baseline
+from elsd_core.peers.classical import make_baseline
 from elsd_core.data.images import load_image
 from elsd_core.inference.detector import Detector
 from elsd_core.model.checkpoint import resolve_model

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from elsd_core.evaluation.baselines import fld, lsd, make_baseline
+from elsd_core.peers.classical import fld, lsd, make_baseline
 
 
 def scene(rng):

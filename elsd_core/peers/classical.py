@@ -1,4 +1,5 @@
-"""Classical line detectors as evaluation baselines (OpenCV).
+"""Classical line detectors (OpenCV): evaluation baselines, and the LSD that checks the lines
+of homographic adaptation (:mod:`elsd_core.data.adaptation`).
 
 - ``lsd``: LSD (von Gioi et al.) with ``cv2.LSD_REFINE_ADV`` and OpenCV's default
   parameters; score = -log10(NFA). OpenCV's fourth output already *is* -log10(NFA)
