@@ -14,7 +14,3 @@ def fail(message: str, code: int = 2) -> "typer.Exit":
     """
     err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     return typer.Exit(code)
-
-
-def not_available(command: str, issue: str) -> "typer.Exit":
-    return fail(f"`elsd {command}` is not available yet ({issue}).")

@@ -17,7 +17,7 @@ from rich.markup import escape
 
 from elsd_cli.errors import err_console, fail
 
-EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_SOME_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
 
 # The metavar of on/off flags: none (typer would show "<bool>" for a flag that takes no value).
 FLAG = ""
@@ -82,10 +82,6 @@ WorkersOpt = Annotated[int, typer.Option(min=0, help="Image-decoding threads (0:
 BatchOpt = Annotated[int, typer.Option(min=1, help="Images per network forward pass.")]
 RecursiveOpt = Annotated[
     bool, typer.Option("--recursive", "-r", help="Descend into sub-folders.", metavar=FLAG)
-]
-OverwriteOpt = Annotated[
-    bool, typer.Option(help="Recompute items already in the output file (default: skip them).",
-                       metavar=FLAG)
 ]
 NewFileOpt = Annotated[
     bool,

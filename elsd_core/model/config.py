@@ -131,11 +131,6 @@ class ModelConfig:
         """Side of the square head maps."""
         return self.input_size * 2 // self.feature_stride
 
-    @property
-    def head_stride(self) -> float:
-        """Input pixels per head-map pixel."""
-        return self.feature_stride / 2
-
     def input_shape(self, width: int, height: int) -> tuple[int, int]:
         """Network input (W, H) for an image of ``width`` x ``height``: see
         :func:`network_input_shape`."""

@@ -1,5 +1,5 @@
 """Pinhole cameras: intrinsics from a field of view, camera-to-world poses from yaw/pitch/roll,
-world-to-pixel projection.
+world-to-camera coordinates.
 
 World frame: z up, metres. Camera frame: OpenCV (x right, y down, z forward).
 Pixel centres are at integer coordinates (docs/conventions.md).
@@ -56,16 +56,3 @@ def world_to_camera(points: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
     """(..., 3) world points -> (..., 3) camera coordinates, given camera-to-world ``T_wc``."""
     R, t = T_wc[:3, :3], T_wc[:3, 3]
     return (points - t) @ R
-
-
-def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(..., 3) camera points (z > 0) -> (..., 2) pixels."""
-    z = points_cam[..., 2:3]
-    return (points_cam[..., :2] / z) * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
-
-
-def backproject(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(..., 2) pixels and (...) z-depths -> (..., 3) camera points."""
-    x = (pixels[..., 0] - K[0, 2]) / K[0, 0]
-    y = (pixels[..., 1] - K[1, 2]) / K[1, 1]
-    return np.stack([x * depth, y * depth, depth], -1)
