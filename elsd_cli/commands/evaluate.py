@@ -42,7 +42,7 @@ _WHERE = {
 
 
 def _data_root(dataset: str, root: Path | None) -> Path:
-    from elsd_core.evaluation.detection import DEFAULT_ROOTS
+    from elsd_core.data.registry import DEFAULT_ROOTS
 
     if root is not None:
         if root.is_file() and root.suffix.lower() != ".json":
@@ -173,9 +173,10 @@ def evaluate(
     from rich.console import Console
 
     from elsd_cli.commands._common import parameter_message
+    from elsd_core.data.registry import load_dataset
     from elsd_core.data.wireframe import DatasetError
     from elsd_core.inference.params import ParameterError
-    from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, load_dataset, make_method, plot_curves
+    from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, make_method, plot_curves
 
     root = _data_root(dataset.value, data_root)
     try:

@@ -190,9 +190,9 @@ def _annotated_samples(name: str, root: str, split: str, key: str = "data.root")
     Raises:
         ValueError: one line that starts with ``key``, the setting that named ``root``.
     """
+    from elsd_core.data.registry import load_dataset
     from elsd_core.data.wireframe import DatasetError
     from elsd_core.data.york import load_york
-    from elsd_core.evaluation.detection import load_dataset
 
     if name not in DATASETS[1:]:
         raise ValueError(f"unknown training dataset {name!r}: use {', '.join(DATASETS)} "
