@@ -43,3 +43,26 @@ def test_getting_started_commands_write_only_to_the_scratch_folder():
                 outputs.append(value)
     assert len(outputs) >= 6, outputs
     assert all(re.match(r"\$OUT/", o) for o in outputs), outputs
+
+
+def test_result_tables_are_those_of_their_files():
+    """Every table between ``<!-- results FILE SECTION -->`` markers in the README and the
+    docs equals what its committed result file gives (scripts/results_tables.py)."""
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "results_tables.py"), "--check"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+
+
+def test_result_tables_check_fails_on_an_edited_figure(tmp_path):
+    import json
+
+    src = tmp_path / "r.json"
+    src.write_text(json.dumps({"detection": [{"method": "lsd", "sAP10": 9.12}]}))
+    doc = tmp_path / "doc.md"
+    table = "| method | sAP10 |\n|---|---|\n| lsd | {} |\n"
+    doc.write_text(f"<!-- results {src} detection method,sAP10 -->\n{table.format('9.12')}"
+                   "<!-- /results -->\n")
+    script = [sys.executable, str(ROOT / "scripts" / "results_tables.py"), "--check", str(doc)]
+    assert subprocess.run(script, capture_output=True).returncode == 0
+    doc.write_text(doc.read_text().replace("9.12", "9.5"))
+    assert subprocess.run(script, capture_output=True).returncode == 1
