@@ -183,6 +183,25 @@ def _table(result: dict, unit: str, scale: float = 1.0) -> list[str]:
     return rows
 
 
+def rows(result: dict, unit: str) -> list[dict]:
+    """``result``'s measurements as table rows (``what``, median, min, max, IQR, n, in
+    ``unit``), then its ratios (``what``, ``ratio``): the ``rows`` sections of ``--json``,
+    which the docs' tables render (scripts/results_tables.py)."""
+    out = [{"what": k, f"median_{unit}": round(v["median"], 3), f"min_{unit}": round(v["min"], 3),
+            f"max_{unit}": round(v["max"], 3), f"iqr_{unit}": round(v["iqr"], 3), "n": v["n"]}
+           for k, v in result.items() if isinstance(v, dict) and "median" in v]
+    return out + [{"what": k, "ratio": round(v, 3)} for k, v in result.items()
+                  if isinstance(v, float)]
+
+
+def with_rows(report: dict) -> dict:
+    """``report`` with its ``whole_command_rows`` and ``detect_per_photo_rows``."""
+    report["whole_command_rows"] = rows(report["whole_command_s"], "s")
+    if "detect_per_photo_ms" in report:
+        report["detect_per_photo_rows"] = rows(report["detect_per_photo_ms"], "ms")
+    return report
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("folder", type=Path, help="folder of images (searched recursively)")
@@ -204,7 +223,7 @@ def main() -> None:
     if args.busy:
         report["detect_per_photo_ms"] = busy_machine(folder, args.rounds, args.busy_photos, args.busy_repeats)
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json.dumps(with_rows(report), indent=2))
         return
     print(f"{folder} ({one.name} for ONE), {args.rounds} rounds, wall seconds of whole commands:\n")
     print("\n".join(_table(report["whole_command_s"], "s")))

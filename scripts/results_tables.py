@@ -8,7 +8,9 @@ A table in a Markdown file sits between two comments that name its source:
 
 The first names a JSON file (relative to the repository root) written by a benchmark
 script and a section of it (a list of row dicts: ``detection``, ``repeatability``,
-``matching``, ...); an optional third word lists the columns (``method,sAP10,x_lsd``).
+``matching``, ...); an optional third word lists the columns (``method,sAP10,x_lsd``),
+and an optional fourth the rows to keep, by their first column's values
+(``elsd:default,lsd``; default: every row, in file order).
 ``--check`` exits 1 when a table differs from what its file gives, so a figure in a
 table is always the one in the file (``tests/test_docs.py`` runs it); without it the
 tables are rewritten in place.
@@ -24,7 +26,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BLOCK = re.compile(r"(<!-- results (\S+) (\S+)(?: (\S+))? -->\n)(.*?)(<!-- /results -->)", re.S)
+BLOCK = re.compile(r"(<!-- results (\S+) (\S+)(?: (\S+))?(?: (\S+))? -->\n)(.*?)(<!-- /results -->)",
+                   re.S)
 COLUMNS = {
     "detection": ("method", "sAP5", "sAP10", "sAP15", "sF10", "lines_per_image", "median_ms",
                   "x_lsd"),
@@ -42,11 +45,15 @@ def _cell(value) -> str:
     return str(value).replace("|", "\\|")
 
 
-def render(source: str, section: str, columns: str | None = None) -> str:
-    """The Markdown table of ``section`` of the JSON file ``source`` (rows in file order)."""
+def render(source: str, section: str, columns: str | None = None, keep: str | None = None) -> str:
+    """The Markdown table of ``section`` of the JSON file ``source`` (rows in file order;
+    with ``keep``, only the rows whose first column is one of its comma-separated values)."""
     data = json.loads((ROOT / source).read_text())
     rows = data[section]
     cols = tuple(columns.split(",")) if columns else COLUMNS.get(section) or tuple(rows[0])
+    if keep:
+        wanted = keep.split(",")
+        rows = [r for r in rows if str(r.get(cols[0])) in wanted]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(_cell(r.get(c)) for c in cols) + " |" for r in rows]
     return "\n".join(lines) + "\n"
@@ -54,8 +61,8 @@ def render(source: str, section: str, columns: str | None = None) -> str:
 
 def update(text: str) -> str:
     """``text`` with every results block re-rendered."""
-    return BLOCK.sub(lambda m: m.group(1) + render(m.group(2), m.group(3), m.group(4))
-                     + m.group(6), text)
+    return BLOCK.sub(lambda m: m.group(1) + render(m.group(2), m.group(3), m.group(4), m.group(5))
+                     + m.group(7), text)
 
 
 def main() -> int:
