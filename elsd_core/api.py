@@ -7,8 +7,9 @@
 
 Names: :class:`Detector`, :func:`match` (:func:`elsd_core.inference.matching.match_nn` with
 the defaults of ``elsd match``),
-:func:`load_image`, :func:`list_images`, :func:`detect_folder`, :func:`read_features`,
-:func:`read_matches`, :func:`draw_lines`, :func:`draw_matches`, :func:`save_png`.
+:func:`load_image`, :func:`list_images`, :func:`detect_folder`, :func:`run_matching`,
+:func:`read_features`, :func:`read_matches`, :func:`draw_lines`, :func:`draw_matches`,
+:func:`save_png`.
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from pathlib import Path
 
 from elsd_core.data.images import list_images, load_image
 from elsd_core.io.h5 import read_all_features
+from elsd_core.inference.match_run import run_matching
 from elsd_core.inference.matching import DEFAULT_MATCHING, match_nn
 from elsd_core.io.viz import draw_lines, draw_matches, save_png
 
@@ -85,6 +87,6 @@ def detect_folder(
 
 
 __all__ = [
-    "Detector", "match", "load_image", "list_images", "detect_folder", "read_features",  # noqa: F822 (lazy)
-    "read_matches", "draw_lines", "draw_matches", "save_png",
+    "Detector", "match", "load_image", "list_images", "detect_folder", "run_matching",  # noqa: F822 (lazy)
+    "read_features", "read_matches", "draw_lines", "draw_matches", "save_png",
 ]

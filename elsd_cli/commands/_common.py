@@ -8,6 +8,7 @@ unknown model), 130 interrupted (what was finished is saved; run again to contin
 from __future__ import annotations
 
 import contextlib
+import re
 import signal
 import sys
 from pathlib import Path
@@ -151,9 +152,100 @@ def say(message: str) -> None:
     errors.err_console.print(escape(message), highlight=False, soft_wrap=True)
 
 
+# The core's messages name the parameters of its functions (``overwrite=True``), never a
+# flag: the flags that set them, as the command line says them.
+_FLAG_SPELLINGS = (
+    (re.compile(r"\boverwrite=True\b"), "--overwrite"),
+    (re.compile(r"\bdynamic=True\b"), "--dynamic"),
+    (re.compile(r"\binput_size=(\d+)"), r"--input-size \1"),
+    (re.compile(r"\bthe lines_from file\b"), "the --lines file"),
+    (re.compile(r"\banother output_dir\b"), "another --output-dir"),
+    (re.compile(r"\banother cache file\b"), "another --cache file"),
+    (re.compile(r"^the Ray engine needs Ray\b"), "--engine ray needs Ray"),
+)
+
+
+def flag_message(message: str) -> str:
+    """A core message as the command line says it: the parameters it names
+    (``overwrite=True``, ``the lines_from file``) spelled as their flags (``--overwrite``,
+    ``the --lines file``)."""
+    for pattern, flag in _FLAG_SPELLINGS:
+        message = pattern.sub(flag, message)
+    return message
+
+
 def usage_error(message: str) -> typer.Exit:
-    """One-line error, exit code 2."""
-    return fail(escape(message), EXIT_USAGE)
+    """One-line error, exit code 2 (parameters the core names are said as their flags:
+    :func:`flag_message`)."""
+    return fail(escape(flag_message(message)), EXIT_USAGE)
+
+
+def core_error(e: Exception) -> typer.Exit:
+    """A core error as a one-line usage error (exit 2): a ``ParameterError`` as its flag
+    says it (:func:`parameter_message`), any other as :func:`usage_error` says it."""
+    from elsd_core.inference.params import ParameterError
+
+    return usage_error(parameter_message(e) if isinstance(e, ParameterError) else str(e))
+
+
+def list_input_images(inputs: list[str], recursive: bool):
+    """The images of the files, folders and globs ``inputs``
+    (:func:`elsd_core.data.images.list_images`), or a usage error (exit 2) when there is
+    none (suggesting ``--recursive`` when sub-folders hold some) or an input is bad."""
+    from elsd_core.data.images import InputError, has_subfolders, list_images
+
+    try:
+        items = list_images(inputs, recursive=recursive)
+    except InputError as e:
+        raise usage_error(str(e)) from None
+    if not items:
+        hint = " (use --recursive for sub-folders)" if not recursive and has_subfolders(inputs) else ""
+        raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
+    return items
+
+
+@contextlib.contextmanager
+def saved_on_interrupt(what: str, output, overwrite: bool = False):
+    """Inside: SIGTERM is a KeyboardInterrupt (:func:`sigterm_as_interrupt`), and a
+    KeyboardInterrupt ends the command with exit code 130, saying that ``what``
+    ("finished images", "labelled images") are saved in ``output`` and how to continue."""
+    try:
+        with sigterm_as_interrupt():
+            yield
+    except KeyboardInterrupt:
+        say(f"interrupted: {what} are saved in {str(output)!r}; "
+            f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+
+
+def data_root(dataset: str, given: Path | None, default: str | Path, expected: str,
+              annotation_file_ok: bool = False) -> Path:
+    """The dataset folder of ``elsd eval``: ``given`` (``--data-root``), else ``default``;
+    a usage error (exit 2) saying what is ``expected`` there when it does not exist, or is
+    a file (unless ``annotation_file_ok`` and it is a ``.json``: the annotations)."""
+    root = Path(given) if given is not None else Path(default)
+    if not root.exists():
+        where, fix = ("", "") if given is not None else (" (the default)", "; put it there or pass --data-root PATH")
+        raise usage_error(f"no {dataset} data at {root}{where}; expected {expected}{fix}")
+    if root.is_file() and not (annotation_file_ok and root.suffix.lower() == ".json"):
+        also = " (or the annotation .json itself)" if annotation_file_ok else ""
+        raise usage_error(f"--data-root {root} is a file, not a folder: expected {expected}{also}")
+    return root
+
+
+def prepare_eval_output(output_dir: Path, config: dict) -> Path:
+    """Write (or check) ``config.json`` of an evaluation in ``output_dir``
+    (:func:`elsd_core.evaluation.pipeline.prepare_run`; ``config``'s ``data_root`` is
+    resolved, and the version added); its predictions file, or a usage error (exit 2)."""
+    from elsd_core import __version__
+    from elsd_core.evaluation.pipeline import EvalDirError, prepare_run
+
+    config = {k: str(Path(v).resolve()) if k == "data_root" else v for k, v in config.items()}
+    config["elsd_version"] = __version__
+    try:
+        return prepare_run(output_dir, config)
+    except EvalDirError as e:
+        raise usage_error(str(e)) from None
 
 
 def check_output_folder(path, what: str) -> None:

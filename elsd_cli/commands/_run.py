@@ -6,9 +6,9 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_overlay_dir, load_detector,
-    dropped_report, make_progress, note_first_compilation, out_console, parse_shard,
-    resolve_backend, say, sigterm_as_interrupt, usage_error,
+    EXIT_SOME_FAILED, check_output, check_overlay_dir, dropped_report, list_input_images, load_detector,
+    make_progress, note_first_compilation, out_console, parse_shard, resolve_backend, saved_on_interrupt, say,
+    usage_error,
 )
 from elsd_cli.errors import fail
 
@@ -37,15 +37,7 @@ def check_engine(engine: str, address, num_workers, threads_per_worker, gpus_per
 
 def list_items(inputs: list[str], recursive: bool, shard: tuple[int, int] | None):
     """The images of ``inputs`` (only shard K of N with ``shard=(K, N)``), or a usage error."""
-    from elsd_core.data.images import InputError, has_subfolders, list_images
-
-    try:
-        items = list_images(inputs, recursive=recursive)
-    except InputError as e:
-        raise usage_error(str(e)) from None
-    if not items:
-        hint = " (use --recursive for sub-folders)" if not recursive and has_subfolders(inputs) else ""
-        raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
+    items = list_input_images(inputs, recursive)
     if shard is not None:
         from elsd_core.inference.pipeline import shard as take_shard
 
@@ -152,7 +144,7 @@ def run_images(
 
     started = False
     try:
-        with sigterm_as_interrupt(), progress:
+        with saved_on_interrupt("finished images", output, overwrite), progress:
             if detector is None:  # --engine ray
                 detector, started = load_while_ray_starts(
                     load, items=items, output=output, overwrite=overwrite, overlay_dir=overlay_dir,
@@ -167,10 +159,6 @@ def run_images(
             )
     except engine_errors as e:
         raise usage_error(str(e)) from None
-    except KeyboardInterrupt:
-        say(f"interrupted: finished images are saved in {str(output)!r}; "
-            f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
-        raise typer.Exit(EXIT_INTERRUPTED) from None
     finally:
         if started:
             import ray

@@ -6,8 +6,8 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_output_file, check_overlay_dir, load_detector,
-    make_progress, out_console, say, sigterm_as_interrupt, usage_error,
+    EXIT_SOME_FAILED, check_output, check_output_file, check_overlay_dir, load_detector, make_progress,
+    out_console, saved_on_interrupt, say, usage_error,
 )
 
 
@@ -53,7 +53,7 @@ def run_videos(
     totals = {"processed": 0, "skipped": 0, "failed": 0, "lines": 0, "seconds": 0.0,
               "overlays": 0, "overlays_from_file": 0, "overlay_failed": 0}
     try:
-        with sigterm_as_interrupt(), progress:
+        with saved_on_interrupt("finished frames", output, overwrite), progress:
             for i, (path, key, info) in enumerate(zip(videos, keys, infos)):
                 task = progress.add_task(key, total=None)
                 summary = run_video(
@@ -73,10 +73,6 @@ def run_videos(
                 totals["overlay_failed"] += len(summary.overlay_failed)
     except ResultsFileError as e:
         raise usage_error(str(e)) from None
-    except KeyboardInterrupt:
-        say(f"interrupted: finished frames are saved in {str(output)!r}; "
-            f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
-        raise typer.Exit(EXIT_INTERRUPTED) from None
 
     con = out_console()
     t = totals

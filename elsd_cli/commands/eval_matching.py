@@ -8,22 +8,16 @@ from pathlib import Path
 
 import typer
 
-from elsd_cli.commands._common import say, usage_error as fail
+from elsd_cli.commands._common import data_root, prepare_eval_output, say, usage_error as fail
 
 DATASETS = ("scannet", "homography")
 DEFAULT_ROOTS = {"scannet": "data/scannet", "homography": "data/homography"}
 
 
-def _root(dataset: str, data_root: Path | None) -> Path:
-    root = Path(data_root) if data_root is not None else Path(DEFAULT_ROOTS[dataset])
+def _root(dataset: str, given: Path | None) -> Path:
     what = ("ScanNet scenes (scene*/color, depth, pose, intrinsic) or one scene"
             if dataset == "scannet" else "a folder of images (searched recursively)")
-    if not root.exists():
-        where = "" if data_root is not None else " (the default); pass --data-root PATH"
-        raise fail(f"no {dataset} data at {root}{where}; expected {what}")
-    if root.is_file():
-        raise fail(f"--data-root {root} is a file, not a folder: expected {what}")
-    return root
+    return data_root(dataset, given, DEFAULT_ROOTS[dataset], what)
 
 
 def _scannet_pairs(root: Path, pairs: Path | None, limit: int | None):
@@ -63,16 +57,9 @@ def _print(result, console) -> None:
 
 def _prepare_output(output_dir: Path, dataset: str, root: Path, description: str, limit, pairs) -> Path:
     """``config.json`` of a matching evaluation in ``output_dir``; its predictions file."""
-    from elsd_core import __version__
-    from elsd_core.evaluation.pipeline import EvalDirError, prepare_run
-
-    config = {"task": "matching", "dataset": dataset, "data_root": str(Path(root).resolve()),
-              "method": description, "limit": limit, "pairs": None if pairs is None else str(pairs),
-              "elsd_version": __version__}
-    try:
-        return prepare_run(output_dir, config)
-    except EvalDirError as e:
-        raise fail(str(e)) from None
+    return prepare_eval_output(output_dir, {
+        "task": "matching", "dataset": dataset, "data_root": root, "method": description,
+        "limit": limit, "pairs": None if pairs is None else str(pairs)})
 
 
 def _samples(dataset: str, root: Path, pairs: Path | None, limit: int | None, on_skip):

@@ -8,8 +8,7 @@ from typing import Optional
 
 import typer
 
-from elsd_cli.commands._common import FLAG
-from elsd_cli.errors import fail
+from elsd_cli.commands._common import FLAG, data_root as find_data_root, prepare_eval_output, usage_error as fail
 
 
 class TaskName(str, Enum):
@@ -41,21 +40,6 @@ _WHERE = {
 }
 
 
-def _data_root(dataset: str, root: Path | None) -> Path:
-    from elsd_core.data.registry import DEFAULT_ROOTS
-
-    if root is not None:
-        if root.is_file() and root.suffix.lower() != ".json":
-            raise fail(f"--data-root {root} is a file, not a folder: expected a folder with "
-                       f"{_WHERE[dataset]} (or the annotation .json itself)")
-        return root
-    default = Path(DEFAULT_ROOTS[dataset])
-    if default.exists():
-        return default
-    raise fail(f"no {dataset} data at {default}/ (expected {_WHERE[dataset]}); "
-               f"put it there or pass --data-root PATH")
-
-
 def _fmt(v) -> str:
     return "-" if v is None or v != v else f"{v:.1f}"
 
@@ -85,15 +69,8 @@ def _print_table(result, console) -> None:
 
 def _prepare_output(output_dir: Path, dataset: str, root: Path, tag: str, limit, sap_only: bool) -> Path:
     """``config.json`` of a detection evaluation in ``output_dir``; its predictions file."""
-    from elsd_core import __version__
-    from elsd_core.evaluation.pipeline import EvalDirError, prepare_run
-
-    config = {"task": "detection", "dataset": dataset, "data_root": str(Path(root).resolve()),
-              "method": tag, "limit": limit, "sap_only": sap_only, "elsd_version": __version__}
-    try:
-        return prepare_run(output_dir, config)
-    except EvalDirError as e:
-        raise fail(str(e)) from None
+    return prepare_eval_output(output_dir, {"task": "detection", "dataset": dataset, "data_root": root,
+                                            "method": tag, "limit": limit, "sap_only": sap_only})
 
 
 def _check_outputs(json_out, plot_dir, cache, output_dir) -> None:
@@ -173,12 +150,13 @@ def evaluate(
     from rich.console import Console
 
     from elsd_cli.commands._common import parameter_message
-    from elsd_core.data.registry import load_dataset
+    from elsd_core.data.registry import DEFAULT_ROOTS, load_dataset
     from elsd_core.data.wireframe import DatasetError
     from elsd_core.inference.params import ParameterError
     from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, make_method, plot_curves
 
-    root = _data_root(dataset.value, data_root)
+    root = find_data_root(dataset.value, data_root, DEFAULT_ROOTS[dataset.value],
+                          f"a folder with {_WHERE[dataset.value]}", annotation_file_ok=True)
     try:
         samples = load_dataset(dataset.value, root)
     except DatasetError as e:

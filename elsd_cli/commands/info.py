@@ -12,11 +12,11 @@ from elsd_cli.commands._common import FLAG, out_console, usage_error
 
 def summarize(path: Path) -> dict:
     """Counts and metadata of a results file (reads shapes only, not the data)."""
-    from elsd_core.io.h5 import image_keys as list_images, list_pairs, open_results, read_file_attrs
+    from elsd_core.io.h5 import image_keys, list_pairs, open_results, read_file_attrs
 
     with open_results(path, "r") as f:
         attrs = read_file_attrs(f)
-        images = list_images(f)
+        images = image_keys(f)
         n_lines = [f[k]["lines"].shape[0] for k in images]
         dims = sorted({f[k]["descriptors"].shape[1] for k in images if "descriptors" in f[k]})
         with_desc = sum("descriptors" in f[k] for k in images)
@@ -61,7 +61,7 @@ def info(
     Shows only what the file records: a row is left out when the file has no value for
     it (e.g. no model in a tracks file); --json gives every key, null for those.
     """
-    from elsd_core.io.h5 import ResultsFileError, image_keys as list_images, open_results
+    from elsd_core.io.h5 import ResultsFileError, image_keys, open_results
 
     if file.is_dir():
         raise usage_error(f"{str(file)!r} is a folder; give a results .h5 file (from elsd detect, "
@@ -75,7 +75,7 @@ def info(
     con = out_console()
     if images:
         with open_results(file, "r") as f:
-            s["per_image"] = {k: int(f[k]["lines"].shape[0]) for k in list_images(f)}
+            s["per_image"] = {k: int(f[k]["lines"].shape[0]) for k in image_keys(f)}
     if as_json:
         con.print_json(json.dumps(s, default=str))
         return

@@ -1,17 +1,15 @@
 """`elsd match`: match the lines of two images, or of the pairs of a list (hloc style)."""
 from __future__ import annotations
 
-import os
-
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, FLAG, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt,
-    RefineOpt, ThresholdOpt, check_output_file, dropped_report, load_detector, make_progress, out_console, say,
-    sigterm_as_interrupt, usage_error,
+    EXIT_SOME_FAILED, FLAG, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, RefineOpt,
+    ThresholdOpt, check_output_file, core_error, dropped_report, load_detector, make_progress, out_console,
+    saved_on_interrupt, say, usage_error,
 )
 
 
@@ -147,39 +145,12 @@ def match(
                backend, refine, overwrite, max_draw)
 
 
-def _normalized(settings: dict) -> dict:
-    import json
-
-    return json.loads(json.dumps(settings, sort_keys=True, default=str))
-
-
-def _open_matches(output: Path, settings: dict, overwrite: bool, **attrs):
-    """The matches file to add to, checked to hold only results of ``settings`` (else a
-    one-line usage error naming the settings that differ); with ``overwrite`` a new file.
-    Its attributes are then set to ``settings``, which describe every group in it."""
-    from elsd_core.inference.pipeline import mismatch_message
-    from elsd_core.io.h5 import ResultsFile, ResultsFileError
-
-    try:
-        results = ResultsFile(output, new=overwrite)
-    except ResultsFileError as e:
-        raise usage_error(str(e)) from None
-    old = results.attrs.get("settings")
-    if (results.pairs or results.images) and old != settings:
-        n = f"{len(results.pairs)} pairs" + (f" and {len(results.images)} images" if results.images else "")
-        raise usage_error(mismatch_message(output, n, old, settings, unknown=""))
-    try:
-        results.set_attrs(settings=settings, **attrs)
-    except ResultsFileError as e:
-        raise usage_error(str(e)) from None
-    return results
-
-
 def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
                backend, refine=None, overwrite=False, max_draw=100):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
-    from elsd_core.geometry.lines import rescale_segments
+    from elsd_core.inference.match_run import normalized, open_matches
     from elsd_core.inference.matching import match_nn, match_quality
+    from elsd_core.io.h5 import ResultsFileError
 
     loaded = []
     for p in images:
@@ -201,23 +172,18 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
         from elsd_core.inference.pipeline import detector_settings
 
         det_settings = detector_settings(det, True)
-        results = _open_matches(output, _normalized({**det_settings, **opts}), overwrite,
-                                model=str(det.name), config=det_settings["config"],
-                                created_by="elsd match", matching=opts)
+        try:
+            results = open_matches(output, normalized({**det_settings, **opts}), overwrite,
+                                   model=str(det.name), config=det_settings["config"],
+                                   created_by="elsd match", matching=opts)
+        except ResultsFileError as e:
+            raise core_error(e) from None
     res = det.detect_batch([img for img, _ in loaded], descriptors=True)
     m, s = match_nn(res[0]["descriptors"], res[1]["descriptors"], **opts)
     n_match = int((m >= 0).sum())
     quality = match_quality(res[0]["lines"], res[1]["lines"], m, s, (loaded[1][0].shape[1], loaded[1][0].shape[0]))
     if results is not None:
-        records = []
-        for name, (img, size), r in zip(names, loaded, res):
-            lines = r["lines"]
-            if (img.shape[1], img.shape[0]) != size:
-                lines = rescale_segments(lines, (img.shape[1], img.shape[0]), size).astype("float32")
-            records.append({"key": name, "lines": lines, "scores": r["scores"],
-                            "image_size": size, "descriptors": r["descriptors"]})
-        results.write_images(_new_images(results, records, output), model=str(det.name))
-        results.write_pairs([(names[0], names[1], m, s, _quality_attrs(quality))])
+        _write_two(results, output, names, loaded, res, m, s, quality, str(det.name))
     if overlay is not None:
         _write_overlay(overlay, loaded, res, m, s, max_draw)
     where = f" -> {output}" if output is not None else ""
@@ -261,6 +227,28 @@ def _quality_attrs(q: dict) -> dict:
             "homography_tolerance_px": q["tolerance_px"], "score_median": q["score_median"]}
 
 
+def _write_two(results, output: Path, names, loaded, res, m, s, quality: dict, model: str) -> None:
+    """Two-image mode: write both images' features (in original pixels; those of an image
+    already in the file are kept) and the pair."""
+    from elsd_core.geometry.lines import rescale_segments
+    from elsd_core.inference.match_run import new_images
+    from elsd_core.io.h5 import ResultsFileError
+
+    records = []
+    for name, (img, size), r in zip(names, loaded, res):
+        lines = r["lines"]
+        if (img.shape[1], img.shape[0]) != size:
+            lines = rescale_segments(lines, (img.shape[1], img.shape[0]), size).astype("float32")
+        records.append({"key": name, "lines": lines, "scores": r["scores"],
+                        "image_size": size, "descriptors": r["descriptors"]})
+    try:
+        records = new_images(results, records, output)
+    except ResultsFileError as e:
+        raise core_error(e) from None
+    results.write_images(records, model=model)
+    results.write_pairs([(names[0], names[1], m, s, _quality_attrs(quality))])
+
+
 def _check_two_outputs(output: Path | None, overlay: Path | None) -> None:
     """A usage error (exit 2) unless the results file and the overlay can be written."""
     from elsd_core.io.h5 import ResultsFileError, check_output
@@ -285,182 +273,37 @@ def _write_overlay(overlay: Path, loaded, res, m, s, max_draw: int) -> None:
         raise usage_error(f"cannot write --overlay {str(overlay)!r}: {e.strerror or e}") from None
 
 
-def _new_images(results, records: list[dict], output: Path) -> list[dict]:
-    """The records of images not yet in the two-image matches file ``results``. An image
-    already in it (matched before with another image) is kept as stored, so that the
-    pairs that index its lines stay valid; if its stored lines differ from this run's
-    (beyond float rounding: another image of the same name), a one-line usage error."""
-    from elsd_core.io.merge import same_values
+def _match_pairs(pairs_path: Path, features: Path, output: Path, overwrite: bool, opts: dict) -> None:
+    """``elsd match --pairs``: :func:`elsd_core.inference.match_run.run_matching`, with a
+    progress bar, each failed pair on one line, and the summary."""
+    from elsd_core.inference.match_run import run_matching
+    from elsd_core.inference.params import ParameterError
+    from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
+    from elsd_core.io.pairs import PairsFileError
 
-    held = [r for r in records if r["key"] in results.images]
-    if not held:
-        return records
-    stored = results.read_images(r["key"] for r in held)
-    for r in held:
-        if not same_values(stored[r["key"]]["lines"], r["lines"]):
-            raise usage_error(
-                f"{str(output)!r} already holds other lines for {r['key']!r} (another image of that "
-                "name?); use another output file, or --overwrite to start a new file (drops them)"
-            )
-    return [r for r in records if r["key"] not in results.images]
+    progress = make_progress("pair")
+    state = {"task": None}
 
+    def on_start(n: int) -> None:
+        state["task"] = progress.add_task("match", total=n)
 
-def _parse_pairs(path: Path, known: set[str]) -> list[tuple[str, str]]:
+    def on_error(pair: tuple[str, str], reason: str) -> None:
+        say(f"skipped pair ({pair[0]!r}, {pair[1]!r}): {reason}")
+
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise usage_error(f"cannot read pairs file {str(path)!r}: {e}") from None
-    out = []
-    for i, raw in enumerate(text.splitlines(), 1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
-        parts = line.split()
-        if len(parts) != 2:
-            # Names with spaces: find the split where both halves are known images.
-            splits = [(line[:k].strip(), line[k:].strip()) for k, c in enumerate(line) if c.isspace()]
-            splits = [sp for sp in splits if sp[0] in known and sp[1] in known]
-            if len(splits) != 1:
-                raise usage_error(f"{path}:{i}: expected 'name0 name1', got {line!r}")
-            parts = list(splits[0])
-        out.append((parts[0], parts[1]))
-    return list(dict.fromkeys(out))  # a pair listed twice is matched once
-
-
-_GROUP_HINT = "(pair groups replace '/' by '-' in names, as hloc's do): rename one of the images"
-
-
-def _refuse_shared_groups(pairs: list[tuple[str, str]], pairs_path: Path, output: Path) -> None:
-    """Exit 2 when two pairs would share one HDF5 group (``a/b.png`` and ``a-b.png`` with
-    the same partner): the later would replace the earlier."""
-    from elsd_core.io.h5 import colliding_pairs, pair_key
-
-    clashes = colliding_pairs(pairs)
-    if clashes:
-        (a, b), (c, d) = clashes[0]
-        more = f" (and {len(clashes) - 1} more)" if len(clashes) > 1 else ""
-        raise usage_error(f"{pairs_path}: pairs ({a}, {b}) and ({c}, {d}) would share the group "
-                          f"{pair_key(a, b)!r} of {str(output)!r}{more} {_GROUP_HINT}")
-
-
-def _refuse_groups_of_other_pairs(pairs: list[tuple[str, str]], results, output: Path) -> None:
-    """Exit 2 when a pair's group in the existing ``output`` holds another pair (it would
-    be skipped as done)."""
-    from elsd_core.io.h5 import open_results, pair_key, stored_pair
-
-    held = [p for p in pairs if pair_key(*p) in results.pairs]
-    if not held:
-        return
-    with open_results(results.path, "r") as f:
-        for pair in held:
-            stored = stored_pair(f, pair_key(*pair))
-            if stored is not None and stored != pair:
-                raise usage_error(f"the group {pair_key(*pair)!r} of {str(output)!r} holds the pair "
-                                  f"({stored[0]}, {stored[1]}), not ({pair[0]}, {pair[1]}) "
-                                  f"{_GROUP_HINT}, or write to another file")
-
-
-def _check_pair_inputs(pairs_path, features, output) -> None:
-    """Exit 2 unless the pairs and features files exist and differ from the output."""
-    if not pairs_path.is_file():
-        raise usage_error(f"pairs file {str(pairs_path)!r} does not exist")
-    if not features.is_file():
-        raise usage_error(f"features file {str(features)!r} does not exist")
-    if features.resolve() == output.resolve():
-        raise usage_error("write matches to another file than --features (-o matches.h5)")
-
-
-def _pairs_settings(feats, features, opts) -> dict:
-    """The settings a matches file made from ``feats`` with ``opts`` records."""
-    from elsd_core.io.h5 import read_file_attrs
-
-    fattrs = read_file_attrs(feats)
-    fsettings = fattrs.get("settings") if isinstance(fattrs.get("settings"), dict) else {}
-    return _normalized({**opts, "features": features.name,
-                        "model": fsettings.get("model", fattrs.get("model")),
-                        "config": fsettings.get("config", fattrs.get("config"))})
-
-
-def _relative_to_output(features, output) -> str:
-    try:
-        return os.path.relpath(features.resolve(), output.resolve().parent)
-    except ValueError:  # another drive (Windows)
-        return str(features.resolve())
-
-
-def _match_pairs(pairs_path, features, output, overwrite, opts):
-    import time
-
-    from elsd_core.io.h5 import ResultsFileError, image_keys as list_images, open_results, pair_key, read_features
-    from elsd_core.inference.matching import match_nn
-
-    _check_pair_inputs(pairs_path, features, output)
-    try:
-        feats = open_results(features, "r")
-    except ResultsFileError as e:
-        raise usage_error(str(e)) from None
-    with feats:
-        known = set(list_images(feats))
-        if known and not any("descriptors" in feats[k] for k in list(known)[:1]):
-            raise usage_error(
-                f"{str(features)!r} has no descriptors: run elsd describe, or elsd detect --descriptors"
-            )
-        pairs = _parse_pairs(pairs_path, known)
-        if not pairs:
-            raise usage_error(f"no pairs in {str(pairs_path)!r}")
-        _refuse_shared_groups(pairs, pairs_path, output)
-        results = _open_matches(output, _pairs_settings(feats, features, opts), overwrite,
-                                created_by="elsd match", features=features.name,
-                                features_path=_relative_to_output(features, output), matching=opts)
-        _refuse_groups_of_other_pairs(pairs, results, output)
-        todo = [p for p in pairs if overwrite or pair_key(*p) not in results.pairs]
-        skipped = len(pairs) - len(todo)
-        cache: dict[str, dict] = {}
-
-        def get(name):
-            if name not in cache:
-                if len(cache) > 256:
-                    cache.pop(next(iter(cache)))
-                cache[name] = read_features(feats, name)
-            return cache[name]
-
-        failed, n_matches, pending = 0, 0, []
-        t0 = last = time.perf_counter()
-        progress = make_progress("pair")
-        try:
-            with sigterm_as_interrupt(), progress:
-                task = progress.add_task("match", total=len(todo))
-                for n0, n1 in todo:
-                    progress.advance(task)
-                    missing = [n for n in (n0, n1) if n not in known]
-                    if missing:
-                        failed += 1
-                        say(f"skipped pair ({n0!r}, {n1!r}): {missing[0]!r} is not in {features.name!r}")
-                        continue
-                    f0, f1 = get(n0), get(n1)
-                    if "descriptors" not in f0 or "descriptors" not in f1:
-                        failed += 1
-                        say(f"skipped pair ({n0!r}, {n1!r}): no descriptors stored")
-                        continue
-                    m, s = match_nn(f0["descriptors"], f1["descriptors"], **opts)
-                    n_matches += int((m >= 0).sum())
-                    pending.append((n0, n1, m, s))
-                    if len(pending) >= 512 or time.perf_counter() - last > 2.0:
-                        results.write_pairs(pending)
-                        pending, last = [], time.perf_counter()
-                results.write_pairs(pending)
-        except KeyboardInterrupt:
-            results.write_pairs(pending)
-            say(f"interrupted: finished pairs are saved in {str(output)!r}; run the same command again to continue")
-            raise typer.Exit(EXIT_INTERRUPTED) from None
-    done = len(todo) - failed
-    secs = time.perf_counter() - t0
+        with saved_on_interrupt("finished pairs", output), progress:
+            s = run_matching(pairs_path, features, output, overwrite=overwrite, created_by="elsd match",
+                             on_start=on_start, on_pair=lambda n0, n1, n: progress.advance(state["task"]),
+                             on_error=on_error, **opts)
+    except MissingDescriptorsError as e:
+        raise usage_error(f"{e}: run elsd describe, or elsd detect --descriptors") from None
+    except (PairsFileError, ResultsFileError, ParameterError) as e:
+        raise core_error(e) from None
     out_console().print(
-        f"match: {done} pairs matched, {skipped} already in the file, {failed} failed; "
-        f"{n_matches} matches ({n_matches / done if done else 0:.1f}/pair); {secs:.1f} s -> {output}"
+        f"match: {s.matched} pairs matched, {s.skipped} already in the file, {len(s.failed)} failed; "
+        f"{s.matches} matches ({s.matches_per_pair:.1f}/pair); {s.seconds:.1f} s -> {output}"
     )
-    dropped = len(results.dropped_images) + len(results.dropped_pairs - {pair_key(*p) for p in pairs})
-    if dropped:
-        out_console().print(dropped_report(dropped))
-    if failed:
+    if s.dropped:
+        out_console().print(dropped_report(s.dropped))
+    if s.failed:
         raise typer.Exit(EXIT_SOME_FAILED)

@@ -8,9 +8,9 @@ from typing import Annotated, Optional
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, DeviceOpt, InputSizeOpt, ModelOpt, RecursiveOpt,
-    RefineOpt, ThresholdOpt, WorkersOpt, check_output_folder, load_detector, make_progress, out_console, say,
-    sigterm_as_interrupt, usage_error,
+    EXIT_SOME_FAILED, DeviceOpt, InputSizeOpt, ModelOpt, RecursiveOpt, RefineOpt, ThresholdOpt,
+    WorkersOpt, check_output_folder, list_input_images, load_detector, make_progress, out_console,
+    saved_on_interrupt, say, usage_error,
 )
 
 
@@ -72,16 +72,9 @@ def pseudo_label(
     Exit codes: 0 all images labelled, 1 some failed, 2 bad usage, 130 interrupted.
     """
     from elsd_core.data.adaptation import AdaptationConfig
-    from elsd_core.data.images import InputError, has_subfolders, list_images
     from elsd_core.data.pseudo_labels import write_pseudo_labels
 
-    try:
-        items = list_images(inputs, recursive=recursive)
-    except InputError as e:
-        raise usage_error(str(e)) from None
-    if not items:
-        hint = " (use --recursive for sub-folders)" if not recursive and has_subfolders(inputs) else ""
-        raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
+    items = list_input_images(inputs, recursive)
     check_output_folder(output, "the labels")
     detector = (_teacher(teacher, model, input_size, threshold, refine) if teacher is not None
                 else load_detector(model, device, input_size, threshold, None, refine=refine))
@@ -95,7 +88,7 @@ def pseudo_label(
         state["task"] = progress.add_task("pseudo-label", total=n)
 
     try:
-        with sigterm_as_interrupt(), progress:
+        with saved_on_interrupt("labelled images", output), progress:
             s = write_pseudo_labels(
                 detector, items, output, cfg, max_side=max_side, seed=seed, workers=workers,
                 on_start=on_start, on_image=lambda key, n: progress.advance(state["task"]),
@@ -103,10 +96,6 @@ def pseudo_label(
             )
     except OSError as e:
         raise usage_error(f"cannot write to {str(output)!r}: {e.strerror or e}") from None
-    except KeyboardInterrupt:
-        say(f"interrupted: labelled images are saved in {str(output)!r}; "
-            "run the same command again to continue")
-        raise typer.Exit(EXIT_INTERRUPTED) from None
     mean = s.lines / s.labelled if s.labelled else 0.0
     out_console().print(
         f"pseudo-label: {s.labelled} images labelled, {s.skipped} already labelled, "

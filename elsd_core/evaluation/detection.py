@@ -196,7 +196,7 @@ def _open_cache(path: Path, tag: str):
     elif str(made_by) != tag:
         f.close()
         raise EvalError(f"cache {path} was made by {made_by!s}, not {tag}; "
-                        f"use another --cache file or the same method/model")
+                        f"use another cache file or the same method/model")
     return f
 
 

@@ -56,7 +56,7 @@ def prepare_run(out_dir: str | Path, config: dict) -> Path:
         if old != config:
             diff = "; ".join(_differences(old, config)[:5])
             raise EvalDirError(f"{str(out)!r} holds an evaluation with another config ({diff}); "
-                               "use another --output-dir")
+                               "use another output_dir")
     try:
         out.mkdir(parents=True, exist_ok=True)
         if not path.is_file():

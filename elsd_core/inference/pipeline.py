@@ -100,7 +100,7 @@ def mismatch_message(output: Path, held: str, old, new: dict,
     else:
         what = f"without a record of the settings that made them{unknown}"
     return (
-        f"{str(output)!r} holds {held} {what}; use --overwrite to start a new file "
+        f"{str(output)!r} holds {held} {what}; use overwrite=True to start a new file "
         "(drops them), or another output file"
     )
 
@@ -113,7 +113,7 @@ def pairs_message(output: Path, n_pairs: int, created_by: str) -> str:
     pairs = f"{n_pairs} pair{'s' if n_pairs != 1 else ''}"
     return (
         f"{str(output)!r} is a matches file ({pairs}, from elsd match); {created_by} does not write "
-        "into it: use another output file, or --overwrite to start a new file (drops them)"
+        "into it: use another output file, or overwrite=True to start a new file (drops them)"
     )
 
 
@@ -537,7 +537,7 @@ def open_run(detector, items: Sequence[ImageItem], output: str | Path, *, descri
     settings = run_settings(detector, descriptors, lines_from)
     output = Path(output)
     if describe_only and output.exists() and Path(lines_from).resolve() == output.resolve():
-        raise ResultsFileError("the output file must differ from the --lines file")
+        raise ResultsFileError("the output file must differ from the lines_from file")
     lines_file = open_results(lines_from, "r") if describe_only else None
     lines_name = Path(lines_from).name if describe_only else ""
     writer = None

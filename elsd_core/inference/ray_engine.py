@@ -48,14 +48,14 @@ from elsd_core.inference.pipeline import (
     run_settings,
 )
 from elsd_core.io.h5 import (
-    ResultsFileError, image_keys as h5_list_images, list_pairs as h5_list_pairs, open_results,
+    ResultsFileError, image_keys, list_pairs, open_results,
     read_file_attrs,
 )
 from elsd_core.io.settings import settings_diff
 
 logger = logging.getLogger(__name__)
 
-INSTALL_HINT = "--engine ray needs Ray: pip install 'elsd[ray]'"
+INSTALL_HINT = "the Ray engine needs Ray: pip install 'elsd[ray]'"
 
 MAX_TASK_RETRIES = 2
 """How many times a batch whose worker died is rerun (on a restarted actor) before its
@@ -555,9 +555,9 @@ def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir,
         return True
     try:
         with open_results(output, "r") as f:
-            keys = set(h5_list_images(f))
+            keys = set(image_keys(f))
             old = read_file_attrs(f).get("settings")
-            has_pairs = bool(h5_list_pairs(f))
+            has_pairs = bool(list_pairs(f))
     except (ResultsFileError, OSError, RuntimeError, KeyError, ValueError):
         return True  # open_run says what is wrong (or recovers a damaged file)
     if has_pairs or (settings is not None and keys and old != settings):

@@ -18,6 +18,7 @@ consecutive frames with ``matches0`` and ``matching_scores0``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -187,3 +188,89 @@ def read_tracks(path: str | Path, video_key: str) -> dict[str, np.ndarray]:
         g = f[video_key]
         keys = frame_keys([f"{video_key}/{k}" for k in g if TRACKS_MARKER in g[k]], video_key)
         return {k: g[k[len(video_key) + 1:]][TRACKS_MARKER][()] for k in keys}
+
+
+@dataclass
+class TrackSummary:
+    """What :func:`track_video` did: the video's key, its ``frames`` (keys, in order), the
+    tracks' statistics (:func:`track_stats`: ``tracks``, ``mean_length``, ``max_length``)
+    and the run's ``seconds``."""
+
+    video_key: str
+    frames: list[str]
+    tracks: int
+    mean_length: float
+    max_length: int
+    seconds: float
+
+
+def track_video(features: str | Path, output: str | Path, video_key: str | None = None, *,
+                cross_check: bool = True, max_distance: float | None = None,
+                ratio: float | None = None, min_score: float | None = 0.6,
+                max_displacement: float | None = None, bridge: int = 0,
+                created_by: str = "elsd_core.inference.tracking") -> TrackSummary:
+    """Track the lines of one video's frames in a features file into a tracks file.
+
+    Reads the frames ``<video_key>/<frame>`` of ``features`` (``elsd detect VIDEO
+    --descriptors``, :func:`elsd_core.inference.video.run_video` with ``descriptors=True``),
+    each with ``lines`` (N_t, 2, 2) and ``descriptors`` (N_t, D); tracks them
+    (:func:`track_lines`) and writes (replaces) the video's tracks in ``output``
+    (:func:`write_tracks`): ``track_ids`` (N_t,) per frame, and ``matches0`` (N_t,) /
+    ``matching_scores0`` (N_t,) per pair of consecutive frames.
+
+    Args:
+        video_key: the video's key in ``features`` (its file name); None: the only one.
+        cross_check, max_distance, ratio, min_score, max_displacement: as
+            :func:`link_frames`.
+        bridge: as :func:`track_lines`.
+    Returns:
+        a :class:`TrackSummary`.
+    Raises:
+        ResultsFileError: ``features`` is missing or unreadable, holds no frames of
+            ``video_key``, or ``output`` cannot be written.
+        MissingDescriptorsError: frames without descriptors.
+        ParameterError: ``video_key`` is None and ``features`` holds several videos (or
+            none); ``output`` is ``features``.
+    """
+    import time
+
+    from elsd_core.inference.params import ParameterError
+    from elsd_core.inference.video import frame_keys, video_keys
+    from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
+    from elsd_core.io.h5 import image_keys, open_results, read_features
+
+    features, output = Path(features), Path(output)
+    if not features.is_file():
+        raise ResultsFileError(f"features file {str(features)!r} does not exist")
+    if output.exists() and features.resolve() == output.resolve():
+        raise ParameterError("output", "must differ from the features file")
+    t0 = time.perf_counter()
+    with open_results(features, "r") as f:
+        keys = image_keys(f)
+        videos = video_keys(keys)
+        if video_key is None:
+            if len(videos) != 1:
+                found = ", ".join(map(repr, videos)) or "none"
+                raise ParameterError("video_key", f"needed: {str(features)!r} holds the frames of "
+                                     f"{len(videos)} videos ({found})")
+            video_key = videos[0]
+        frames = frame_keys(keys, video_key)
+        if not frames:
+            raise ResultsFileError(f"no frames of {video_key!r} in {str(features)!r} "
+                                   f"(videos: {', '.join(map(repr, videos)) or 'none'})")
+        feats = [read_features(f, k) for k in frames]
+    if any("descriptors" not in x for x in feats):
+        raise MissingDescriptorsError(f"{str(features)!r} has frames without descriptors")
+    opts = {"cross_check": cross_check, "max_distance": max_distance, "ratio": ratio,
+            "min_score": min_score}
+    ids, links = track_lines(feats, max_displacement=max_displacement, bridge=bridge, **opts)
+    try:
+        write_tracks(output, video_key, frames, ids, links, created_by=created_by,
+                     features=features.name,
+                     matching={**opts, "max_displacement": max_displacement, "bridge": bridge})
+    except (ResultsFileError, OSError) as e:
+        raise ResultsFileError(f"cannot write {str(output)!r}: {e}") from None
+    st = track_stats(ids)
+    return TrackSummary(video_key=video_key, frames=frames, tracks=st["tracks"],
+                        mean_length=st["mean_length"], max_length=st["max_length"],
+                        seconds=time.perf_counter() - t0)

@@ -26,3 +26,8 @@ def hdf5_reason(msg: str) -> str:
     if sep and rest.endswith(")") and "open file" in head:
         return rest[:-1]
     return msg
+
+
+class MissingDescriptorsError(ResultsFileError):
+    """A features file (or some of its images) without the descriptors that matching or
+    tracking needs; ``str(e)`` is one line."""

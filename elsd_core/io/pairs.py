@@ -1,11 +1,87 @@
-"""Reading a pair from a matches file in either order (as hloc's ``find_pair``)."""
+"""Pairs files and matches files: a list of pairs (``name0 name1`` per line, hloc style),
+read and checked against the matches file they are written into (:func:`parse_pairs`,
+:func:`refuse_shared_groups`, :func:`refuse_groups_of_other_pairs`), and a pair read
+back from a matches file in either order (as hloc's ``find_pair``, :func:`read_pair`)."""
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
-from elsd_core.io.h5 import ResultsFileError, has_image, open_results, pair_key, read_matches as _read
+from elsd_core.io.h5 import (
+    ResultsFileError, colliding_pairs, has_image, open_results, pair_key, read_matches as _read, stored_pair,
+)
+
+
+class PairsFileError(ValueError):
+    """A pairs file that cannot be read, or whose pairs cannot be written into the matches
+    file asked for; ``str(e)`` is one line."""
+
+
+def parse_pairs(path: str | Path, known: Iterable[str] = ()) -> list[tuple[str, str]]:
+    """The pairs of a pairs file: ``[(name0, name1), ...]``, in file order, each pair once.
+
+    One pair per line, the two image names separated by white space; empty lines and
+    lines starting with ``#`` are skipped. A line with more than two words (names with
+    spaces) is split where both halves are among ``known`` (the image keys of the
+    features file), if exactly one such split exists.
+
+    Raises:
+        PairsFileError: the file cannot be read (or is not UTF-8), or a line is not a pair.
+    """
+    path = Path(path)
+    known = set(known)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise PairsFileError(f"cannot read pairs file {str(path)!r}: {e}") from None
+    out = []
+    for i, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != 2:
+            # Names with spaces: find the split where both halves are known images.
+            splits = [(line[:k].strip(), line[k:].strip()) for k, c in enumerate(line) if c.isspace()]
+            splits = [sp for sp in splits if sp[0] in known and sp[1] in known]
+            if len(splits) != 1:
+                raise PairsFileError(f"{path}:{i}: expected 'name0 name1', got {line!r}")
+            parts = list(splits[0])
+        out.append((parts[0], parts[1]))
+    return list(dict.fromkeys(out))  # a pair listed twice is matched once
+
+
+_GROUP_HINT = "(pair groups replace '/' by '-' in names, as hloc's do): rename one of the images"
+
+
+def refuse_shared_groups(pairs: list[tuple[str, str]], pairs_path: str | Path, output: str | Path) -> None:
+    """Raise :class:`PairsFileError` when two of ``pairs`` would share one HDF5 group of
+    ``output`` (``a/b.png`` and ``a-b.png`` with the same partner): the later would
+    replace the earlier."""
+    clashes = colliding_pairs(pairs)
+    if clashes:
+        (a, b), (c, d) = clashes[0]
+        more = f" (and {len(clashes) - 1} more)" if len(clashes) > 1 else ""
+        raise PairsFileError(f"{pairs_path}: pairs ({a}, {b}) and ({c}, {d}) would share the group "
+                             f"{pair_key(a, b)!r} of {str(output)!r}{more} {_GROUP_HINT}")
+
+
+def refuse_groups_of_other_pairs(pairs: list[tuple[str, str]], results, output: str | Path) -> None:
+    """Raise :class:`PairsFileError` when the group of one of ``pairs`` in the existing
+    matches file ``results`` (a :class:`elsd_core.io.h5.ResultsFile`, written to
+    ``output``) holds another pair: it would be skipped as done."""
+    held = [p for p in pairs if pair_key(*p) in results.pairs]
+    if not held:
+        return
+    with open_results(results.path, "r") as f:
+        for pair in held:
+            stored = stored_pair(f, pair_key(*pair))
+            if stored is not None and stored != pair:
+                raise PairsFileError(f"the group {pair_key(*pair)!r} of {str(output)!r} holds the pair "
+                                     f"({stored[0]}, {stored[1]}), not ({pair[0]}, {pair[1]}) "
+                                     f"{_GROUP_HINT}, or write to another file")
 
 
 def read_pair(path: str | Path, name0: str, name1: str, features: str | Path | None = None):

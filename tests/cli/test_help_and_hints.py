@@ -117,3 +117,32 @@ def test_train_help_lists_every_shipped_preset(runner):
     docs = (Path(__file__).resolve().parents[2] / "docs" / "training.md").read_text()
     for p in presets.glob("*.yaml"):
         assert p.stem in text and f"`{p.stem}`" in docs, p.stem
+
+
+def test_core_messages_name_parameters_the_cli_says_flags():
+    """Core errors name parameters (``overwrite=True``), never flags; the CLI spells them
+    as its flags."""
+    import re as _re
+
+    from elsd_cli.commands._common import flag_message
+
+    assert flag_message("'o.h5' holds 3 images made with other settings (x); use overwrite=True to "
+                        "start a new file (drops them), or another output file") == (
+        "'o.h5' holds 3 images made with other settings (x); use --overwrite to start a new file "
+        "(drops them), or another output file")
+    assert flag_message("the output file must differ from the lines_from file") == \
+        "the output file must differ from the --lines file"
+    assert flag_message("m.onnx was exported for input size 512 only; export with dynamic=True to use "
+                        "input_size=640") == \
+        "m.onnx was exported for input size 512 only; export with --dynamic to use --input-size 640"
+    assert flag_message("the Ray engine needs Ray: pip install 'elsd[ray]'").startswith("--engine ray needs")
+    root = Path(__file__).resolve().parents[2] / "elsd_core"
+    quoted = []
+    for path in root.rglob("*.py"):
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            code = line.split("#")[0]
+            # a flag inside a string literal that is not a docstring's ``--flag`` or a Ray command
+            for m in _re.finditer(r"""(["'])[^"'`]*?(?<![\w`-])--[a-z][\w-]*""", code):
+                if "ray start --head" not in code:
+                    quoted.append(f"{path.relative_to(root)}:{n}: {m.group(0)}")
+    assert not quoted, quoted

@@ -53,3 +53,24 @@ def test_invert_matches():
     # Without cross-check two lines can share one: the inverse keeps the best-scoring one.
     m1, s1 = invert_matches(np.array([1, 1, -1]), np.array([0.5, 0.8, 0]), 2)
     assert m1.tolist() == [-1, 1] and np.allclose(s1, [0, 0.8])
+
+
+def test_parse_pairs(tmp_path):
+    from elsd_core.io.pairs import PairsFileError, parse_pairs
+
+    p = tmp_path / "pairs.txt"
+    p.write_text("# comment\na.png b.png\n\nmy photo.png b.png\na.png b.png\n")
+    assert parse_pairs(p, {"a.png", "b.png", "my photo.png"}) == [("a.png", "b.png"), ("my photo.png", "b.png")]
+    with pytest.raises(PairsFileError, match=r"pairs.txt:4: expected 'name0 name1'"):
+        parse_pairs(p, {"a.png", "b.png"})
+    p.write_bytes(b"\xff\xfe")
+    with pytest.raises(PairsFileError, match="cannot read pairs file"):
+        parse_pairs(p)
+
+
+def test_refuse_shared_groups():
+    from elsd_core.io.pairs import PairsFileError, refuse_shared_groups
+
+    refuse_shared_groups([("a.png", "b/c.png"), ("a.png", "d.png")], "p.txt", "m.h5")
+    with pytest.raises(PairsFileError, match=r"would share the group 'a.png/b-c.png' of 'm.h5'"):
+        refuse_shared_groups([("a.png", "b/c.png"), ("a.png", "b-c.png")], "p.txt", "m.h5")

@@ -141,7 +141,7 @@ class OnnxDetector(Detector):
             if not self.dynamic and input_size != config.input_size:
                 raise OnnxModelError(
                     f"{path.name} was exported for input size {config.input_size} only; "
-                    f"export with --dynamic to use --input-size {input_size}")
+                    f"export with dynamic=True to use input_size={input_size}")
         decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
         self.config = dataclasses.replace(config, decode=decode_cfg,
                                           input_size=input_size or config.input_size)
