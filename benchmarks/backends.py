@@ -40,9 +40,9 @@ def main() -> None:
     import onnxruntime
     import torch
 
-    from elsd_core.inference.backends.onnx import OnnxDetector
+    from elsd_core.deploy.backends.onnx import OnnxDetector
     from elsd_core.data.synthetic.dataset import generate
-    from elsd_core.inference.export import export_onnx
+    from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
 
     torch.set_num_threads(args.threads)

@@ -11,7 +11,7 @@ folder and deleted afterwards.
 
 Configurations (each on a fresh output file, one after the other):
 
-- ``single``: :func:`elsd_core.inference.pipeline.run_detection` in this process, 2 torch
+- ``single``: :func:`elsd_core.runs.pipeline.run_detection` in this process, 2 torch
   threads, 2 decoding threads;
 - ``ray-1``: ``--engine ray`` on a new local Ray instance (2 CPUs), 1 actor with 2 threads;
 - ``ray-2``: the same with 2 actors of 1 thread each;
@@ -169,8 +169,8 @@ def writer_speed(tmp: Path, n_lines: int, dim: int, n: int = 400, batch: int = 4
 def run_round(items, folder: Path, tmp: Path, args, detector, created: str) -> dict[str, dict]:
     """Each configuration once, into fresh files; the Ray and merged files checked against
     the single-process one."""
-    from elsd_core.inference.pipeline import run_detection
-    from elsd_core.inference.ray_engine import DetectorSpec, run_detection_ray
+    from elsd_core.runs.pipeline import run_detection
+    from elsd_core.runs.ray_engine import DetectorSpec, run_detection_ray
 
     for f in tmp.glob("*.h5"):
         f.unlink()
@@ -224,7 +224,7 @@ def main() -> None:
     import torch
 
     from elsd_core.data.images import list_images
-    from elsd_core.inference.ray_engine import DetectorSpec
+    from elsd_core.runs.ray_engine import DetectorSpec
 
     torch.set_num_threads(2)
     tmp = Path(tempfile.mkdtemp(prefix="elsd-scale-"))

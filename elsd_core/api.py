@@ -17,7 +17,7 @@ from pathlib import Path
 
 from elsd_core.data.images import list_images, load_image
 from elsd_core.io.h5 import read_all_features
-from elsd_core.inference.match_run import run_matching
+from elsd_core.runs.match_run import run_matching
 from elsd_core.inference.matching import DEFAULT_MATCHING, match_nn
 from elsd_core.io.viz import draw_lines, draw_matches, save_png
 
@@ -70,12 +70,12 @@ def detect_folder(
     Args:
         inputs: a path, pattern, or a list of them.
         detector: a :class:`Detector` (default: ``Detector("default")``).
-        kwargs: :func:`elsd_core.inference.pipeline.run_detection` options (``batch_size``,
+        kwargs: :func:`elsd_core.runs.pipeline.run_detection` options (``batch_size``,
             ``descriptors``, ``overlay_dir``, ``overwrite``, ...).
     Returns:
-        :class:`elsd_core.inference.pipeline.RunSummary`.
+        :class:`elsd_core.runs.pipeline.RunSummary`.
     """
-    from elsd_core.inference.pipeline import run_detection
+    from elsd_core.runs.pipeline import run_detection
 
     if isinstance(inputs, (str, Path)):
         inputs = [inputs]

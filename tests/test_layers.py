@@ -28,8 +28,14 @@ LAYERS: list[set[str]] = [
     #            peers.classical (LSD)
     {"io"},  # results files (HDF5, settings, merge, pairs, overlays): nothing of the layers
     #          below; above data so that it may read what data lists
-    {"inference"},  # Detector and runs: model (network, configs), data (images in), io
-    #                 (results out), compiled kernels
+    {"inference"},  # the Detector and what follows the network (decode, refine, describe,
+    #                 match): model (network, configs), data (images in), io, compiled kernels
+    {"deploy"},  # export and backends: the OnnxDetector is an inference.Detector over an
+    #              exported model (its decoding and refinement); export traces model on data's
+    #              synthetic images
+    {"runs"},  # runs over collections (folders, videos, pair lists, Ray): inference's Detector
+    #            and matching over data's images into io's results files; Ray actors load
+    #            deploy's OnnxDetector
     {"evaluation"},  # runs inference's Detector over data's datasets, caches in io, scores
     #                  peers as baselines
     {"train"},  # model, data, inference.decode (dynamic lines), evaluation metrics (validation)

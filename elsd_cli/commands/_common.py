@@ -382,7 +382,7 @@ def _load_onnx(model, device, input_size, threshold, max_lines, refine=None):
         raise usage_error(f"--backend onnxruntime needs an .onnx file from `elsd export` "
                           f"as --model (got {model!r})")
     try:
-        from elsd_core.inference.backends.onnx import OnnxDetector
+        from elsd_core.deploy.backends.onnx import OnnxDetector
 
         return OnnxDetector(model, input_size=input_size, threshold=threshold,
                             max_lines=max_lines, refine=refine)

@@ -27,7 +27,7 @@ def check_engine(engine: str, address, num_workers, threads_per_worker, gpus_per
         if given:
             raise usage_error(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for --engine ray")
         return
-    from elsd_core.inference.ray_engine import import_ray
+    from elsd_core.runs.ray_engine import import_ray
 
     try:
         import_ray()
@@ -39,7 +39,7 @@ def list_items(inputs: list[str], recursive: bool, shard: tuple[int, int] | None
     """The images of ``inputs`` (only shard K of N with ``shard=(K, N)``), or a usage error."""
     items = list_input_images(inputs, recursive)
     if shard is not None:
-        from elsd_core.inference.pipeline import shard as take_shard
+        from elsd_core.runs.pipeline import shard as take_shard
 
         items = take_shard(items, *shard)
     return items
@@ -66,10 +66,10 @@ def engine_runner(engine: str, *, model, backend, device, input_size, threshold,
     from elsd_core.io.h5 import ResultsFileError
 
     if engine != "ray":
-        from elsd_core.inference.pipeline import run_detection
+        from elsd_core.runs.pipeline import run_detection
 
         return run_detection, (ResultsFileError,)
-    from elsd_core.inference.ray_engine import DetectorSpec, RayEngineError, run_detection_ray
+    from elsd_core.runs.ray_engine import DetectorSpec, RayEngineError, run_detection_ray
 
     threads = threads_per_worker or 1
     spec = DetectorSpec(model=str(model), backend=resolve_backend(model, backend), device=device,
@@ -93,8 +93,8 @@ def run_images(
     threads_per_worker: int | None = None, gpus_per_worker: float | None = None,
 ) -> None:
     """List images, check every option, load the model, then (only then: bad usage leaves
-    nothing behind) run :func:`elsd_core.inference.pipeline.run_detection` (or, with
-    ``engine="ray"``, :func:`elsd_core.inference.ray_engine.run_detection_ray`), report."""
+    nothing behind) run :func:`elsd_core.runs.pipeline.run_detection` (or, with
+    ``engine="ray"``, :func:`elsd_core.runs.ray_engine.run_detection_ray`), report."""
     part = parse_shard(shard)
     check_engine(engine, address, num_workers, threads_per_worker, gpus_per_worker)
     items = list_items(inputs, recursive, part)
@@ -189,11 +189,11 @@ def check_model_name(model: str, backend: str) -> None:
 
 def load_while_ray_starts(load: dict, *, items, output, overwrite, overlay_dir, address, on_phase):
     """--engine ray: the driver's copy of the model loaded on a thread while Ray starts (or
-    is reached) here (:func:`elsd_core.inference.ray_engine.start_ray_while`);
+    is reached) here (:func:`elsd_core.runs.ray_engine.start_ray_while`);
     ``(detector, started)``. The driver's copy only checks the model and gives the run's
     settings: on the CPU (the driver needs no GPU; the actors use --device)."""
     from elsd_cli.errors import DeferredExit
-    from elsd_core.inference.ray_engine import RayEngineError, start_ray_while
+    from elsd_core.runs.ray_engine import RayEngineError, start_ray_while
 
     def load_model():
         return load_detector(**{**load, "device": "cpu"}, note=False)

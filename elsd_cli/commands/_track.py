@@ -1,5 +1,5 @@
 """``elsd match --track``: line tracks over the frames of a video in a features file
-(the work: :func:`elsd_core.inference.tracking.track_video`)."""
+(the work: :func:`elsd_core.runs.tracking.track_video`)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,7 +11,7 @@ def run_tracking(features: Path, output: Path, video_key: str | None, opts: dict
                  max_displacement: float | None, bridge: int = 0) -> None:
     """Track the video's frames of ``features`` into ``output``, report."""
     from elsd_core.inference.params import ParameterError
-    from elsd_core.inference.tracking import track_video
+    from elsd_core.runs.tracking import track_video
     from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
 
     try:

@@ -13,7 +13,7 @@ from elsd_cli.commands._common import (
 
 def _check_outputs(output: Path, overlay_dir: Path | None, overlay_video: Path | None) -> None:
     """A usage error (exit 2) unless every output path can be written."""
-    from elsd_core.inference.video import VIDEO_SUFFIXES
+    from elsd_core.runs.video import VIDEO_SUFFIXES
 
     check_output(output)
     if overlay_dir is not None:
@@ -28,10 +28,10 @@ def run_videos(
     overlay_dir: Path | None, overlay_video: Path | None, overwrite: bool, every: int,
     refine: bool | None = None,
 ) -> None:
-    """Check the videos, load the model, run :func:`elsd_core.inference.video.run_video` on each,
+    """Check the videos, load the model, run :func:`elsd_core.runs.video.run_video` on each,
     write the overlay video, report."""
     from elsd_core.io.h5 import ResultsFileError
-    from elsd_core.inference.video import VideoError, run_video, video_info, write_overlay_video
+    from elsd_core.runs.video import VideoError, run_video, video_info, write_overlay_video
 
     keys = [Path(v).name for v in videos]
     if len(set(keys)) != len(keys):

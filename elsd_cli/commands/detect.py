@@ -72,7 +72,7 @@ def detect(
     Exit codes: 0 all images written, 1 some failed, 2 bad usage, 130 interrupted.
     """
     from elsd_cli.commands._common import usage_error
-    from elsd_core.inference.video import expand_video_inputs, is_video_file
+    from elsd_core.runs.video import expand_video_inputs, is_video_file
 
     videos = [p for p in inputs if is_video_file(p)]
     if videos:

@@ -55,7 +55,7 @@ def export(
         raise usage_error(f"{str(output)!r} is a folder; give a .onnx file path")
     check_output_file(output, "--output")
     from elsd_cli.commands._common import load_detector
-    from elsd_core.inference.export import ExportError, export_onnx
+    from elsd_core.deploy.export import ExportError, export_onnx
 
     det = load_detector(model, "cpu", input_size)
     con = out_console()

@@ -148,7 +148,7 @@ def match(
 def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
                backend, refine=None, overwrite=False, max_draw=100):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
-    from elsd_core.inference.match_run import normalized, open_matches
+    from elsd_core.runs.match_run import normalized, open_matches
     from elsd_core.inference.matching import match_nn, match_quality
     from elsd_core.io.h5 import ResultsFileError
 
@@ -169,7 +169,7 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
     if not getattr(det, "has_descriptors", True):
         raise usage_error(f"model {det.name!r} has no descriptor branch")
     if output is not None:
-        from elsd_core.inference.pipeline import detector_settings
+        from elsd_core.runs.pipeline import detector_settings
 
         det_settings = detector_settings(det, True)
         try:
@@ -231,7 +231,7 @@ def _write_two(results, output: Path, names, loaded, res, m, s, quality: dict, m
     """Two-image mode: write both images' features (in original pixels; those of an image
     already in the file are kept) and the pair."""
     from elsd_core.geometry.lines import rescale_segments
-    from elsd_core.inference.match_run import new_images
+    from elsd_core.runs.match_run import new_images
     from elsd_core.io.h5 import ResultsFileError
 
     records = []
@@ -274,9 +274,9 @@ def _write_overlay(overlay: Path, loaded, res, m, s, max_draw: int) -> None:
 
 
 def _match_pairs(pairs_path: Path, features: Path, output: Path, overwrite: bool, opts: dict) -> None:
-    """``elsd match --pairs``: :func:`elsd_core.inference.match_run.run_matching`, with a
+    """``elsd match --pairs``: :func:`elsd_core.runs.match_run.run_matching`, with a
     progress bar, each failed pair on one line, and the summary."""
-    from elsd_core.inference.match_run import run_matching
+    from elsd_core.runs.match_run import run_matching
     from elsd_core.inference.params import ParameterError
     from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
     from elsd_core.io.pairs import PairsFileError

@@ -1,2 +1,3 @@
-"""Inference: the Detector (network, decoding, refinement), line descriptors, matching,
-batch runs over folders and videos, backends and export."""
+"""Inference: the Detector (network, decoding, refinement), line descriptors and matching
+(runs over collections are in :mod:`elsd_core.runs`, export and backends in
+:mod:`elsd_core.deploy`)."""

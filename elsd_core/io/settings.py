@@ -1,5 +1,5 @@
 """The ``settings`` file attribute of a results file: what made its groups, compared
-before a file is added to (:mod:`elsd_core.inference.pipeline`) or merged with another
+before a file is added to (:mod:`elsd_core.runs.pipeline`) or merged with another
 (:mod:`elsd_core.io.merge`)."""
 from __future__ import annotations
 

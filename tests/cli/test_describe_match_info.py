@@ -333,7 +333,7 @@ def test_info_of_a_folder_says_so(runner, tmp_path):
 def test_info_shows_what_pairs_and_tracks_files_record(runner, feats, tmp_path):
     """No "model None" row: a --pairs matches file records its model in settings, a
     tracks file none (the row is left out)."""
-    from elsd_core.inference.tracking import write_tracks
+    from elsd_core.runs.tracking import write_tracks
 
     (tmp_path / "p.txt").write_text("a.png sub/b.jpg\n")
     pairs = tmp_path / "matches.h5"

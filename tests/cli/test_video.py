@@ -41,7 +41,7 @@ def moving_camera(n: int = 8, step: int = 3) -> list[np.ndarray]:
 def test_video_detect_every_resume_overlays(tmp_path, runner, fast_args):
     from elsd_cli.app import app
     from elsd_core.io.h5 import image_keys, open_results, read_features
-    from elsd_core.inference.video import video_info
+    from elsd_core.runs.video import video_info
 
     clip = tmp_path / "clip.mp4"
     write_video(clip, moving_rectangles(10))
@@ -167,7 +167,7 @@ def assert_tracks_follow(track_ids, truth) -> None:
 
 
 def test_track_lines_known_tracks():
-    from elsd_core.inference.tracking import track_lines, track_stats
+    from elsd_core.runs.tracking import track_lines, track_stats
 
     frames, truth = known_tracks()
     ids, links = track_lines(frames)
@@ -189,7 +189,7 @@ def tracks_with_a_gap():
 
 
 def test_bridge_resumes_a_track_that_missed_frames():
-    from elsd_core.inference.tracking import track_lines
+    from elsd_core.runs.tracking import track_lines
 
     frames, truth = tracks_with_a_gap()
     def id_of_line2(ids, t):
@@ -206,7 +206,7 @@ def test_bridge_resumes_a_track_that_missed_frames():
 
 
 def test_max_displacement_resolves_repeated_structure():
-    from elsd_core.inference.tracking import link_frames
+    from elsd_core.runs.tracking import link_frames
 
     # Two lines look alike (windows of a facade); line 0's descriptor in frame 1 is even
     # closer to line 1's in frame 0. Only position tells them apart.
@@ -228,7 +228,7 @@ def test_max_displacement_resolves_repeated_structure():
 def test_cli_track_hand_built_features(tmp_path, runner):
     from elsd_cli.app import app
     from elsd_core.io.h5 import ResultsFile, open_results, read_matches
-    from elsd_core.inference.tracking import read_tracks
+    from elsd_core.runs.tracking import read_tracks
 
     frames, truth = known_tracks()
     feats = tmp_path / "feats.h5"
@@ -261,7 +261,7 @@ def test_cli_track_hand_built_features(tmp_path, runner):
 def test_cli_track_bridge(tmp_path, runner):
     from elsd_cli.app import app
     from elsd_core.io.h5 import ResultsFile
-    from elsd_core.inference.tracking import read_tracks
+    from elsd_core.runs.tracking import read_tracks
 
     frames, truth = tracks_with_a_gap()
     feats = tmp_path / "feats.h5"
@@ -295,7 +295,7 @@ def test_moving_camera_end_to_end(tmp_path, runner, fast_args):
     tracks file is consistent with the features and some lines are followed."""
     from elsd_cli.app import app
     from elsd_core.io.h5 import read_all_features
-    from elsd_core.inference.tracking import read_tracks
+    from elsd_core.runs.tracking import read_tracks
 
     clip = tmp_path / "pan.mp4"
     write_video(clip, moving_camera(8, 3))

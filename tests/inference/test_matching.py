@@ -113,7 +113,7 @@ def test_min_score_and_the_default_matcher():
     dropped by the default of elsd match / elsd_core.match (cosine >= 0.6, issue 17 item 8)."""
     from elsd_core import match
     from elsd_core.inference.matching import DEFAULT_MATCHING
-    from elsd_core.inference.tracking import link_frames
+    from elsd_core.runs.tracking import link_frames
 
     assert DEFAULT_MATCHING == {"cross_check": True, "max_distance": None, "ratio": None, "min_score": 0.6}
     d1 = np.eye(3, dtype=np.float32)

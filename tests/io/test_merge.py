@@ -12,7 +12,7 @@ from image_factory import write_scene  # noqa: E402
 
 from elsd_core.data.images import list_images  # noqa: E402
 from elsd_core.inference.detector import Detector  # noqa: E402
-from elsd_core.inference.pipeline import run_detection, shard  # noqa: E402
+from elsd_core.runs.pipeline import run_detection, shard  # noqa: E402
 from elsd_core.io.h5 import image_keys, read_file_attrs  # noqa: E402
 from elsd_core.io.merge import MergeConflict, merge_results  # noqa: E402
 

@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from elsd_core.inference.match_run import MatchSummary, run_matching
+from elsd_core.runs.match_run import MatchSummary, run_matching
 from elsd_core.inference.matching import match_nn
 from elsd_core.inference.params import ParameterError
 from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
@@ -118,7 +118,7 @@ def test_on_detected_tiny_images(tmp_path):
     """Describe tiny images with the random network (run_detection), then match them."""
     from elsd_core.data.images import list_images
     from elsd_core.inference.detector import Detector
-    from elsd_core.inference.pipeline import run_detection
+    from elsd_core.runs.pipeline import run_detection
 
     write_scene(tmp_path / "imgs" / "a.png", 64, 48, seed=0)
     write_scene(tmp_path / "imgs" / "b.png", 80, 60, seed=1)

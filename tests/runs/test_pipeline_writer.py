@@ -1,10 +1,10 @@
-"""The local loop's writer thread (elsd_core.inference.pipeline._WriterThread)."""
+"""The local loop's writer thread (elsd_core.runs.pipeline._WriterThread)."""
 import threading
 import time
 
 import pytest
 
-from elsd_core.inference.pipeline import _WriterThread
+from elsd_core.runs.pipeline import _WriterThread
 
 
 def test_calls_run_in_order_on_one_other_thread():

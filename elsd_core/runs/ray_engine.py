@@ -1,18 +1,18 @@
 """``elsd detect`` / ``elsd describe`` on a Ray cluster (``--engine ray``).
 
 Ray Data's batch-inference pattern, with the single-machine steps of
-:mod:`elsd_core.inference.pipeline` around it:
+:mod:`elsd_core.runs.pipeline` around it:
 
-1. :func:`~elsd_core.inference.pipeline.open_run` on the driver: the output checked and
+1. :func:`~elsd_core.runs.pipeline.open_run` on the driver: the output checked and
    opened, images already in it skipped (resume), the work planned;
 2. the images left become a Ray dataset of ``(key, path)`` rows, one block per batch;
 3. ``map_batches`` runs :class:`_Worker`, a stateful callable class: each actor loads one
    detector once (torch or onnxruntime, ``threads_per_worker`` CPU threads, ``gpus_per_worker``
    GPUs), then reads and decodes its batches (in parallel across actors) and runs
-   :func:`~elsd_core.inference.pipeline.infer_batch` on them (overlays, if asked, are drawn
+   :func:`~elsd_core.runs.pipeline.infer_batch` on them (overlays, if asked, are drawn
    by the actor too);
 4. the driver streams the outcome rows, in whatever order they come, into the one
-   :class:`~elsd_core.inference.pipeline.ResultsWriter`, so the file is the same as a
+   :class:`~elsd_core.runs.pipeline.ResultsWriter`, so the file is the same as a
    single-process run's (same groups, attributes and ``elsd info``), and complete after
    every batch.
 
@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageItem, iter_images
-from elsd_core.inference.pipeline import (
+from elsd_core.runs.pipeline import (
     Outcome, Run, RunSummary, _reason, _to_decoded, draw_overlay, infer_batch, open_run, overlay_missing,
     run_settings,
 )
@@ -81,7 +81,7 @@ class DetectorSpec:
     """How to load a detector: what each Ray actor loads its own from (picklable).
 
     Calling the spec loads the detector: a :class:`elsd_core.inference.detector.Detector`,
-    or an :class:`elsd_core.inference.backends.onnx.OnnxDetector` for ``backend="onnxruntime"``
+    or an :class:`elsd_core.deploy.backends.onnx.OnnxDetector` for ``backend="onnxruntime"``
     (``model`` then an ``.onnx`` file). ``threads``: the CPU threads it uses.
     """
 
@@ -99,7 +99,7 @@ class DetectorSpec:
 
         import_torch().set_num_threads(max(1, self.threads))
         if self.backend == "onnxruntime":
-            from elsd_core.inference.backends.onnx import OnnxDetector
+            from elsd_core.deploy.backends.onnx import OnnxDetector
 
             return OnnxDetector(self.model, input_size=self.input_size, threshold=self.threshold,
                                 max_lines=self.max_lines, threads=self.threads, refine=self.refine)
@@ -399,7 +399,7 @@ def run_detection_ray(
     overlay_dir: str | Path | None = None,
     overwrite: bool = False,
     max_pixels: int | None = DEFAULT_MAX_PIXELS,
-    created_by: str = "elsd_core.inference.pipeline",
+    created_by: str = "elsd_core.runs.pipeline",
     max_task_retries: int = MAX_TASK_RETRIES,
     num_cpus: int | None = None,
     on_start: Callable[[int], None] | None = None,
@@ -408,14 +408,14 @@ def run_detection_ray(
     on_overlay_error: Callable[[str, str], None] | None = None,
     on_phase: Callable[[str | None], None] | None = None,
 ) -> RunSummary:
-    """:func:`elsd_core.inference.pipeline.run_detection` on a Ray cluster: the same file,
+    """:func:`elsd_core.runs.pipeline.run_detection` on a Ray cluster: the same file,
     the same skipping, failures and hooks, with inference in Ray actors.
 
     Args:
         make_detector: a picklable callable that loads the detector (a :class:`DetectorSpec`);
             each actor calls it once.
         items, output, batch_size, descriptors, lines_from, overlay_dir, overwrite,
-            max_pixels, created_by, on_*: as :func:`~elsd_core.inference.pipeline.run_detection`
+            max_pixels, created_by, on_*: as :func:`~elsd_core.runs.pipeline.run_detection`
             (``batch_size``: images per actor call and per write; ``workers``: decoding
             threads per actor).
         detector: the driver's copy, for the run's settings (default: ``make_detector()``).
@@ -431,7 +431,7 @@ def run_detection_ray(
             actors loading the model"``; ``None`` when the first results come. Each phase
             is logged (INFO) with the seconds it took.
     Returns:
-        a :class:`~elsd_core.inference.pipeline.RunSummary`; images of a batch lost after
+        a :class:`~elsd_core.runs.pipeline.RunSummary`; images of a batch lost after
         its reruns are in ``failed`` (a re-run computes them).
     Raises:
         ImportError: Ray is not installed (one-line hint).

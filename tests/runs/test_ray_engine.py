@@ -21,7 +21,7 @@ from image_factory import write_scene  # noqa: E402
 from elsd_cli.app import app  # noqa: E402
 from elsd_cli.commands.info import summarize  # noqa: E402
 from elsd_core.data.images import list_images  # noqa: E402
-from elsd_core.inference.ray_engine import DetectorSpec, run_detection_ray  # noqa: E402
+from elsd_core.runs.ray_engine import DetectorSpec, run_detection_ray  # noqa: E402
 from elsd_core.io.h5 import image_keys, read_features, read_file_attrs  # noqa: E402
 
 FAST = ["--model", "random:tiny", "--input-size", "64", "--device", "cpu",
@@ -167,7 +167,7 @@ def test_killed_worker_leaves_a_valid_file_that_a_rerun_completes(runs):
 def test_no_ray_for_a_matches_file(tmp_path):
     """A run into a matches file is refused by open_run: Ray is not started for it."""
     from elsd_core.data.images import ImageItem
-    from elsd_core.inference.ray_engine import _needs_ray
+    from elsd_core.runs.ray_engine import _needs_ray
     from elsd_core.io.h5 import ResultsFile
 
     out = tmp_path / "matches.h5"
@@ -184,8 +184,8 @@ def test_the_driver_writes_each_batch_as_it_comes(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
     from elsd_core.data.images import ImageItem
-    from elsd_core.inference import ray_engine
-    from elsd_core.inference.pipeline import open_run
+    from elsd_core.runs import ray_engine
+    from elsd_core.runs.pipeline import open_run
 
     paths = [tmp_path / "imgs" / f"im{i}.png" for i in range(6)]
     for i, p in enumerate(paths):

@@ -1,7 +1,7 @@
 """onnxruntime backend: the dense maps of an ``elsd export`` file computed by onnxruntime,
 everything else by the PyTorch code of :class:`elsd_core.inference.detector.Detector`.
 
-    >>> from elsd_core.inference.backends.onnx import OnnxDetector
+    >>> from elsd_core.deploy.backends.onnx import OnnxDetector
     >>> det = OnnxDetector("model.onnx")
     >>> out = det.detect(rgb_uint8_image, descriptors=True)   # same keys as Detector
 
@@ -41,8 +41,8 @@ def import_onnxruntime():
 
 
 def read_metadata(session) -> dict[str, str]:
-    """The ``elsd.*`` metadata of a session's model (see :mod:`elsd_core.inference.export`)."""
-    from elsd_core.inference.export import FORMAT, FORMAT_VERSION
+    """The ``elsd.*`` metadata of a session's model (see :mod:`elsd_core.deploy.export`)."""
+    from elsd_core.deploy.export import FORMAT, FORMAT_VERSION
 
     meta = dict(session.get_modelmeta().custom_metadata_map)
     if meta.get("elsd.format") != FORMAT:
@@ -119,7 +119,7 @@ class OnnxDetector(Detector):
         ort = import_onnxruntime()
         from elsd_core.model.config import LinePoolingConfig, ModelConfig, from_dict
         from elsd_core.model.pooling import LinePooling
-        from elsd_core.inference.export import decode_state
+        from elsd_core.deploy.export import decode_state
 
         path = Path(path)
         if not path.is_file():

@@ -1,10 +1,10 @@
 """Match the pairs of a list over the descriptors of a features file into a matches file
 (what ``elsd match --pairs`` does, usable from Python).
 
-    >>> from elsd_core.inference.match_run import run_matching
+    >>> from elsd_core.runs.match_run import run_matching
     >>> summary = run_matching("pairs.txt", "feats.h5", "matches.h5")
 
-As :func:`elsd_core.inference.pipeline.run_detection` for images: a matches file is added
+As :func:`elsd_core.runs.pipeline.run_detection` for images: a matches file is added
 to (pairs already in it are skipped; ``overwrite`` starts a new one), it records the
 settings that made it and refuses others, matches are written in batches, a pair that
 cannot be matched is reported through ``on_error`` and skipped, and an interrupted run
@@ -72,7 +72,7 @@ def open_matches(output: str | Path, settings: dict, overwrite: bool = False, **
         ResultsFileError: ``output`` cannot be written, or holds pairs or images made with
             other settings (one line naming the settings that differ).
     """
-    from elsd_core.inference.pipeline import mismatch_message
+    from elsd_core.runs.pipeline import mismatch_message
 
     results = ResultsFile(output, new=overwrite)
     old = results.attrs.get("settings")
@@ -144,7 +144,7 @@ def run_matching(
     ratio: float | None = DEFAULT_MATCHING["ratio"],
     min_score: float | None = DEFAULT_MATCHING["min_score"],
     overwrite: bool = False,
-    created_by: str = "elsd_core.inference.match_run",
+    created_by: str = "elsd_core.runs.match_run",
     on_start: Callable[[int], None] | None = None,
     on_pair: Callable[[str, str, int], None] | None = None,
     on_error: Callable[[tuple[str, str], str], None] | None = None,
@@ -160,7 +160,7 @@ def run_matching(
         pairs: a pairs file (``name0 name1`` per line, :func:`elsd_core.io.pairs.parse_pairs`)
             or a sequence of ``(name0, name1)``; a pair listed twice is matched once.
         features: a results file with descriptors, (N, D) per image (``elsd describe``,
-            ``elsd detect --descriptors``, or :func:`elsd_core.inference.pipeline.run_detection`
+            ``elsd detect --descriptors``, or :func:`elsd_core.runs.pipeline.run_detection`
             with ``descriptors=True``).
         output: the matches ``.h5``: created, or added to (pairs already in it are
             skipped; it must hold results of the same settings only).

@@ -2,7 +2,7 @@
 
 Only the network (``ELSD.forward``: image -> dense maps) goes into the graph. Decoding
 (:func:`elsd_core.inference.decode.decode`) and line pooling (``ELSD.describe``) stay in PyTorch and
-run on the onnxruntime outputs (:class:`elsd_core.inference.backends.onnx.OnnxDetector`), so both
+run on the onnxruntime outputs (:class:`elsd_core.deploy.backends.onnx.OnnxDetector`), so both
 backends share one post-processing code path; docs/deployment.md gives the measurements
 behind this choice.
 

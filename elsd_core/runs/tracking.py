@@ -8,7 +8,7 @@ that misses one frame ends and its line gets a new id when it comes back; with
 against the last appearance of the tracks lost 1 to K frames before ``t-1`` (descriptors
 also within ``bridge_max_distance``), and resume their ids.
 
-    >>> from elsd_core.inference.tracking import track_lines
+    >>> from elsd_core.runs.tracking import track_lines
     >>> ids, links = track_lines([feats0, feats1, feats2], max_displacement=20, bridge=2)
 
 Tracks files (``elsd match --track``) hold, per video (docs/conventions.md): one group per
@@ -180,7 +180,7 @@ def write_tracks(path: str | Path, video_key: str, frame_keys: Sequence[str],
 def read_tracks(path: str | Path, video_key: str) -> dict[str, np.ndarray]:
     """``{frame key: (N,) int64 track_ids}`` of one video in a tracks file, by frame."""
     from elsd_core.io.h5 import open_results
-    from elsd_core.inference.video import frame_keys
+    from elsd_core.runs.video import frame_keys
 
     with open_results(path, "r") as f:
         if video_key not in f:
@@ -208,11 +208,11 @@ def track_video(features: str | Path, output: str | Path, video_key: str | None 
                 cross_check: bool = True, max_distance: float | None = None,
                 ratio: float | None = None, min_score: float | None = 0.6,
                 max_displacement: float | None = None, bridge: int = 0,
-                created_by: str = "elsd_core.inference.tracking") -> TrackSummary:
+                created_by: str = "elsd_core.runs.tracking") -> TrackSummary:
     """Track the lines of one video's frames in a features file into a tracks file.
 
     Reads the frames ``<video_key>/<frame>`` of ``features`` (``elsd detect VIDEO
-    --descriptors``, :func:`elsd_core.inference.video.run_video` with ``descriptors=True``),
+    --descriptors``, :func:`elsd_core.runs.video.run_video` with ``descriptors=True``),
     each with ``lines`` (N_t, 2, 2) and ``descriptors`` (N_t, D); tracks them
     (:func:`track_lines`) and writes (replaces) the video's tracks in ``output``
     (:func:`write_tracks`): ``track_ids`` (N_t,) per frame, and ``matches0`` (N_t,) /
@@ -235,7 +235,7 @@ def track_video(features: str | Path, output: str | Path, video_key: str | None 
     import time
 
     from elsd_core.inference.params import ParameterError
-    from elsd_core.inference.video import frame_keys, video_keys
+    from elsd_core.runs.video import frame_keys, video_keys
     from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
     from elsd_core.io.h5 import image_keys, open_results, read_features
 

@@ -18,7 +18,7 @@ SETTINGS = dict(input_size=64, threshold=0.0, max_lines=1000)  # every NMS peak:
 def onnx_path(tmp_path_factory):
     pytest.importorskip("onnx")
     pytest.importorskip("onnxruntime")
-    from elsd_core.inference.export import export_onnx
+    from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
 
     det = Detector("random:tiny", device="cpu", input_size=64)
@@ -37,7 +37,7 @@ def _pair_up(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def test_lines_scores_descriptors_match_torch(onnx_path):
-    from elsd_core.inference.backends.onnx import OnnxDetector
+    from elsd_core.deploy.backends.onnx import OnnxDetector
     from elsd_core.inference.detector import Detector
 
     tdet = Detector("random:tiny", device="cpu", **SETTINGS)
@@ -57,7 +57,7 @@ def test_lines_scores_descriptors_match_torch(onnx_path):
 
 
 def test_other_input_size_on_dynamic_export(onnx_path):
-    from elsd_core.inference.backends.onnx import OnnxDetector
+    from elsd_core.deploy.backends.onnx import OnnxDetector
     from elsd_core.inference.detector import Detector
 
     kw = {**SETTINGS, "input_size": 96}
@@ -156,7 +156,7 @@ def test_missing_onnxruntime_is_one_line(tmp_path, monkeypatch):
 
 
 def test_torch_threads_restores_the_thread_count():
-    from elsd_core.inference.backends.onnx import torch_threads
+    from elsd_core.deploy.backends.onnx import torch_threads
 
     before = torch.get_num_threads()
     with pytest.raises(KeyError):

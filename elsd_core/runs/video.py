@@ -5,7 +5,7 @@ index counting decoded frames from 0 in stream order; the video key is the file 
 a results file each frame is an image group nested under the video's group, so every
 reader of image groups works on videos too, and resuming skips frames already written.
 
-    >>> from elsd_core.inference.video import run_video
+    >>> from elsd_core.runs.video import run_video
     >>> run_video(detector, "clip.mp4", "out.h5", every=5)
 """
 from __future__ import annotations
@@ -150,7 +150,7 @@ def frame_items(video_key: str, path: str | Path, n_frames: int, every: int = 1)
 
 def frame_source(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS
                  ) -> Callable[[list[ImageItem]], Iterator[LoadedImage]]:
-    """A ``source`` for :func:`elsd_core.inference.pipeline.run_detection`: decodes the requested
+    """A ``source`` for :func:`elsd_core.runs.pipeline.run_detection`: decodes the requested
     frame items of one video in order; a frame that cannot be decoded gets ``error``."""
     from elsd_core.data.images import _fit
 
@@ -181,13 +181,13 @@ def run_video(detector, path: str | Path, output: str | Path, *, key: str | None
         detector: a Detector (or any backend with its interface).
         path: the video file; ``key`` its key (default: the file name).
         info: :func:`video_info` of it, if already known.
-        kwargs: passed to :func:`elsd_core.inference.pipeline.run_detection` (``batch_size``,
+        kwargs: passed to :func:`elsd_core.runs.pipeline.run_detection` (``batch_size``,
             ``descriptors``, ``overlay_dir``, hooks, ...; ``overwrite`` starts a new
             ``output``, dropping what it held, other videos' frames too).
     Returns:
-        the :class:`elsd_core.inference.pipeline.RunSummary`; frames already in ``output`` are skipped.
+        the :class:`elsd_core.runs.pipeline.RunSummary`; frames already in ``output`` are skipped.
     """
-    from elsd_core.inference.pipeline import run_detection
+    from elsd_core.runs.pipeline import run_detection
 
     info = info or video_info(path)
     key = key or Path(path).name

@@ -17,7 +17,7 @@ keeps its work queue and writer apart from ``main``):
   local loop or a Ray actor runs);
 - :class:`ResultsWriter`: the one writer (records, counts, overlays, progress hooks);
 - :func:`run_local` / :func:`run_detection`: the single-process loop;
-  :func:`elsd_core.inference.ray_engine.run_detection_ray` the Ray one.
+  :func:`elsd_core.runs.ray_engine.run_detection_ray` the Ray one.
 """
 from __future__ import annotations
 
@@ -519,7 +519,7 @@ def run_settings(detector, descriptors: bool, lines_from: str | Path | None = No
 @contextlib.contextmanager
 def open_run(detector, items: Sequence[ImageItem], output: str | Path, *, descriptors: bool = False,
              lines_from: str | Path | None = None, overlay_dir: str | Path | None = None,
-             overwrite: bool = False, created_by: str = "elsd_core.inference.pipeline",
+             overwrite: bool = False, created_by: str = "elsd_core.runs.pipeline",
              hooks: dict | None = None, queue_overlays: bool = True) -> Iterator[Run]:
     """Check and open a run's output and plan its work; closes what it opened on exit.
 
@@ -662,7 +662,7 @@ def run_detection(
     overlay_dir: str | Path | None = None,
     overwrite: bool = False,
     max_pixels: int | None = DEFAULT_MAX_PIXELS,
-    created_by: str = "elsd_core.inference.pipeline",
+    created_by: str = "elsd_core.runs.pipeline",
     on_start: Callable[[int], None] | None = None,
     on_image: Callable[[str, int], None] | None = None,
     on_error: Callable[[str, str], None] | None = None,
@@ -674,7 +674,7 @@ def run_detection(
     The steps: :func:`open_run` (check the output, plan the work), decode
     (:func:`elsd_core.data.images.iter_images` in threads, overlapping inference), then
     :func:`run_local` (:func:`work_batches` -> :func:`infer_batch` -> :class:`ResultsWriter`).
-    :func:`elsd_core.inference.ray_engine.run_detection_ray` runs the same steps on a Ray
+    :func:`elsd_core.runs.ray_engine.run_detection_ray` runs the same steps on a Ray
     cluster.
 
     Args:
@@ -702,7 +702,7 @@ def run_detection(
             ``failed``, and a later run with ``overlay_dir`` writes them.
         source: given the items to process, yields a LoadedImage for each, in order
             (default: :func:`iter_images` decoding files; video frames come from
-            :func:`elsd_core.inference.video.frame_source`).
+            :func:`elsd_core.runs.video.frame_source`).
     Returns:
         a :class:`RunSummary`.
     Raises:

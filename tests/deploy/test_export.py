@@ -19,7 +19,7 @@ def det():
 
 @pytest.fixture(scope="module")
 def exported(det, tmp_path_factory):
-    from elsd_core.inference.export import export_onnx
+    from elsd_core.deploy.export import export_onnx
 
     path = tmp_path_factory.mktemp("onnx") / "tiny.onnx"
     return export_onnx(det, path, dynamic=True)
@@ -27,7 +27,7 @@ def exported(det, tmp_path_factory):
 
 def test_export_metadata_and_check(det, exported):
     from elsd_core.model.config import to_dict
-    from elsd_core.inference.export import decode_state
+    from elsd_core.deploy.export import decode_state
 
     assert exported["path"].is_file()
     assert set(exported["check"]) == {"random", "synthetic", "random_64x96"}
@@ -61,20 +61,20 @@ def test_dynamic_export_takes_other_sizes(det, exported):
 
 
 def test_fixed_export_refuses_other_input_size(det, tmp_path):
-    from elsd_core.inference.backends.onnx import OnnxDetector, OnnxModelError
-    from elsd_core.inference.export import export_onnx
+    from elsd_core.deploy.backends.onnx import OnnxDetector, OnnxModelError
+    from elsd_core.deploy.export import export_onnx
 
     path = export_onnx(det, tmp_path / "fixed.onnx")["path"]
     assert OnnxDetector(path).config.input_size == 64
-    with pytest.raises(OnnxModelError, match="--dynamic"):
+    with pytest.raises(OnnxModelError, match="dynamic=True"):
         OnnxDetector(path, input_size=96)
 
 
 def test_keep_aspect_model_exports_dynamic_axes_and_matches_torch(tmp_path, rng):
     import dataclasses
 
-    from elsd_core.inference.backends.onnx import OnnxDetector
-    from elsd_core.inference.export import export_onnx
+    from elsd_core.deploy.backends.onnx import OnnxDetector
+    from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
 
     det = Detector("random:tiny", device="cpu", input_size=64, threshold=0.0, max_lines=50)
@@ -89,7 +89,7 @@ def test_keep_aspect_model_exports_dynamic_axes_and_matches_torch(tmp_path, rng)
 
 
 def test_check_beyond_tolerance_writes_nothing(det, tmp_path, monkeypatch):
-    import elsd_core.inference.export as ex
+    import elsd_core.deploy.export as ex
 
     real = ex.compare
 
@@ -107,7 +107,7 @@ def test_check_beyond_tolerance_writes_nothing(det, tmp_path, monkeypatch):
 def test_cli_export(tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
-    import elsd_core.inference.export as ex
+    import elsd_core.deploy.export as ex
     from elsd_cli.app import app
 
     out = tmp_path / "m.onnx"
@@ -130,7 +130,7 @@ def test_cli_export(tmp_path, monkeypatch):
 def test_dynamic_export_of_deformable_model(tmp_path):
     """The deformable convolution's grid scale follows the input size in the graph: the
     export's built-in check covers a non-square input of another size."""
-    from elsd_core.inference.export import export_onnx
+    from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
 
     det = Detector("random:lite", device="cpu", input_size=64)
@@ -141,7 +141,7 @@ def test_dynamic_export_of_deformable_model(tmp_path):
 
 @pytest.mark.slow
 def test_fixed_export_of_deformable_model(tmp_path):
-    from elsd_core.inference.export import export_onnx
+    from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
 
     det = Detector("random:lite", device="cpu", input_size=64)
@@ -154,10 +154,10 @@ def test_export_without_ncs_leaves_the_centerness_map_out(tmp_path, rng):
     centerness head; the export has no cen_logits output and still detects the same lines."""
     import dataclasses
 
-    from elsd_core.inference.backends.onnx import OnnxDetector
+    from elsd_core.deploy.backends.onnx import OnnxDetector
     from elsd_core.model.checkpoint import save_checkpoint
     from elsd_core.model.config import preset
-    from elsd_core.inference.export import export_onnx
+    from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
     from elsd_core.model.elsd import ELSD
 

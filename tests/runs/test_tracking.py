@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from elsd_core.inference.params import ParameterError
-from elsd_core.inference.tracking import TrackSummary, read_tracks, track_video
+from elsd_core.runs.tracking import TrackSummary, read_tracks, track_video
 from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
 from elsd_core.io.h5 import ResultsFile
 

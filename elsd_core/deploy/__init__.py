@@ -1,0 +1,2 @@
+"""Deployment: export of a model to ONNX, and the backends that run an exported model
+without PyTorch (onnxruntime)."""
