@@ -61,8 +61,9 @@ def check_lines_file(lines_from: Path | None) -> None:
 
 def engine_runner(engine: str, *, model, backend, device, input_size, threshold, max_lines, refine,
                   address, num_workers, threads_per_worker, gpus_per_worker):
-    """``(run, errors)``: the engine's ``run_detection(detector, items, output, **options)``
-    and the exceptions it reports on one line (exit 2)."""
+    """``(run, errors)``: the engine's ``run_detection(detector, items, output, options,
+    **engine_options)`` (``options``: a :class:`elsd_core.runs.pipeline.DetectionOptions`,
+    the same for every engine) and the exceptions it reports on one line (exit 2)."""
     from elsd_core.io.h5 import ResultsFileError
 
     if engine != "ray":
@@ -76,8 +77,8 @@ def engine_runner(engine: str, *, model, backend, device, input_size, threshold,
                         input_size=input_size, threshold=threshold, max_lines=max_lines,
                         refine=refine, threads=threads)
 
-    def run(detector, items, output, **kwargs):
-        return run_detection_ray(spec, items, output, detector=detector, address=address,
+    def run(detector, items, output, options, **kwargs):
+        return run_detection_ray(spec, items, output, options, detector=detector, address=address,
                                  num_workers=num_workers, threads_per_worker=threads,
                                  gpus_per_worker=gpus_per_worker, **kwargs)
 
@@ -142,6 +143,8 @@ def run_images(
     def on_overlay_error(key: str, reason: str) -> None:
         say(f"overlay of {key!r} not written: {reason}")
 
+    from elsd_core.runs.pipeline import DetectionOptions
+
     started = False
     try:
         with saved_on_interrupt("finished images", output, overwrite), progress:
@@ -150,13 +153,13 @@ def run_images(
                     load, items=items, output=output, overwrite=overwrite, overlay_dir=overlay_dir,
                     address=address, on_phase=on_phase)
                 check_descriptors(detector, descriptors)
-            summary = run_detection(
-                detector, items, output, batch_size=batch_size, workers=workers,
-                descriptors=descriptors, lines_from=lines_from, overlay_dir=overlay_dir,
-                overwrite=overwrite, created_by=f"elsd {command}",
-                on_start=on_start, on_image=on_image, on_error=on_error,
-                on_overlay_error=on_overlay_error, **({"on_phase": on_phase} if engine == "ray" else {}),
+            options = DetectionOptions(
+                batch_size=batch_size, workers=workers, descriptors=descriptors, lines_from=lines_from,
+                overlay_dir=overlay_dir, overwrite=overwrite, created_by=f"elsd {command}",
+                on_start=on_start, on_image=on_image, on_error=on_error, on_overlay_error=on_overlay_error,
             )
+            summary = run_detection(detector, items, output, options,
+                                    **({"on_phase": on_phase} if engine == "ray" else {}))
     except engine_errors as e:
         raise usage_error(str(e)) from None
     finally:

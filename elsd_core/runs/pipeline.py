@@ -517,21 +517,24 @@ def run_settings(detector, descriptors: bool, lines_from: str | Path | None = No
 
 
 @contextlib.contextmanager
-def open_run(detector, items: Sequence[ImageItem], output: str | Path, *, descriptors: bool = False,
-             lines_from: str | Path | None = None, overlay_dir: str | Path | None = None,
-             overwrite: bool = False, created_by: str = "elsd_core.runs.pipeline",
-             hooks: dict | None = None, queue_overlays: bool = True) -> Iterator[Run]:
+def open_run(detector, items: Sequence[ImageItem], output: str | Path, options: DetectionOptions | None = None,
+             *, queue_overlays: bool = True) -> Iterator[Run]:
     """Check and open a run's output and plan its work; closes what it opened on exit.
 
     The steps shared by every engine: the output checked to hold only results of these
-    settings (or started anew with ``overwrite``), images already in it skipped, images
-    without lines in the ``lines_from`` file failed, overlays missing for images in the
-    file planned. With ``queue_overlays`` the writer draws overlays (on a background
-    thread); without, the workers draw them (Ray).
+    settings (or started anew with ``options.overwrite``), images already in it skipped,
+    images without lines in the ``lines_from`` file failed, overlays missing for images
+    in the file planned. With ``queue_overlays`` the writer draws overlays (on a
+    background thread); without, the workers draw them (Ray). Of ``options``
+    (:class:`DetectionOptions`) it uses ``descriptors``, ``lines_from``, ``overlay_dir``,
+    ``overwrite``, ``created_by`` and the hooks.
 
     Raises:
         ResultsFileError: as :func:`run_detection`.
     """
+    options = options if options is not None else DetectionOptions()
+    descriptors, lines_from, overlay_dir = options.descriptors, options.lines_from, options.overlay_dir
+    overwrite, created_by, hooks = options.overwrite, options.created_by, options.hooks
     describe_only = lines_from is not None
     descriptors = descriptors or describe_only
     settings = run_settings(detector, descriptors, lines_from)
@@ -650,41 +653,15 @@ def shard(items: Sequence[ImageItem], k: int, n: int) -> list[ImageItem]:
     return ordered[(k - 1) * len(ordered) // n : k * len(ordered) // n]
 
 
-def run_detection(
-    detector,
-    items: Sequence[ImageItem],
-    output: str | Path,
-    *,
-    batch_size: int = 4,
-    workers: int = 2,
-    descriptors: bool = False,
-    lines_from: str | Path | None = None,
-    overlay_dir: str | Path | None = None,
-    overwrite: bool = False,
-    max_pixels: int | None = DEFAULT_MAX_PIXELS,
-    created_by: str = "elsd_core.runs.pipeline",
-    on_start: Callable[[int], None] | None = None,
-    on_image: Callable[[str, int], None] | None = None,
-    on_error: Callable[[str, str], None] | None = None,
-    on_overlay_error: Callable[[str, str], None] | None = None,
-    source: Callable[[list[ImageItem]], Iterable[LoadedImage]] | None = None,
-) -> RunSummary:
-    """Detect (and optionally describe) lines in ``items`` and write them to ``output``.
+@dataclass(frozen=True)
+class DetectionOptions:
+    """The options of a detection run, the same for every engine
+    (:func:`run_detection` here, :func:`elsd_core.runs.ray_engine.run_detection_ray` on a
+    Ray cluster): they write the same file.
 
-    The steps: :func:`open_run` (check the output, plan the work), decode
-    (:func:`elsd_core.data.images.iter_images` in threads, overlapping inference), then
-    :func:`run_local` (:func:`work_batches` -> :func:`infer_batch` -> :class:`ResultsWriter`).
-    :func:`elsd_core.runs.ray_engine.run_detection_ray` runs the same steps on a Ray
-    cluster.
-
-    Args:
-        detector: an :class:`elsd_core.inference.detector.Detector` (anything with ``detect_batch``,
-            ``detect``, ``describe``, ``name``, ``config``).
-        items: images to process (:func:`elsd_core.data.images.list_images`).
-        output: results ``.h5``; created, or added to (images already in it are skipped;
-            it must hold results of the same settings only).
-        overwrite: start a new file instead: everything in ``output`` is dropped first
-            (only once every check has passed), and every item is computed.
+    Attributes:
+        batch_size: images per network forward pass (Ray: per actor call and per write).
+        workers: image-decoding threads (0: decode in the calling thread; Ray: per actor).
         descriptors: also compute descriptors, shape (N, D) per image.
         lines_from: describe the lines stored in this results file instead of detecting
             (descriptors for each image's ``lines``, which is all a group needs: its
@@ -692,14 +669,77 @@ def run_detection(
         overlay_dir: write an overlay PNG per image there (:func:`overlay_name`): for each
             processed image, and for each image already in the file that has none yet
             (drawn from its stored lines, without the network).
+        overwrite: start a new file instead: everything in the output is dropped first
+            (only once every check has passed), and every item is computed.
         max_pixels: decode images above this many pixels at reduced resolution; lines are
             still written in original pixels.
+        created_by: recorded in the file's attributes.
         on_start(n), on_image(key, n_lines), on_error(key, reason): progress hooks; ``n``
             counts the images to decode (to process, or to draw an overlay of);
             ``n_lines`` is -1 for an image that failed (not decodable, or its inference failed).
         on_overlay_error(key, reason): an overlay not written (default: ``on_error`` with
             ``"overlay not written: ..."``); such images are in ``overlay_failed``, not
             ``failed``, and a later run with ``overlay_dir`` writes them.
+    """
+
+    batch_size: int = 4
+    workers: int = 2
+    descriptors: bool = False
+    lines_from: str | Path | None = None
+    overlay_dir: str | Path | None = None
+    overwrite: bool = False
+    max_pixels: int | None = DEFAULT_MAX_PIXELS
+    created_by: str = "elsd_core.runs.pipeline"
+    on_start: Callable[[int], None] | None = None
+    on_image: Callable[[str, int], None] | None = None
+    on_error: Callable[[str, str], None] | None = None
+    on_overlay_error: Callable[[str, str], None] | None = None
+
+    @classmethod
+    def of(cls, options: DetectionOptions | None = None, changes: dict | None = None) -> DetectionOptions:
+        """``options`` (default: every default) with the fields named in ``changes``
+        replaced (the keyword arguments of a run); TypeError for a name that is not a field."""
+        base = options if options is not None else cls()
+        if not changes:
+            return base
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise TypeError(f"unexpected keyword argument{'s' if len(unknown) > 1 else ''} "
+                            f"{', '.join(map(repr, unknown))}")
+        return dataclasses.replace(base, **changes)
+
+    @property
+    def hooks(self) -> dict:
+        """The hooks of the :class:`ResultsWriter`."""
+        return {"on_image": self.on_image, "on_error": self.on_error, "on_overlay_error": self.on_overlay_error}
+
+
+def run_detection(
+    detector,
+    items: Sequence[ImageItem],
+    output: str | Path,
+    options: DetectionOptions | None = None,
+    *,
+    source: Callable[[list[ImageItem]], Iterable[LoadedImage]] | None = None,
+    **kwargs,
+) -> RunSummary:
+    """Detect (and optionally describe) lines in ``items`` and write them to ``output``.
+
+    The steps: :func:`open_run` (check the output, plan the work), decode
+    (:func:`elsd_core.data.images.iter_images` in threads, overlapping inference), then
+    :func:`run_local` (:func:`work_batches` -> :func:`infer_batch` -> :class:`ResultsWriter`).
+    :func:`elsd_core.runs.ray_engine.run_detection_ray` runs the same steps on a Ray
+    cluster, with the same options.
+
+    Args:
+        detector: an :class:`elsd_core.inference.detector.Detector` (anything with ``detect_batch``,
+            ``detect``, ``describe``, ``name``, ``config``).
+        items: images to process (:func:`elsd_core.data.images.list_images`).
+        output: results ``.h5``; created, or added to (images already in it are skipped;
+            it must hold results of the same settings only).
+        options: a :class:`DetectionOptions` (default: its defaults); ``kwargs`` (its
+            fields: ``batch_size=8, descriptors=True, overwrite=True, on_image=...``)
+            replace some of them.
         source: given the items to process, yields a LoadedImage for each, in order
             (default: :func:`iter_images` decoding files; video frames come from
             :func:`elsd_core.runs.video.frame_source`).
@@ -709,17 +749,16 @@ def run_detection(
         ResultsFileError: ``output`` cannot be written, or holds results of other settings
             (another model, config or descriptors choice, or none recorded) and
             ``overwrite`` is False. Nothing is created or changed then.
+        TypeError: a keyword argument that is not an option.
     """
+    opts = DetectionOptions.of(options, kwargs)
     t_start = time.perf_counter()
-    hooks = {"on_image": on_image, "on_error": on_error, "on_overlay_error": on_overlay_error}
-    with open_run(detector, items, output, descriptors=descriptors, lines_from=lines_from,
-                  overlay_dir=overlay_dir, overwrite=overwrite, created_by=created_by,
-                  hooks=hooks) as run:
-        if on_start:
-            on_start(len(run.stream))
+    with open_run(detector, items, output, opts) as run:
+        if opts.on_start:
+            opts.on_start(len(run.stream))
         frames = (source(run.stream) if source is not None
-                  else iter_images(run.stream, workers=workers, max_pixels=max_pixels))
-        run_local(detector, run, frames, batch_size)
+                  else iter_images(run.stream, workers=opts.workers, max_pixels=opts.max_pixels))
+        run_local(detector, run, frames, opts.batch_size)
     summary = run.summary
     summary.seconds = time.perf_counter() - t_start
     summary.write_seconds = run.writer.results.write_seconds

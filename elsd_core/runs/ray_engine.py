@@ -42,16 +42,13 @@ from pathlib import Path
 
 import numpy as np
 
-from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageItem, iter_images
-from elsd_core.runs.pipeline import (
-    Outcome, Run, RunSummary, _reason, _to_decoded, draw_overlay, infer_batch, open_run, overlay_missing,
-    run_settings,
-)
-from elsd_core.io.h5 import (
-    ResultsFileError, image_keys, list_pairs, open_results,
-    read_file_attrs,
-)
+from elsd_core.data.images import ImageItem, iter_images
+from elsd_core.io.h5 import ResultsFileError, image_keys, list_pairs, open_results, read_file_attrs
 from elsd_core.io.settings import settings_diff
+from elsd_core.runs.pipeline import (
+    DetectionOptions, Outcome, Run, RunSummary, _reason, _to_decoded, draw_overlay, infer_batch, open_run,
+    overlay_missing, run_settings,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -386,27 +383,17 @@ def run_detection_ray(
     make_detector: Callable,
     items: Sequence[ImageItem],
     output: str | Path,
+    options: DetectionOptions | None = None,
     *,
     detector=None,
     address: str | None = None,
     num_workers: int | None = None,
     threads_per_worker: int = 1,
     gpus_per_worker: float | None = None,
-    batch_size: int = 4,
-    workers: int = 2,
-    descriptors: bool = False,
-    lines_from: str | Path | None = None,
-    overlay_dir: str | Path | None = None,
-    overwrite: bool = False,
-    max_pixels: int | None = DEFAULT_MAX_PIXELS,
-    created_by: str = "elsd_core.runs.pipeline",
     max_task_retries: int = MAX_TASK_RETRIES,
     num_cpus: int | None = None,
-    on_start: Callable[[int], None] | None = None,
-    on_image: Callable[[str, int], None] | None = None,
-    on_error: Callable[[str, str], None] | None = None,
-    on_overlay_error: Callable[[str, str], None] | None = None,
     on_phase: Callable[[str | None], None] | None = None,
+    **kwargs,
 ) -> RunSummary:
     """:func:`elsd_core.runs.pipeline.run_detection` on a Ray cluster: the same file,
     the same skipping, failures and hooks, with inference in Ray actors.
@@ -414,10 +401,10 @@ def run_detection_ray(
     Args:
         make_detector: a picklable callable that loads the detector (a :class:`DetectorSpec`);
             each actor calls it once.
-        items, output, batch_size, descriptors, lines_from, overlay_dir, overwrite,
-            max_pixels, created_by, on_*: as :func:`~elsd_core.runs.pipeline.run_detection`
-            (``batch_size``: images per actor call and per write; ``workers``: decoding
-            threads per actor).
+        items, output, options, kwargs: as :func:`~elsd_core.runs.pipeline.run_detection`
+            (a :class:`~elsd_core.runs.pipeline.DetectionOptions`, some of its fields
+            replaced by ``kwargs``; ``batch_size``: images per actor call and per write;
+            ``workers``: decoding threads per actor).
         detector: the driver's copy, for the run's settings (default: ``make_detector()``).
         address: the Ray cluster to use (``"auto"``, ``"ray://host:10001"``, ...); default:
             the Ray already initialized in this process, else a new local instance with
@@ -437,31 +424,31 @@ def run_detection_ray(
         ImportError: Ray is not installed (one-line hint).
         ResultsFileError: as ``run_detection`` (checked before Ray starts).
         RayEngineError: Ray cannot start, or its actors cannot load the model (one line).
+        TypeError: a keyword argument that is not an option.
     """
+    opts = DetectionOptions.of(options, kwargs)
     ray = import_ray()
     t_start = time.perf_counter()
     if detector is None:
         detector = make_detector()
-    hooks = {"on_image": on_image, "on_error": on_error, "on_overlay_error": on_overlay_error}
+    lines_from, overlay_dir = opts.lines_from, opts.overlay_dir
     # Ray first (a cluster that cannot be reached leaves no output file behind), unless the
     # run needs none: a finished file run again, or one that open_run will refuse.
     phases = _Phases(on_phase)
     started = False
-    if _needs_ray(items, output, overwrite, overlay_dir, run_settings(detector, descriptors, lines_from)):
+    if _needs_ray(items, output, opts.overwrite, overlay_dir, run_settings(detector, opts.descriptors, lines_from)):
         started = _connect(ray, address, num_cpus, phases)
     try:
-        with open_run(detector, items, output, descriptors=descriptors, lines_from=lines_from,
-                      overlay_dir=overlay_dir, overwrite=overwrite, created_by=created_by,
-                      hooks=hooks, queue_overlays=False) as run:
-            if on_start:
-                on_start(len(run.stream))
+        with open_run(detector, items, output, opts, queue_overlays=False) as run:
+            if opts.on_start:
+                opts.on_start(len(run.stream))
             if run.stream:
                 if not ray.is_initialized():
                     started = _connect(ray, address, num_cpus, phases)
                 _run_on_ray(ray, make_detector, run, num_workers=num_workers, threads=threads_per_worker,
-                            gpus=gpus_per_worker, batch_size=max(1, batch_size),
-                            decode_threads=max(0, workers), lines_from=lines_from, overlay_dir=overlay_dir,
-                            max_pixels=max_pixels, max_task_retries=max_task_retries, phases=phases)
+                            gpus=gpus_per_worker, batch_size=max(1, opts.batch_size),
+                            decode_threads=max(0, opts.workers), lines_from=lines_from, overlay_dir=overlay_dir,
+                            max_pixels=opts.max_pixels, max_task_retries=max_task_retries, phases=phases)
     finally:
         phases.done()
         if started:

@@ -181,20 +181,21 @@ def run_video(detector, path: str | Path, output: str | Path, *, key: str | None
         detector: a Detector (or any backend with its interface).
         path: the video file; ``key`` its key (default: the file name).
         info: :func:`video_info` of it, if already known.
-        kwargs: passed to :func:`elsd_core.runs.pipeline.run_detection` (``batch_size``,
-            ``descriptors``, ``overlay_dir``, hooks, ...; ``overwrite`` starts a new
-            ``output``, dropping what it held, other videos' frames too).
+        kwargs: the options of :func:`elsd_core.runs.pipeline.run_detection`
+            (``options``, a :class:`~elsd_core.runs.pipeline.DetectionOptions`, and its
+            fields: ``batch_size``, ``descriptors``, ``overlay_dir``, hooks, ...;
+            ``overwrite`` starts a new ``output``, dropping what it held, other videos'
+            frames too).
     Returns:
         the :class:`elsd_core.runs.pipeline.RunSummary`; frames already in ``output`` are skipped.
     """
-    from elsd_core.runs.pipeline import run_detection
+    from elsd_core.runs.pipeline import DetectionOptions, run_detection
 
     info = info or video_info(path)
     key = key or Path(path).name
     items = frame_items(key, path, info.frames, every)
-    max_pixels = kwargs.pop("max_pixels", DEFAULT_MAX_PIXELS)
-    return run_detection(detector, items, output, source=frame_source(path, max_pixels),
-                         max_pixels=max_pixels, **kwargs)
+    opts = DetectionOptions.of(kwargs.pop("options", None), kwargs)
+    return run_detection(detector, items, output, opts, source=frame_source(path, opts.max_pixels))
 
 
 # The file name suffixes :func:`video_writer` writes (mp4v for the first three, MJPG for .avi).
