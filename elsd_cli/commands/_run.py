@@ -6,9 +6,9 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_overlay_dir, load_detector,
-    dropped_report, make_progress, note_first_compilation, out_console, parse_shard,
-    resolve_backend, say, sigterm_as_interrupt, usage_error,
+    EXIT_SOME_FAILED, check_output, check_overlay_dir, dropped_report, list_input_images, load_detector,
+    make_progress, note_first_compilation, out_console, parse_shard, resolve_backend, saved_on_interrupt, say,
+    usage_error,
 )
 from elsd_cli.errors import fail
 
@@ -27,7 +27,7 @@ def check_engine(engine: str, address, num_workers, threads_per_worker, gpus_per
         if given:
             raise usage_error(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for --engine ray")
         return
-    from elsd_core.inference.ray_engine import import_ray
+    from elsd_core.runs.ray_engine import import_ray
 
     try:
         import_ray()
@@ -37,17 +37,9 @@ def check_engine(engine: str, address, num_workers, threads_per_worker, gpus_per
 
 def list_items(inputs: list[str], recursive: bool, shard: tuple[int, int] | None):
     """The images of ``inputs`` (only shard K of N with ``shard=(K, N)``), or a usage error."""
-    from elsd_core.data.images import InputError, has_subfolders, list_images
-
-    try:
-        items = list_images(inputs, recursive=recursive)
-    except InputError as e:
-        raise usage_error(str(e)) from None
-    if not items:
-        hint = " (use --recursive for sub-folders)" if not recursive and has_subfolders(inputs) else ""
-        raise usage_error(f"no images found in {', '.join(map(repr, inputs))}{hint}")
+    items = list_input_images(inputs, recursive)
     if shard is not None:
-        from elsd_core.inference.pipeline import shard as take_shard
+        from elsd_core.runs.pipeline import shard as take_shard
 
         items = take_shard(items, *shard)
     return items
@@ -69,23 +61,24 @@ def check_lines_file(lines_from: Path | None) -> None:
 
 def engine_runner(engine: str, *, model, backend, device, input_size, threshold, max_lines, refine,
                   address, num_workers, threads_per_worker, gpus_per_worker):
-    """``(run, errors)``: the engine's ``run_detection(detector, items, output, **options)``
-    and the exceptions it reports on one line (exit 2)."""
+    """``(run, errors)``: the engine's ``run_detection(detector, items, output, options,
+    **engine_options)`` (``options``: a :class:`elsd_core.runs.pipeline.DetectionOptions`,
+    the same for every engine) and the exceptions it reports on one line (exit 2)."""
     from elsd_core.io.h5 import ResultsFileError
 
     if engine != "ray":
-        from elsd_core.inference.pipeline import run_detection
+        from elsd_core.runs.pipeline import run_detection
 
         return run_detection, (ResultsFileError,)
-    from elsd_core.inference.ray_engine import DetectorSpec, RayEngineError, run_detection_ray
+    from elsd_core.runs.ray_engine import DetectorSpec, RayEngineError, run_detection_ray
 
     threads = threads_per_worker or 1
     spec = DetectorSpec(model=str(model), backend=resolve_backend(model, backend), device=device,
                         input_size=input_size, threshold=threshold, max_lines=max_lines,
                         refine=refine, threads=threads)
 
-    def run(detector, items, output, **kwargs):
-        return run_detection_ray(spec, items, output, detector=detector, address=address,
+    def run(detector, items, output, options, **kwargs):
+        return run_detection_ray(spec, items, output, options, detector=detector, address=address,
                                  num_workers=num_workers, threads_per_worker=threads,
                                  gpus_per_worker=gpus_per_worker, **kwargs)
 
@@ -101,8 +94,8 @@ def run_images(
     threads_per_worker: int | None = None, gpus_per_worker: float | None = None,
 ) -> None:
     """List images, check every option, load the model, then (only then: bad usage leaves
-    nothing behind) run :func:`elsd_core.inference.pipeline.run_detection` (or, with
-    ``engine="ray"``, :func:`elsd_core.inference.ray_engine.run_detection_ray`), report."""
+    nothing behind) run :func:`elsd_core.runs.pipeline.run_detection` (or, with
+    ``engine="ray"``, :func:`elsd_core.runs.ray_engine.run_detection_ray`), report."""
     part = parse_shard(shard)
     check_engine(engine, address, num_workers, threads_per_worker, gpus_per_worker)
     items = list_items(inputs, recursive, part)
@@ -150,27 +143,25 @@ def run_images(
     def on_overlay_error(key: str, reason: str) -> None:
         say(f"overlay of {key!r} not written: {reason}")
 
+    from elsd_core.runs.pipeline import DetectionOptions
+
     started = False
     try:
-        with sigterm_as_interrupt(), progress:
+        with saved_on_interrupt("finished images", output, overwrite), progress:
             if detector is None:  # --engine ray
                 detector, started = load_while_ray_starts(
                     load, items=items, output=output, overwrite=overwrite, overlay_dir=overlay_dir,
                     address=address, on_phase=on_phase)
                 check_descriptors(detector, descriptors)
-            summary = run_detection(
-                detector, items, output, batch_size=batch_size, workers=workers,
-                descriptors=descriptors, lines_from=lines_from, overlay_dir=overlay_dir,
-                overwrite=overwrite, created_by=f"elsd {command}",
-                on_start=on_start, on_image=on_image, on_error=on_error,
-                on_overlay_error=on_overlay_error, **({"on_phase": on_phase} if engine == "ray" else {}),
+            options = DetectionOptions(
+                batch_size=batch_size, workers=workers, descriptors=descriptors, lines_from=lines_from,
+                overlay_dir=overlay_dir, overwrite=overwrite, created_by=f"elsd {command}",
+                on_start=on_start, on_image=on_image, on_error=on_error, on_overlay_error=on_overlay_error,
             )
+            summary = run_detection(detector, items, output, options,
+                                    **({"on_phase": on_phase} if engine == "ray" else {}))
     except engine_errors as e:
         raise usage_error(str(e)) from None
-    except KeyboardInterrupt:
-        say(f"interrupted: finished images are saved in {str(output)!r}; "
-            f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
-        raise typer.Exit(EXIT_INTERRUPTED) from None
     finally:
         if started:
             import ray
@@ -201,11 +192,11 @@ def check_model_name(model: str, backend: str) -> None:
 
 def load_while_ray_starts(load: dict, *, items, output, overwrite, overlay_dir, address, on_phase):
     """--engine ray: the driver's copy of the model loaded on a thread while Ray starts (or
-    is reached) here (:func:`elsd_core.inference.ray_engine.start_ray_while`);
+    is reached) here (:func:`elsd_core.runs.ray_engine.start_ray_while`);
     ``(detector, started)``. The driver's copy only checks the model and gives the run's
     settings: on the CPU (the driver needs no GPU; the actors use --device)."""
     from elsd_cli.errors import DeferredExit
-    from elsd_core.inference.ray_engine import RayEngineError, start_ray_while
+    from elsd_core.runs.ray_engine import RayEngineError, start_ray_while
 
     def load_model():
         return load_detector(**{**load, "device": "cpu"}, note=False)

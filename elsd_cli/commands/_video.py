@@ -6,14 +6,14 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, EXIT_SOME_FAILED, check_output, check_output_file, check_overlay_dir, load_detector,
-    make_progress, out_console, say, sigterm_as_interrupt, usage_error,
+    EXIT_SOME_FAILED, check_output, check_output_file, check_overlay_dir, load_detector, make_progress,
+    out_console, saved_on_interrupt, say, usage_error,
 )
 
 
 def _check_outputs(output: Path, overlay_dir: Path | None, overlay_video: Path | None) -> None:
     """A usage error (exit 2) unless every output path can be written."""
-    from elsd_core.inference.video import VIDEO_SUFFIXES
+    from elsd_core.runs.video import VIDEO_SUFFIXES
 
     check_output(output)
     if overlay_dir is not None:
@@ -28,10 +28,10 @@ def run_videos(
     overlay_dir: Path | None, overlay_video: Path | None, overwrite: bool, every: int,
     refine: bool | None = None,
 ) -> None:
-    """Check the videos, load the model, run :func:`elsd_core.inference.video.run_video` on each,
+    """Check the videos, load the model, run :func:`elsd_core.runs.video.run_video` on each,
     write the overlay video, report."""
     from elsd_core.io.h5 import ResultsFileError
-    from elsd_core.inference.video import VideoError, run_video, video_info, write_overlay_video
+    from elsd_core.runs.video import VideoError, run_video, video_info, write_overlay_video
 
     keys = [Path(v).name for v in videos]
     if len(set(keys)) != len(keys):
@@ -53,7 +53,7 @@ def run_videos(
     totals = {"processed": 0, "skipped": 0, "failed": 0, "lines": 0, "seconds": 0.0,
               "overlays": 0, "overlays_from_file": 0, "overlay_failed": 0}
     try:
-        with sigterm_as_interrupt(), progress:
+        with saved_on_interrupt("finished frames", output, overwrite), progress:
             for i, (path, key, info) in enumerate(zip(videos, keys, infos)):
                 task = progress.add_task(key, total=None)
                 summary = run_video(
@@ -73,10 +73,6 @@ def run_videos(
                 totals["overlay_failed"] += len(summary.overlay_failed)
     except ResultsFileError as e:
         raise usage_error(str(e)) from None
-    except KeyboardInterrupt:
-        say(f"interrupted: finished frames are saved in {str(output)!r}; "
-            f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
-        raise typer.Exit(EXIT_INTERRUPTED) from None
 
     con = out_console()
     t = totals

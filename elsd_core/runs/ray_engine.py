@@ -1,18 +1,18 @@
 """``elsd detect`` / ``elsd describe`` on a Ray cluster (``--engine ray``).
 
 Ray Data's batch-inference pattern, with the single-machine steps of
-:mod:`elsd_core.inference.pipeline` around it:
+:mod:`elsd_core.runs.pipeline` around it:
 
-1. :func:`~elsd_core.inference.pipeline.open_run` on the driver: the output checked and
+1. :func:`~elsd_core.runs.pipeline.open_run` on the driver: the output checked and
    opened, images already in it skipped (resume), the work planned;
 2. the images left become a Ray dataset of ``(key, path)`` rows, one block per batch;
 3. ``map_batches`` runs :class:`_Worker`, a stateful callable class: each actor loads one
    detector once (torch or onnxruntime, ``threads_per_worker`` CPU threads, ``gpus_per_worker``
    GPUs), then reads and decodes its batches (in parallel across actors) and runs
-   :func:`~elsd_core.inference.pipeline.infer_batch` on them (overlays, if asked, are drawn
+   :func:`~elsd_core.runs.pipeline.infer_batch` on them (overlays, if asked, are drawn
    by the actor too);
 4. the driver streams the outcome rows, in whatever order they come, into the one
-   :class:`~elsd_core.inference.pipeline.ResultsWriter`, so the file is the same as a
+   :class:`~elsd_core.runs.pipeline.ResultsWriter`, so the file is the same as a
    single-process run's (same groups, attributes and ``elsd info``), and complete after
    every batch.
 
@@ -42,20 +42,17 @@ from pathlib import Path
 
 import numpy as np
 
-from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageItem, iter_images
-from elsd_core.inference.pipeline import (
-    Outcome, Run, RunSummary, _reason, _to_decoded, draw_overlay, infer_batch, open_run, overlay_missing,
-    run_settings,
-)
-from elsd_core.io.h5 import (
-    ResultsFileError, image_keys as h5_list_images, list_pairs as h5_list_pairs, open_results,
-    read_file_attrs,
-)
+from elsd_core.data.images import ImageItem, iter_images
+from elsd_core.io.h5 import ResultsFileError, image_keys, list_pairs, open_results, read_file_attrs
 from elsd_core.io.settings import settings_diff
+from elsd_core.runs.pipeline import (
+    DetectionOptions, Outcome, Run, RunSummary, _reason, _to_decoded, draw_overlay, infer_batch, open_run,
+    overlay_missing, run_settings,
+)
 
 logger = logging.getLogger(__name__)
 
-INSTALL_HINT = "--engine ray needs Ray: pip install 'elsd[ray]'"
+INSTALL_HINT = "the Ray engine needs Ray: pip install 'elsd[ray]'"
 
 MAX_TASK_RETRIES = 2
 """How many times a batch whose worker died is rerun (on a restarted actor) before its
@@ -81,7 +78,7 @@ class DetectorSpec:
     """How to load a detector: what each Ray actor loads its own from (picklable).
 
     Calling the spec loads the detector: a :class:`elsd_core.inference.detector.Detector`,
-    or an :class:`elsd_core.inference.backends.onnx.OnnxDetector` for ``backend="onnxruntime"``
+    or an :class:`elsd_core.deploy.backends.onnx.OnnxDetector` for ``backend="onnxruntime"``
     (``model`` then an ``.onnx`` file). ``threads``: the CPU threads it uses.
     """
 
@@ -99,7 +96,7 @@ class DetectorSpec:
 
         import_torch().set_num_threads(max(1, self.threads))
         if self.backend == "onnxruntime":
-            from elsd_core.inference.backends.onnx import OnnxDetector
+            from elsd_core.deploy.backends.onnx import OnnxDetector
 
             return OnnxDetector(self.model, input_size=self.input_size, threshold=self.threshold,
                                 max_lines=self.max_lines, threads=self.threads, refine=self.refine)
@@ -386,38 +383,28 @@ def run_detection_ray(
     make_detector: Callable,
     items: Sequence[ImageItem],
     output: str | Path,
+    options: DetectionOptions | None = None,
     *,
     detector=None,
     address: str | None = None,
     num_workers: int | None = None,
     threads_per_worker: int = 1,
     gpus_per_worker: float | None = None,
-    batch_size: int = 4,
-    workers: int = 2,
-    descriptors: bool = False,
-    lines_from: str | Path | None = None,
-    overlay_dir: str | Path | None = None,
-    overwrite: bool = False,
-    max_pixels: int | None = DEFAULT_MAX_PIXELS,
-    created_by: str = "elsd_core.inference.pipeline",
     max_task_retries: int = MAX_TASK_RETRIES,
     num_cpus: int | None = None,
-    on_start: Callable[[int], None] | None = None,
-    on_image: Callable[[str, int], None] | None = None,
-    on_error: Callable[[str, str], None] | None = None,
-    on_overlay_error: Callable[[str, str], None] | None = None,
     on_phase: Callable[[str | None], None] | None = None,
+    **kwargs,
 ) -> RunSummary:
-    """:func:`elsd_core.inference.pipeline.run_detection` on a Ray cluster: the same file,
+    """:func:`elsd_core.runs.pipeline.run_detection` on a Ray cluster: the same file,
     the same skipping, failures and hooks, with inference in Ray actors.
 
     Args:
         make_detector: a picklable callable that loads the detector (a :class:`DetectorSpec`);
             each actor calls it once.
-        items, output, batch_size, descriptors, lines_from, overlay_dir, overwrite,
-            max_pixels, created_by, on_*: as :func:`~elsd_core.inference.pipeline.run_detection`
-            (``batch_size``: images per actor call and per write; ``workers``: decoding
-            threads per actor).
+        items, output, options, kwargs: as :func:`~elsd_core.runs.pipeline.run_detection`
+            (a :class:`~elsd_core.runs.pipeline.DetectionOptions`, some of its fields
+            replaced by ``kwargs``; ``batch_size``: images per actor call and per write;
+            ``workers``: decoding threads per actor).
         detector: the driver's copy, for the run's settings (default: ``make_detector()``).
         address: the Ray cluster to use (``"auto"``, ``"ray://host:10001"``, ...); default:
             the Ray already initialized in this process, else a new local instance with
@@ -431,37 +418,37 @@ def run_detection_ray(
             actors loading the model"``; ``None`` when the first results come. Each phase
             is logged (INFO) with the seconds it took.
     Returns:
-        a :class:`~elsd_core.inference.pipeline.RunSummary`; images of a batch lost after
+        a :class:`~elsd_core.runs.pipeline.RunSummary`; images of a batch lost after
         its reruns are in ``failed`` (a re-run computes them).
     Raises:
         ImportError: Ray is not installed (one-line hint).
         ResultsFileError: as ``run_detection`` (checked before Ray starts).
         RayEngineError: Ray cannot start, or its actors cannot load the model (one line).
+        TypeError: a keyword argument that is not an option.
     """
+    opts = DetectionOptions.of(options, kwargs)
     ray = import_ray()
     t_start = time.perf_counter()
     if detector is None:
         detector = make_detector()
-    hooks = {"on_image": on_image, "on_error": on_error, "on_overlay_error": on_overlay_error}
+    lines_from, overlay_dir = opts.lines_from, opts.overlay_dir
     # Ray first (a cluster that cannot be reached leaves no output file behind), unless the
     # run needs none: a finished file run again, or one that open_run will refuse.
     phases = _Phases(on_phase)
     started = False
-    if _needs_ray(items, output, overwrite, overlay_dir, run_settings(detector, descriptors, lines_from)):
+    if _needs_ray(items, output, opts.overwrite, overlay_dir, run_settings(detector, opts.descriptors, lines_from)):
         started = _connect(ray, address, num_cpus, phases)
     try:
-        with open_run(detector, items, output, descriptors=descriptors, lines_from=lines_from,
-                      overlay_dir=overlay_dir, overwrite=overwrite, created_by=created_by,
-                      hooks=hooks, queue_overlays=False) as run:
-            if on_start:
-                on_start(len(run.stream))
+        with open_run(detector, items, output, opts, queue_overlays=False) as run:
+            if opts.on_start:
+                opts.on_start(len(run.stream))
             if run.stream:
                 if not ray.is_initialized():
                     started = _connect(ray, address, num_cpus, phases)
                 _run_on_ray(ray, make_detector, run, num_workers=num_workers, threads=threads_per_worker,
-                            gpus=gpus_per_worker, batch_size=max(1, batch_size),
-                            decode_threads=max(0, workers), lines_from=lines_from, overlay_dir=overlay_dir,
-                            max_pixels=max_pixels, max_task_retries=max_task_retries, phases=phases)
+                            gpus=gpus_per_worker, batch_size=max(1, opts.batch_size),
+                            decode_threads=max(0, opts.workers), lines_from=lines_from, overlay_dir=overlay_dir,
+                            max_pixels=opts.max_pixels, max_task_retries=max_task_retries, phases=phases)
     finally:
         phases.done()
         if started:
@@ -555,9 +542,9 @@ def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir,
         return True
     try:
         with open_results(output, "r") as f:
-            keys = set(h5_list_images(f))
+            keys = set(image_keys(f))
             old = read_file_attrs(f).get("settings")
-            has_pairs = bool(h5_list_pairs(f))
+            has_pairs = bool(list_pairs(f))
     except (ResultsFileError, OSError, RuntimeError, KeyError, ValueError):
         return True  # open_run says what is wrong (or recovers a damaged file)
     if has_pairs or (settings is not None and keys and old != settings):
