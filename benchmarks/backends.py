@@ -17,6 +17,7 @@ batch 1, on decoded 512x512 synthetic images, medians over ``--n`` runs:
 
 Decoding runs with threshold 0 and top-K 1000, the slowest case.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,7 +28,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import median_ms  # noqa: E402
+from _timing import median_ms
 
 
 def main() -> None:
@@ -40,25 +41,28 @@ def main() -> None:
     import onnxruntime
     import torch
 
-    from elsd_core.deploy.backends.onnx import OnnxDetector
     from elsd_core.data.synthetic.dataset import generate
+    from elsd_core.deploy.backends.onnx import OnnxDetector
     from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
 
     torch.set_num_threads(args.threads)
     images = [generate(f, 512, s)["image"] for s, f in enumerate(["room", "corridor", "facade"])]
-    print(f"torch {torch.__version__}, onnxruntime {onnxruntime.__version__}, "
-          f"{args.threads} thread(s), batch 1, 512x512 synthetic images, median of {args.n}")
-    print(f"{'preset':7s} {'input':>5s} {'backend':12s} {'net ms':>7s} {'net-desc':>8s} "
-          f"{'decode':>7s} {'pool':>6s} {'detect ms':>9s}")
+    print(
+        f"torch {torch.__version__}, onnxruntime {onnxruntime.__version__}, "
+        f"{args.threads} thread(s), batch 1, 512x512 synthetic images, median of {args.n}"
+    )
+    print(
+        f"{'preset':7s} {'input':>5s} {'backend':12s} {'net ms':>7s} {'net-desc':>8s} "
+        f"{'decode':>7s} {'pool':>6s} {'detect ms':>9s}"
+    )
     tmp = Path(tempfile.mkdtemp())
     for name in args.presets.split(","):
         tdet = Detector.random(name, device="cpu", threshold=0.0, max_lines=1000)
         t0 = time.perf_counter()
         export_onnx(tdet, tmp / f"{name}.onnx")
         t_export = time.perf_counter() - t0
-        odet = OnnxDetector(tmp / f"{name}.onnx", threshold=0.0, max_lines=1000,
-                            threads=args.threads)
+        odet = OnnxDetector(tmp / f"{name}.onnx", threshold=0.0, max_lines=1000, threads=args.threads)
         for label, det in (("torch", tdet), ("onnxruntime", odet)):
             x, _ = det._prepare(images[:1])
             it = iter(range(10**9))
@@ -76,8 +80,10 @@ def main() -> None:
                 lines = [dec["lines"][0][dec["valid"][0]]]
                 pool = median_ms(lambda: det.net.describe(maps["desc_map"], lines), args.n)
             detect = median_ms(lambda: det.detect_batch([pick()], descriptors=True), args.n)
-            print(f"{name:7s} {det.config.input_size:5d} {label:12s} {net:7.1f} {net_nodesc:8.1f} "
-                  f"{dec_ms:7.2f} {pool:6.2f} {detect:9.1f}   ({len(lines[0])} lines)")
+            print(
+                f"{name:7s} {det.config.input_size:5d} {label:12s} {net:7.1f} {net_nodesc:8.1f} "
+                f"{dec_ms:7.2f} {pool:6.2f} {detect:9.1f}   ({len(lines[0])} lines)"
+            )
         print(f"{name:7s} export + check: {t_export:.1f} s")
 
 

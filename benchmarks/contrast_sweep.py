@@ -13,6 +13,7 @@ bootstrap spread of sAP^10 over the images (``real_images.accuracy_rows``).
         --select-wireframe data/synth-select --report-wireframe data/synth-interiors \\
         --report-wireframe data/teacher-photos-test --json benchmarks/results/contrast.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,8 +54,9 @@ def sets(york: list[str], wireframe: list[str]):
     """(name, samples, dataset kind) of each folder."""
     from elsd_core.data.registry import load_dataset
 
-    return ([(r, load_dataset("york", r), "york") for r in york]
-            + [(r, load_dataset("wireframe", r, "test"), "wireframe") for r in wireframe])
+    return [(r, load_dataset("york", r), "york") for r in york] + [
+        (r, load_dataset("wireframe", r, "test"), "wireframe") for r in wireframe
+    ]
 
 
 def select(model: str, factors: list[float], data) -> tuple[float, list[dict]]:
@@ -63,8 +65,7 @@ def select(model: str, factors: list[float], data) -> tuple[float, list[dict]]:
 
     rows = []
     for name, samples, kind in data:
-        for row in accuracy_rows(samples, [method(model, f) for f in factors], kind,
-                                 bootstrap=0):
+        for row in accuracy_rows(samples, [method(model, f) for f in factors], kind, bootstrap=0):
             rows.append({"data": name, **row})
     by = {f: [r["sAP10"] for r in rows if r["method"].endswith(f"={f:g}")] for f in factors}
     base = np.asarray(by[0.0])
@@ -75,9 +76,13 @@ def select(model: str, factors: list[float], data) -> tuple[float, list[dict]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", default="default")
-    ap.add_argument("--factor", action="append", type=float, default=None,
-                    help="gradient_contrast values to try (repeatable; 0, the fixed tests, "
-                         "always competes)")
+    ap.add_argument(
+        "--factor",
+        action="append",
+        type=float,
+        default=None,
+        help="gradient_contrast values to try (repeatable; 0, the fixed tests, always competes)",
+    )
     ap.add_argument("--select-york", action="append", default=[])
     ap.add_argument("--select-wireframe", action="append", default=[])
     ap.add_argument("--report-york", action="append", default=[])
@@ -86,24 +91,30 @@ def main() -> None:
     args = ap.parse_args()
 
     import torch
+    from real_images import accuracy_rows, print_table
 
     from elsd_core.peers.classical import make_baseline
-    from real_images import accuracy_rows, print_table
 
     torch.set_num_threads(2)
     factors = sorted({0.0, *(args.factor or [0.5, 0.75, 1.0, 1.5, 2.0])})
-    chosen, selection = select(args.model, factors,
-                               sets(args.select_york, args.select_wireframe))
+    chosen, selection = select(args.model, factors, sets(args.select_york, args.select_wireframe))
     print_table(f"selection (chosen: gradient_contrast={chosen:g})", selection)
-    methods = [method(args.model, 0.0), method(args.model, chosen),
-               *[(b, make_baseline(b)) for b in ("lsd", "fld")]]
-    report = [{"data": name, **row}
-              for name, samples, kind in sets(args.report_york, args.report_wireframe)
-              for row in accuracy_rows(samples, methods, kind)]
+    methods = [method(args.model, 0.0), method(args.model, chosen), *[(b, make_baseline(b)) for b in ("lsd", "fld")]]
+    report = [
+        {"data": name, **row}
+        for name, samples, kind in sets(args.report_york, args.report_wireframe)
+        for row in accuracy_rows(samples, methods, kind)
+    ]
     print_table("held-out report", report)
     if args.json:
-        out = {"date": time.strftime("%Y-%m-%d %H:%M"), "model": args.model,
-               "factors": factors, "chosen": chosen, "selection": selection, "report": report}
+        out = {
+            "date": time.strftime("%Y-%m-%d %H:%M"),
+            "model": args.model,
+            "factors": factors,
+            "chosen": chosen,
+            "selection": selection,
+            "report": report,
+        }
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
 
 

@@ -12,6 +12,7 @@ coordinates. Untrained weights: speed does not depend on them, except through th
 lines above threshold, so decoding runs with threshold 0 and the full top-K (the slowest
 case).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import median_ms  # noqa: E402
+from _timing import median_ms
 
 
 def main() -> None:
@@ -32,22 +33,25 @@ def main() -> None:
     import cv2
     import torch
 
-    from elsd_core.model.config import preset
     from elsd_core.data.synthetic.dataset import generate
     from elsd_core.inference.detector import Detector
+    from elsd_core.model.config import preset
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    images = [generate(f, 512, seed)["image"] for seed, f in
-              enumerate(["room", "corridor", "facade", "street", "stairs"] * 4)][: max(args.n, 1)]
+    images = [
+        generate(f, 512, seed)["image"] for seed, f in enumerate(["room", "corridor", "facade", "street", "stairs"] * 4)
+    ][: max(args.n, 1)]
     grays = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
     it = iter(range(10**9))
 
     def pick(seq):
         return seq[next(it) % len(seq)]
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, cv2 {cv2.__version__} "
-          f"({cv2.getNumThreads()} threads), batch 1, 512x512 synthetic images")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, cv2 {cv2.__version__} "
+        f"({cv2.getNumThreads()} threads), batch 1, 512x512 synthetic images"
+    )
     print(f"{'method':10s} {'input':>6s} {'heads':>6s} {'network ms':>11s} {'detect ms':>10s}")
     for name in args.presets.split(","):
         cfg = preset(name)
@@ -56,8 +60,9 @@ def main() -> None:
         x = torch.rand(1, 3, s, s).contiguous(memory_format=torch.channels_last)
         n = args.n if name == "tiny" else max(3, args.n // 3)
         with torch.inference_mode():
-            net_ms = median_ms(lambda: det.forward_maps(
-                x, descriptors=False, dense_regression=not det.regression_at_peaks()), n)
+            net_ms = median_ms(
+                lambda: det.forward_maps(x, descriptors=False, dense_regression=not det.regression_at_peaks()), n
+            )
         det_ms = median_ms(lambda: det.detect(pick(images)), n)
         print(f"{name:10s} {s:6d} {cfg.head_size:6d} {net_ms:11.1f} {det_ms:10.1f}")
     lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_ADV)

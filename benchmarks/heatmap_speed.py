@@ -8,6 +8,7 @@ Images are decoded before the detection clock starts; the detection time covers 
 method calls. Both AP^H computations start from the same capped predictions and the same
 threshold list, so their counts, hence AP^H / F^H, must be identical.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,8 +47,8 @@ def main() -> None:
     ap.add_argument("--skip-old", action="store_true", help="do not run the old matching")
     args = ap.parse_args()
 
-    from elsd_core.peers.classical import make_baseline
     from elsd_core.data.registry import load_dataset
+    from elsd_core.peers.classical import make_baseline
 
     samples = load_dataset("york", args.root)[: args.limit]
     images = [s.load_image() for s in samples]
@@ -72,8 +73,7 @@ def main() -> None:
         rows.append(("AP^H old (max flow per threshold)", t_old, old["APH"], old["FH"]))
     rows.append(("AP^H new (one assignment per image)", t_new, new["APH"], new["FH"]))
 
-    print(f"{args.method} on {len(samples)} images of {args.root}, "
-          f"{len(acc.threshold_list())} thresholds")
+    print(f"{args.method} on {len(samples)} images of {args.root}, {len(acc.threshold_list())} thresholds")
     print(f"| {'step':<36} | {'seconds':>8} | {'x detection':>11} | {'APH':>7} | {'FH':>7} |")
     print(f"|{'-' * 38}|{'-' * 10}|{'-' * 13}|{'-' * 9}|{'-' * 9}|")
     for name, sec, aph, fh in rows:
@@ -82,8 +82,10 @@ def main() -> None:
         print(f"| {name:<36} | {sec:8.2f} | {sec / t_det:11.1f} | {a:>7} | {f:>7} |")
     if not args.skip_old:
         same = all(np.array_equal(a, b) for a, b in zip(old["curve"], new["curve"]))
-        print(f"old - new: APH {old['APH'] - new['APH']:+.2e}, FH {old['FH'] - new['FH']:+.2e}"
-              f" (PR curves {'identical' if same else 'DIFFERENT'})")
+        print(
+            f"old - new: APH {old['APH'] - new['APH']:+.2e}, FH {old['FH'] - new['FH']:+.2e}"
+            f" (PR curves {'identical' if same else 'DIFFERENT'})"
+        )
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ given) and only the matcher is swept: ``--cross-check`` on/off x ``--ratio`` in
 ties to the higher precision, where a tie is an F that is not significantly lower than the
 best one (the 95 % paired-bootstrap interval over pairs of the F gap contains 0).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -67,8 +68,7 @@ class Features:
         t = time.perf_counter()
         r = self.detector.detect(image, descriptors=True)
         self.seconds += time.perf_counter() - t
-        out = {"lines": np.asarray(r["lines"], np.float32),
-               "descriptors": np.asarray(r["descriptors"], np.float32)}
+        out = {"lines": np.asarray(r["lines"], np.float32), "descriptors": np.asarray(r["descriptors"], np.float32)}
         if path is not None:
             np.savez(path, **out)
         return out
@@ -104,20 +104,26 @@ def consecutive_pairs(root: str, feats: Features) -> list[dict]:
 
     items = sorted(list_images([root], recursive=True), key=lambda it: it.key)
     fs = [feats(load_image(it.path)) for it in items]
-    return [{"f0": a, "f1": b} for a, b in zip(fs, fs[1:])]
+    return [{"f0": a, "f1": b} for a, b in itertools.pairwise(fs)]
 
 
 def configs() -> list[dict]:
     """Every matcher setting swept."""
-    return [dict(cross_check=c, ratio=r, min_score=s)
-            for c, r, s in itertools.product((True, False), RATIOS, MIN_SCORES)]
+    return [
+        dict(cross_check=c, ratio=r, min_score=s) for c, r, s in itertools.product((True, False), RATIOS, MIN_SCORES)
+    ]
 
 
 def _match(p: dict, cfg: dict):
     from elsd_core.inference.matching import match_nn
 
-    return match_nn(p["f0"]["descriptors"], p["f1"]["descriptors"], cross_check=cfg["cross_check"],
-                    ratio=cfg["ratio"], max_distance=min_score_to_distance(cfg["min_score"]))
+    return match_nn(
+        p["f0"]["descriptors"],
+        p["f1"]["descriptors"],
+        cross_check=cfg["cross_check"],
+        ratio=cfg["ratio"],
+        max_distance=min_score_to_distance(cfg["min_score"]),
+    )
 
 
 def homography_counts(pairs: list[dict], cfg: dict) -> tuple[list[dict], np.ndarray]:
@@ -140,8 +146,10 @@ def homography_row(pairs: list[dict], cfg: dict) -> tuple[dict, np.ndarray]:
 
     scored, counts = homography_counts(pairs, cfg)
     r = pool_pairs(scored)
-    row = {"matches_per_pair": round(r["n_pred"] / max(1, len(pairs)), 1),
-           **{k: round(100 * r[k], 1) for k in ("precision", "recall", "f_score", "ap")}}
+    row = {
+        "matches_per_pair": round(r["n_pred"] / max(1, len(pairs)), 1),
+        **{k: round(100 * r[k], 1) for k in ("precision", "recall", "f_score", "ap")},
+    }
     return row, counts
 
 
@@ -171,10 +179,12 @@ def consecutive_row(pairs: list[dict], cfg: dict, far: float) -> dict:
         mid1 = p["f1"]["lines"][m[i]].mean(1)
         moved.append(np.linalg.norm(mid0 - mid1, axis=1))
     d = np.concatenate(moved) if moved else np.zeros(0)
-    return {"seq_matches_per_pair": round(len(d) / max(1, len(pairs)), 1),
-            "seq_median_px": round(float(np.median(d)), 1) if len(d) else 0.0,
-            "seq_far_pct": round(100 * float((d > far).mean()), 1) if len(d) else 0.0,
-            "seq_far": int((d > far).sum())}
+    return {
+        "seq_matches_per_pair": round(len(d) / max(1, len(pairs)), 1),
+        "seq_median_px": round(float(np.median(d)), 1) if len(d) else 0.0,
+        "seq_far_pct": round(100 * float((d > far).mean()), 1) if len(d) else 0.0,
+        "seq_far": int((d > far).sum()),
+    }
 
 
 def label(cfg: dict) -> str:
@@ -220,8 +230,12 @@ def main() -> None:
     """Parse the options, compute (or load) the features, sweep, print, pick."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--homography", action="append", default=[], help="folder of real images; repeatable")
-    ap.add_argument("--consecutive", action="append", default=[],
-                    help="folder of consecutive video frames (sorted by name); repeatable")
+    ap.add_argument(
+        "--consecutive",
+        action="append",
+        default=[],
+        help="folder of consecutive video frames (sorted by name); repeatable",
+    )
     ap.add_argument("--model", default="default")
     ap.add_argument("--limit", type=int, default=None, help="at most this many homography pairs per folder")
     ap.add_argument("--seed", type=int, default=0, help="seed of the homographies (the eval's default: 0)")
@@ -254,18 +268,23 @@ def main() -> None:
             row["seq"] = consecutive_row(seq, cfg, args.far)
         rows.append(row)
     t_all = time.perf_counter() - t0
-    print(f"model {det.name!r} (input {det.config.input_size}); homography seed {args.seed}, pairs: "
-          + ", ".join(f"{n} {len(hom[n])}" for n in names)
-          + f"; consecutive pairs: {len(seq)}; features {t_feat:.0f} s ({feats.seconds:.0f} s detecting), "
-          f"total {t_all:.0f} s on {os.cpu_count()} CPUs, {args.threads} torch thread(s)")
+    print(
+        f"model {det.name!r} (input {det.config.input_size}); homography seed {args.seed}, pairs: "
+        + ", ".join(f"{n} {len(hom[n])}" for n in names)
+        + f"; consecutive pairs: {len(seq)}; features {t_feat:.0f} s ({feats.seconds:.0f} s detecting), "
+        f"total {t_all:.0f} s on {os.cpu_count()} CPUs, {args.threads} torch thread(s)"
+    )
     best = pick(rows)
     print_table(rows, names, bool(seq), args.far)
-    print(f"pick (best pooled F; ties, by bootstrap, to precision): {label(best['config'])}: "
-          f"F {best['all']['f_score']} P {best['all']['precision']} R {best['all']['recall']}")
+    print(
+        f"pick (best pooled F; ties, by bootstrap, to precision): {label(best['config'])}: "
+        f"F {best['all']['f_score']} P {best['all']['precision']} R {best['all']['recall']}"
+    )
     if args.json:
         rows = [{k: v for k, v in r.items() if k != "counts"} for r in rows]
-        Path(args.json).write_text(json.dumps({"model": str(det.name), "rows": rows,
-                                               "pick": best["config"]}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps({"model": str(det.name), "rows": rows, "pick": best["config"]}, indent=2) + "\n"
+        )
 
 
 if __name__ == "__main__":

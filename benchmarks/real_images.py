@@ -22,6 +22,7 @@ all measured in one run on this machine, batch 1, images decoded beforehand:
 
 torch runs on ``--threads`` threads (default 2); OpenCV on its default (all cores).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -45,8 +46,7 @@ def peer_methods(mlsd: list[str]) -> list[tuple[str, object]]:
     return peers + [(b, make_baseline(b)) for b in ("lsd", "fld")]
 
 
-def detection_methods(models: list[str], sizes, thresholds,
-                      mlsd: list[str] = ()) -> list[tuple[str, object]]:
+def detection_methods(models: list[str], sizes, thresholds, mlsd: list[str] = ()) -> list[tuple[str, object]]:
     """(name, fn(rgb) -> (lines, scores)): each model at each input size and threshold
     (None: the model's own), with its refinement setting and with ``--no-refine``; then
     the peers (:func:`peer_methods`)."""
@@ -58,9 +58,12 @@ def detection_methods(models: list[str], sizes, thresholds,
     for m, size, thr in itertools.product(models, sizes, thresholds):
         for refine in (None, False):
             det = Detector(m, device="cpu", refine=refine, input_size=size, threshold=thr)
-            name = (f"elsd:{m}" + (f" --input-size {size}" if size else "")
-                    + (f" --threshold {thr:g}" if thr is not None else "")
-                    + (" --no-refine" if refine is False else ""))
+            name = (
+                f"elsd:{m}"
+                + (f" --input-size {size}" if size else "")
+                + (f" --threshold {thr:g}" if thr is not None else "")
+                + (" --no-refine" if refine is False else "")
+            )
             methods.append((name, lambda img, det=det: _lines_scores(det.detect(img))))
     return methods + peer_methods(mlsd)
 
@@ -99,13 +102,14 @@ def accuracy_rows(samples, methods, dataset: str = "york", bootstrap: int = 200)
             calls.append((lines, scores, (img.shape[1], img.shape[0])))
             return lines, scores
 
-        r = evaluate(samples, Method(name, name, recorded), dataset, progress=False,
-                     heatmap=False)
-        row = {"method": name, **{k: round(r.metrics[k], 2) for k in
-                                  ("sAP5", "sAP10", "sAP15", "sF10")},
-               # calls[0]: evaluate()'s untimed warm-up call on the first image
-               "lines_per_image": round(float(np.mean([len(c[0]) for c in calls[1:]])), 1),
-               "images": r.n_images}
+        r = evaluate(samples, Method(name, name, recorded), dataset, progress=False, heatmap=False)
+        row = {
+            "method": name,
+            **{k: round(r.metrics[k], 2) for k in ("sAP5", "sAP10", "sAP15", "sF10")},
+            # calls[0]: evaluate()'s untimed warm-up call on the first image
+            "lines_per_image": round(float(np.mean([len(c[0]) for c in calls[1:]])), 1),
+            "images": r.n_images,
+        }
         if bootstrap and r.n_skipped == 0 and len(calls) == len(samples) + 1:
             spread = []
             for draw in draws:
@@ -114,8 +118,9 @@ def accuracy_rows(samples, methods, dataset: str = "york", bootstrap: int = 200)
                     lines, scores, size = calls[1 + i]
                     acc.add(lines, scores, np.asarray(samples[i].lines, np.float32), size)
                 spread.append(acc.compute()["sAP10"])
-            row.update(sAP10_p5=round(float(np.percentile(spread, 5)), 2),
-                       sAP10_p95=round(float(np.percentile(spread, 95)), 2))
+            row.update(
+                sAP10_p5=round(float(np.percentile(spread, 5)), 2), sAP10_p95=round(float(np.percentile(spread, 95)), 2)
+            )
         rows.append(row)
     return rows
 
@@ -134,8 +139,7 @@ def detection_rows(samples, methods, timing_images, repeats: int = 3) -> list[di
     times = timing(methods, timing_images, repeats)
     for row in rows:
         t = times[row["method"]]
-        row.update(median_ms=round(float(np.median(t)), 1),
-                   best_ms=round(float(np.median(np.min(t, 1))), 1))
+        row.update(median_ms=round(float(np.median(t)), 1), best_ms=round(float(np.median(np.min(t, 1))), 1))
         if "lsd" in times:
             row["x_lsd"] = round(float(np.median(np.divide(t, times["lsd"]))), 3)
     return rows
@@ -145,8 +149,9 @@ def _lines_scores(out: dict) -> tuple[np.ndarray, np.ndarray]:
     return out["lines"], out["scores"]
 
 
-def repeatability_rows(photos: list[str], models: list[str], pairs_per_image: int,
-                       max_side: int, limit: int | None, mlsd: list[str] = ()) -> list[dict]:
+def repeatability_rows(
+    photos: list[str], models: list[str], pairs_per_image: int, max_side: int, limit: int | None, mlsd: list[str] = ()
+) -> list[dict]:
     """Rep-5 / Rep-10 / Loc-5 / lines per image of every method on the same warps."""
     from repeatability import load_photos, make_pairs, score_method
 
@@ -154,16 +159,24 @@ def repeatability_rows(photos: list[str], models: list[str], pairs_per_image: in
 
     images = load_photos(photos, max_side)[:limit]
     pairs = make_pairs(images, pairs_per_image, seed=0)
-    methods = [(f"elsd:{m}", lambda img, det=Detector(m, device="cpu"): (det.detect(img)["lines"],
-                                                                         None))
-               for m in models]
+    methods = [
+        (f"elsd:{m}", lambda img, det=Detector(m, device="cpu"): (det.detect(img)["lines"], None)) for m in models
+    ]
     methods += peer_methods(mlsd)
     rows = []
     for name, fn in methods:
         r = score_method(fn, images, pairs)
-        rows.append({"method": name, "rep5": round(r["rep5"], 1), "rep10": round(r["rep10"], 1),
-                     "loc5": round(r["loc5"], 2), "lines_per_image": round(r["lines_per_image"], 1),
-                     "photos": len(images), "pairs": len(pairs)})
+        rows.append(
+            {
+                "method": name,
+                "rep5": round(r["rep5"], 1),
+                "rep10": round(r["rep10"], 1),
+                "loc5": round(r["loc5"], 2),
+                "lines_per_image": round(r["lines_per_image"], 1),
+                "photos": len(images),
+                "pairs": len(pairs),
+            }
+        )
     return rows
 
 
@@ -178,8 +191,16 @@ def matching_rows(roots: list[str], models: list[str], limit: int | None) -> lis
         for name, method in methods:
             _, samples = homography_samples(root, limit)
             r = evaluate_matching(samples, method, name, "homography").summary()
-            rows.append({"data": root, "method": name, "precision": r["precision"],
-                         "recall": r["recall"], "f_score": r["f_score"], "pairs": r["n_pairs"]})
+            rows.append(
+                {
+                    "data": root,
+                    "method": name,
+                    "precision": r["precision"],
+                    "recall": r["recall"],
+                    "f_score": r["f_score"],
+                    "pairs": r["n_pairs"],
+                }
+            )
     return rows
 
 
@@ -191,38 +212,71 @@ def print_table(title: str, rows: list[dict]) -> None:
     print(f"\n{title}")
     print("  ".join(f"{k:>{width[k]}s}" for k in keys))
     for r in rows:
-        print("  ".join(f"{str(r[k]):>{width[k]}s}" for k in keys))
+        print("  ".join(f"{r[k]!s:>{width[k]}s}" for k in keys))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--york", help="YorkUrban-layout folder of labelled photos")
-    ap.add_argument("--photos", action="append", default=[],
-                    help="unlabelled photos (files or folders) for repeatability; repeatable")
-    ap.add_argument("--matching", action="append", default=[],
-                    help="folder of real images for homography matching pairs; repeatable")
-    ap.add_argument("--model", action="append", default=None,
-                    help="ELSD model name or checkpoint (repeatable; default: default)")
-    ap.add_argument("--input-size", action="append", type=int, default=None,
-                    help="detection: ELSD input sizes to try (repeatable; default: the model's)")
-    ap.add_argument("--threshold", action="append", type=float, default=None,
-                    help="detection: score thresholds to try (repeatable; default: the model's)")
-    ap.add_argument("--timing", default=None,
-                    help="York-layout folder whose images time the detectors (default: --york)")
+    ap.add_argument(
+        "--photos",
+        action="append",
+        default=[],
+        help="unlabelled photos (files or folders) for repeatability; repeatable",
+    )
+    ap.add_argument(
+        "--matching",
+        action="append",
+        default=[],
+        help="folder of real images for homography matching pairs; repeatable",
+    )
+    ap.add_argument(
+        "--model", action="append", default=None, help="ELSD model name or checkpoint (repeatable; default: default)"
+    )
+    ap.add_argument(
+        "--input-size",
+        action="append",
+        type=int,
+        default=None,
+        help="detection: ELSD input sizes to try (repeatable; default: the model's)",
+    )
+    ap.add_argument(
+        "--threshold",
+        action="append",
+        type=float,
+        default=None,
+        help="detection: score thresholds to try (repeatable; default: the model's)",
+    )
+    ap.add_argument(
+        "--timing", default=None, help="York-layout folder whose images time the detectors (default: --york)"
+    )
     ap.add_argument("--timing-images", type=int, default=20)
-    ap.add_argument("--timing-rounds", type=int, default=3,
-                    help="calls per timing image and method (more steady the medians on a "
-                         "noisy machine; 0: accuracy only, no timing)")
+    ap.add_argument(
+        "--timing-rounds",
+        type=int,
+        default=3,
+        help="calls per timing image and method (more steady the medians on a "
+        "noisy machine; 0: accuracy only, no timing)",
+    )
     ap.add_argument("--limit", type=int, default=None, help="at most this many images each")
     ap.add_argument("--photo-limit", type=int, default=30)
     ap.add_argument("--pairs-per-image", type=int, default=2)
     ap.add_argument("--max-side", type=int, default=512)
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
-    ap.add_argument("--wireframe-form", action="append", default=[], metavar="DIR",
-                    help="also score detection on this Wireframe-form folder's test labels (its "
-                         "valid.json, e.g. teacher labels of held-out photos; repeatable)")
-    ap.add_argument("--mlsd", action="append", default=[],
-                    help="M-LSD weights (.pth or .tflite) to measure beside the others (repeatable)")
+    ap.add_argument(
+        "--wireframe-form",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="also score detection on this Wireframe-form folder's test labels (its "
+        "valid.json, e.g. teacher labels of held-out photos; repeatable)",
+    )
+    ap.add_argument(
+        "--mlsd",
+        action="append",
+        default=[],
+        help="M-LSD weights (.pth or .tflite) to measure beside the others (repeatable)",
+    )
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
 
@@ -231,36 +285,44 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     models = args.model or ["default"]
-    out = {"machine": {"cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-                       "opencv_threads": cv2.getNumThreads(), "torch": torch.__version__,
-                       "opencv": cv2.__version__}, "date": time.strftime("%Y-%m-%d %H:%M")}
+    out = {
+        "machine": {
+            "cpus": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "opencv_threads": cv2.getNumThreads(),
+            "torch": torch.__version__,
+            "opencv": cv2.__version__,
+        },
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+    }
     print(json.dumps(out))
     if args.york:
         from elsd_core.data.registry import load_dataset
 
-        samples = load_dataset("york", args.york)[:args.limit]
+        samples = load_dataset("york", args.york)[: args.limit]
         timing = [s.load_image() for s in load_dataset("york", args.timing or args.york)]
-        methods = detection_methods(models, args.input_size or [None], args.threshold or [None],
-                                    args.mlsd)
-        out["detection"] = detection_rows(samples, methods, timing[:args.timing_images],
-                                          args.timing_rounds)
-        print_table(f"detection on {args.york}; median ms per image of the method call, "
-                    f"batch 1, over {min(len(timing), args.timing_images)} images of "
-                    f"{args.timing or args.york} x {args.timing_rounds}", out["detection"])
+        methods = detection_methods(models, args.input_size or [None], args.threshold or [None], args.mlsd)
+        out["detection"] = detection_rows(samples, methods, timing[: args.timing_images], args.timing_rounds)
+        print_table(
+            f"detection on {args.york}; median ms per image of the method call, "
+            f"batch 1, over {min(len(timing), args.timing_images)} images of "
+            f"{args.timing or args.york} x {args.timing_rounds}",
+            out["detection"],
+        )
     if args.wireframe_form:
         from elsd_core.data.registry import load_dataset
 
-        methods = detection_methods(models, args.input_size or [None], args.threshold or [None],
-                                    args.mlsd)
+        methods = detection_methods(models, args.input_size or [None], args.threshold or [None], args.mlsd)
         out["detection_wireframe_form"] = [
-            {"data": root, **row} for root in args.wireframe_form
-            for row in accuracy_rows(load_dataset("wireframe", root, "test")[:args.limit],
-                                     methods, "wireframe")]
-        print_table("detection on the labels of Wireframe-form folders",
-                    out["detection_wireframe_form"])
+            {"data": root, **row}
+            for root in args.wireframe_form
+            for row in accuracy_rows(load_dataset("wireframe", root, "test")[: args.limit], methods, "wireframe")
+        ]
+        print_table("detection on the labels of Wireframe-form folders", out["detection_wireframe_form"])
     if args.photos:
-        out["repeatability"] = repeatability_rows(args.photos, models, args.pairs_per_image,
-                                                  args.max_side, args.photo_limit, args.mlsd)
+        out["repeatability"] = repeatability_rows(
+            args.photos, models, args.pairs_per_image, args.max_side, args.photo_limit, args.mlsd
+        )
         print_table(f"repeatability (max side {args.max_side})", out["repeatability"])
     if args.matching:
         out["matching"] = matching_rows(args.matching, models, args.limit)

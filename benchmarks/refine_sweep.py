@@ -18,6 +18,7 @@ With ``score_power=1`` a line's refined score is at most its network score, so t
 under ``min_score`` give the same rows (lower ``--option min_score=...`` with them).
 No timing: the refinement's cost is measured by ``real_images.py --timing``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,10 +66,10 @@ def main() -> None:
     ap.add_argument("--york", required=True, help="labelled YorkUrban folder (sAP)")
     ap.add_argument("--photos", required=True, nargs="+", help="photos for repeatability")
     ap.add_argument("--model", default="default")
-    ap.add_argument("--input-size", type=int, default=None,
-                    help="network input side (default: the model's)")
-    ap.add_argument("--setting", action="append", default=None,
-                    help="THRESHOLD:PASSES (repeatable; default: the model's own)")
+    ap.add_argument("--input-size", type=int, default=None, help="network input side (default: the model's)")
+    ap.add_argument(
+        "--setting", action="append", default=None, help="THRESHOLD:PASSES (repeatable; default: the model's own)"
+    )
     ap.add_argument("--option", action="append", default=[], help="RefineConfig KEY=VALUE")
     ap.add_argument("--raw-threshold", type=float, default=0.05)
     ap.add_argument("--pairs-per-image", type=int, default=2)
@@ -81,13 +82,10 @@ def main() -> None:
     from elsd_core.evaluation.detection import score
     from elsd_core.inference.detector import Detector
 
-    det = Detector(args.model, device="cpu", refine=False, threshold=args.raw_threshold,
-                   input_size=args.input_size)
+    det = Detector(args.model, device="cpu", refine=False, threshold=args.raw_threshold, input_size=args.input_size)
     model_cfg = Detector(args.model, device="cpu").config.decode
-    base = dataclasses.replace(model_cfg.refine, enabled=True,
-                               **dict(parse_option(o) for o in args.option))
-    settings = [parse_setting(s) for s in args.setting or
-                [f"{model_cfg.threshold}:{model_cfg.refine.passes}"]]
+    base = dataclasses.replace(model_cfg.refine, enabled=True, **dict(parse_option(o) for o in args.option))
+    settings = [parse_setting(s) for s in args.setting or [f"{model_cfg.threshold}:{model_cfg.refine.passes}"]]
     samples = load_dataset("york", args.york)
     york = [(s, s.load_image()) for s in samples]
     york_raw = raw_detections(det, [img for _, img in york])
@@ -95,10 +93,14 @@ def main() -> None:
     pairs = make_pairs(photos, args.pairs_per_image, seed=0)
     rep_images = [img for _, img in photos] + [warped for _, warped, _ in pairs]
     rep_raw = raw_detections(det, rep_images)
-    print(f"{args.model} at input {det.config.input_size}: {len(york)} YorkUrban photos, {len(photos)} photos x "
-          f"{args.pairs_per_image} warps; options {dict(parse_option(o) for o in args.option)}")
-    print(f"{'threshold':>9s} {'passes':>6s} {'sAP5':>5s} {'sAP10':>5s} {'sAP15':>5s} "
-          f"{'lines':>5s} {'Rep-5':>5s} {'Rep-10':>6s} {'lines':>5s}")
+    print(
+        f"{args.model} at input {det.config.input_size}: {len(york)} YorkUrban photos, {len(photos)} photos x "
+        f"{args.pairs_per_image} warps; options {dict(parse_option(o) for o in args.option)}"
+    )
+    print(
+        f"{'threshold':>9s} {'passes':>6s} {'sAP5':>5s} {'sAP10':>5s} {'sAP15':>5s} "
+        f"{'lines':>5s} {'Rep-5':>5s} {'Rep-10':>6s} {'lines':>5s}"
+    )
     for threshold, passes, top in settings:
         if threshold < args.raw_threshold:
             print(f"{threshold:9g}: below --raw-threshold {args.raw_threshold}; skipped")
@@ -109,14 +111,18 @@ def main() -> None:
             out_lines, out_scores = refined(img, lines, scores, threshold, cfg, top)
             preds.append((s, out_lines, out_scores, (img.shape[1], img.shape[0])))
         m, *_ = score(preds, heatmap=False)
-        by_id = {id(img): refined(img, lines, scores, threshold, cfg, top)
-                 for img, (lines, scores) in zip(rep_images, rep_raw)}
+        by_id = {
+            id(img): refined(img, lines, scores, threshold, cfg, top)
+            for img, (lines, scores) in zip(rep_images, rep_raw)
+        }
         r = score_method(lambda img: by_id[id(img)], photos, pairs)
         york_lines = np.mean([len(p[1]) for p in preds])
         label = f"{threshold:g}" + (f" top {top}" if top else "")
-        print(f"{label:>9s} {passes:6d} {m['sAP5']:5.1f} {m['sAP10']:5.1f} {m['sAP15']:5.1f} "
-              f"{york_lines:5.0f} {r['rep5']:5.1f} {r['rep10']:6.1f} {r['lines_per_image']:5.0f}",
-              flush=True)
+        print(
+            f"{label:>9s} {passes:6d} {m['sAP5']:5.1f} {m['sAP10']:5.1f} {m['sAP15']:5.1f} "
+            f"{york_lines:5.0f} {r['rep5']:5.1f} {r['rep10']:6.1f} {r['lines_per_image']:5.0f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ pooled over all pairs: Rep-5 and Rep-10 (share of lines found again within 5 / 1
 directions), Loc-5 (mean distance of the lines repeated within 5 px) and lines per image.
 Repeatability rewards few, stable lines, so read it together with the line count.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,7 +33,7 @@ def load_photos(inputs: list[str], max_side: int) -> list[tuple[str, np.ndarray]
     for item in list_images(inputs, recursive=True):
         try:
             out.append((item.key, reduce_image(load_image(item.path), max_side)))
-        except Exception as e:  # noqa: BLE001 - report and go on
+        except Exception as e:
             print(f"skipped {item.key}: {e}")
     return out
 
@@ -75,10 +76,12 @@ def score_method(detect, photos, pairs) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("photos", nargs="+", help="image files or folders (searched recursively)")
-    ap.add_argument("--model", action="append", default=None,
-                    help="ELSD model name or checkpoint (repeatable; default: default)")
-    ap.add_argument("--no-refine-too", action="store_true",
-                    help="also score each model with its gradient refinement turned off")
+    ap.add_argument(
+        "--model", action="append", default=None, help="ELSD model name or checkpoint (repeatable; default: default)"
+    )
+    ap.add_argument(
+        "--no-refine-too", action="store_true", help="also score each model with its gradient refinement turned off"
+    )
     ap.add_argument("--baselines", default="lsd,fld", help="comma-separated; '' for none")
     ap.add_argument("--pairs-per-image", type=int, default=5)
     ap.add_argument("--max-side", type=int, default=512)
@@ -86,8 +89,8 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
 
-    from elsd_core.peers.classical import make_baseline
     from elsd_core.inference.detector import Detector
+    from elsd_core.peers.classical import make_baseline
 
     photos = load_photos(args.photos, args.max_side)
     pairs = make_pairs(photos, args.pairs_per_image, args.seed)
@@ -104,8 +107,7 @@ def main() -> None:
     width = max(len(n) for n in rows)
     print(f"{'method':{width}s} {'Rep-5':>6s} {'Rep-10':>6s} {'Loc-5':>6s} {'lines/img':>9s}")
     for name, r in rows.items():
-        print(f"{name:{width}s} {r['rep5']:6.1f} {r['rep10']:6.1f} {r['loc5']:6.2f} "
-              f"{r['lines_per_image']:9.1f}")
+        print(f"{name:{width}s} {r['rep5']:6.1f} {r['rep10']:6.1f} {r['loc5']:6.2f} {r['lines_per_image']:9.1f}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
 

@@ -31,6 +31,7 @@ A last line measures the one writer alone (``ResultsFile.write_images`` on the d
 the single run's mean number of lines per image, without and with descriptors) and
 ``elsd merge``'s copy rate: where a cluster's throughput stops growing (docs/scale.md).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -55,8 +56,9 @@ def make_images(folder: Path, n: int) -> list[Path]:
     import cv2
 
     sources = sorted(glob.glob(str(SHARED / "york-train" / "*" / "*.jpg")))
-    sources += sorted(p for p in glob.glob(str(SHARED / "photos" / "*" / "*"))
-                      if p.lower().endswith((".jpg", ".jpeg", ".png")))
+    sources += sorted(
+        p for p in glob.glob(str(SHARED / "photos" / "*" / "*")) if p.lower().endswith((".jpg", ".jpeg", ".png"))
+    )
     if not sources:
         sys.exit(f"no photos under {SHARED}/york-train or {SHARED}/photos")
     folder.mkdir(parents=True, exist_ok=True)
@@ -71,7 +73,7 @@ def make_images(folder: Path, n: int) -> list[Path]:
         x0 = [0, (w - W) // 2, w - W][pos]
         y0 = [0, (h - H) // 2, h - H][pos]
         path = folder / f"img_{i:04d}.jpg"
-        cv2.imwrite(str(path), img[y0:y0 + H, x0:x0 + W], [cv2.IMWRITE_JPEG_QUALITY, 95])
+        cv2.imwrite(str(path), img[y0 : y0 + H, x0 : x0 + W], [cv2.IMWRITE_JPEG_QUALITY, 95])
         out.append(path)
     return out
 
@@ -91,8 +93,7 @@ def timed_run(fn) -> dict:
     summary = fn(lambda key, n: stamps.append(time.perf_counter() - t0))
     wall = time.perf_counter() - t0
     assert not summary.failed, summary.failed[:3]
-    return {"wall": wall, "steady": steady_seconds(stamps), "processed": summary.processed,
-            "lines": summary.lines}
+    return {"wall": wall, "steady": steady_seconds(stamps), "processed": summary.processed, "lines": summary.lines}
 
 
 def run_shards(folder: Path, out: Path, tmp: Path, model: str, batch_size: int) -> dict:
@@ -100,19 +101,43 @@ def run_shards(folder: Path, out: Path, tmp: Path, model: str, batch_size: int) 
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     parts = [tmp / f"part{k}.h5" for k in (1, 2)]
     t0 = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, "-m", "elsd_cli", "detect", str(folder), "-o", str(p),
-                               "--shard", f"{k}/2", "--model", model, "--batch-size", str(batch_size),
-                               "--workers", "1", "--device", "cpu"],
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for k, p in zip((1, 2), parts)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "elsd_cli",
+                "detect",
+                str(folder),
+                "-o",
+                str(p),
+                "--shard",
+                f"{k}/2",
+                "--model",
+                model,
+                "--batch-size",
+                str(batch_size),
+                "--workers",
+                "1",
+                "--device",
+                "cpu",
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for k, p in zip((1, 2), parts)
+    ]
     rates = []
     for p in procs:
         stdout, stderr = p.communicate()
         assert p.returncode == 0, stderr
         rates.append(float(re.search(r"\(([\d.]+) images/s\)", stdout).group(1)))
     t_parts = time.perf_counter() - t0
-    r = subprocess.run([sys.executable, "-m", "elsd_cli", "merge", str(out), *map(str, parts)],
-                       env=env, capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "elsd_cli", "merge", str(out), *map(str, parts)], env=env, capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     wall = time.perf_counter() - t0
     return {"wall": wall, "steady": 1.0 / sum(rates), "merge": wall - t_parts}
@@ -152,12 +177,19 @@ def writer_speed(tmp: Path, n_lines: int, dim: int, n: int = 400, batch: int = 4
     for name, d in (("lines", 0), ("descriptors", dim)):
         path = tmp / f"writer-{name}.h5"
         results = ResultsFile(path, new=True)
-        recs = [{"key": f"img_{i:05d}.jpg", "lines": rng.random((n_lines, 2, 2), np.float32) * 640,
-                 "scores": rng.random(n_lines, np.float32), "image_size": (W, H),
-                 **({"descriptors": rng.random((n_lines, d), np.float32)} if d else {})} for i in range(n)]
+        recs = [
+            {
+                "key": f"img_{i:05d}.jpg",
+                "lines": rng.random((n_lines, 2, 2), np.float32) * 640,
+                "scores": rng.random(n_lines, np.float32),
+                "image_size": (W, H),
+                **({"descriptors": rng.random((n_lines, d), np.float32)} if d else {}),
+            }
+            for i in range(n)
+        ]
         t = time.perf_counter()
         for i in range(0, n, batch):
-            results.write_images(recs[i:i + batch], model="bench")
+            results.write_images(recs[i : i + batch], model="bench")
         out[name] = n / (time.perf_counter() - t)
     t = time.perf_counter()
     merge_results(tmp / "writer-merged.h5", [tmp / "writer-descriptors.h5"])
@@ -178,15 +210,27 @@ def run_round(items, folder: Path, tmp: Path, args, detector, created: str) -> d
 
     def single(on_image):
         det = DetectorSpec(args.model, device="cpu", threads=2)()  # model loading is in the wall time
-        return run_detection(det, items, tmp / "single.h5", batch_size=args.batch_size, workers=2,
-                             created_by=created, on_image=on_image)
+        return run_detection(
+            det, items, tmp / "single.h5", batch_size=args.batch_size, workers=2, created_by=created, on_image=on_image
+        )
 
     rows["single"] = timed_run(single)
     for name, workers, threads in (("ray-1", 1, 2), ("ray-2", 2, 1)):
-        rows[name] = timed_run(lambda on_image: run_detection_ray(
-            DetectorSpec(args.model, device="cpu", threads=threads), items, tmp / f"{name}.h5",
-            detector=detector, num_workers=workers, threads_per_worker=threads, num_cpus=2,
-            batch_size=args.batch_size, workers=1, created_by=created, on_image=on_image))
+        rows[name] = timed_run(
+            lambda on_image: run_detection_ray(
+                DetectorSpec(args.model, device="cpu", threads=threads),
+                items,
+                tmp / f"{name}.h5",
+                detector=detector,
+                num_workers=workers,
+                threads_per_worker=threads,
+                num_cpus=2,
+                batch_size=args.batch_size,
+                workers=1,
+                created_by=created,
+                on_image=on_image,
+            )
+        )
         rows[name]["same"] = same_file(tmp / f"{name}.h5", tmp / "single.h5")
     rows["shards"] = run_shards(folder, tmp / "merged.h5", tmp, args.model, args.batch_size)
     rows["shards"]["same"] = same_file(tmp / "merged.h5", tmp / "single.h5")
@@ -196,8 +240,10 @@ def run_round(items, folder: Path, tmp: Path, args, detector, created: str) -> d
 def print_table(rows: dict[str, dict], n: int) -> None:
     """The table (overheads against the single process's steady time per image)."""
     base = rows["single"]["steady"]
-    print(f"{'config':8s} {'workers x threads':>17s} {'wall s':>7s} {'img/s':>6s} {'steady ms/img':>13s} "
-          f"{'start-up s':>10s} {'overhead':>8s}  same file")
+    print(
+        f"{'config':8s} {'workers x threads':>17s} {'wall s':>7s} {'img/s':>6s} {'steady ms/img':>13s} "
+        f"{'start-up s':>10s} {'overhead':>8s}  same file"
+    )
     shapes = {"single": "1 x 2", "ray-1": "1 x 2", "ray-2": "2 x 1", "shards": "2 x 1"}
     for name, r in rows.items():
         r["images_per_s"] = n / r["wall"]
@@ -205,8 +251,10 @@ def print_table(rows: dict[str, dict], n: int) -> None:
         r["overhead"] = r["steady"] / base - 1.0
         same = "-" if "same" not in r else ("yes" if r["same"] else "NO")
         extra = f" (merge {r['merge']:.1f} s)" if "merge" in r else ""
-        print(f"{name:8s} {shapes[name]:>17s} {r['wall']:7.1f} {r['images_per_s']:6.2f} "
-              f"{1000 * r['steady']:13.0f} {r['startup']:10.1f} {100 * r['overhead']:+7.0f}%  {same}{extra}")
+        print(
+            f"{name:8s} {shapes[name]:>17s} {r['wall']:7.1f} {r['images_per_s']:6.2f} "
+            f"{1000 * r['steady']:13.0f} {r['startup']:10.1f} {100 * r['overhead']:+7.0f}%  {same}{extra}"
+        )
 
 
 def main() -> None:
@@ -214,9 +262,13 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--model", default="default")
     ap.add_argument("--batch-size", type=int, default=4)
-    ap.add_argument("--repeat", type=int, default=1,
-                    help="rounds of all configurations; each row shows its fastest round (a shared machine's "
-                    "load changes from minute to minute)")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="rounds of all configurations; each row shows its fastest round (a shared machine's "
+        "load changes from minute to minute)",
+    )
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
@@ -242,15 +294,21 @@ def main() -> None:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    print(f"{args.n} images {W}x{H}, model {args.model!r}, batch {args.batch_size}, "
-          f"{os.cpu_count()} CPUs, torch {torch.__version__}, fastest of {len(rounds)} round(s)")
+    print(
+        f"{args.n} images {W}x{H}, model {args.model!r}, batch {args.batch_size}, "
+        f"{os.cpu_count()} CPUs, torch {torch.__version__}, fastest of {len(rounds)} round(s)"
+    )
     print_table(rows, args.n)
     if len(rounds) > 1:
-        print("steady ms/img by round: " + "; ".join(
-            f"{name} " + ", ".join(f"{1000 * r[name]['steady']:.0f}" for r in rounds) for name in rows))
-    print(f"writer ({n_lines} lines/image, {args.batch_size} images per file open): "
-          f"{writer['lines']:.0f} images/s; with {dim}-D descriptors {writer['descriptors']:.0f} images/s "
-          f"({writer['mb_per_image']:.3f} MB/image); elsd merge copies {writer['merge']:.0f} groups/s")
+        print(
+            "steady ms/img by round: "
+            + "; ".join(f"{name} " + ", ".join(f"{1000 * r[name]['steady']:.0f}" for r in rounds) for name in rows)
+        )
+    print(
+        f"writer ({n_lines} lines/image, {args.batch_size} images per file open): "
+        f"{writer['lines']:.0f} images/s; with {dim}-D descriptors {writer['descriptors']:.0f} images/s "
+        f"({writer['mb_per_image']:.3f} MB/image); elsd merge copies {writer['merge']:.0f} groups/s"
+    )
     if args.json:
         args.json.write_text(json.dumps({"best": rows, "rounds": rounds, "writer": writer}, indent=2))
 

@@ -2,6 +2,7 @@
 
 Run: OMP_NUM_THREADS=1 python benchmarks/synth.py [--n 10]
 """
+
 from __future__ import annotations
 
 import argparse

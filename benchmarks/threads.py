@@ -11,6 +11,7 @@ Settings compared (environment of the `elsd detect` process): what `elsd` does b
 (`elsd_cli/app.py::_thread_defaults`), then libgomp's own default (spin 300k iterations
 before sleeping), a short spin, passive waiting, and one thread.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -56,8 +57,13 @@ def time_detect(folder: str, env_extra: dict, workdir: Path) -> float:
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")}
     env.update(env_extra)
     t = time.perf_counter()
-    subprocess.run(["elsd", "detect", folder, "--recursive", "-o", str(out)], env=env, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        ["elsd", "detect", folder, "--recursive", "-o", str(out)],
+        env=env,
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return time.perf_counter() - t
 
 

@@ -7,6 +7,7 @@ Data is prepared once outside the timing (synthetic scenes with their homography
 and targets), so this measures the network and losses, not the data engine
 (benchmarks/synth.py measures that).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,14 +28,23 @@ def main() -> None:
     from elsd_core.train.data import collate
     from elsd_core.train.loop import Trainer
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch} "
-          f"pairs (= {2 * args.batch} images) per step")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch} "
+        f"pairs (= {2 * args.batch} images) per step"
+    )
     print(f"{'preset':8s} {'input':>6s} {'layout':>14s} {'s/step':>8s} {'pairs/s':>8s}")
     for name in args.presets.split(","):
         for channels_last in (False, True):
-            cfg = load_train_config("synthetic-tiny", [
-                f"model.preset={name}", f"data.train_length={args.batch}", "data.workers=0",
-                f"optim.batch_size={args.batch}", f"channels_last={channels_last}"])
+            cfg = load_train_config(
+                "synthetic-tiny",
+                [
+                    f"model.preset={name}",
+                    f"data.train_length={args.batch}",
+                    "data.workers=0",
+                    f"optim.batch_size={args.batch}",
+                    f"channels_last={channels_last}",
+                ],
+            )
             tr = Trainer(cfg, os.path.join("/tmp", f"elsd-bench-{name}"), progress=False)
             batch = collate([tr.train_set[i] for i in range(args.batch)])
             times = []
@@ -48,8 +58,7 @@ def main() -> None:
                     times.append(time.perf_counter() - t)
             sec = sum(times) / len(times)
             layout = "channels_last" if channels_last else "contiguous"
-            print(f"{name:8s} {cfg.model.input_size:6d} {layout:>14s} {sec:8.2f} "
-                  f"{args.batch / sec:8.2f}")
+            print(f"{name:8s} {cfg.model.input_size:6d} {layout:>14s} {sec:8.2f} {args.batch / sec:8.2f}")
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ Run it on a quiet machine: any other load on the cores is measured with it. By d
 ``elsd`` of this checkout runs (``python -m elsd_cli`` from the repository root); ``--elsd``
 names another command.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,7 +42,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
-LSD_SCRIPT = r'''
+LSD_SCRIPT = r"""
 import sys, time
 from pathlib import Path
 import cv2, h5py, numpy as np
@@ -64,9 +65,9 @@ with h5py.File(output, "w") as f:
         g.create_dataset("lines", data=lines)
         g.attrs["image_size"] = np.array([img.shape[1], img.shape[0]])
 print(len(items))
-'''.replace("{suffixes!r}", repr(IMAGE_SUFFIXES))
+""".replace("{suffixes!r}", repr(IMAGE_SUFFIXES))
 
-DETECT_SCRIPT = r'''
+DETECT_SCRIPT = r"""
 import json, statistics, sys, time
 from elsd_core import Detector, list_images, load_image
 images = [load_image(it.path) for it in list_images([sys.argv[1]], recursive=True)][:int(sys.argv[2])]
@@ -80,7 +81,7 @@ for _ in range(int(sys.argv[3])):
         det.detect(im)
         times.append(1000 * (time.perf_counter() - t))
 print(json.dumps({"median_ms": statistics.median(times), "policy": det.thread_policy}))
-'''
+"""
 
 OMP_VARIABLES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")
 
@@ -94,8 +95,7 @@ def _env(extra: dict | None = None) -> dict:
 
 def _wall(cmd: list[str], cwd: Path | None = None, env: dict | None = None) -> float:
     t = time.perf_counter()
-    subprocess.run(cmd, cwd=cwd, env=env or _env(), check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    subprocess.run(cmd, cwd=cwd, env=env or _env(), check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     return time.perf_counter() - t
 
 
@@ -103,8 +103,7 @@ def stats(values: list[float]) -> dict:
     """Median, min, max and interquartile range of ``values``."""
     v = sorted(values)
     q = statistics.quantiles(v, n=4) if len(v) >= 2 else [v[0], v[0], v[0]]
-    return {"median": statistics.median(v), "min": v[0], "max": v[-1], "iqr": q[2] - q[0],
-            "n": len(v), "values": v}
+    return {"median": statistics.median(v), "min": v[0], "max": v[-1], "iqr": q[2] - q[0], "n": len(v), "values": v}
 
 
 def first_image(folder: Path) -> Path:
@@ -121,20 +120,19 @@ def whole_commands(folder: Path, one: Path, rounds: int, elsd: list[str], tmp: P
     for r in range(rounds):
         out = tmp / f"elsd_{r}.h5"
         runs["elsd detect FOLDER"].append(
-            _wall([*elsd, "detect", str(folder), "--recursive", "-o", str(out)], cwd=ROOT))
+            _wall([*elsd, "detect", str(folder), "--recursive", "-o", str(out)], cwd=ROOT)
+        )
         runs["LSD script FOLDER"].append(
-            _wall([sys.executable, str(lsd_script), str(folder), str(tmp / f"lsd_{r}.h5")]))
+            _wall([sys.executable, str(lsd_script), str(folder), str(tmp / f"lsd_{r}.h5")])
+        )
         runs["elsd detect ONE"].append(
-            _wall([*elsd, "detect", str(one), "-o", str(tmp / f"elsd_one_{r}.h5")], cwd=ROOT))
-        runs["LSD script ONE"].append(
-            _wall([sys.executable, str(lsd_script), str(one), str(tmp / f"lsd_one_{r}.h5")]))
-        print(f"round {r + 1}/{rounds}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in runs.items()),
-              file=sys.stderr)
+            _wall([*elsd, "detect", str(one), "-o", str(tmp / f"elsd_one_{r}.h5")], cwd=ROOT)
+        )
+        runs["LSD script ONE"].append(_wall([sys.executable, str(lsd_script), str(one), str(tmp / f"lsd_one_{r}.h5")]))
+        print(f"round {r + 1}/{rounds}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in runs.items()), file=sys.stderr)
     result = {k: stats(v) for k, v in runs.items()}
-    result["ratio FOLDER (elsd / LSD)"] = (result["elsd detect FOLDER"]["median"]
-                                           / result["LSD script FOLDER"]["median"])
-    result["ratio ONE (elsd / LSD)"] = (result["elsd detect ONE"]["median"]
-                                        / result["LSD script ONE"]["median"])
+    result["ratio FOLDER (elsd / LSD)"] = result["elsd detect FOLDER"]["median"] / result["LSD script FOLDER"]["median"]
+    result["ratio ONE (elsd / LSD)"] = result["elsd detect ONE"]["median"] / result["LSD script ONE"]["median"]
     return result
 
 
@@ -155,8 +153,14 @@ def busy_machine(folder: Path, rounds: int, photos: int, repeats: int) -> dict:
                 if busy is not None:
                     time.sleep(0.5)
                 for name, extra in settings.items():
-                    out = subprocess.run([sys.executable, "-c", DETECT_SCRIPT, str(folder), str(photos), str(repeats)],
-                                         cwd=ROOT, env=_env(extra), check=True, capture_output=True, text=True)
+                    out = subprocess.run(
+                        [sys.executable, "-c", DETECT_SCRIPT, str(folder), str(photos), str(repeats)],
+                        cwd=ROOT,
+                        env=_env(extra),
+                        check=True,
+                        capture_output=True,
+                        text=True,
+                    )
                     res = json.loads(out.stdout.strip().splitlines()[-1])
                     cells.setdefault(f"{name}, {load}", []).append(res["median_ms"])
                     policies[name] = res["policy"]
@@ -167,8 +171,9 @@ def busy_machine(folder: Path, rounds: int, photos: int, repeats: int) -> dict:
         print(f"busy round {r + 1}/{rounds} done", file=sys.stderr)
     result = {k: stats(v) for k, v in cells.items()}
     for name in settings:
-        result[f"ratio {name} (busy / idle)"] = (result[f"{name}, one core busy"]["median"]
-                                                 / result[f"{name}, idle"]["median"])
+        result[f"ratio {name} (busy / idle)"] = (
+            result[f"{name}, one core busy"]["median"] / result[f"{name}, idle"]["median"]
+        )
     result["policies"] = policies
     return result
 
@@ -177,8 +182,10 @@ def _table(result: dict, unit: str, scale: float = 1.0) -> list[str]:
     rows = [f"| what | median {unit} | min-max | IQR | n |", "|---|---|---|---|---|"]
     for k, v in result.items():
         if isinstance(v, dict) and "median" in v:
-            rows.append(f"| {k} | {v['median'] * scale:.2f} | {v['min'] * scale:.2f}-{v['max'] * scale:.2f} "
-                        f"| {v['iqr'] * scale:.2f} | {v['n']} |")
+            rows.append(
+                f"| {k} | {v['median'] * scale:.2f} | {v['min'] * scale:.2f}-{v['max'] * scale:.2f} "
+                f"| {v['iqr'] * scale:.2f} | {v['n']} |"
+            )
     rows += [f"| {k} | {v:.2f} | | | |" for k, v in result.items() if isinstance(v, float)]
     return rows
 
@@ -187,11 +194,19 @@ def rows(result: dict, unit: str) -> list[dict]:
     """``result``'s measurements as table rows (``what``, median, min, max, IQR, n, in
     ``unit``), then its ratios (``what``, ``ratio``): the ``rows`` sections of ``--json``,
     which the docs' tables render (scripts/results_tables.py)."""
-    out = [{"what": k, f"median_{unit}": round(v["median"], 3), f"min_{unit}": round(v["min"], 3),
-            f"max_{unit}": round(v["max"], 3), f"iqr_{unit}": round(v["iqr"], 3), "n": v["n"]}
-           for k, v in result.items() if isinstance(v, dict) and "median" in v]
-    return out + [{"what": k, "ratio": round(v, 3)} for k, v in result.items()
-                  if isinstance(v, float)]
+    out = [
+        {
+            "what": k,
+            f"median_{unit}": round(v["median"], 3),
+            f"min_{unit}": round(v["min"], 3),
+            f"max_{unit}": round(v["max"], 3),
+            f"iqr_{unit}": round(v["iqr"], 3),
+            "n": v["n"],
+        }
+        for k, v in result.items()
+        if isinstance(v, dict) and "median" in v
+    ]
+    return out + [{"what": k, "ratio": round(v, 3)} for k, v in result.items() if isinstance(v, float)]
 
 
 def with_rows(report: dict) -> dict:
@@ -206,10 +221,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("folder", type=Path, help="folder of images (searched recursively)")
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds (default 5)")
-    ap.add_argument("--one", type=Path, default=None,
-                    help="the image of the one-image runs (default: the folder's first)")
-    ap.add_argument("--elsd", default=f"{shlex.quote(sys.executable)} -m elsd_cli",
-                    help="the elsd command (default: this checkout's, python -m elsd_cli)")
+    ap.add_argument(
+        "--one", type=Path, default=None, help="the image of the one-image runs (default: the folder's first)"
+    )
+    ap.add_argument(
+        "--elsd",
+        default=f"{shlex.quote(sys.executable)} -m elsd_cli",
+        help="the elsd command (default: this checkout's, python -m elsd_cli)",
+    )
     ap.add_argument("--busy", action="store_true", help="also Detector().detect per photo, idle and one core busy")
     ap.add_argument("--busy-photos", type=int, default=20, help="photos of the busy benchmark (default 20)")
     ap.add_argument("--busy-repeats", type=int, default=2, help="passes over them per process (default 2)")

@@ -1,15 +1,25 @@
 """The ``elsd`` typer application: a thin root that registers one module per command."""
+
 from __future__ import annotations
 
 import logging
 
 import typer
 
-from elsd_core.threads import OMP_VARIABLES, set_thread_defaults  # noqa: F401 (OMP_VARIABLES: re-exported)
-from elsd_cli.commands._common import FLAG, Command, Group
 from elsd_cli.commands import (
-    describe, detect, evaluate, export, info, match, merge, pseudo_label, synth, train,
+    describe,
+    detect,
+    evaluate,
+    export,
+    info,
+    match,
+    merge,
+    pseudo_label,
+    synth,
+    train,
 )
+from elsd_cli.commands._common import FLAG, Command, Group
+from elsd_core.threads import OMP_VARIABLES, set_thread_defaults  # noqa: F401 (OMP_VARIABLES: re-exported)
 
 app = typer.Typer(
     name="elsd",
@@ -33,8 +43,9 @@ def _print_version(value: bool) -> None:
 @app.callback()
 def _root(
     verbose: bool = typer.Option(False, "--verbose", "-v", metavar=FLAG, help="Log debug messages."),
-    version: bool = typer.Option(False, "--version", metavar=FLAG, is_eager=True, callback=_print_version,
-                                 help="Print the version and exit."),
+    version: bool = typer.Option(
+        False, "--version", metavar=FLAG, is_eager=True, callback=_print_version, help="Print the version and exit."
+    ),
 ) -> None:
     """Detect, describe and match line segments with ELSD (ICCV 2021)."""
     logging.basicConfig(

@@ -3,6 +3,7 @@
 ``err_console`` (a rich Console on stderr) is made on first use, so that a start that
 prints nothing of its own (``elsd --version``) does not import rich's console.
 """
+
 from __future__ import annotations
 
 import functools
@@ -11,7 +12,7 @@ import threading
 import typer
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _err_console():
     from rich.console import Console
 
@@ -33,7 +34,7 @@ class DeferredExit(typer.Exit):
         self.message = message
 
 
-def fail(message: str, code: int = 2) -> "typer.Exit":
+def fail(message: str, code: int = 2) -> typer.Exit:
     """Print ``message`` as one line on stderr and return an Exit to raise.
 
     Usage: ``raise fail("no images found in 'imgs/'")``. Off the main thread nothing is

@@ -2,11 +2,21 @@
 
 Importing this package has no side effects; heavy modules are imported where used.
 """
+
 __version__ = "0.1.0"
 
 _API = {
-    "Detector", "match", "load_image", "list_images", "detect_folder", "run_matching", "read_features",
-    "read_matches", "draw_lines", "draw_matches", "save_png",
+    "Detector",
+    "match",
+    "load_image",
+    "list_images",
+    "detect_folder",
+    "run_matching",
+    "read_features",
+    "read_matches",
+    "draw_lines",
+    "draw_matches",
+    "save_png",
 }
 
 

@@ -11,15 +11,16 @@ the defaults of ``elsd match``),
 :func:`read_features`, :func:`read_matches`, :func:`draw_lines`, :func:`draw_matches`,
 :func:`save_png`.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
 from elsd_core.data.images import list_images, load_image
-from elsd_core.io.h5 import read_all_features
-from elsd_core.runs.match_run import run_matching
 from elsd_core.inference.matching import DEFAULT_MATCHING, match_nn
+from elsd_core.io.h5 import read_all_features
 from elsd_core.io.viz import draw_lines, draw_matches, save_png
+from elsd_core.runs.match_run import run_matching
 
 
 def __getattr__(name: str):
@@ -30,10 +31,14 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'elsd_core.api' has no attribute {name!r}")
 
 
-def match(desc0, desc1, cross_check: bool = DEFAULT_MATCHING["cross_check"],
-          max_distance: float | None = DEFAULT_MATCHING["max_distance"],
-          ratio: float | None = DEFAULT_MATCHING["ratio"],
-          min_score: float | None = DEFAULT_MATCHING["min_score"]):
+def match(
+    desc0,
+    desc1,
+    cross_check: bool = DEFAULT_MATCHING["cross_check"],
+    max_distance: float | None = DEFAULT_MATCHING["max_distance"],
+    ratio: float | None = DEFAULT_MATCHING["ratio"],
+    min_score: float | None = DEFAULT_MATCHING["min_score"],
+):
     """Match (N0, D) descriptors to (N1, D) ones as ``elsd match`` does: mutual nearest
     neighbours with a cosine similarity of at least 0.6 by default
     (``elsd_core.inference.matching.DEFAULT_MATCHING``; docs/matching.md says why).
@@ -42,8 +47,7 @@ def match(desc0, desc1, cross_check: bool = DEFAULT_MATCHING["cross_check"],
     similarity)``; numpy or torch in, the same out. Options as
     :func:`elsd_core.inference.matching.match_nn` (``min_score=None`` for plain mutual NN).
     """
-    return match_nn(desc0, desc1, cross_check=cross_check, max_distance=max_distance, ratio=ratio,
-                    min_score=min_score)
+    return match_nn(desc0, desc1, cross_check=cross_check, max_distance=max_distance, ratio=ratio, min_score=min_score)
 
 
 def read_features(path: str | Path, keys=None) -> dict[str, dict]:
@@ -62,9 +66,7 @@ def read_matches(path: str | Path, name0: str, name1: str, features: str | Path 
     return read_pair(path, name0, name1, features)
 
 
-def detect_folder(
-    inputs, output: str | Path, detector=None, recursive: bool = False, **kwargs
-):
+def detect_folder(inputs, output: str | Path, detector=None, recursive: bool = False, **kwargs):
     """``elsd detect`` from Python: detect lines in files/folders/globs into ``output``.
 
     Args:
@@ -87,6 +89,15 @@ def detect_folder(
 
 
 __all__ = [
-    "Detector", "match", "load_image", "list_images", "detect_folder", "run_matching",  # noqa: F822 (lazy)
-    "read_features", "read_matches", "draw_lines", "draw_matches", "save_png",
+    "Detector",  # noqa: F822 (lazy)
+    "detect_folder",
+    "draw_lines",
+    "draw_matches",
+    "list_images",
+    "load_image",
+    "match",
+    "read_features",
+    "read_matches",
+    "run_matching",
+    "save_png",
 ]

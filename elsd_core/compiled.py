@@ -7,6 +7,7 @@ beside their module, in Numba's user cache directory where that is read-only, or
 30 s for the refinement on the development CPU). With no writable location at all they
 are compiled in every process, with a warning, and :data:`CACHE_ON_DISK` is False.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -28,9 +29,13 @@ def compiled(fn=None, **options):
         return njit(cache=True, nogil=True, **options)(fn)
     except RuntimeError:
         if CACHE_ON_DISK:
-            warnings.warn("Numba has no writable cache directory: compiled loops are compiled "
-                          "in every process (about 30 s); set NUMBA_CACHE_DIR to a writable "
-                          "folder to keep them", RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                "Numba has no writable cache directory: compiled loops are compiled "
+                "in every process (about 30 s); set NUMBA_CACHE_DIR to a writable "
+                "folder to keep them",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         CACHE_ON_DISK = False
         return njit(nogil=True, **options)(fn)
 
@@ -43,5 +48,5 @@ def on_disk(loops) -> bool | None:
         return False
     try:
         return all(len(k._cache._cache_file._load_index()) > 0 for k in loops)
-    except Exception:  # noqa: BLE001 - private Numba API: unknown, not an error
+    except Exception:
         return None

@@ -19,6 +19,7 @@ when torch was imported before elsd (libgomp has read its settings then; import
 ``elsd_core`` first, or set ``OMP_WAIT_POLICY`` yourself). :func:`thread_policy` says what
 is in effect. This module imports nothing heavy.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -68,8 +69,7 @@ def thread_defaults_set() -> Iterator[dict[str, str]]:
 
 
 def _user_settings() -> dict[str, str]:
-    return {k: os.environ[k] for k in OMP_VARIABLES
-            if k in os.environ and _set_by_elsd.get(k) != os.environ[k]}
+    return {k: os.environ[k] for k in OMP_VARIABLES if k in os.environ and _set_by_elsd.get(k) != os.environ[k]}
 
 
 def import_torch():
@@ -79,8 +79,7 @@ def import_torch():
     global _applied
     if "torch" in sys.modules:
         if _applied is None:  # imported before elsd: what the environment said then is unknown
-            _applied = {"wait_policy": os.environ.get("OMP_WAIT_POLICY"), "before_elsd": True,
-                        "user": _user_settings()}
+            _applied = {"wait_policy": os.environ.get("OMP_WAIT_POLICY"), "before_elsd": True, "user": _user_settings()}
         return sys.modules["torch"]
     user = _user_settings()
     with thread_defaults_set() as values:
@@ -103,8 +102,7 @@ def thread_policy() -> dict:
     torch = sys.modules.get("torch")
     if torch is None:
         return {"wait_policy": None, "source": "not loaded", "threads": None}
-    info = _applied or {"wait_policy": os.environ.get("OMP_WAIT_POLICY"), "before_elsd": True,
-                        "user": _user_settings()}
+    info = _applied or {"wait_policy": os.environ.get("OMP_WAIT_POLICY"), "before_elsd": True, "user": _user_settings()}
     out = {"wait_policy": info["wait_policy"], "threads": torch.get_num_threads()}
     if info["before_elsd"]:
         out["source"] = "before elsd"

@@ -1,5 +1,6 @@
 """Regenerate the example images in examples/ (simple man-made scenes drawn with
 OpenCV; our own, no photos). `python examples/make_images.py`"""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -62,10 +63,8 @@ def main() -> None:
     # A second view of the facade (a homography), for examples/match_pair.py.
     src = np.float32([[0, 0], [W, 0], [W, H], [0, H]])
     dst = np.float32([[30, 10], [W - 10, 40], [W - 30, H - 20], [10, H]])
-    f2 = cv2.warpPerspective(f, cv2.getPerspectiveTransform(src, dst), (W, H),
-                             borderMode=cv2.BORDER_REPLICATE)
-    for name, img in {"facade_1.png": f, "facade_2.png": f2, "corridor.png": corridor(),
-                      "desk.png": desk()}.items():
+    f2 = cv2.warpPerspective(f, cv2.getPerspectiveTransform(src, dst), (W, H), borderMode=cv2.BORDER_REPLICATE)
+    for name, img in {"facade_1.png": f, "facade_2.png": f2, "corridor.png": corridor(), "desk.png": desk()}.items():
         cv2.imwrite(str(OUT / name), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         print("wrote", OUT / name)
 

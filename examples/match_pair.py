@@ -5,6 +5,7 @@
 Same as `elsd match IMAGE0 IMAGE1 --overlay PNG` (default examples/out/example_matches.png;
 examples/out/ is git-ignored).
 """
+
 import argparse
 from pathlib import Path
 
@@ -14,8 +15,7 @@ here = Path(__file__).parent
 p = argparse.ArgumentParser()
 p.add_argument("images", nargs="*", default=[here / "facade_1.png", here / "facade_2.png"])
 p.add_argument("--model", default="default", help="random:tiny runs without weights")
-p.add_argument("--out", type=Path, default=here / "out" / "example_matches.png",
-               help="the match overlay to write")
+p.add_argument("--out", type=Path, default=here / "out" / "example_matches.png", help="the match overlay to write")
 args = p.parse_args()
 
 det = Detector(args.model, device="auto")

@@ -9,6 +9,7 @@
 
 Run from the repository root: ``python scripts/make_splits.py [--shared ../shared]``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,8 +44,7 @@ def main() -> None:
     coco = sorted(p.name for p in (args.shared / "photos/coco").iterdir())
     test = set(coco[::6]) | set(COCO_TEST_EXTRA)
     for name in coco:
-        link(args.shared / "photos/coco" / name,
-             args.out / ("photos-test" if name in test else "photos-train") / name)
+        link(args.shared / "photos/coco" / name, args.out / ("photos-test" if name in test else "photos-train") / name)
     for p in sorted((args.shared / "photos/tum_fr1").iterdir()):
         link(p, args.out / "photos-test" / p.name)
     for split in ("york-fit", "york-val", "photos-train", "photos-test"):

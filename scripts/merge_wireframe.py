@@ -7,6 +7,7 @@ is listed once).
     python scripts/merge_wireframe.py data/cache data/cache-101 data/cache-202
     python scripts/merge_wireframe.py data/mixed data/cache data/photos-pl:10
 """
+
 from __future__ import annotations
 
 import argparse

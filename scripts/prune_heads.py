@@ -11,6 +11,7 @@ has the commands). The backbone and the descriptor branch are copied unchanged.
     python scripts/prune_heads.py runs/v9-desc/last.pt runs/prune8.pt --channels 8 \
         --images ../shared/york-train --input-size 512
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,6 +45,7 @@ def mean_activations(net, images: list[np.ndarray], config) -> dict[str, torch.T
 
             def hook(_m, _i, out, key=key):
                 sums[key] = sums.get(key, 0) + torch.relu(out).mean(dim=(0, 2, 3))
+
             hooks.append(module.register_forward_hook(hook))
     with torch.no_grad():
         for img in images:
@@ -89,8 +91,11 @@ def prune_state(state: dict, acts: dict[str, torch.Tensor], channels: int) -> di
                 w = w[keep_in] if deconv else w[:, keep_in]
             if not deconv:  # choose the kept outputs of this layer
                 nxt = state[f"{layers[i + 1]}.weight"]
-                out_norm = (nxt.flatten(1).norm(dim=1) if i + 1 == len(layers) - 1
-                            else nxt.transpose(0, 1).flatten(1).norm(dim=1))
+                out_norm = (
+                    nxt.flatten(1).norm(dim=1)
+                    if i + 1 == len(layers) - 1
+                    else nxt.transpose(0, 1).flatten(1).norm(dim=1)
+                )
                 score = acts[name] * out_norm
                 keep = torch.sort(torch.argsort(score, descending=True)[:channels]).values
                 w, b = w[keep], b[keep]
@@ -108,8 +113,9 @@ def main() -> None:
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("output", type=Path)
     ap.add_argument("--channels", type=int, default=8, help="hidden channels per head")
-    ap.add_argument("--images", type=Path, required=True,
-                    help="a YorkUrban folder whose photos measure the activations")
+    ap.add_argument(
+        "--images", type=Path, required=True, help="a YorkUrban folder whose photos measure the activations"
+    )
     ap.add_argument("--count", type=int, default=16, help="photos used")
     ap.add_argument("--input-size", type=int, default=None)
     args = ap.parse_args()
@@ -119,16 +125,21 @@ def main() -> None:
         config = dataclasses.replace(config, input_size=args.input_size)
     if not args.channels < config.head_channels:
         raise SystemExit(f"--channels must be below the model's {config.head_channels}")
-    samples = load_dataset("york", str(args.images))[:args.count]
+    samples = load_dataset("york", str(args.images))[: args.count]
     acts = mean_activations(net.eval().float(), [s.load_image() for s in samples], config)
     pruned_cfg = dataclasses.replace(config, head_channels=args.channels)
     student = ELSD(pruned_cfg)
     student.load_state_dict(prune_state(net.state_dict(), acts, args.channels))
-    save_checkpoint(args.output, student, pruned_cfg,
-                    provenance={"pruned_from": str(args.checkpoint),
-                                "head_channels": args.channels})
-    print(f"wrote {args.output}: heads of {args.channels} channels "
-          f"({sum(p.numel() for p in student.parameters())} parameters)")
+    save_checkpoint(
+        args.output,
+        student,
+        pruned_cfg,
+        provenance={"pruned_from": str(args.checkpoint), "head_channels": args.channels},
+    )
+    print(
+        f"wrote {args.output}: heads of {args.channels} channels "
+        f"({sum(p.numel() for p in student.parameters())} parameters)"
+    )
 
 
 if __name__ == "__main__":

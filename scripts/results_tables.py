@@ -17,6 +17,7 @@ tables are rewritten in place.
 
     python scripts/results_tables.py [--check] [FILE.md ...]   (default: README.md, docs/*.md)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,11 +27,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BLOCK = re.compile(r"(<!-- results (\S+) (\S+)(?: (\S+))?(?: (\S+))? -->\n)(.*?)(<!-- /results -->)",
-                   re.S)
+BLOCK = re.compile(r"(<!-- results (\S+) (\S+)(?: (\S+))?(?: (\S+))? -->\n)(.*?)(<!-- /results -->)", re.S)
 COLUMNS = {
-    "detection": ("method", "sAP5", "sAP10", "sAP15", "sF10", "lines_per_image", "median_ms",
-                  "x_lsd"),
+    "detection": ("method", "sAP5", "sAP10", "sAP15", "sF10", "lines_per_image", "median_ms", "x_lsd"),
     "repeatability": ("method", "rep5", "rep10", "loc5", "lines_per_image"),
     "matching": ("data", "method", "precision", "recall", "f_score", "pairs"),
 }
@@ -61,8 +60,7 @@ def render(source: str, section: str, columns: str | None = None, keep: str | No
 
 def update(text: str) -> str:
     """``text`` with every results block re-rendered."""
-    return BLOCK.sub(lambda m: m.group(1) + render(m.group(2), m.group(3), m.group(4), m.group(5))
-                     + m.group(7), text)
+    return BLOCK.sub(lambda m: m.group(1) + render(m.group(2), m.group(3), m.group(4), m.group(5)) + m.group(7), text)
 
 
 def main() -> int:

@@ -1,3 +1,4 @@
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -7,8 +8,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_cli_docs_are_current():
     """docs/cli.md is generated from the typer app; regenerate with scripts/gen_cli_docs.py."""
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "gen_cli_docs.py"), "--check"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "gen_cli_docs.py"), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
 
 
@@ -20,8 +25,10 @@ def test_help_is_fast_and_light():
 
 
 def test_api_is_lazy():
-    code = ("import sys, elsd_core; assert 'torch' not in sys.modules; "
-            "from elsd_core import Detector, match, load_image; assert Detector.__name__ == 'Detector'")
+    code = (
+        "import sys, elsd_core; assert 'torch' not in sys.modules; "
+        "from elsd_core import Detector, match, load_image; assert Detector.__name__ == 'Detector'"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
 
@@ -38,7 +45,7 @@ def test_getting_started_commands_write_only_to_the_scratch_folder():
     outputs = []
     for cmd in commands:
         words = shlex.split(cmd.split("#")[0] if "printf" not in cmd else cmd.replace("\\n", ""))
-        for flag, value in zip(words, words[1:]):
+        for flag, value in itertools.pairwise(words):
             if flag in ("-o", "--output", "--overlay", "--overlay-dir", ">"):
                 outputs.append(value)
     assert len(outputs) >= 6, outputs
@@ -48,8 +55,12 @@ def test_getting_started_commands_write_only_to_the_scratch_folder():
 def test_result_tables_are_those_of_their_files():
     """Every table between ``<!-- results FILE SECTION -->`` markers in the README and the
     docs equals what its committed result file gives (scripts/results_tables.py)."""
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "results_tables.py"), "--check"],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "results_tables.py"), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
 
 
@@ -60,8 +71,7 @@ def test_result_tables_check_fails_on_an_edited_figure(tmp_path):
     src.write_text(json.dumps({"detection": [{"method": "lsd", "sAP10": 9.12}]}))
     doc = tmp_path / "doc.md"
     table = "| method | sAP10 |\n|---|---|\n| lsd | {} |\n"
-    doc.write_text(f"<!-- results {src} detection method,sAP10 -->\n{table.format('9.12')}"
-                   "<!-- /results -->\n")
+    doc.write_text(f"<!-- results {src} detection method,sAP10 -->\n{table.format('9.12')}<!-- /results -->\n")
     script = [sys.executable, str(ROOT / "scripts" / "results_tables.py"), "--check", str(doc)]
     assert subprocess.run(script, capture_output=True).returncode == 0
     doc.write_text(doc.read_text().replace("9.12", "9.5"))

@@ -7,9 +7,11 @@ import. Import cycles fail too, over the imports that run when a module is impor
 at module level, class bodies included); imports inside functions run on first use and
 may close a cycle.
 """
+
 from __future__ import annotations
 
 import ast
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,7 +84,8 @@ MODULES = _modules()
 def _is_type_checking(node: ast.AST) -> bool:
     test = node.test if isinstance(node, ast.If) else None
     return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
 def _imports(module: str, path: Path) -> list[Import]:
@@ -110,7 +113,7 @@ def _imports(module: str, path: Path) -> list[Import]:
             elif isinstance(child, ast.ImportFrom):
                 if child.level:
                     base = module.split(".") if is_package else module.split(".")[:-1]
-                    base = base[:len(base) - (child.level - 1)]
+                    base = base[: len(base) - (child.level - 1)]
                     target = ".".join(base + ([child.module] if child.module else []))
                 else:
                     target = child.module or ""
@@ -188,7 +191,7 @@ def _cycles(edges: dict[str, dict[str, Import]]) -> list[list[str]]:
         stack.append(node)
         for nxt in sorted(edges.get(node, {})):
             if state.get(nxt) == 1:
-                found.append(stack[stack.index(nxt):] + [nxt])
+                found.append(stack[stack.index(nxt) :] + [nxt])
             elif nxt not in state:
                 dfs(nxt)
         stack.pop()
@@ -206,9 +209,11 @@ def test_no_import_cycles_between_modules():
         if not imp.lazy and imp.target != imp.source and imp.target in MODULES:
             edges.setdefault(imp.source, {}).setdefault(imp.target, imp)
     cycles = _cycles(edges)
-    shown = ["\n".join(f"  {edges[a][b]}" for a, b in zip(c, c[1:])) for c in cycles]
-    assert not cycles, "module-level import cycles (import one of them inside a function, or move " \
-                       "what they share into a module both import):\n" + "\n\n".join(shown)
+    shown = ["\n".join(f"  {edges[a][b]}" for a, b in itertools.pairwise(c)) for c in cycles]
+    assert not cycles, (
+        "module-level import cycles (import one of them inside a function, or move "
+        "what they share into a module both import):\n" + "\n\n".join(shown)
+    )
 
 
 def test_the_checks_see_function_level_imports_and_cycles():

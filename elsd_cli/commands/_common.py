@@ -5,6 +5,7 @@ Exit codes: 0 every image (pair) is in the output, 1 some failed (each reported 
 line; the others are written), 2 bad usage (no images, unwritable output, bad option,
 unknown model), 130 interrupted (what was finished is saved; run again to continue).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -12,7 +13,7 @@ import re
 import signal
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -42,32 +43,42 @@ class Command(_FlagHelpMixin, typer.core.TyperCommand):
 class Group(_FlagHelpMixin, typer.core.TyperGroup):
     """The group class of ``elsd`` and its sub-apps (``cls=`` of ``typer.Typer``)."""
 
+
 # Options shared by several commands (typer.Option objects can be reused).
 ModelOpt = Annotated[
     str,
     typer.Option(
-        "--model", "-m",
-        help=("Bundled model name, checkpoint path, or random:<preset> (untrained, for "
-              "tests). Bundled, all the same network: default (input 512, every line "
-              "checked by LSD's a-contrario test; also called accurate), fast (input 448, "
-              "without the test) and thorough (default with 6 refinement passes at lower "
-              "thresholds). Accuracy and speed of each: docs/model-card.md."),
+        "--model",
+        "-m",
+        help=(
+            "Bundled model name, checkpoint path, or random:<preset> (untrained, for "
+            "tests). Bundled, all the same network: default (input 512, every line "
+            "checked by LSD's a-contrario test; also called accurate), fast (input 448, "
+            "without the test) and thorough (default with 6 refinement passes at lower "
+            "thresholds). Accuracy and speed of each: docs/model-card.md."
+        ),
     ),
 ]
 DeviceOpt = Annotated[str, typer.Option(help="auto (cuda if available), cpu, cuda or cuda:N.")]
 InputSizeOpt = Annotated[
-    Optional[int],
+    int | None,
     typer.Option(help="Network input side in pixels (multiple of 32); default: the model's."),
 ]
 ThresholdOpt = Annotated[
-    Optional[float], typer.Option(min=0.0, max=1.0, help=(
-        "Keep lines whose network score is at least this. With the refinement, the bundled "
-        "models then re-score each line by how much of it the image gradient supports and "
-        "drop those under their min_score (0.10 for default, 0.12 for fast, 0.08 for "
-        "thorough)."))
+    float | None,
+    typer.Option(
+        min=0.0,
+        max=1.0,
+        help=(
+            "Keep lines whose network score is at least this. With the refinement, the bundled "
+            "models then re-score each line by how much of it the image gradient supports and "
+            "drop those under their min_score (0.10 for default, 0.12 for fast, 0.08 for "
+            "thorough)."
+        ),
+    ),
 ]
 RefineOpt = Annotated[
-    Optional[bool],
+    bool | None,
     typer.Option(
         "--refine/--no-refine",
         metavar=FLAG,
@@ -79,12 +90,10 @@ RefineOpt = Annotated[
         show_default=False,
     ),
 ]
-MaxLinesOpt = Annotated[Optional[int], typer.Option(min=1, help="Keep at most this many lines per image.")]
+MaxLinesOpt = Annotated[int | None, typer.Option(min=1, help="Keep at most this many lines per image.")]
 WorkersOpt = Annotated[int, typer.Option(min=0, help="Image-decoding threads (0: decode in the main thread).")]
 BatchOpt = Annotated[int, typer.Option(min=1, help="Images per network forward pass.")]
-RecursiveOpt = Annotated[
-    bool, typer.Option("--recursive", "-r", help="Descend into sub-folders.", metavar=FLAG)
-]
+RecursiveOpt = Annotated[bool, typer.Option("--recursive", "-r", help="Descend into sub-folders.", metavar=FLAG)]
 NewFileOpt = Annotated[
     bool,
     typer.Option(
@@ -103,7 +112,7 @@ EngineOpt = Annotated[
     ),
 ]
 AddressOpt = Annotated[
-    Optional[str],
+    str | None,
     typer.Option(
         help="--engine ray: the cluster to use: auto (the one `ray start --head` began on this "
         "machine), ray://HOST:10001 or HOST:6379; default: start a local Ray instance.",
@@ -111,26 +120,28 @@ AddressOpt = Annotated[
     ),
 ]
 NumWorkersOpt = Annotated[
-    Optional[int],
+    int | None,
     typer.Option(
-        min=1, help="--engine ray: detector actors, each holding one model (default: as many as "
-        "the cluster's CPUs hold at --threads-per-worker, or one per GPU).", show_default=False,
+        min=1,
+        help="--engine ray: detector actors, each holding one model (default: as many as "
+        "the cluster's CPUs hold at --threads-per-worker, or one per GPU).",
+        show_default=False,
     ),
 ]
 ThreadsPerWorkerOpt = Annotated[
-    Optional[int],
-    typer.Option(min=1, help="--engine ray: CPU threads (and Ray CPUs) per actor (default 1).",
-                 show_default=False),
+    int | None,
+    typer.Option(min=1, help="--engine ray: CPU threads (and Ray CPUs) per actor (default 1).", show_default=False),
 ]
 GpusPerWorkerOpt = Annotated[
-    Optional[float],
+    float | None,
     typer.Option(
-        min=0.0, help="--engine ray: GPUs per actor (default: 1 when the cluster has GPUs and "
-        "--device is not cpu, else 0).", show_default=False,
+        min=0.0,
+        help="--engine ray: GPUs per actor (default: 1 when the cluster has GPUs and --device is not cpu, else 0).",
+        show_default=False,
     ),
 ]
 ShardOpt = Annotated[
-    Optional[str],
+    str | None,
     typer.Option(
         metavar="K/N",
         help="Process only shard K of N (1 <= K <= N): the K-th of N contiguous blocks of the "
@@ -213,13 +224,16 @@ def saved_on_interrupt(what: str, output, overwrite: bool = False):
         with sigterm_as_interrupt():
             yield
     except KeyboardInterrupt:
-        say(f"interrupted: {what} are saved in {str(output)!r}; "
-            f"run the same command{' without --overwrite' if overwrite else ''} again to continue")
+        say(
+            f"interrupted: {what} are saved in {str(output)!r}; "
+            f"run the same command{' without --overwrite' if overwrite else ''} again to continue"
+        )
         raise typer.Exit(EXIT_INTERRUPTED) from None
 
 
-def data_root(dataset: str, given: Path | None, default: str | Path, expected: str,
-              annotation_file_ok: bool = False) -> Path:
+def data_root(
+    dataset: str, given: Path | None, default: str | Path, expected: str, annotation_file_ok: bool = False
+) -> Path:
     """The dataset folder of ``elsd eval``: ``given`` (``--data-root``), else ``default``;
     a usage error (exit 2) saying what is ``expected`` there when it does not exist, or is
     a file (unless ``annotation_file_ok`` and it is a ``.json``: the annotations)."""
@@ -268,8 +282,10 @@ def check_output_file(path, what: str, suffixes: tuple[str, ...] | None = None) 
     from elsd_core.io.paths import file_reason
 
     if suffixes is not None and Path(path).suffix.lower() not in suffixes:
-        raise usage_error(f"{what} {str(path)!r}: the file name must end in "
-                          f"{', '.join(suffixes[:-1])}{' or ' if len(suffixes) > 1 else ''}{suffixes[-1]}")
+        raise usage_error(
+            f"{what} {str(path)!r}: the file name must end in "
+            f"{', '.join(suffixes[:-1])}{' or ' if len(suffixes) > 1 else ''}{suffixes[-1]}"
+        )
     reason = file_reason(path)
     if reason is not None:
         raise usage_error(f"cannot write {what} {str(path)!r}: {reason}")
@@ -282,7 +298,8 @@ def check_overlay_dir(path) -> None:
 
 def check_output(path) -> None:
     """A usage error (exit 2) if ``path`` cannot be written as a results file; creates nothing."""
-    from elsd_core.io.h5 import ResultsFileError, check_output as _check
+    from elsd_core.io.h5 import ResultsFileError
+    from elsd_core.io.h5 import check_output as _check
 
     try:
         _check(path)
@@ -326,8 +343,16 @@ def parameter_message(e) -> str:
     return f"--{e.param.replace('_', '-')}: {e.reason}"
 
 
-def load_detector(model: str, device: str, input_size=None, threshold=None, max_lines=None,
-                  backend: str = "auto", refine: bool | None = None, note: bool = True):
+def load_detector(
+    model: str,
+    device: str,
+    input_size=None,
+    threshold=None,
+    max_lines=None,
+    backend: str = "auto",
+    refine: bool | None = None,
+    note: bool = True,
+):
     """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
     (exit 2) with a one-line reason. ``note``: say so when the refinement is not compiled
     for this machine yet (:func:`note_first_compilation`)."""
@@ -355,8 +380,12 @@ def _load_torch(model, device, input_size, threshold, max_lines, backend, refine
         raise usage_error(f"the model code cannot be imported: {e}") from None
     try:
         return Detector(
-            model=model, device=device, input_size=input_size,
-            threshold=threshold, max_lines=max_lines, refine=refine,
+            model=model,
+            device=device,
+            input_size=input_size,
+            threshold=threshold,
+            max_lines=max_lines,
+            refine=refine,
         )
     except ParameterError as e:
         raise usage_error(parameter_message(e)) from None
@@ -371,21 +400,18 @@ def note_first_compilation() -> None:
     from elsd_core.inference.refine_kernels import compiled_on_disk
 
     if compiled_on_disk() is False:
-        say("compiling the line refinement for this machine (about 30 s, once; later runs "
-            "load it from the cache)")
+        say("compiling the line refinement for this machine (about 30 s, once; later runs load it from the cache)")
 
 
 def _load_onnx(model, device, input_size, threshold, max_lines, refine=None):
     if device not in ("auto", "cpu"):
         raise usage_error("the onnxruntime backend runs on the CPU: use --device cpu")
     if not str(model).lower().endswith(".onnx"):
-        raise usage_error(f"--backend onnxruntime needs an .onnx file from `elsd export` "
-                          f"as --model (got {model!r})")
+        raise usage_error(f"--backend onnxruntime needs an .onnx file from `elsd export` as --model (got {model!r})")
     try:
         from elsd_core.deploy.backends.onnx import OnnxDetector
 
-        return OnnxDetector(model, input_size=input_size, threshold=threshold,
-                            max_lines=max_lines, refine=refine)
+        return OnnxDetector(model, input_size=input_size, threshold=threshold, max_lines=max_lines, refine=refine)
     except ImportError as e:
         raise usage_error(str(e).splitlines()[0]) from None
     except (ValueError, FileNotFoundError, KeyError, OSError) as e:
@@ -395,6 +421,7 @@ def _load_onnx(model, device, input_size, threshold, max_lines, refine=None):
 @contextlib.contextmanager
 def sigterm_as_interrupt():
     """Turn SIGTERM into KeyboardInterrupt while inside (so `kill` saves like Ctrl-C)."""
+
     def handler(signum, frame):
         raise KeyboardInterrupt
 
@@ -412,8 +439,13 @@ def sigterm_as_interrupt():
 def make_progress(unit: str = "img"):
     """A rich Progress on stderr with a rate column; disabled when stderr is not a TTY."""
     from rich.progress import (
-        BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn,
-        TimeElapsedColumn, TimeRemainingColumn,
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        ProgressColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
     )
     from rich.text import Text
 
@@ -423,16 +455,22 @@ def make_progress(unit: str = "img"):
             return Text(f"{speed:.1f} {unit}/s" if speed else f"- {unit}/s", style="cyan")
 
     return Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
-        TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
-        console=errors.err_console, disable=not errors.err_console.is_terminal, transient=False,
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        RateColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+        console=errors.err_console,
+        disable=not errors.err_console.is_terminal,
+        transient=False,
     )
 
 
 def dropped_report(n: int) -> str:
     """The summary line of the groups that --overwrite dropped from the old file."""
-    return (f"--overwrite dropped {n} group{'s' if n != 1 else ''} of the old file "
-            f"(not among this run's inputs)")
+    return f"--overwrite dropped {n} group{'s' if n != 1 else ''} of the old file (not among this run's inputs)"
 
 
 def out_console():

@@ -1,4 +1,5 @@
 """The body shared by ``elsd detect`` and ``elsd describe``."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,8 +7,19 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_SOME_FAILED, check_output, check_overlay_dir, dropped_report, list_input_images, load_detector,
-    make_progress, note_first_compilation, out_console, parse_shard, resolve_backend, saved_on_interrupt, say,
+    EXIT_SOME_FAILED,
+    check_output,
+    check_overlay_dir,
+    dropped_report,
+    list_input_images,
+    load_detector,
+    make_progress,
+    note_first_compilation,
+    out_console,
+    parse_shard,
+    resolve_backend,
+    saved_on_interrupt,
+    say,
     usage_error,
 )
 from elsd_cli.errors import fail
@@ -20,9 +32,16 @@ def check_engine(engine: str, address, num_workers, threads_per_worker, gpus_per
     or ``--engine ray`` without Ray installed (saying what to install)."""
     if engine not in ENGINES:
         raise usage_error(f"unknown engine {engine!r}; choose local or ray")
-    given = [name for name, v in (("--address", address), ("--num-workers", num_workers),
-                                  ("--threads-per-worker", threads_per_worker),
-                                  ("--gpus-per-worker", gpus_per_worker)) if v is not None]
+    given = [
+        name
+        for name, v in (
+            ("--address", address),
+            ("--num-workers", num_workers),
+            ("--threads-per-worker", threads_per_worker),
+            ("--gpus-per-worker", gpus_per_worker),
+        )
+        if v is not None
+    ]
     if engine != "ray":
         if given:
             raise usage_error(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for --engine ray")
@@ -59,8 +78,21 @@ def check_lines_file(lines_from: Path | None) -> None:
         raise usage_error(f"--lines: {e}") from None
 
 
-def engine_runner(engine: str, *, model, backend, device, input_size, threshold, max_lines, refine,
-                  address, num_workers, threads_per_worker, gpus_per_worker):
+def engine_runner(
+    engine: str,
+    *,
+    model,
+    backend,
+    device,
+    input_size,
+    threshold,
+    max_lines,
+    refine,
+    address,
+    num_workers,
+    threads_per_worker,
+    gpus_per_worker,
+):
     """``(run, errors)``: the engine's ``run_detection(detector, items, output, options,
     **engine_options)`` (``options``: a :class:`elsd_core.runs.pipeline.DetectionOptions`,
     the same for every engine) and the exceptions it reports on one line (exit 2)."""
@@ -73,25 +105,59 @@ def engine_runner(engine: str, *, model, backend, device, input_size, threshold,
     from elsd_core.runs.ray_engine import DetectorSpec, RayEngineError, run_detection_ray
 
     threads = threads_per_worker or 1
-    spec = DetectorSpec(model=str(model), backend=resolve_backend(model, backend), device=device,
-                        input_size=input_size, threshold=threshold, max_lines=max_lines,
-                        refine=refine, threads=threads)
+    spec = DetectorSpec(
+        model=str(model),
+        backend=resolve_backend(model, backend),
+        device=device,
+        input_size=input_size,
+        threshold=threshold,
+        max_lines=max_lines,
+        refine=refine,
+        threads=threads,
+    )
 
     def run(detector, items, output, options, **kwargs):
-        return run_detection_ray(spec, items, output, options, detector=detector, address=address,
-                                 num_workers=num_workers, threads_per_worker=threads,
-                                 gpus_per_worker=gpus_per_worker, **kwargs)
+        return run_detection_ray(
+            spec,
+            items,
+            output,
+            options,
+            detector=detector,
+            address=address,
+            num_workers=num_workers,
+            threads_per_worker=threads,
+            gpus_per_worker=gpus_per_worker,
+            **kwargs,
+        )
 
     return run, (ResultsFileError, RayEngineError)
 
 
 def run_images(
-    *, command: str, inputs: list[str], output: Path, recursive: bool, model: str,
-    device: str, batch_size: int, workers: int, input_size, threshold, max_lines,
-    descriptors: bool, overlay_dir: Path | None, overwrite: bool, lines_from: Path | None = None,
-    backend: str = "torch", refine: bool | None = None, shard: str | None = None,
-    engine: str = "local", address: str | None = None, num_workers: int | None = None,
-    threads_per_worker: int | None = None, gpus_per_worker: float | None = None,
+    *,
+    command: str,
+    inputs: list[str],
+    output: Path,
+    recursive: bool,
+    model: str,
+    device: str,
+    batch_size: int,
+    workers: int,
+    input_size,
+    threshold,
+    max_lines,
+    descriptors: bool,
+    overlay_dir: Path | None,
+    overwrite: bool,
+    lines_from: Path | None = None,
+    backend: str = "torch",
+    refine: bool | None = None,
+    shard: str | None = None,
+    engine: str = "local",
+    address: str | None = None,
+    num_workers: int | None = None,
+    threads_per_worker: int | None = None,
+    gpus_per_worker: float | None = None,
 ) -> None:
     """List images, check every option, load the model, then (only then: bad usage leaves
     nothing behind) run :func:`elsd_core.runs.pipeline.run_detection` (or, with
@@ -106,11 +172,28 @@ def run_images(
         check_overlay_dir(overlay_dir)
 
     run_detection, engine_errors = engine_runner(
-        engine, model=model, backend=backend, device=device, input_size=input_size, threshold=threshold,
-        max_lines=max_lines, refine=refine, address=address, num_workers=num_workers,
-        threads_per_worker=threads_per_worker, gpus_per_worker=gpus_per_worker)
-    load = dict(model=model, device=device, input_size=input_size, threshold=threshold,
-                max_lines=max_lines, backend=backend, refine=refine)
+        engine,
+        model=model,
+        backend=backend,
+        device=device,
+        input_size=input_size,
+        threshold=threshold,
+        max_lines=max_lines,
+        refine=refine,
+        address=address,
+        num_workers=num_workers,
+        threads_per_worker=threads_per_worker,
+        gpus_per_worker=gpus_per_worker,
+    )
+    load = dict(
+        model=model,
+        device=device,
+        input_size=input_size,
+        threshold=threshold,
+        max_lines=max_lines,
+        backend=backend,
+        refine=refine,
+    )
     detector = None
     if engine != "ray":
         detector = load_detector(**load)
@@ -150,16 +233,31 @@ def run_images(
         with saved_on_interrupt("finished images", output, overwrite), progress:
             if detector is None:  # --engine ray
                 detector, started = load_while_ray_starts(
-                    load, items=items, output=output, overwrite=overwrite, overlay_dir=overlay_dir,
-                    address=address, on_phase=on_phase)
+                    load,
+                    items=items,
+                    output=output,
+                    overwrite=overwrite,
+                    overlay_dir=overlay_dir,
+                    address=address,
+                    on_phase=on_phase,
+                )
                 check_descriptors(detector, descriptors)
             options = DetectionOptions(
-                batch_size=batch_size, workers=workers, descriptors=descriptors, lines_from=lines_from,
-                overlay_dir=overlay_dir, overwrite=overwrite, created_by=f"elsd {command}",
-                on_start=on_start, on_image=on_image, on_error=on_error, on_overlay_error=on_overlay_error,
+                batch_size=batch_size,
+                workers=workers,
+                descriptors=descriptors,
+                lines_from=lines_from,
+                overlay_dir=overlay_dir,
+                overwrite=overwrite,
+                created_by=f"elsd {command}",
+                on_start=on_start,
+                on_image=on_image,
+                on_error=on_error,
+                on_overlay_error=on_overlay_error,
             )
-            summary = run_detection(detector, items, output, options,
-                                    **({"on_phase": on_phase} if engine == "ray" else {}))
+            summary = run_detection(
+                detector, items, output, options, **({"on_phase": on_phase} if engine == "ray" else {})
+            )
     except engine_errors as e:
         raise usage_error(str(e)) from None
     finally:
@@ -178,8 +276,11 @@ def check_descriptors(detector, descriptors: bool) -> None:
 def check_model_name(model: str, backend: str) -> None:
     """A usage error, before Ray starts, for a bundled-model name or checkpoint path that
     does not exist (what loading the model would say, without importing torch)."""
-    if resolve_backend(model, backend) != "torch" or str(model).startswith("random:") \
-            or str(model).lower().endswith(".onnx"):
+    if (
+        resolve_backend(model, backend) != "torch"
+        or str(model).startswith("random:")
+        or str(model).lower().endswith(".onnx")
+    ):
         return  # loading says what is wrong
     from elsd_core.model.checkpoint import resolve_model
 
@@ -203,8 +304,15 @@ def load_while_ray_starts(load: dict, *, items, output, overwrite, overlay_dir, 
 
     check_model_name(load["model"], load["backend"])
     try:
-        detector, started = start_ray_while(load_model, items=items, output=output, overwrite=overwrite,
-                                            overlay_dir=overlay_dir, address=address, on_phase=on_phase)
+        detector, started = start_ray_while(
+            load_model,
+            items=items,
+            output=output,
+            overwrite=overwrite,
+            overlay_dir=overlay_dir,
+            address=address,
+            on_phase=on_phase,
+        )
     except DeferredExit as e:  # a bad model, found on the loading thread: said here
         raise fail(e.message, e.exit_code) from None
     except RayEngineError as e:
@@ -233,6 +341,7 @@ def report(command: str, s, output: Path, overlay_dir: Path | None) -> None:
 
 def overlay_report(s, overlay_dir: Path) -> str:
     """The summary line of a run's overlays."""
-    return (f"overlays: {s.overlays} written ({s.overlays_from_file} of images already in "
-            f"the file), {len(s.overlay_failed)} not written -> {overlay_dir}")
-
+    return (
+        f"overlays: {s.overlays} written ({s.overlays_from_file} of images already in "
+        f"the file), {len(s.overlay_failed)} not written -> {overlay_dir}"
+    )

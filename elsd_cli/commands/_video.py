@@ -1,4 +1,5 @@
 """The body of ``elsd detect`` for video inputs (one results group per frame)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,8 +7,16 @@ from pathlib import Path
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_SOME_FAILED, check_output, check_output_file, check_overlay_dir, load_detector, make_progress,
-    out_console, saved_on_interrupt, say, usage_error,
+    EXIT_SOME_FAILED,
+    check_output,
+    check_output_file,
+    check_overlay_dir,
+    load_detector,
+    make_progress,
+    out_console,
+    saved_on_interrupt,
+    say,
+    usage_error,
 )
 
 
@@ -23,9 +32,21 @@ def _check_outputs(output: Path, overlay_dir: Path | None, overlay_video: Path |
 
 
 def run_videos(
-    *, videos: list[str], output: Path, model: str, device: str, backend: str,
-    batch_size: int, input_size, threshold, max_lines, descriptors: bool,
-    overlay_dir: Path | None, overlay_video: Path | None, overwrite: bool, every: int,
+    *,
+    videos: list[str],
+    output: Path,
+    model: str,
+    device: str,
+    backend: str,
+    batch_size: int,
+    input_size,
+    threshold,
+    max_lines,
+    descriptors: bool,
+    overlay_dir: Path | None,
+    overlay_video: Path | None,
+    overwrite: bool,
+    every: int,
     refine: bool | None = None,
 ) -> None:
     """Check the videos, load the model, run :func:`elsd_core.runs.video.run_video` on each,
@@ -50,17 +71,33 @@ def run_videos(
         raise usage_error(f"model {detector.name!r} has no descriptor branch")
 
     progress = make_progress("frame")
-    totals = {"processed": 0, "skipped": 0, "failed": 0, "lines": 0, "seconds": 0.0,
-              "overlays": 0, "overlays_from_file": 0, "overlay_failed": 0}
+    totals = {
+        "processed": 0,
+        "skipped": 0,
+        "failed": 0,
+        "lines": 0,
+        "seconds": 0.0,
+        "overlays": 0,
+        "overlays_from_file": 0,
+        "overlay_failed": 0,
+    }
     try:
         with saved_on_interrupt("finished frames", output, overwrite), progress:
             for i, (path, key, info) in enumerate(zip(videos, keys, infos)):
                 task = progress.add_task(key, total=None)
                 summary = run_video(
-                    detector, path, output, key=key, every=every, info=info,
-                    batch_size=batch_size, workers=0, descriptors=descriptors,
+                    detector,
+                    path,
+                    output,
+                    key=key,
+                    every=every,
+                    info=info,
+                    batch_size=batch_size,
+                    workers=0,
+                    descriptors=descriptors,
                     # --overwrite starts one new file for all the videos of the run
-                    overlay_dir=overlay_dir, overwrite=overwrite and i == 0,
+                    overlay_dir=overlay_dir,
+                    overwrite=overwrite and i == 0,
                     created_by="elsd detect",
                     on_start=lambda n, t=task: progress.update(t, total=n),
                     on_image=lambda k, n, t=task: progress.advance(t),
@@ -83,8 +120,10 @@ def run_videos(
         f"({rate:.1f} frames/s) -> {output}"
     )
     if overlay_dir is not None:
-        con.print(f"overlays: {t['overlays']} written ({t['overlays_from_file']} of frames "
-                  f"already in the file), {t['overlay_failed']} not written -> {overlay_dir}")
+        con.print(
+            f"overlays: {t['overlays']} written ({t['overlays_from_file']} of frames "
+            f"already in the file), {t['overlay_failed']} not written -> {overlay_dir}"
+        )
     if overlay_video is not None:
         try:
             n = write_overlay_video(videos[0], output, overlay_video, key=keys[0])

@@ -1,15 +1,31 @@
 """`elsd describe`: line descriptors (of the model's lines or of given lines)."""
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from elsd_cli.commands._common import (
-    BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
-    RefineOpt, ThresholdOpt, WorkersOpt, AddressOpt, EngineOpt, GpusPerWorkerOpt, NumWorkersOpt, ShardOpt,
-    ThreadsPerWorkerOpt, usage_error,
+    AddressOpt,
+    BackendOpt,
+    BatchOpt,
+    DeviceOpt,
+    EngineOpt,
+    GpusPerWorkerOpt,
+    InputSizeOpt,
+    MaxLinesOpt,
+    ModelOpt,
+    NewFileOpt,
+    NumWorkersOpt,
+    RecursiveOpt,
+    RefineOpt,
+    ShardOpt,
+    ThreadsPerWorkerOpt,
+    ThresholdOpt,
+    WorkersOpt,
+    usage_error,
 )
 
 
@@ -22,9 +38,12 @@ def describe(
         Path, typer.Option("--output", "-o", help="Features file (HDF5); added to if it exists (see --overwrite).")
     ] = Path("features.h5"),
     lines: Annotated[
-        Optional[Path],
-        typer.Option("--lines", help="Describe the lines stored in this HDF5 file (from elsd detect or another "
-                     "detector) instead of detecting (then --threshold, --max-lines and --refine are refused)."),
+        Path | None,
+        typer.Option(
+            "--lines",
+            help="Describe the lines stored in this HDF5 file (from elsd detect or another "
+            "detector) instead of detecting (then --threshold, --max-lines and --refine are refused).",
+        ),
     ] = None,
     recursive: RecursiveOpt = False,
     model: ModelOpt = "default",
@@ -36,7 +55,7 @@ def describe(
     max_lines: MaxLinesOpt = None,
     refine: RefineOpt = None,
     overlay_dir: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option(help="Write an overlay PNG per image here (named as with elsd detect)."),
     ] = None,
     overwrite: NewFileOpt = False,
@@ -63,18 +82,43 @@ def describe(
     from elsd_cli.commands._run import run_images
 
     if lines is not None:
-        given = [flag for flag, value in (("--threshold", threshold), ("--max-lines", max_lines),
-                                          ("--refine/--no-refine", refine)) if value is not None]
+        given = [
+            flag
+            for flag, value in (
+                ("--threshold", threshold),
+                ("--max-lines", max_lines),
+                ("--refine/--no-refine", refine),
+            )
+            if value is not None
+        ]
         if given:
-            raise usage_error(f"{', '.join(given)} {'selects' if len(given) == 1 else 'select'} detected "
-                              f"lines; with --lines the given lines are described as they are: drop "
-                              f"{'it' if len(given) == 1 else 'them'}")
+            raise usage_error(
+                f"{', '.join(given)} {'selects' if len(given) == 1 else 'select'} detected "
+                f"lines; with --lines the given lines are described as they are: drop "
+                f"{'it' if len(given) == 1 else 'them'}"
+            )
     run_images(
-        command="describe", inputs=inputs, output=output, recursive=recursive, model=model,
-        device=device, batch_size=batch_size, workers=workers, input_size=input_size,
-        threshold=threshold, max_lines=max_lines, descriptors=True,
-        overlay_dir=overlay_dir, overwrite=overwrite, lines_from=lines, backend=backend,
+        command="describe",
+        inputs=inputs,
+        output=output,
+        recursive=recursive,
+        model=model,
+        device=device,
+        batch_size=batch_size,
+        workers=workers,
+        input_size=input_size,
+        threshold=threshold,
+        max_lines=max_lines,
+        descriptors=True,
+        overlay_dir=overlay_dir,
+        overwrite=overwrite,
+        lines_from=lines,
+        backend=backend,
         refine=refine,
-        shard=shard, engine=engine, address=address, num_workers=num_workers,
-        threads_per_worker=threads_per_worker, gpus_per_worker=gpus_per_worker,
+        shard=shard,
+        engine=engine,
+        address=address,
+        num_workers=num_workers,
+        threads_per_worker=threads_per_worker,
+        gpus_per_worker=gpus_per_worker,
     )

@@ -1,23 +1,42 @@
 """`elsd detect`: line segments of images or folders into an HDF5 results file."""
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from elsd_cli.commands._common import (
-    FLAG, BackendOpt, BatchOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, NewFileOpt, RecursiveOpt,
-    RefineOpt, ThresholdOpt, WorkersOpt, AddressOpt, EngineOpt, GpusPerWorkerOpt, NumWorkersOpt, ShardOpt,
+    FLAG,
+    AddressOpt,
+    BackendOpt,
+    BatchOpt,
+    DeviceOpt,
+    EngineOpt,
+    GpusPerWorkerOpt,
+    InputSizeOpt,
+    MaxLinesOpt,
+    ModelOpt,
+    NewFileOpt,
+    NumWorkersOpt,
+    RecursiveOpt,
+    RefineOpt,
+    ShardOpt,
     ThreadsPerWorkerOpt,
+    ThresholdOpt,
+    WorkersOpt,
 )
 
 
 def detect(
     inputs: Annotated[
         list[str],
-        typer.Argument(help="Image files, folders or glob patterns ('imgs/*.jpg'); or video files or "
-                       "patterns ('clips/*.mp4'; one group per frame).", show_default=False),
+        typer.Argument(
+            help="Image files, folders or glob patterns ('imgs/*.jpg'); or video files or "
+            "patterns ('clips/*.mp4'; one group per frame).",
+            show_default=False,
+        ),
     ],
     output: Annotated[
         Path, typer.Option("--output", "-o", help="Results file (HDF5); added to if it exists (see --overwrite).")
@@ -35,10 +54,12 @@ def detect(
         bool, typer.Option("--descriptors/--no-descriptors", metavar=FLAG, help="Also store a descriptor per line.")
     ] = False,
     overlay_dir: Annotated[
-        Optional[Path],
-        typer.Option(help="Write an overlay PNG per image (lines coloured by score) here, named "
-                     "by its key plus .png (sub/x.jpg -> sub/x.jpg.png); images already in the "
-                     "file get theirs drawn from their stored lines if missing."),
+        Path | None,
+        typer.Option(
+            help="Write an overlay PNG per image (lines coloured by score) here, named "
+            "by its key plus .png (sub/x.jpg -> sub/x.jpg.png); images already in the "
+            "file get theirs drawn from their stored lines if missing."
+        ),
     ] = None,
     overwrite: NewFileOpt = False,
     backend: BackendOpt = "auto",
@@ -50,8 +71,8 @@ def detect(
     gpus_per_worker: GpusPerWorkerOpt = None,
     every: Annotated[int, typer.Option(min=1, help="Videos: process every N-th frame (0, N, 2N, ...).")] = 1,
     overlay_video: Annotated[
-        Optional[Path], typer.Option(help="Videos: write the frames with their lines as a video (.mp4, .m4v, "
-                                     ".mov or .avi).")
+        Path | None,
+        typer.Option(help="Videos: write the frames with their lines as a video (.mp4, .m4v, .mov or .avi)."),
     ] = None,
 ) -> None:
     """Detect line segments and write them to an HDF5 file.
@@ -87,10 +108,21 @@ def detect(
         from elsd_cli.commands._video import run_videos
 
         run_videos(
-            videos=videos, output=output, model=model, device=device, backend=backend,
-            batch_size=batch_size, input_size=input_size, threshold=threshold,
-            max_lines=max_lines, descriptors=descriptors, overlay_dir=overlay_dir,
-            overlay_video=overlay_video, overwrite=overwrite, every=every, refine=refine,
+            videos=videos,
+            output=output,
+            model=model,
+            device=device,
+            backend=backend,
+            batch_size=batch_size,
+            input_size=input_size,
+            threshold=threshold,
+            max_lines=max_lines,
+            descriptors=descriptors,
+            overlay_dir=overlay_dir,
+            overlay_video=overlay_video,
+            overwrite=overwrite,
+            every=every,
+            refine=refine,
         )
         return
     if every != 1 or overlay_video is not None:
@@ -98,10 +130,26 @@ def detect(
     from elsd_cli.commands._run import run_images
 
     run_images(
-        command="detect", inputs=inputs, output=output, recursive=recursive, model=model,
-        device=device, batch_size=batch_size, workers=workers, input_size=input_size,
-        threshold=threshold, max_lines=max_lines, descriptors=descriptors,
-        overlay_dir=overlay_dir, overwrite=overwrite, backend=backend, refine=refine,
-        shard=shard, engine=engine, address=address, num_workers=num_workers,
-        threads_per_worker=threads_per_worker, gpus_per_worker=gpus_per_worker,
+        command="detect",
+        inputs=inputs,
+        output=output,
+        recursive=recursive,
+        model=model,
+        device=device,
+        batch_size=batch_size,
+        workers=workers,
+        input_size=input_size,
+        threshold=threshold,
+        max_lines=max_lines,
+        descriptors=descriptors,
+        overlay_dir=overlay_dir,
+        overwrite=overwrite,
+        backend=backend,
+        refine=refine,
+        shard=shard,
+        engine=engine,
+        address=address,
+        num_workers=num_workers,
+        threads_per_worker=threads_per_worker,
+        gpus_per_worker=gpus_per_worker,
     )

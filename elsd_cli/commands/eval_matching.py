@@ -1,6 +1,7 @@
 """`elsd eval --task matching`: line matching precision / recall / F / AP on ScanNet-format
 RGB-D pairs or on homography pairs of any images (logic in elsd_core.evaluation.matching;
 protocol in docs/matching.md). Called from elsd_cli/commands/evaluate.py."""
+
 from __future__ import annotations
 
 import json
@@ -8,15 +9,19 @@ from pathlib import Path
 
 import typer
 
-from elsd_cli.commands._common import data_root, prepare_eval_output, say, usage_error as fail
+from elsd_cli.commands._common import data_root, prepare_eval_output, say
+from elsd_cli.commands._common import usage_error as fail
 
 DATASETS = ("scannet", "homography")
 DEFAULT_ROOTS = {"scannet": "data/scannet", "homography": "data/homography"}
 
 
 def _root(dataset: str, given: Path | None) -> Path:
-    what = ("ScanNet scenes (scene*/color, depth, pose, intrinsic) or one scene"
-            if dataset == "scannet" else "a folder of images (searched recursively)")
+    what = (
+        "ScanNet scenes (scene*/color, depth, pose, intrinsic) or one scene"
+        if dataset == "scannet"
+        else "a folder of images (searched recursively)"
+    )
     return data_root(dataset, given, DEFAULT_ROOTS[dataset], what)
 
 
@@ -37,8 +42,10 @@ def _scannet_pairs(root: Path, pairs: Path | None, limit: int | None):
         if pairs is not None and specs:
             write_pairs(pairs, specs)
     if not specs:
-        raise fail(f"no pairs found in {pairs if pairs is not None and pairs.is_file() else root}"
-                   " (selection: rotation 10-60 deg, camera distance 0.05-3 m, overlap 0.3-0.8)")
+        raise fail(
+            f"no pairs found in {pairs if pairs is not None and pairs.is_file() else root}"
+            " (selection: rotation 10-60 deg, camera distance 0.05-3 m, overlap 0.3-0.8)"
+        )
     return specs
 
 
@@ -49,17 +56,33 @@ def _print(result, console) -> None:
     t = Table(title=f"{result.method} matching on {result.dataset}")
     for c in ("precision", "recall", "F", "AP", "pairs", "matches", "correct", "GT"):
         t.add_column(c, justify="right")
-    t.add_row(f"{s['precision']:.1f}", f"{s['recall']:.1f}", f"{s['f_score']:.1f}", f"{s['ap']:.1f}",
-              str(s["n_pairs"]), str(s["n_pred"]), str(s["n_correct"]), str(s["n_gt"]))
+    t.add_row(
+        f"{s['precision']:.1f}",
+        f"{s['recall']:.1f}",
+        f"{s['f_score']:.1f}",
+        f"{s['ap']:.1f}",
+        str(s["n_pairs"]),
+        str(s["n_pred"]),
+        str(s["n_correct"]),
+        str(s["n_gt"]),
+    )
     console.print(t)
     console.print(result.description, highlight=False)
 
 
 def _prepare_output(output_dir: Path, dataset: str, root: Path, description: str, limit, pairs) -> Path:
     """``config.json`` of a matching evaluation in ``output_dir``; its predictions file."""
-    return prepare_eval_output(output_dir, {
-        "task": "matching", "dataset": dataset, "data_root": root, "method": description,
-        "limit": limit, "pairs": None if pairs is None else str(pairs)})
+    return prepare_eval_output(
+        output_dir,
+        {
+            "task": "matching",
+            "dataset": dataset,
+            "data_root": root,
+            "method": description,
+            "limit": limit,
+            "pairs": None if pairs is None else str(pairs),
+        },
+    )
 
 
 def _samples(dataset: str, root: Path, pairs: Path | None, limit: int | None, on_skip):
@@ -74,18 +97,31 @@ def _samples(dataset: str, root: Path, pairs: Path | None, limit: int | None, on
     return homography_samples(root, limit, on_skip=on_skip)
 
 
-def run_matching(dataset: str, data_root: Path | None, method: str, model: str | None,
-                 input_size: int | None, device: str, pairs: Path | None, limit: int | None,
-                 json_out: Path | None, plot_dir: Path | None, refine: bool | None = None,
-                 output_dir: Path | None = None) -> None:
+def run_matching(
+    dataset: str,
+    data_root: Path | None,
+    method: str,
+    model: str | None,
+    input_size: int | None,
+    device: str,
+    pairs: Path | None,
+    limit: int | None,
+    json_out: Path | None,
+    plot_dir: Path | None,
+    refine: bool | None = None,
+    output_dir: Path | None = None,
+) -> None:
     """Evaluate line matching; see docs/matching.md. Exit 2 with one line on bad usage."""
     from rich.console import Console
 
     from elsd_cli.commands._common import make_progress, parameter_message
-    from elsd_core.inference.params import ParameterError
     from elsd_core.evaluation.matching import (
-        METHODS, MatchingEvalError, evaluate_matching, make_matching_method,
+        METHODS,
+        MatchingEvalError,
+        evaluate_matching,
+        make_matching_method,
     )
+    from elsd_core.inference.params import ParameterError
 
     if dataset not in DATASETS:
         raise fail(f"--task matching needs --dataset {' or '.join(DATASETS)} (got {dataset!r})")
@@ -113,8 +149,9 @@ def run_matching(dataset: str, data_root: Path | None, method: str, model: str |
             cache = _prepare_output(output_dir, dataset, root, m.description, limit, pairs)
         with progress:
             state["task"] = progress.add_task(f"{method} {dataset}", total=n)
-            result = evaluate_matching(samples, m, method, dataset, plot_dir,
-                                       on_pair=lambda: progress.advance(state["task"]), cache=cache)
+            result = evaluate_matching(
+                samples, m, method, dataset, plot_dir, on_pair=lambda: progress.advance(state["task"]), cache=cache
+            )
     except MatchingEvalError as e:
         raise fail(str(e)) from None
     except ParameterError as e:

@@ -1,14 +1,16 @@
 """`elsd eval`: score a detector on a line-segment benchmark (logic in elsd_core.evaluation.detection)."""
+
 from __future__ import annotations
 
 import json
 from enum import Enum
 from pathlib import Path
-from typing import Optional
 
 import typer
 
-from elsd_cli.commands._common import FLAG, data_root as find_data_root, prepare_eval_output, usage_error as fail
+from elsd_cli.commands._common import FLAG, prepare_eval_output
+from elsd_cli.commands._common import data_root as find_data_root
+from elsd_cli.commands._common import usage_error as fail
 
 
 class TaskName(str, Enum):
@@ -54,23 +56,39 @@ def _print_table(result, console) -> None:
     t.add_row(*(_fmt(result.metrics[c]) for c in cols), _fmt(result.fps), str(result.n_images))
     console.print(t)
     size = f", input {result.input_size}" if result.input_size else ""
-    fps_note = (f"FPS over {result.n_timed} images, batch 1, decoded images, method call only"
-                if result.fps is not None else "FPS: none (every image came from the cache)")
+    fps_note = (
+        f"FPS over {result.n_timed} images, batch 1, decoded images, method call only"
+        if result.fps is not None
+        else "FPS: none (every image came from the cache)"
+    )
     import torch
 
-    console.print(f"device {result.device}, torch threads {torch.get_num_threads()}, "
-                  f"{result.method} threads {result.threads}{size}, descriptors "
-                  f"{'on' if result.descriptors else 'off'}; {fps_note}", highlight=False)
-    console.print(f"mid-point AP {result.metrics['mAPmid']:.1f}"
-                  + (f"; {result.n_skipped} unreadable images skipped (not scored)"
-                     if result.n_skipped else ""),
-                  highlight=False)
+    console.print(
+        f"device {result.device}, torch threads {torch.get_num_threads()}, "
+        f"{result.method} threads {result.threads}{size}, descriptors "
+        f"{'on' if result.descriptors else 'off'}; {fps_note}",
+        highlight=False,
+    )
+    console.print(
+        f"mid-point AP {result.metrics['mAPmid']:.1f}"
+        + (f"; {result.n_skipped} unreadable images skipped (not scored)" if result.n_skipped else ""),
+        highlight=False,
+    )
 
 
 def _prepare_output(output_dir: Path, dataset: str, root: Path, tag: str, limit, sap_only: bool) -> Path:
     """``config.json`` of a detection evaluation in ``output_dir``; its predictions file."""
-    return prepare_eval_output(output_dir, {"task": "detection", "dataset": dataset, "data_root": root,
-                                            "method": tag, "limit": limit, "sap_only": sap_only})
+    return prepare_eval_output(
+        output_dir,
+        {
+            "task": "detection",
+            "dataset": dataset,
+            "data_root": root,
+            "method": tag,
+            "limit": limit,
+            "sap_only": sap_only,
+        },
+    )
 
 
 def _check_outputs(json_out, plot_dir, cache, output_dir) -> None:
@@ -87,8 +105,14 @@ def _check_outputs(json_out, plot_dir, cache, output_dir) -> None:
         check_output_folder(output_dir, "results (--output-dir)")
 
 
-def _check_task_options(task: TaskName, dataset: DatasetName, method: MethodName,
-                        weights: Path | None, cache: Path | None, pairs: Path | None) -> None:
+def _check_task_options(
+    task: TaskName,
+    dataset: DatasetName,
+    method: MethodName,
+    weights: Path | None,
+    cache: Path | None,
+    pairs: Path | None,
+) -> None:
     """Refuse (exit 2) options that do not apply to the task or method."""
     if weights is not None and method is not MethodName.mlsd:
         raise fail("--weights is for --method mlsd")
@@ -101,7 +125,8 @@ def _check_task_options(task: TaskName, dataset: DatasetName, method: MethodName
 
 def evaluate(
     task: TaskName = typer.Option(
-        TaskName.detection, "--task",
+        TaskName.detection,
+        "--task",
         help="detection, or matching (line matching P/R/F; see docs/matching.md).",
     ),
     dataset: DatasetName = typer.Option(..., "--dataset", help="Benchmark to score on."),
@@ -109,13 +134,18 @@ def evaluate(
     method: MethodName = typer.Option(MethodName.elsd, "--method", help="Detector to evaluate."),
     model: str = typer.Option(None, "--model", help="ELSD model name or checkpoint path."),
     weights: Path = typer.Option(
-        None, "--weights",
+        None,
+        "--weights",
         help="--method mlsd: M-LSD weights, a .pth (PyTorch) or .tflite file (TFLite needs "
-        "pip install \"elsd\\[mlsd]\"); decoded at score 0.05, minimum length 5 (256-map pixels)."),
+        'pip install "elsd\\[mlsd]"); decoded at score 0.05, minimum length 5 (256-map pixels).',
+    ),
     input_size: int = typer.Option(None, "--input-size", help="ELSD network input side."),
     device: str = typer.Option("cpu", "--device", help="ELSD device: cpu, cuda, cuda:N, auto."),
-    refine: Optional[bool] = typer.Option(
-        None, "--refine/--no-refine", show_default=False, metavar=FLAG,
+    refine: bool | None = typer.Option(
+        None,
+        "--refine/--no-refine",
+        show_default=False,
+        metavar=FLAG,
         help="ELSD: gradient refinement of the lines on or off (default: as the model says).",
     ),
     limit: int = typer.Option(None, "--limit", min=1, help="Only the first N images."),
@@ -123,15 +153,20 @@ def evaluate(
     plot_dir: Path = typer.Option(None, "--plot-dir", help="Write PR-curve PNGs here."),
     cache: Path = typer.Option(None, "--cache", help="HDF5 predictions cache (re-scoring skips the detector)."),
     sap_only: bool = typer.Option(
-        False, "--sap-only", metavar=FLAG,
+        False,
+        "--sap-only",
+        metavar=FLAG,
         help="Skip AP^H / F^H (the slow pixel matching): sAP, sF and FPS in seconds.",
     ),
     output_dir: Path = typer.Option(
-        None, "--output-dir",
+        None,
+        "--output-dir",
         help="Write config.json, predictions.h5, summary.json and the PR curves here; a re-run of the same config "
-        "re-scores the stored predictions (docs/evaluation.md)."),
+        "re-scores the stored predictions (docs/evaluation.md).",
+    ),
     pairs: Path = typer.Option(
-        None, "--pairs",
+        None,
+        "--pairs",
         help="Matching on scannet: SuperGlue/LoFTR pair list to read (written there if missing).",
     ),
 ) -> None:
@@ -145,18 +180,36 @@ def evaluate(
     if task is TaskName.matching:
         from elsd_cli.commands.eval_matching import run_matching
 
-        return run_matching(dataset.value, data_root, method.value, model, input_size, device,
-                            pairs, limit, json_out, plot_dir, refine, output_dir)
+        return run_matching(
+            dataset.value,
+            data_root,
+            method.value,
+            model,
+            input_size,
+            device,
+            pairs,
+            limit,
+            json_out,
+            plot_dir,
+            refine,
+            output_dir,
+        )
     from rich.console import Console
 
     from elsd_cli.commands._common import parameter_message
     from elsd_core.data.registry import DEFAULT_ROOTS, load_dataset
     from elsd_core.data.wireframe import DatasetError
+    from elsd_core.evaluation.detection import EvalError, make_method, plot_curves
+    from elsd_core.evaluation.detection import evaluate as run_eval
     from elsd_core.inference.params import ParameterError
-    from elsd_core.evaluation.detection import EvalError, evaluate as run_eval, make_method, plot_curves
 
-    root = find_data_root(dataset.value, data_root, DEFAULT_ROOTS[dataset.value],
-                          f"a folder with {_WHERE[dataset.value]}", annotation_file_ok=True)
+    root = find_data_root(
+        dataset.value,
+        data_root,
+        DEFAULT_ROOTS[dataset.value],
+        f"a folder with {_WHERE[dataset.value]}",
+        annotation_file_ok=True,
+    )
     try:
         samples = load_dataset(dataset.value, root)
     except DatasetError as e:
@@ -168,8 +221,9 @@ def evaluate(
     if output_dir is not None and cache is not None:
         raise fail("--output-dir keeps its predictions in OUTPUT_DIR/predictions.h5; leave out --cache")
     try:
-        m = make_method(method.value, model, input_size, device, refine=refine,
-                        weights=None if weights is None else str(weights))
+        m = make_method(
+            method.value, model, input_size, device, refine=refine, weights=None if weights is None else str(weights)
+        )
         if output_dir is not None:
             cache = _prepare_output(output_dir, dataset.value, root, m.tag, limit, sap_only)
         result = run_eval(samples, m, dataset.value, cache, heatmap=not sap_only)

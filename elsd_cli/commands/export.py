@@ -1,4 +1,5 @@
 """`elsd export`: the network's dense maps as an ONNX file, checked against PyTorch."""
+
 from __future__ import annotations
 
 from enum import Enum
@@ -8,7 +9,12 @@ from typing import Annotated
 import typer
 
 from elsd_cli.commands._common import (
-    FLAG, InputSizeOpt, ModelOpt, check_output_file, out_console, usage_error,
+    FLAG,
+    InputSizeOpt,
+    ModelOpt,
+    check_output_file,
+    out_console,
+    usage_error,
 )
 
 EXIT_CHECK_FAILED = 1
@@ -24,16 +30,18 @@ def export(
     model: ModelOpt = "default",
     input_size: InputSizeOpt = None,
     dynamic: Annotated[
-        bool, typer.Option("--dynamic/--fixed", metavar=FLAG,
+        bool,
+        typer.Option(
+            "--dynamic/--fixed",
+            metavar=FLAG,
             help="Dynamic input height and width (any multiple of 32) instead of the input size only; always "
-            "dynamic for models that keep the aspect ratio."
-        )
+            "dynamic for models that keep the aspect ratio.",
+        ),
     ] = False,
     opset: Annotated[int, typer.Option(min=13, help="ONNX opset version.")] = 17,
     tolerance: Annotated[
-        float, typer.Option(min=0.0,
-            help="Largest accepted max abs difference to PyTorch, relative to max(1, max |output|)."
-        )
+        float,
+        typer.Option(min=0.0, help="Largest accepted max abs difference to PyTorch, relative to max(1, max |output|)."),
     ] = 1e-3,
 ) -> None:
     """Export the network (image -> dense maps) to ONNX, for `elsd detect --backend onnxruntime`.
@@ -70,5 +78,4 @@ def export(
         worst = max(v for k, v in diffs.items() if k != "scale")
         con.print(f"check {name}: max abs diff {worst:.3g} (outputs up to {diffs['scale']:.3g})")
     size = "dynamic" if result["dynamic"] else f"{det.config.input_size}x{det.config.input_size}"
-    con.print(f"export: {det.name} ({size} input, outputs {', '.join(result['outputs'])}) "
-              f"-> {output}")
+    con.print(f"export: {det.name} ({size} input, outputs {', '.join(result['outputs'])}) -> {output}")

@@ -1,4 +1,5 @@
 """`elsd info`: what a results file holds."""
+
 from __future__ import annotations
 
 import json
@@ -30,8 +31,7 @@ def summarize(path: Path) -> dict:
         "elsd_version": attrs.get("elsd_version"),
         "created_by": attrs.get("created_by"),
         # A matches file of --pairs records its model in settings only (from the features file).
-        "model": (attrs.get("model") or settings.get("model")
-                  or (models[0] if len(models) == 1 else models or None)),
+        "model": (attrs.get("model") or settings.get("model") or (models[0] if len(models) == 1 else models or None)),
         "lines_from": settings.get("lines_from"),
         "config": attrs.get("config") or settings.get("config"),
         "images": len(images),
@@ -48,13 +48,13 @@ def summarize(path: Path) -> dict:
 
 
 def info(
-    file: Annotated[Path, typer.Argument(
-        help="A results file (.h5) from elsd detect, describe or match.",
-    show_default=False)],
+    file: Annotated[
+        Path, typer.Argument(help="A results file (.h5) from elsd detect, describe or match.", show_default=False)
+    ],
     as_json: Annotated[bool, typer.Option("--json", metavar=FLAG, help="Print the summary as JSON.")] = False,
-    images: Annotated[bool, typer.Option("--images", metavar=FLAG,
-        help="Also list every image and its number of lines."
-    )] = False,
+    images: Annotated[
+        bool, typer.Option("--images", metavar=FLAG, help="Also list every image and its number of lines.")
+    ] = False,
 ) -> None:
     """Show what a results file holds: images, lines, descriptors, model, pairs.
 
@@ -64,8 +64,7 @@ def info(
     from elsd_core.io.h5 import ResultsFileError, image_keys, open_results
 
     if file.is_dir():
-        raise usage_error(f"{str(file)!r} is a folder; give a results .h5 file (from elsd detect, "
-                          "describe or match)")
+        raise usage_error(f"{str(file)!r} is a folder; give a results .h5 file (from elsd detect, describe or match)")
     if not file.is_file():
         raise usage_error(f"no such file: {str(file)!r}")
     try:
@@ -97,13 +96,15 @@ def info(
         dec = cfg.get("decode") or {}
         ref = dec.get("refine") or {}
         passes = ref.get("passes", 1)
-        refine = (f"on ({passes} pass{'es' if passes != 1 else ''})" if ref.get("enabled")
-                  else "off")
-        t.add_row("config", escape(
-            f"{cfg.get('name', '?')} input {cfg.get('input_size', '?')}, "
-            f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}, "
-            f"refinement {refine}"
-        ))
+        refine = f"on ({passes} pass{'es' if passes != 1 else ''})" if ref.get("enabled") else "off"
+        t.add_row(
+            "config",
+            escape(
+                f"{cfg.get('name', '?')} input {cfg.get('input_size', '?')}, "
+                f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}, "
+                f"refinement {refine}"
+            ),
+        )
     con.print(t)
     if per_image:
         rows = Table(box=None, pad_edge=False, padding=(0, 2))

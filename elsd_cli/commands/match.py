@@ -1,40 +1,62 @@
 """`elsd match`: match the lines of two images, or of the pairs of a list (hloc style)."""
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_SOME_FAILED, FLAG, BackendOpt, DeviceOpt, InputSizeOpt, MaxLinesOpt, ModelOpt, RefineOpt,
-    ThresholdOpt, check_output_file, core_error, dropped_report, load_detector, make_progress, out_console,
-    saved_on_interrupt, say, usage_error,
+    EXIT_SOME_FAILED,
+    FLAG,
+    BackendOpt,
+    DeviceOpt,
+    InputSizeOpt,
+    MaxLinesOpt,
+    ModelOpt,
+    RefineOpt,
+    ThresholdOpt,
+    check_output_file,
+    core_error,
+    dropped_report,
+    load_detector,
+    make_progress,
+    out_console,
+    saved_on_interrupt,
+    say,
+    usage_error,
 )
 
 
 def match(
     images: Annotated[
-        Optional[list[str]],
+        list[str] | None,
         typer.Argument(help="Two images to match (leave out with --pairs).", show_default=False),
     ] = None,
     pairs: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option(help="Text file of pairs, 'name0 name1' per line (hloc style); needs --features."),
     ] = None,
     features: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option(help="Features file with descriptors (from elsd describe or elsd detect --descriptors)."),
     ] = None,
     output: Annotated[
-        Optional[Path],
-        typer.Option("--output", "-o", help="Matches file (HDF5). Two-image mode: also stores both images' "
-                     "features; default: write nothing. Pairs mode default: matches.h5."),
+        Path | None,
+        typer.Option(
+            "--output",
+            "-o",
+            help="Matches file (HDF5). Two-image mode: also stores both images' "
+            "features; default: write nothing. Pairs mode default: matches.h5.",
+        ),
     ] = None,
     overlay: Annotated[
-        Optional[Path],
-        typer.Option(help="Two-image mode: write a side-by-side image of the matches (thin lines coloured by "
-                     "match score), as PNG or JPEG as its name says (.png, .jpg or .jpeg)."),
+        Path | None,
+        typer.Option(
+            help="Two-image mode: write a side-by-side image of the matches (thin lines coloured by "
+            "match score), as PNG or JPEG as its name says (.png, .jpg or .jpeg)."
+        ),
     ] = None,
     max_draw: Annotated[
         int, typer.Option(min=0, help="With --overlay: draw at most this many matches, the best by score (0: all).")
@@ -44,20 +66,32 @@ def match(
         typer.Option("--cross-check/--no-cross-check", metavar=FLAG, help="Keep only mutual nearest neighbours."),
     ] = True,
     max_distance: Annotated[
-        Optional[float],
-        typer.Option(min=0.0, max=2.0, help="Reject matches with a larger descriptor L2 distance (a minimum "
-                     "cosine score s is the distance sqrt(2 - 2 s)).")
+        float | None,
+        typer.Option(
+            min=0.0,
+            max=2.0,
+            help="Reject matches with a larger descriptor L2 distance (a minimum "
+            "cosine score s is the distance sqrt(2 - 2 s)).",
+        ),
     ] = None,
     min_score: Annotated[
         float,
-        typer.Option(min=-1.0, max=1.0, help="Reject matches with a lower cosine similarity (the match score; "
-                     "-1: keep all). The default, with --cross-check and no --ratio, has the best F on real "
-                     "photos: see docs/matching.md."),
+        typer.Option(
+            min=-1.0,
+            max=1.0,
+            help="Reject matches with a lower cosine similarity (the match score; "
+            "-1: keep all). The default, with --cross-check and no --ratio, has the best F on real "
+            "photos: see docs/matching.md.",
+        ),
     ] = 0.6,
     ratio: Annotated[
-        Optional[float],
-        typer.Option(min=0.0, max=1.0, help="Lowe ratio test: nearest/second-nearest distance below this "
-                     "(fewer, surer matches: see docs/matching.md)."),
+        float | None,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="Lowe ratio test: nearest/second-nearest distance below this "
+            "(fewer, surer matches: see docs/matching.md).",
+        ),
     ] = None,
     model: ModelOpt = "default",
     device: DeviceOpt = "auto",
@@ -67,32 +101,44 @@ def match(
     refine: RefineOpt = None,
     overwrite: Annotated[
         bool,
-        typer.Option(metavar=FLAG, help="Replace the output file: start a new one (everything in the old one "
-                     "is dropped; the summary says how many groups not in this run) and match every pair "
-                     "(default: add to the file, skipping pairs already in it; refused if the file was made "
-                     "with other settings)."),
+        typer.Option(
+            metavar=FLAG,
+            help="Replace the output file: start a new one (everything in the old one "
+            "is dropped; the summary says how many groups not in this run) and match every pair "
+            "(default: add to the file, skipping pairs already in it; refused if the file was made "
+            "with other settings).",
+        ),
     ] = False,
     backend: BackendOpt = "auto",
     track: Annotated[
         bool,
-        typer.Option("--track", metavar=FLAG, help="Track lines through the frames of a video in --features "
-                     "(from elsd detect VIDEO --descriptors): ids persist along matches of consecutive "
-                     "frames. Output default: tracks.h5."),
+        typer.Option(
+            "--track",
+            metavar=FLAG,
+            help="Track lines through the frames of a video in --features "
+            "(from elsd detect VIDEO --descriptors): ids persist along matches of consecutive "
+            "frames. Output default: tracks.h5.",
+        ),
     ] = False,
     video_key: Annotated[
-        Optional[str],
-        typer.Option(help="With --track: the video's key in --features (its file name); needed when the file "
-                     "holds several videos."),
+        str | None,
+        typer.Option(
+            help="With --track: the video's key in --features (its file name); needed when the file "
+            "holds several videos."
+        ),
     ] = None,
     bridge: Annotated[
         int,
-        typer.Option(min=0, help="With --track: resume tracks lost for up to this many frames (0: a missed "
-                     "frame ends a track)."),
+        typer.Option(
+            min=0, help="With --track: resume tracks lost for up to this many frames (0: a missed frame ends a track)."
+        ),
     ] = 0,
     max_displacement: Annotated[
-        Optional[float],
-        typer.Option(min=0.0, help="With --track: only match lines whose midpoints moved at most this many "
-                     "pixels between frames."),
+        float | None,
+        typer.Option(
+            min=0.0,
+            help="With --track: only match lines whose midpoints moved at most this many pixels between frames.",
+        ),
     ] = None,
 ) -> None:
     """Match line descriptors: mutual nearest neighbours, cosine at least 0.6 by default.
@@ -114,8 +160,12 @@ def match(
 
     Exit codes: 0 all pairs matched, 1 some pairs failed, 2 bad usage, 130 interrupted.
     """
-    opts = dict(cross_check=cross_check, max_distance=max_distance, ratio=ratio,
-                min_score=None if min_score <= -1.0 else min_score)
+    opts = dict(
+        cross_check=cross_check,
+        max_distance=max_distance,
+        ratio=ratio,
+        min_score=None if min_score <= -1.0 else min_score,
+    )
     if track:
         if images or pairs is not None or overlay is not None:
             raise usage_error("--track takes --features only (no images, --pairs or --overlay)")
@@ -123,8 +173,7 @@ def match(
             raise usage_error("--track needs --features (from elsd detect VIDEO --descriptors)")
         from elsd_cli.commands._track import run_tracking
 
-        run_tracking(features, output or Path("tracks.h5"), video_key, opts, max_displacement,
-                     bridge)
+        run_tracking(features, output or Path("tracks.h5"), video_key, opts, max_displacement, bridge)
         return
     if video_key is not None or max_displacement is not None or bridge:
         raise usage_error("--video-key, --max-displacement and --bridge go with --track")
@@ -141,16 +190,42 @@ def match(
         raise usage_error("--features goes with --pairs")
     if not images or len(images) != 2:
         raise usage_error(f"give exactly two images (got {len(images or [])}), or --pairs and --features")
-    _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
-               backend, refine, overwrite, max_draw)
+    _match_two(
+        images,
+        output,
+        overlay,
+        opts,
+        model,
+        device,
+        input_size,
+        threshold,
+        max_lines,
+        backend,
+        refine,
+        overwrite,
+        max_draw,
+    )
 
 
-def _match_two(images, output, overlay, opts, model, device, input_size, threshold, max_lines,
-               backend, refine=None, overwrite=False, max_draw=100):
+def _match_two(
+    images,
+    output,
+    overlay,
+    opts,
+    model,
+    device,
+    input_size,
+    threshold,
+    max_lines,
+    backend,
+    refine=None,
+    overwrite=False,
+    max_draw=100,
+):
     from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
-    from elsd_core.runs.match_run import normalized, open_matches
     from elsd_core.inference.matching import match_nn, match_quality
     from elsd_core.io.h5 import ResultsFileError
+    from elsd_core.runs.match_run import normalized, open_matches
 
     loaded = []
     for p in images:
@@ -173,9 +248,15 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
 
         det_settings = detector_settings(det, True)
         try:
-            results = open_matches(output, normalized({**det_settings, **opts}), overwrite,
-                                   model=str(det.name), config=det_settings["config"],
-                                   created_by="elsd match", matching=opts)
+            results = open_matches(
+                output,
+                normalized({**det_settings, **opts}),
+                overwrite,
+                model=str(det.name),
+                config=det_settings["config"],
+                created_by="elsd match",
+                matching=opts,
+            )
         except ResultsFileError as e:
             raise core_error(e) from None
     res = det.detect_batch([img for img, _ in loaded], descriptors=True)
@@ -192,14 +273,15 @@ def _match_two(images, output, overlay, opts, model, device, input_size, thresho
         f"{n_match} matches{_quality_text(quality)}{where}"
     )
     if n_match and quality["inlier_ratio"] < WEAK_INLIER_RATIO:
-        say(f"few matches agree on one geometry ({100 * quality['inlier_ratio']:.0f} % fit one "
+        say(
+            f"few matches agree on one geometry ({100 * quality['inlier_ratio']:.0f} % fit one "
             f"homography): the two images may not show the same scene, or many matches are wrong "
-            f"(repeated structures; docs/matching.md)")
+            f"(repeated structures; docs/matching.md)"
+        )
     if results is not None and (results.dropped_images or results.dropped_pairs):
         from elsd_core.io.h5 import pair_key
 
-        n = (len(results.dropped_images - set(names))
-             + len(results.dropped_pairs - {pair_key(names[0], names[1])}))
+        n = len(results.dropped_images - set(names)) + len(results.dropped_pairs - {pair_key(names[0], names[1])})
         if n:
             out_console().print(dropped_report(n))
     if overlay is not None:
@@ -216,31 +298,39 @@ def _quality_text(q: dict) -> str:
     """`` (median score 0.71; 35 fit one homography, 95 %)`` for the summary line."""
     if not q["matches"]:
         return ""
-    fit = (f"; {q['homography_inliers']} fit one homography, {100 * q['inlier_ratio']:.0f} %"
-           if q["matches"] >= 5 else "; too few to fit a homography")
+    fit = (
+        f"; {q['homography_inliers']} fit one homography, {100 * q['inlier_ratio']:.0f} %"
+        if q["matches"] >= 5
+        else "; too few to fit a homography"
+    )
     return f" (median score {q['score_median']:.2f}{fit})"
 
 
 def _quality_attrs(q: dict) -> dict:
     """The pair group attributes of the match quality (docs/matching.md)."""
-    return {"homography_inliers": q["homography_inliers"], "inlier_ratio": float(q["inlier_ratio"]),
-            "homography_tolerance_px": q["tolerance_px"], "score_median": q["score_median"]}
+    return {
+        "homography_inliers": q["homography_inliers"],
+        "inlier_ratio": float(q["inlier_ratio"]),
+        "homography_tolerance_px": q["tolerance_px"],
+        "score_median": q["score_median"],
+    }
 
 
 def _write_two(results, output: Path, names, loaded, res, m, s, quality: dict, model: str) -> None:
     """Two-image mode: write both images' features (in original pixels; those of an image
     already in the file are kept) and the pair."""
     from elsd_core.geometry.lines import rescale_segments
-    from elsd_core.runs.match_run import new_images
     from elsd_core.io.h5 import ResultsFileError
+    from elsd_core.runs.match_run import new_images
 
     records = []
     for name, (img, size), r in zip(names, loaded, res):
         lines = r["lines"]
         if (img.shape[1], img.shape[0]) != size:
             lines = rescale_segments(lines, (img.shape[1], img.shape[0]), size).astype("float32")
-        records.append({"key": name, "lines": lines, "scores": r["scores"],
-                        "image_size": size, "descriptors": r["descriptors"]})
+        records.append(
+            {"key": name, "lines": lines, "scores": r["scores"], "image_size": size, "descriptors": r["descriptors"]}
+        )
     try:
         records = new_images(results, records, output)
     except ResultsFileError as e:
@@ -267,8 +357,10 @@ def _write_overlay(overlay: Path, loaded, res, m, s, max_draw: int) -> None:
     from elsd_core.io.viz import draw_matches, save_image
 
     try:
-        save_image(overlay, draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"],
-                                         m, s, max_draw=max_draw or None))
+        save_image(
+            overlay,
+            draw_matches(loaded[0][0], loaded[1][0], res[0]["lines"], res[1]["lines"], m, s, max_draw=max_draw or None),
+        )
     except OSError as e:
         raise usage_error(f"cannot write --overlay {str(overlay)!r}: {e.strerror or e}") from None
 
@@ -276,10 +368,10 @@ def _write_overlay(overlay: Path, loaded, res, m, s, max_draw: int) -> None:
 def _match_pairs(pairs_path: Path, features: Path, output: Path, overwrite: bool, opts: dict) -> None:
     """``elsd match --pairs``: :func:`elsd_core.runs.match_run.run_matching`, with a
     progress bar, each failed pair on one line, and the summary."""
-    from elsd_core.runs.match_run import run_matching
     from elsd_core.inference.params import ParameterError
     from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
     from elsd_core.io.pairs import PairsFileError
+    from elsd_core.runs.match_run import run_matching
 
     progress = make_progress("pair")
     state = {"task": None}
@@ -292,9 +384,17 @@ def _match_pairs(pairs_path: Path, features: Path, output: Path, overwrite: bool
 
     try:
         with saved_on_interrupt("finished pairs", output), progress:
-            s = run_matching(pairs_path, features, output, overwrite=overwrite, created_by="elsd match",
-                             on_start=on_start, on_pair=lambda n0, n1, n: progress.advance(state["task"]),
-                             on_error=on_error, **opts)
+            s = run_matching(
+                pairs_path,
+                features,
+                output,
+                overwrite=overwrite,
+                created_by="elsd match",
+                on_start=on_start,
+                on_pair=lambda n0, n1, n: progress.advance(state["task"]),
+                on_error=on_error,
+                **opts,
+            )
     except MissingDescriptorsError as e:
         raise usage_error(f"{e}: run elsd describe, or elsd detect --descriptors") from None
     except (PairsFileError, ResultsFileError, ParameterError) as e:

@@ -1,4 +1,5 @@
 """`elsd merge`: combine the results files of a sharded run (--shard K/N) into one."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,17 +8,24 @@ from typing import Annotated
 import typer
 
 from elsd_cli.commands._common import (
-    EXIT_INTERRUPTED, make_progress, out_console, say, sigterm_as_interrupt, usage_error,
+    EXIT_INTERRUPTED,
+    make_progress,
+    out_console,
+    say,
+    sigterm_as_interrupt,
+    usage_error,
 )
 
 
 def merge(
-    output: Annotated[Path, typer.Argument(help="The merged results file (HDF5); created, or added to.",
-                                           show_default=False)],
+    output: Annotated[
+        Path, typer.Argument(help="The merged results file (HDF5); created, or added to.", show_default=False)
+    ],
     parts: Annotated[
         list[Path],
-        typer.Argument(help="Results files to merge (e.g. out.1.h5 ... out.8.h5 of elsd detect --shard K/8).",
-                       show_default=False),
+        typer.Argument(
+            help="Results files to merge (e.g. out.1.h5 ... out.8.h5 of elsd detect --shard K/8).", show_default=False
+        ),
     ],
 ) -> None:
     """Merge results files (the shards of one run) into OUTPUT.
@@ -53,8 +61,10 @@ def merge(
     except ResultsFileError as e:
         raise usage_error(str(e)) from None
     except KeyboardInterrupt:
-        say(f"interrupted: the groups copied so far are saved in {str(output)!r}; "
-            "run the same command again to continue")
+        say(
+            f"interrupted: the groups copied so far are saved in {str(output)!r}; "
+            "run the same command again to continue"
+        )
         raise typer.Exit(EXIT_INTERRUPTED) from None
     out_console().print(
         f"merge: {s.copied} groups copied from {s.parts} parts, {s.already} already in the file, "

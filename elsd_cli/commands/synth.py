@@ -1,4 +1,5 @@
 """`elsd synth`: write synthetic training / test data (engine in elsd_core.data.synthetic)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -37,12 +38,15 @@ def wireframe(
     size: int = typer.Option(512, "--size", help="Square image size in pixels."),
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same data)."),
     val_fraction: float = typer.Option(
-        0.1, "--val-fraction",
+        0.1,
+        "--val-fraction",
         help="Fraction of images in valid.json (1 = a test set only).",
     ),
     families: str = typer.Option("", "--families", help="Comma-separated subset of families (default: all)."),
     held_out: bool = typer.Option(
-        False, "--held-out", metavar=FLAG,
+        False,
+        "--held-out",
+        metavar=FLAG,
         help="Test set with held-out camera parameters: 3D scenes seen with a roll of 0.15-0.35 rad and a 35-48 "
         "degree field of view, ranges training never draws.",
     ),
@@ -64,8 +68,9 @@ def wireframe(
     check_output_folder(out, "the dataset")
     prog, task = _progress(n, "wireframe")
     with prog:
-        counts = write_wireframe(out, n, size, seed, val_fraction, fams,
-                                 progress=lambda k: prog.advance(task, k), held_out=held_out)
+        counts = write_wireframe(
+            out, n, size, seed, val_fraction, fams, progress=lambda k: prog.advance(task, k), held_out=held_out
+        )
     typer.echo(f"wrote {counts['train']} train and {counts['valid']} valid images to {out}")
 
 

@@ -20,6 +20,7 @@ views, its lines are voted on the same way, and a network line is kept only when
 across and ``agree_angle`` degrees), so that texture the network fires on, which LSD does
 not see as a line in most views, is left out of the labels.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -66,18 +67,25 @@ class AdaptationConfig:
     min_length: float = 0.0
 
 
-def sample_views(size: tuple[int, int], cfg: AdaptationConfig,
-                 rng: np.random.Generator) -> np.ndarray:
+def sample_views(size: tuple[int, int], cfg: AdaptationConfig, rng: np.random.Generator) -> np.ndarray:
     """(V, 3, 3) homographies image -> view: the identity, then ``cfg.homographies``
     random ones for an image of ``size`` (W, H)."""
-    return np.stack([np.eye(3)] + [sample_homography(size, rng, cfg.patch, cfg.perspective,
-                                                     cfg.scale, cfg.rotation)
-                                   for _ in range(cfg.homographies)])
+    return np.stack(
+        [np.eye(3)]
+        + [
+            sample_homography(size, rng, cfg.patch, cfg.perspective, cfg.scale, cfg.rotation)
+            for _ in range(cfg.homographies)
+        ]
+    )
 
 
-def detect_views(detector, image: np.ndarray, cfg: AdaptationConfig,
-                 rng: np.random.Generator | None = None, Hs: np.ndarray | None = None,
-                 ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+def detect_views(
+    detector,
+    image: np.ndarray,
+    cfg: AdaptationConfig,
+    rng: np.random.Generator | None = None,
+    Hs: np.ndarray | None = None,
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
     """Detect lines in the image and in random warps of it.
 
     Args:
@@ -92,11 +100,13 @@ def detect_views(detector, image: np.ndarray, cfg: AdaptationConfig,
     Hs = list(sample_views((w, h), cfg, rng) if Hs is None else Hs)
     lines, scores = [], []
     for start in range(0, len(Hs), cfg.batch_size):
-        chunk = Hs[start:start + cfg.batch_size]
-        views = [image if k == 0 and start == 0 else
-                 cv2.warpPerspective(image, H, (w, h), flags=cv2.INTER_LINEAR,
-                                     borderMode=cv2.BORDER_REFLECT)
-                 for k, H in enumerate(chunk)]
+        chunk = Hs[start : start + cfg.batch_size]
+        views = [
+            image
+            if k == 0 and start == 0
+            else cv2.warpPerspective(image, H, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            for k, H in enumerate(chunk)
+        ]
         for H, res in zip(chunk, detector.detect_batch(views)):
             back = warp_points(res["lines"].reshape(-1, 2, 2), np.linalg.inv(H))
             back, keep = clip_segments(back.astype(np.float32), (w, h), min_length=1.0)
@@ -105,8 +115,9 @@ def detect_views(detector, image: np.ndarray, cfg: AdaptationConfig,
     return lines, scores, np.stack(Hs)
 
 
-def aggregate_views(lines: list[np.ndarray], scores: list[np.ndarray], Hs: np.ndarray,
-                    size: tuple[int, int], cfg: AdaptationConfig) -> dict:
+def aggregate_views(
+    lines: list[np.ndarray], scores: list[np.ndarray], Hs: np.ndarray, size: tuple[int, int], cfg: AdaptationConfig
+) -> dict:
     """Vote over the views of :func:`detect_views`.
 
     Args:
@@ -116,13 +127,16 @@ def aggregate_views(lines: list[np.ndarray], scores: list[np.ndarray], Hs: np.nd
         dict: ``lines`` (N, 2, 2) float32, ``support`` (N,) float32 (descending),
         ``views`` (N,) int (views containing the line).
     """
-    empty = {"lines": np.zeros((0, 2, 2), np.float32), "support": np.zeros(0, np.float32),
-             "views": np.zeros(0, np.int64)}
+    empty = {
+        "lines": np.zeros((0, 2, 2), np.float32),
+        "support": np.zeros(0, np.float32),
+        "views": np.zeros(0, np.int64),
+    }
     cand = np.concatenate(lines) if lines else np.zeros((0, 2, 2), np.float32)
     if len(cand) == 0:
         return empty
     cand_score = np.concatenate(scores)
-    tol2 = cfg.tolerance ** 2
+    tol2 = cfg.tolerance**2
     n_cand, n_views = len(cand), len(lines)
     hit = np.zeros((n_cand, n_views), bool)
     visible = np.zeros((n_cand, n_views), bool)
@@ -153,8 +167,11 @@ def aggregate_views(lines: list[np.ndarray], scores: list[np.ndarray], Hs: np.nd
         suppressed |= _squared_distances(line[None], cand64)[0] < tol2
     if not kept:
         return empty
-    return {"lines": np.stack(kept_lines).astype(np.float32),
-            "support": support[kept].astype(np.float32), "views": n_vis[kept]}
+    return {
+        "lines": np.stack(kept_lines).astype(np.float32),
+        "support": support[kept].astype(np.float32),
+        "views": n_vis[kept],
+    }
 
 
 def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -164,7 +181,7 @@ def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a4 = np.asarray(a, np.float64).reshape(-1, 4)
     b4 = np.asarray(b, np.float64).reshape(-1, 4)
     b4_swapped = b4[:, [2, 3, 0, 1]]
-    norms = (a4 ** 2).sum(1)[:, None] + (b4 ** 2).sum(1)[None]
+    norms = (a4**2).sum(1)[:, None] + (b4**2).sum(1)[None]
     same = norms - 2.0 * a4 @ b4.T
     swapped = norms - 2.0 * a4 @ b4_swapped.T
     return np.maximum(np.minimum(same, swapped), 0.0)
@@ -172,13 +189,13 @@ def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _average(ref: np.ndarray, members: list[np.ndarray]) -> np.ndarray:
     """Mean of segments (2, 2) after flipping each to the endpoint order of ``ref``."""
-    aligned = [m if ((m - ref) ** 2).sum() <= ((m[::-1] - ref) ** 2).sum() else m[::-1]
-               for m in members]
+    aligned = [m if ((m - ref) ** 2).sum() <= ((m[::-1] - ref) ** 2).sum() else m[::-1] for m in members]
     return np.mean(aligned, 0) if aligned else ref.astype(np.float64)
 
 
-def homographic_adaptation(detector, image: np.ndarray, cfg: AdaptationConfig = AdaptationConfig(),
-                           rng: np.random.Generator | None = None) -> dict:
+def homographic_adaptation(
+    detector, image: np.ndarray, cfg: AdaptationConfig = AdaptationConfig(), rng: np.random.Generator | None = None
+) -> dict:
     """Pseudo-label lines of one image: :func:`detect_views` then :func:`aggregate_views`.
 
     Args:
@@ -194,8 +211,7 @@ def homographic_adaptation(detector, image: np.ndarray, cfg: AdaptationConfig = 
     out = aggregate_views(lines, scores, Hs, (w, h), cfg)
     if cfg.agree_lsd > 0 and len(out["lines"]):
         stable = aggregate_views(*detect_views(LsdViews(), image, cfg, Hs=Hs), (w, h), cfg)
-        cover = lsd_coverage(out["lines"], stable["lines"], cfg.agree_distance,
-                             cfg.agree_angle)
+        cover = lsd_coverage(out["lines"], stable["lines"], cfg.agree_distance, cfg.agree_angle)
         keep = cover >= cfg.agree_lsd
         out = {k: v[keep] for k, v in out.items()}
     if cfg.min_length > 0:
@@ -216,8 +232,9 @@ class LsdViews:
         return [dict(zip(("lines", "scores"), self._lsd(img))) for img in images]
 
 
-def lsd_coverage(lines: np.ndarray, reference: np.ndarray, distance: float = 2.0,
-                 angle_deg: float = 5.0, samples: int = 32) -> np.ndarray:
+def lsd_coverage(
+    lines: np.ndarray, reference: np.ndarray, distance: float = 2.0, angle_deg: float = 5.0, samples: int = 32
+) -> np.ndarray:
     """Fraction of each line's length that lies on some reference segment.
 
     A point of ``lines`` (``samples`` evenly spread per line) is covered when a reference

@@ -13,6 +13,7 @@ Shapes are drawn anti-aliased and then softened a little, so their outlines look
 photographed ones. A ground-truth line loses the parts that lie under a shape (opacity
 above one half); the visible pieces of at least ``min_length`` pixels remain.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -21,8 +22,7 @@ import numpy as np
 from elsd_core.data.synthetic.textures import noise_tile
 
 
-def blob_outlines(centers: np.ndarray, radii: np.ndarray, rng: np.random.Generator,
-                  vertices: int = 64) -> np.ndarray:
+def blob_outlines(centers: np.ndarray, radii: np.ndarray, rng: np.random.Generator, vertices: int = 64) -> np.ndarray:
     """Smooth star-convex closed outlines, one per centre. centers (K, 2), radii (K,) ->
     (K, vertices, 2) float32 xy."""
     centers, radii = np.asarray(centers, np.float64).reshape(-1, 2), np.asarray(radii).ravel()
@@ -44,23 +44,23 @@ def _fill(mask: np.ndarray, outline: np.ndarray) -> None:
     cv2.fillPoly(mask, pts, 255, cv2.LINE_AA, shift=4)
 
 
-def _paint(image: np.ndarray, alpha: np.ndarray, colors: np.ndarray,
-           rng: np.random.Generator) -> np.ndarray:
+def _paint(image: np.ndarray, alpha: np.ndarray, colors: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Blend a noise-modulated colour image ``colors`` (HxWx3) into ``image`` (float32
     HxWx3) with ``alpha`` (HxW in [0, 1])."""
     h, w = alpha.shape
     tile = noise_tile()
     ox, oy = rng.integers(0, tile.shape[0], 2)
     reps = (-(-h // tile.shape[0]) + 1, -(-w // tile.shape[1]) + 1)
-    tex = np.tile(tile, reps)[oy:oy + h, ox:ox + w]
+    tex = np.tile(tile, reps)[oy : oy + h, ox : ox + w]
     shade = 1.0 + rng.uniform(0.1, 0.5) * tex[..., None]
     fill = np.clip(colors.astype(np.float32) * shade, 0, 255)
     a = alpha[..., None]
     return image * (1 - a) + fill * a
 
 
-def add_clutter(image: np.ndarray, lines: np.ndarray, rng: np.random.Generator,
-                max_shapes: int = 12, min_length: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+def add_clutter(
+    image: np.ndarray, lines: np.ndarray, rng: np.random.Generator, max_shapes: int = 12, min_length: float = 4.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Paste curved shapes over an image and cut the lines they hide (module docstring).
 
     Args:
@@ -83,10 +83,10 @@ def add_clutter(image: np.ndarray, lines: np.ndarray, rng: np.random.Generator,
         else:  # foliage: a cluster of small ellipses, each a shade of the cluster's colour
             spread = side * rng.uniform(0.02, 0.1)
             n = int(rng.integers(10, 60))
-            outlines = blob_outlines(center + rng.normal(0, spread, (n, 2)),
-                                     side * rng.uniform(0.008, 0.03, n), rng, vertices=16)
-            colors = [np.clip(color * rng.uniform(0.5, 1.3) + rng.normal(0, 20, 3), 0, 255)
-                      for _ in range(n)]
+            outlines = blob_outlines(
+                center + rng.normal(0, spread, (n, 2)), side * rng.uniform(0.008, 0.03, n), rng, vertices=16
+            )
+            colors = [np.clip(color * rng.uniform(0.5, 1.3) + rng.normal(0, 20, 3), 0, 255) for _ in range(n)]
         # Work in the shape's bounding box (plus the blur's reach), clipped to the image.
         pts = outlines.reshape(-1, 2)
         x0, y0 = np.maximum(np.floor(pts.min(0)).astype(int) - 3, 0)

@@ -26,6 +26,7 @@ Decoding (:func:`decode_image`) always gives an (H, W, 3) uint8 RGB array:
 :func:`iter_images` decodes in a thread pool (OpenCV releases the GIL) with bounded
 prefetch and yields results in input order, so memory stays flat for any folder size.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -345,9 +346,7 @@ def read_checked(path: str | Path, flags: int | None = None) -> np.ndarray:
     return img
 
 
-def decode_image(
-    data: bytes, max_pixels: int | None = DEFAULT_MAX_PIXELS
-) -> tuple[np.ndarray, tuple[int, int]]:
+def decode_image(data: bytes, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, tuple[int, int]]:
     """Decode encoded image bytes.
 
     Args:
@@ -393,10 +392,7 @@ def decode_image(
     if header is None:
         header = (img.shape[1] * factor, img.shape[0] * factor)
         if min(img.shape[:2]) < MIN_SIZE:
-            raise ImageError(
-                f"image is {img.shape[1]}x{img.shape[0]}; "
-                f"at least {MIN_SIZE}x{MIN_SIZE} is needed"
-            )
+            raise ImageError(f"image is {img.shape[1]}x{img.shape[0]}; at least {MIN_SIZE}x{MIN_SIZE} is needed")
     img = _to_rgb8(img)
     if max_pixels is not None:
         img = _fit(img, max_pixels)
@@ -430,7 +426,7 @@ def _load_item(item: ImageItem, max_pixels: int | None) -> LoadedImage:
         return LoadedImage(item, error=str(e))
     except MemoryError:
         return LoadedImage(item, error="out of memory while decoding")
-    except Exception as e:  # noqa: BLE001 - a decoder bug must not stop the whole folder
+    except Exception as e:
         return LoadedImage(item, error=f"cannot decode: {type(e).__name__}: {e}")
 
 

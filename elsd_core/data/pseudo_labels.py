@@ -10,19 +10,21 @@ homographic adaptation (:mod:`elsd_core.data.adaptation`).
 ``<name>`` is the image key with ``/`` as ``__`` (``sub/a.jpg`` -> ``sub__a.jpg``). Names stay
 unique: if two sources would get the same image file (``a.jpg`` and ``a.jpg.png``), the
 one that is not a .png (or the later one) gets ``<name>~<crc32 of its key>.png``; each
-label's ``filename`` names its image. Images already labelled in ``out/labels`` are skipped, so an interrupted run resumes where
-it stopped; ``train.json`` is rewritten from all labels at the end. Train on the result
+label's ``filename`` names its image. Images already labelled in ``out/labels`` are
+skipped, so an interrupted run resumes where it stopped; ``train.json`` is rewritten
+from all labels at the end. Train on the result
 with ``data.dataset=wireframe data.root=out`` (mix it with synthetic data using
 ``scripts/merge_wireframe.py``).
 """
+
 from __future__ import annotations
 
 import json
 import os
 import zlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -100,9 +102,14 @@ def collect_labels(out: str | Path) -> list[dict]:
 
 
 def write_pseudo_labels(
-    detector, items: Sequence[ImageItem], out: str | Path,
-    cfg: AdaptationConfig = AdaptationConfig(), max_side: int | None = 512, seed: int = 0,
-    workers: int = 2, on_start: Callable[[int], None] | None = None,
+    detector,
+    items: Sequence[ImageItem],
+    out: str | Path,
+    cfg: AdaptationConfig = AdaptationConfig(),
+    max_side: int | None = 512,
+    seed: int = 0,
+    workers: int = 2,
+    on_start: Callable[[int], None] | None = None,
     on_image: Callable[[str, int], None] | None = None,
     on_error: Callable[[str, str], None] | None = None,
 ) -> LabelSummary:
@@ -143,11 +150,15 @@ def write_pseudo_labels(
         name = label_name(key)
         filename = image_filename(key, out / "labels", planned)
         cv2.imwrite(str(out / "images" / filename), image[..., ::-1])
-        _write_json(out / "labels" / f"{name}.json", {
-            "filename": filename, "source": key,
-            "lines": [[round(float(v), 2) for v in seg.reshape(4)] for seg in res["lines"]],
-            "support": [round(float(v), 3) for v in res["support"]],
-        })
+        _write_json(
+            out / "labels" / f"{name}.json",
+            {
+                "filename": filename,
+                "source": key,
+                "lines": [[round(float(v), 2) for v in seg.reshape(4)] for seg in res["lines"]],
+                "support": [round(float(v), 3) for v in res["support"]],
+            },
+        )
         summary.labelled += 1
         summary.lines += len(res["lines"])
         if on_image:

@@ -1,5 +1,6 @@
 """Labelled datasets by name: the loaders that evaluation (``elsd evaluate``) and training
 read them with, and where each is looked for by default."""
+
 from __future__ import annotations
 
 from collections.abc import Callable

@@ -5,6 +5,7 @@ Layout: ``<scene>/color/<i>.jpg``, ``depth/<i>.png`` (uint16 millimetres, 0 = in
 ``intrinsic/intrinsic_color.txt`` and ``intrinsic/intrinsic_depth.txt`` (4x4).
 Colour and depth may have different resolutions (1296x968 and 640x480 in ScanNet).
 """
+
 from __future__ import annotations
 
 from pathlib import Path

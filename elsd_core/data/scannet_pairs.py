@@ -11,6 +11,7 @@ Names are paths relative to the data root, e.g. ``scene0000_00/color/12.jpg`` (o
 ``depth/12.png`` and the depth intrinsics from the scene's ``intrinsic/`` folder.
 ``T_0to1 = inv(pose1) @ pose0`` maps camera-0 coordinates to camera-1 coordinates.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -21,9 +22,16 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
-    "PairSpec", "PairSelection", "read_pairs", "write_pairs", "relative_pose",
-    "rotation_angle_deg", "estimate_overlap", "find_scenes", "select_pairs",
+    "PairSelection",
+    "PairSpec",
+    "estimate_overlap",
+    "find_scenes",
+    "read_pairs",
+    "relative_pose",
+    "rotation_angle_deg",
     "scene_and_frame",
+    "select_pairs",
+    "write_pairs",
 ]
 
 
@@ -66,15 +74,25 @@ def read_pairs(path: str | Path) -> list[PairSpec]:
             continue
         parts = line.split()
         if len(parts) != 38:
-            raise ValueError(f"{path}:{k}: expected 38 fields (name0 name1 rot0 rot1 K0(9) "
-                             f"K1(9) T_0to1(16)), got {len(parts)}")
+            raise ValueError(
+                f"{path}:{k}: expected 38 fields (name0 name1 rot0 rot1 K0(9) K1(9) T_0to1(16)), got {len(parts)}"
+            )
         try:
             nums = np.array([float(v) for v in parts[4:]], np.float64)
             rot0, rot1 = int(parts[2]), int(parts[3])
         except ValueError:
             raise ValueError(f"{path}:{k}: non-numeric intrinsics or pose") from None
-        out.append(PairSpec(parts[0], parts[1], nums[:9].reshape(3, 3), nums[9:18].reshape(3, 3),
-                            nums[18:].reshape(4, 4), rot0, rot1))
+        out.append(
+            PairSpec(
+                parts[0],
+                parts[1],
+                nums[:9].reshape(3, 3),
+                nums[9:18].reshape(3, 3),
+                nums[18:].reshape(4, 4),
+                rot0,
+                rot1,
+            )
+        )
     return out
 
 
@@ -131,8 +149,9 @@ class PairSelection:
 
     rotation_deg: relative rotation angle; translation_m: distance of the camera centres;
     overlap: fraction of frame 0's (and of frame 1's) depth pixels, on a grid of
-    ``depth_step`` pixels (None: width / 80, i.e. 8 for ScanNet's 640x480), that land inside the other depth image at a consistent depth
-    (within ``depth_tol`` relative); the smaller of the two directions is used.
+    ``depth_step`` pixels (None: width / 80, i.e. 8 for ScanNet's 640x480), that land
+    inside the other depth image at a consistent depth (within ``depth_tol`` relative);
+    the smaller of the two directions is used.
     frame_step: consider every k-th valid frame (None: about 300 frames per scene).
     max_pairs: total over scenes, spread evenly (each scene gets an equal quota).
     """
@@ -174,8 +193,7 @@ class _DepthCache:
         return self._cache[i]
 
 
-def _one_way_overlap(pts0: np.ndarray, coarse1: np.ndarray, K: np.ndarray, T: np.ndarray,
-                     tol: float) -> float:
+def _one_way_overlap(pts0: np.ndarray, coarse1: np.ndarray, K: np.ndarray, T: np.ndarray, tol: float) -> float:
     if len(pts0) == 0:
         return 0.0
     X = pts0 @ T[:3, :3].T + T[:3, 3]
@@ -192,14 +210,21 @@ def _one_way_overlap(pts0: np.ndarray, coarse1: np.ndarray, K: np.ndarray, T: np
     return float(ok.mean())
 
 
-def estimate_overlap(depth0: np.ndarray, depth1: np.ndarray, K_depth: np.ndarray,
-                     T_0to1: np.ndarray, step: int | None = None, depth_tol: float = 0.1) -> float:
+def estimate_overlap(
+    depth0: np.ndarray,
+    depth1: np.ndarray,
+    K_depth: np.ndarray,
+    T_0to1: np.ndarray,
+    step: int | None = None,
+    depth_tol: float = 0.1,
+) -> float:
     """Co-visibility of two depth maps (h, w) of one camera (K_depth 3x3) in [0, 1].
 
     The minimum over both directions of the fraction of valid depth pixels (a grid every
     ``step`` pixels, None: width / 80) that project inside the other map with a depth within ``depth_tol``
     (relative) of the depth stored there.
     """
+
     class _S:  # a stand-in scene holding two frames
         def __init__(self):
             self.K_depth = np.asarray(K_depth, np.float64)
@@ -210,12 +235,13 @@ def estimate_overlap(depth0: np.ndarray, depth1: np.ndarray, K_depth: np.ndarray
     cache = _DepthCache(_S(), step, depth0.shape[1])
     T = np.asarray(T_0to1, np.float64)
     (p0, c0), (p1, c1) = cache.get(0), cache.get(1)
-    return min(_one_way_overlap(p0, c1, cache.Kd_coarse, T, depth_tol),
-               _one_way_overlap(p1, c0, cache.Kd_coarse, np.linalg.inv(T), depth_tol))
+    return min(
+        _one_way_overlap(p0, c1, cache.Kd_coarse, T, depth_tol),
+        _one_way_overlap(p1, c0, cache.Kd_coarse, np.linalg.inv(T), depth_tol),
+    )
 
 
-def _scene_pairs(scene, prefix: str, cfg: PairSelection, quota: int,
-                 rng: np.random.Generator) -> list[PairSpec]:
+def _scene_pairs(scene, prefix: str, cfg: PairSelection, quota: int, rng: np.random.Generator) -> list[PairSpec]:
     frames = list(scene.frames)
     step = cfg.frame_step or max(1, math.ceil(len(frames) / 300))
     frames = frames[::step]
@@ -226,8 +252,12 @@ def _scene_pairs(scene, prefix: str, cfg: PairSelection, quota: int,
     R_rel = np.einsum("pji,pjk->pik", poses[i0, :3, :3], poses[i1, :3, :3])  # R0^T R1
     ang = rotation_angle_deg(R_rel)
     dist = np.linalg.norm(poses[i0, :3, 3] - poses[i1, :3, 3], axis=1)
-    keep = ((ang >= cfg.rotation_deg[0]) & (ang <= cfg.rotation_deg[1])
-            & (dist >= cfg.translation_m[0]) & (dist <= cfg.translation_m[1]))
+    keep = (
+        (ang >= cfg.rotation_deg[0])
+        & (ang <= cfg.rotation_deg[1])
+        & (dist >= cfg.translation_m[0])
+        & (dist <= cfg.translation_m[1])
+    )
     cand = np.flatnonzero(keep)
     cand = cand[rng.permutation(len(cand))]
     cache = _DepthCache(scene, cfg.depth_step)
@@ -237,13 +267,25 @@ def _scene_pairs(scene, prefix: str, cfg: PairSelection, quota: int,
         a, b = frames[i0[c]], frames[i1[c]]
         T = relative_pose(poses[i0[c]], poses[i1[c]])
         (p0, d0), (p1, d1) = cache.get(a), cache.get(b)
-        ov = min(_one_way_overlap(p0, d1, cache.Kd_coarse, T, cfg.depth_tol),
-                 _one_way_overlap(p1, d0, cache.Kd_coarse, np.linalg.inv(T), cfg.depth_tol))
+        ov = min(
+            _one_way_overlap(p0, d1, cache.Kd_coarse, T, cfg.depth_tol),
+            _one_way_overlap(p1, d0, cache.Kd_coarse, np.linalg.inv(T), cfg.depth_tol),
+        )
         if cfg.overlap[0] <= ov <= cfg.overlap[1]:
-            chosen.append(PairSpec(
-                f"{prefix}color/{a}.jpg", f"{prefix}color/{b}.jpg", K, K, T,
-                info={"rotation_deg": round(float(ang[c]), 2),
-                      "translation_m": round(float(dist[c]), 3), "overlap": round(ov, 3)}))
+            chosen.append(
+                PairSpec(
+                    f"{prefix}color/{a}.jpg",
+                    f"{prefix}color/{b}.jpg",
+                    K,
+                    K,
+                    T,
+                    info={
+                        "rotation_deg": round(float(ang[c]), 2),
+                        "translation_m": round(float(dist[c]), 3),
+                        "overlap": round(ov, 3),
+                    },
+                )
+            )
             if len(chosen) >= quota:
                 break
     chosen.sort(key=lambda p: (int(Path(p.name0).stem), int(Path(p.name1).stem)))

@@ -1,4 +1,5 @@
 """Augmentations that keep images and their line annotations consistent."""
+
 from __future__ import annotations
 
 import cv2
@@ -17,8 +18,7 @@ def resize_sample(image: np.ndarray, lines: np.ndarray, size: int) -> tuple[np.n
     return out, rescale_segments(lines.astype(np.float32), (w, h), (size, size))
 
 
-def resize_longer_side(image: np.ndarray, lines: np.ndarray,
-                       size: int) -> tuple[np.ndarray, np.ndarray]:
+def resize_longer_side(image: np.ndarray, lines: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Resize an (H, W, 3) image so that its longer side is ``size``, keeping the aspect
     ratio, and its (N, 2, 2) lines with it."""
     h, w = image.shape[:2]
@@ -31,8 +31,9 @@ def resize_longer_side(image: np.ndarray, lines: np.ndarray,
     return out, rescale_segments(lines.astype(np.float32), (w, h), (nw, nh))
 
 
-def random_crop(image: np.ndarray, lines: np.ndarray, size: int,
-                rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+def random_crop(
+    image: np.ndarray, lines: np.ndarray, size: int, rng: np.random.Generator | None
+) -> tuple[np.ndarray, np.ndarray]:
     """A ``size`` x ``size`` window of an image (random position; centred when ``rng`` is
     None) and its lines clipped to the window; a side shorter than ``size`` is padded with
     black. (H, W, 3), (N, 2, 2) -> (size, size, 3), (M, 2, 2) with M <= N."""
@@ -48,14 +49,15 @@ def random_crop(image: np.ndarray, lines: np.ndarray, size: int,
         return int(rng.integers(n - size + 1)) if rng is not None else (n - size) // 2
 
     x0, y0 = start(w), start(h)
-    window = np.ascontiguousarray(image[y0:y0 + size, x0:x0 + size])
+    window = np.ascontiguousarray(image[y0 : y0 + size, x0 : x0 + size])
     shifted = lines.astype(np.float32) - np.array([x0, y0], np.float32)
     kept, _ = clip_segments(shifted, (size, size), min_length=1.0)
     return window, kept.astype(np.float32)
 
 
-def flip_rotate(image: np.ndarray, lines: np.ndarray, rng: np.random.Generator,
-                flips: bool = True, rotate: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def flip_rotate(
+    image: np.ndarray, lines: np.ndarray, rng: np.random.Generator, flips: bool = True, rotate: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """Random horizontal / vertical flip and 90-degree rotation of a square sample.
 
     Pixel centres are at integers, so a flip maps x to (W - 1 - x).

@@ -9,6 +9,7 @@
 The form is told apart by the keys of the entries. Coordinates are original-image pixels
 and are kept as they are. :class:`Sample` is shared with the YorkUrban loader.
 """
+
 from __future__ import annotations
 
 import json
@@ -22,8 +23,7 @@ HAWP_TRAIN_KEYS = frozenset({"filename", "height", "width", "junctions", "edges_
 HAWP_TEST_KEYS = frozenset({"filename", "height", "width", "lines"})
 
 # split -> annotation files tried in order (L-CNN raw name first, then HAWP's)
-SPLIT_FILES = {"test": ("valid.json", "test.json"), "valid": ("valid.json", "test.json"),
-               "train": ("train.json",)}
+SPLIT_FILES = {"test": ("valid.json", "test.json"), "valid": ("valid.json", "test.json"), "train": ("train.json",)}
 
 
 class DatasetError(Exception):

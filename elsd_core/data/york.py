@@ -5,6 +5,7 @@ Original release: one folder per image, ``P1020171/P1020171.jpg`` and
 rows 2k and 2k+1 are the endpoints (x, y) of segment k, in pixels (kept as stored).
 HAWP form: ``test.json`` (``filename, height, width, lines, junc``) beside ``images/``.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -18,6 +18,7 @@ The file's ``metadata_props`` carry what the runtime needs besides the graph:
   base64 of an ``.npz`` (absent without a descriptor branch);
 - ``elsd.check`` JSON of the export check (max abs difference per output and input).
 """
+
 from __future__ import annotations
 
 import base64
@@ -60,8 +61,7 @@ def _dense_maps_module(net, names: tuple[str, ...]):
 def encode_state(state: dict) -> str:
     """A dict of tensors/arrays -> base64 text of an ``.npz`` (for ONNX metadata)."""
     buf = io.BytesIO()
-    arrays = {k: (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v))
-              for k, v in state.items()}
+    arrays = {k: (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v)) for k, v in state.items()}
     np.savez(buf, **{k: a.astype(np.float32) for k, a in arrays.items()})
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
@@ -82,9 +82,8 @@ def check_images(size: int, seed: int = 0) -> dict[str, np.ndarray]:
         from elsd_core.data.synthetic.dataset import generate
 
         img = generate("room", size, seed)["image"]
-        out["synthetic"] = np.ascontiguousarray(
-            img.transpose(2, 0, 1)[None].astype(np.float32) / 255.0)
-    except Exception:  # noqa: BLE001 - the renderer is optional for the check
+        out["synthetic"] = np.ascontiguousarray(img.transpose(2, 0, 1)[None].astype(np.float32) / 255.0)
+    except Exception:
         pass
     return out
 
@@ -130,8 +129,15 @@ def worst_ratio(check: dict) -> float:
     return worst
 
 
-def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int = 17,
-                tolerance: float = DEFAULT_TOLERANCE, check_sizes: tuple[int, ...] = ()) -> dict:
+def export_onnx(
+    detector,
+    path: str | Path,
+    *,
+    dynamic: bool = False,
+    opset: int = 17,
+    tolerance: float = DEFAULT_TOLERANCE,
+    check_sizes: tuple[int, ...] = (),
+) -> dict:
     """Export a detector's network to ONNX and check it against PyTorch.
 
     Args:
@@ -181,30 +187,37 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            torch.onnx.export(module, (torch.zeros(1, 3, s, s),), str(tmp), dynamo=False,
-                              opset_version=opset, input_names=[INPUT_NAME],
-                              output_names=list(names), dynamic_axes=axes,
-                              do_constant_folding=True)
+            torch.onnx.export(
+                module,
+                (torch.zeros(1, 3, s, s),),
+                str(tmp),
+                dynamo=False,
+                opset_version=opset,
+                input_names=[INPUT_NAME],
+                output_names=list(names),
+                dynamic_axes=axes,
+                do_constant_folding=True,
+            )
         model = onnx.load(str(tmp))
         onnx.checker.check_model(model)
 
         so = ort.SessionOptions()
         so.intra_op_num_threads = max(1, torch.get_num_threads())
-        session = ort.InferenceSession(model.SerializeToString(), so,
-                                       providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
         images = check_images(s)
         if dynamic:
             rng = np.random.default_rng(1)
             h, w = s, s + ((s // 2) // 32) * 32
             images[f"random_{h}x{w}"] = rng.random((2, 3, h, w), dtype=np.float32)
         for extra in check_sizes if dynamic else ():
-            images[f"random_{extra}"] = np.random.default_rng(extra).random(
-                (1, 3, extra, extra), dtype=np.float32)
+            images[f"random_{extra}"] = np.random.default_rng(extra).random((1, 3, extra, extra), dtype=np.float32)
         check = compare(session, net, images, names)
         worst = worst_ratio(check)
         if worst > tolerance:
-            raise ExportError(f"onnxruntime differs from PyTorch by {worst:.3g} (relative max "
-                              f"abs difference) > tolerance {tolerance:g}; nothing written")
+            raise ExportError(
+                f"onnxruntime differs from PyTorch by {worst:.3g} (relative max "
+                f"abs difference) > tolerance {tolerance:g}; nothing written"
+            )
 
         meta = {
             "elsd.format": FORMAT,
@@ -227,10 +240,16 @@ def export_onnx(detector, path: str | Path, *, dynamic: bool = False, opset: int
         tmp.replace(path)
     except ExportError:
         raise
-    except Exception as e:  # noqa: BLE001 - torch/onnx raise many types
+    except Exception as e:
         first = next((ln for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
         raise ExportError(f"ONNX export failed: {type(e).__name__}: {first[:200]}") from e
     finally:
         tmp.unlink(missing_ok=True)
-    return {"path": path, "check": check, "worst": worst, "outputs": list(names),
-            "config": dataclasses.asdict(config), "dynamic": dynamic}
+    return {
+        "path": path,
+        "check": check,
+        "worst": worst,
+        "outputs": list(names),
+        "config": dataclasses.asdict(config),
+        "dynamic": dynamic,
+    }

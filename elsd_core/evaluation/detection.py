@@ -10,6 +10,7 @@ Predictions go to an optional HDF5 cache in the project's results layout
 file attribute ``eval_method`` records what made it, and a cache made by another method,
 model or input size is refused.
 """
+
 from __future__ import annotations
 
 import time
@@ -24,8 +25,7 @@ from elsd_core.evaluation.metrics.heatmap import HeatmapAccumulator
 from elsd_core.evaluation.metrics.midpoint import MidpointAPAccumulator
 from elsd_core.evaluation.metrics.sap import SAPAccumulator
 
-SUMMARY_KEYS = ("sAP5", "sAP10", "sAP15", "msAP", "sF10", "APH", "FH", "fps", "n_images",
-                "method", "dataset")
+SUMMARY_KEYS = ("sAP5", "sAP10", "sAP15", "msAP", "sF10", "APH", "FH", "fps", "n_images", "method", "dataset")
 CACHE_ATTR = "eval_method"
 
 
@@ -62,8 +62,7 @@ def _torch_threads() -> int:
 
 def _no_elsd_options(name: str, model, input_size, refine) -> None:
     if model is not None or input_size is not None or refine is not None:
-        raise EvalError(f"the model, input size and refinement options apply to the elsd "
-                        f"method, not {name}")
+        raise EvalError(f"the model, input size and refinement options apply to the elsd method, not {name}")
 
 
 def _baseline_method(name: str, model, input_size, device, detector, refine, weights) -> Method:
@@ -102,8 +101,7 @@ def _elsd_method(name: str, model, input_size, device, detector, refine, weights
         from elsd_core.inference.detector import Detector, ParameterError
 
         try:
-            detector = Detector(model or "default", device=device, input_size=input_size,
-                                refine=refine)
+            detector = Detector(model or "default", device=device, input_size=input_size, refine=refine)
         except ParameterError:
             raise  # names the parameter (device, input_size), not the model
         except (FileNotFoundError, ValueError, KeyError) as e:
@@ -121,14 +119,19 @@ def _elsd_method(name: str, model, input_size, device, detector, refine, weights
     return Method("elsd", tag, run, str(detector.device), _torch_threads(), size)
 
 
-METHODS = {"elsd": _elsd_method, "lsd": _baseline_method, "fld": _baseline_method,
-           "mlsd": _mlsd_method}
+METHODS = {"elsd": _elsd_method, "lsd": _baseline_method, "fld": _baseline_method, "mlsd": _mlsd_method}
 """Method name -> builder ``(name, model, input_size, device, detector, refine, weights) -> Method``."""
 
 
-def make_method(name: str, model: str | None = None, input_size: int | None = None,
-                device: str = "cpu", detector=None, refine: bool | None = None,
-                weights: str | None = None) -> Method:
+def make_method(
+    name: str,
+    model: str | None = None,
+    input_size: int | None = None,
+    device: str = "cpu",
+    detector=None,
+    refine: bool | None = None,
+    weights: str | None = None,
+) -> Method:
     """Build a :class:`Method` from :data:`METHODS`.
 
     Args:
@@ -170,10 +173,13 @@ class EvalResult:
 
     def summary(self) -> dict:
         """The JSON record: exactly :data:`SUMMARY_KEYS` (metrics not computed are None)."""
-        out = {k: None if self.metrics[k] != self.metrics[k] else float(self.metrics[k])
-               for k in SUMMARY_KEYS[:7]}
-        out.update(fps=None if self.fps is None else float(self.fps), n_images=self.n_images,
-                   method=self.method, dataset=self.dataset)
+        out = {k: None if self.metrics[k] != self.metrics[k] else float(self.metrics[k]) for k in SUMMARY_KEYS[:7]}
+        out.update(
+            fps=None if self.fps is None else float(self.fps),
+            n_images=self.n_images,
+            method=self.method,
+            dataset=self.dataset,
+        )
         return out
 
 
@@ -195,18 +201,24 @@ def _open_cache(path: Path, tag: str):
         f.attrs[CACHE_ATTR] = tag
     elif str(made_by) != tag:
         f.close()
-        raise EvalError(f"cache {path} was made by {made_by!s}, not {tag}; "
-                        f"use another cache file or the same method/model")
+        raise EvalError(
+            f"cache {path} was made by {made_by!s}, not {tag}; use another cache file or the same method/model"
+        )
     return f
 
 
 def _progress(console, enabled: bool = True):
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeRemainingColumn)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeRemainingColumn(), console=console, transient=True,
-                    disable=not enabled)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+        disable=not enabled,
+    )
 
 
 @dataclass
@@ -224,9 +236,14 @@ class PredictionStats:
         return self.n_timed / self.seconds if self.n_timed and self.seconds > 0 else None
 
 
-def predict(samples: list[Sample], method: Method, cache: str | Path | None = None,
-            warn: Callable[[str], None] = print, stats: PredictionStats | None = None,
-            on_image: Callable[[], None] | None = None):
+def predict(
+    samples: list[Sample],
+    method: Method,
+    cache: str | Path | None = None,
+    warn: Callable[[str], None] = print,
+    stats: PredictionStats | None = None,
+    on_image: Callable[[], None] | None = None,
+):
     """Step 1: the method's predictions for each sample, written to ``cache`` as they come
     (images already there are read back instead of run).
 
@@ -311,9 +328,16 @@ def score(predictions, heatmap: bool = True, on_heatmap=None) -> tuple[dict, dic
     return metrics, s_out["curves"], hm["curve"], sap.n_images
 
 
-def evaluate(samples: list[Sample], method: Method, dataset: str = "",
-             cache: str | Path | None = None, console=None, progress: bool = True,
-             warn: Callable[[str], None] | None = None, heatmap: bool = True) -> EvalResult:
+def evaluate(
+    samples: list[Sample],
+    method: Method,
+    dataset: str = "",
+    cache: str | Path | None = None,
+    console=None,
+    progress: bool = True,
+    warn: Callable[[str], None] | None = None,
+    heatmap: bool = True,
+) -> EvalResult:
     """:func:`predict` then :func:`score`: run ``method`` on every sample (or read it from
     ``cache``) and score it.
 
@@ -344,9 +368,21 @@ def evaluate(samples: list[Sample], method: Method, dataset: str = "",
 
         preds = predict(samples, method, cache, warn, stats, on_image=lambda: bar.advance(task))
         metrics, curves, hm_curve, n_images = score(preds, heatmap, on_heatmap)
-    return EvalResult(method.name, dataset, metrics, stats.fps, n_images, stats.n_skipped,
-                      stats.n_timed, method.device, method.threads, method.input_size,
-                      method.descriptors, curves, hm_curve)
+    return EvalResult(
+        method.name,
+        dataset,
+        metrics,
+        stats.fps,
+        n_images,
+        stats.n_skipped,
+        stats.n_timed,
+        method.device,
+        method.threads,
+        method.input_size,
+        method.descriptors,
+        curves,
+        hm_curve,
+    )
 
 
 def plot_curves(result: EvalResult, out_dir: str | Path) -> list[Path]:
@@ -377,8 +413,7 @@ def plot_curves(result: EvalResult, out_dir: str | Path) -> list[Path]:
         return paths
     fig, ax = plt.subplots(figsize=(5, 5))
     _, r, p = result.heatmap_curve
-    ax.plot(r, p, marker=".", label=f"APH = {result.metrics['APH']:.1f}, "
-                                    f"FH = {result.metrics['FH']:.1f}")
+    ax.plot(r, p, marker=".", label=f"APH = {result.metrics['APH']:.1f}, FH = {result.metrics['FH']:.1f}")
     _finish(ax, title, "heatmap PR")
     paths.append(out_dir / "heatmap_pr.png")
     fig.savefig(paths[-1], dpi=100)
@@ -391,8 +426,7 @@ def _finish(ax, title: str, kind: str) -> None:
     for f in np.arange(0.2, 1.0, 0.1):  # iso-F curves
         r = np.linspace(f / (2 - f) + 1e-6, 1, 100)
         ax.plot(r, f * r / (2 * r - f), color="0.85", lw=0.7, zorder=0)
-    ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="recall", ylabel="precision",
-           title=f"{kind}: {title}")
+    ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="recall", ylabel="precision", title=f"{kind}: {title}")
     ax.title.set_fontsize(9)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)

@@ -11,12 +11,20 @@
 Do not use ``cv2.line_descriptor.drawLineMatches`` (it crashes without ``matchesMask``);
 draw with ``elsd_core.io.viz.draw_matches``.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["to_gray", "keylines_from_segments", "lbd_describe", "lsd_lines", "bits_as_unit",
-           "match_hamming", "hamming_distance"]
+__all__ = [
+    "bits_as_unit",
+    "hamming_distance",
+    "keylines_from_segments",
+    "lbd_describe",
+    "lsd_lines",
+    "match_hamming",
+    "to_gray",
+]
 
 N_BITS = 256
 
@@ -100,8 +108,9 @@ def lsd_lines(image: np.ndarray, min_length: float = 0.0) -> np.ndarray:
     kls = cv2.line_descriptor.LSDDetector.createLSDDetector().detect(gray, 2, 1)
     if not kls:
         return np.zeros((0, 2, 2), np.float32)
-    seg = np.array([[k.startPointX, k.startPointY, k.endPointX, k.endPointY] for k in kls],
-                   np.float32).reshape(-1, 2, 2)
+    seg = np.array([[k.startPointX, k.startPointY, k.endPointX, k.endPointY] for k in kls], np.float32).reshape(
+        -1, 2, 2
+    )
     length = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
     seg = seg[length >= min_length]
     return seg[np.argsort(-length[length >= min_length], kind="stable")]

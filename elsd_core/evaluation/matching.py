@@ -15,20 +15,30 @@ Every method matches with mutual nearest neighbours (``elsd_core.inference.match
 ``cross_check=True``, no ratio, score or distance threshold: the paper's protocol; ``elsd
 match`` also drops matches below cosine 0.6 by default, docs/matching.md).
 """
+
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 
 __all__ = [
-    "MatchingEvalError", "PairSample", "scannet_samples", "homography_samples",
-    "make_matching_method", "METHODS", "MatchingResult", "evaluate_matching", "draw_pair",
-    "predict_pairs", "score_pairs",
-    "HOMOGRAPHY_MAX_SIDE", "HOMOGRAPHY_PARAMS",
+    "HOMOGRAPHY_MAX_SIDE",
+    "HOMOGRAPHY_PARAMS",
+    "METHODS",
+    "MatchingEvalError",
+    "MatchingResult",
+    "PairSample",
+    "draw_pair",
+    "evaluate_matching",
+    "homography_samples",
+    "make_matching_method",
+    "predict_pairs",
+    "scannet_samples",
+    "score_pairs",
 ]
 
 HOMOGRAPHY_MAX_SIDE = 640
@@ -58,8 +68,10 @@ class PairSample:
 
 # ----------------------------------------------------------------------------- datasets
 
-def scannet_samples(root: str | Path, pairs: list, n_samples: int = 50,
-                    on_skip: Callable[[str, str], None] | None = None) -> Iterator[PairSample]:
+
+def scannet_samples(
+    root: str | Path, pairs: list, n_samples: int = 50, on_skip: Callable[[str, str], None] | None = None
+) -> Iterator[PairSample]:
     """Lazily load the pairs (``scannet_pairs.PairSpec``) of a ScanNet-format root.
 
     Each pair's K0, K1 and T_0to1 come from the pair list; the depth intrinsics from the
@@ -76,8 +88,7 @@ def scannet_samples(root: str | Path, pairs: list, n_samples: int = 50,
     scenes: dict[Path, ScanNetScene] = {}
     for index, p in enumerate(pairs):
         if p.rot0 or p.rot1:
-            raise MatchingEvalError(f"pair {p.name0} {p.name1}: rotated images (rot0/rot1 != 0) "
-                                    "are not supported")
+            raise MatchingEvalError(f"pair {p.name0} {p.name1}: rotated images (rot0/rot1 != 0) are not supported")
         loaded = []
         for name in (p.name0, p.name1):
             sdir, frame = scene_and_frame(root, name)
@@ -114,10 +125,14 @@ def _fit_side(image: np.ndarray, max_side: int) -> np.ndarray:
     return cv2.resize(image, (max(8, round(w * s)), max(8, round(h * s))), interpolation=cv2.INTER_AREA)
 
 
-def homography_samples(root: str | Path, n_pairs: int | None = None, seed: int = 0,
-                       max_side: int = HOMOGRAPHY_MAX_SIDE, n_samples: int = 50,
-                       on_skip: Callable[[str, str], None] | None = None,
-                       ) -> tuple[int, Iterator[PairSample]]:
+def homography_samples(
+    root: str | Path,
+    n_pairs: int | None = None,
+    seed: int = 0,
+    max_side: int = HOMOGRAPHY_MAX_SIDE,
+    n_samples: int = 50,
+    on_skip: Callable[[str, str], None] | None = None,
+) -> tuple[int, Iterator[PairSample]]:
     """Pairs (image, image warped by a random homography) from the images under ``root``.
 
     Images are found recursively and sorted by path; pair k uses image ``k % n_images``
@@ -153,8 +168,7 @@ def homography_samples(root: str | Path, n_pairs: int | None = None, seed: int =
                 continue
             h, w = img.shape[:2]
             Hm = sample_homography((w, h), np.random.default_rng([seed, k]), **HOMOGRAPHY_PARAMS)
-            warped = cv2.warpPerspective(img, Hm, (w, h), flags=cv2.INTER_LINEAR,
-                                         borderMode=cv2.BORDER_CONSTANT)
+            warped = cv2.warpPerspective(img, Hm, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
             def gt(l0, l1, Hm=Hm, size=(w, h)):
                 return gt_from_homography(l0, l1, Hm, size, size, n_samples=n_samples)
@@ -165,6 +179,7 @@ def homography_samples(root: str | Path, n_pairs: int | None = None, seed: int =
 
 
 # ------------------------------------------------------------------------------ methods
+
 
 class _ElsdMethod:
     """ELSD lines and descriptors; cosine NN with cross-check."""
@@ -221,8 +236,7 @@ def _elsd(model, input_size, device, refine):
     if not det.has_descriptors:
         raise MatchingEvalError(f"model {det.name!r} has no descriptor branch")
     m = _ElsdMethod(det)
-    m.description = (f"ELSD {det.name} (input {det.config.input_size}) lines + descriptors "
-                     "(cosine NN, cross-check)")
+    m.description = f"ELSD {det.name} (input {det.config.input_size}) lines + descriptors (cosine NN, cross-check)"
     m.model_name, m.input_size = str(det.name), int(det.config.input_size)
     return m
 
@@ -245,8 +259,9 @@ METHODS = {"elsd": _elsd, "lbd": _lbd_on_elsd, "lbd-lsd": _lbd_on_lsd}
 """Method name -> builder ``(model, input_size, device, refine)``."""
 
 
-def make_matching_method(name: str, model: str | None = None, input_size: int | None = None,
-                         device: str = "cpu", refine: bool | None = None):
+def make_matching_method(
+    name: str, model: str | None = None, input_size: int | None = None, device: str = "cpu", refine: bool | None = None
+):
     """A method object (from :data:`METHODS`) with ``features(image) -> {lines (N,2,2),
     descriptors (N,D)}`` and ``match(f0, f1) -> (matches0, scores0)``; ``.description``
     says what it is."""
@@ -256,6 +271,7 @@ def make_matching_method(name: str, model: str | None = None, input_size: int | 
 
 
 # ------------------------------------------------------------------------------ scoring
+
 
 @dataclass
 class MatchingResult:
@@ -270,14 +286,22 @@ class MatchingResult:
     def summary(self) -> dict:
         """JSON-ready: precision, recall, f_score, ap in percent, counts, per-pair rows."""
         pct = {k: round(100.0 * self.metrics[k], 2) for k in ("precision", "recall", "f_score", "ap")}
-        return {**pct, "n_pairs": self.metrics["n_pairs"], "method": self.method,
-                "dataset": self.dataset, "description": self.description,
-                "n_pred": self.metrics["n_pred"], "n_correct": self.metrics["n_correct"],
-                "n_gt": self.metrics["n_gt"], "pairs": self.per_pair}
+        return {
+            **pct,
+            "n_pairs": self.metrics["n_pairs"],
+            "method": self.method,
+            "dataset": self.dataset,
+            "description": self.description,
+            "n_pred": self.metrics["n_pred"],
+            "n_correct": self.metrics["n_correct"],
+            "n_gt": self.metrics["n_gt"],
+            "pairs": self.per_pair,
+        }
 
 
-def draw_pair(sample: PairSample, f0: dict, f1: dict, matches0: np.ndarray, gt0: np.ndarray,
-              gt1: np.ndarray) -> np.ndarray:
+def draw_pair(
+    sample: PairSample, f0: dict, f1: dict, matches0: np.ndarray, gt0: np.ndarray, gt1: np.ndarray
+) -> np.ndarray:
     """Side-by-side overlay: true matches green, false red, matches on IGNORE lines grey.
 
     Returns (H, W0 + gap + W1, 3) uint8 RGB (drawn by ``elsd_core.io.viz.draw_matches`` with
@@ -288,8 +312,9 @@ def draw_pair(sample: PairSample, f0: dict, f1: dict, matches0: np.ndarray, gt0:
     from elsd_core.io.viz import draw_matches
 
     m = np.asarray(matches0, np.int64)
-    canvas = draw_matches(sample.image0, sample.image1, f0["lines"], f1["lines"],
-                          np.full(len(m), -1), max_side=None, legend=False)
+    canvas = draw_matches(
+        sample.image0, sample.image1, f0["lines"], f1["lines"], np.full(len(m), -1), max_side=None, legend=False
+    )
     off = np.array([sample.image0.shape[1] + 10, 0], np.float64)
     t = max(1, round(max(canvas.shape[:2]) / 500))
     for i in np.flatnonzero(m >= 0):
@@ -300,10 +325,22 @@ def draw_pair(sample: PairSample, f0: dict, f1: dict, matches0: np.ndarray, gt0:
             color = (0, 200, 0) if gt0[i] == j else (230, 0, 0)
         a, b = f0["lines"][i].astype(np.float64), f1["lines"][j].astype(np.float64) + off
         for seg in (a, b):
-            cv2.line(canvas, tuple(np.round(seg[0]).astype(int)), tuple(np.round(seg[1]).astype(int)),
-                     color, t + 1, cv2.LINE_AA)
-        cv2.line(canvas, tuple(np.round(a.mean(0)).astype(int)), tuple(np.round(b.mean(0)).astype(int)),
-                 color, t, cv2.LINE_AA)
+            cv2.line(
+                canvas,
+                tuple(np.round(seg[0]).astype(int)),
+                tuple(np.round(seg[1]).astype(int)),
+                color,
+                t + 1,
+                cv2.LINE_AA,
+            )
+        cv2.line(
+            canvas,
+            tuple(np.round(a.mean(0)).astype(int)),
+            tuple(np.round(b.mean(0)).astype(int)),
+            color,
+            t,
+            cv2.LINE_AA,
+        )
     return canvas
 
 
@@ -361,12 +398,20 @@ def _row(s: PairSample, f0: dict, f1: dict, r: dict) -> dict:
 
     p = r["n_correct"] / r["n_pred"] if r["n_pred"] else 0.0
     rec = r["n_correct"] / r["n_gt"] if r["n_gt"] else 0.0
-    return {"name0": s.name0, "name1": s.name1, "n_lines0": int(len(f0["lines"])),
-            "n_lines1": int(len(f1["lines"])), "n_gt": r["n_gt"], "n_pred": r["n_pred"],
-            "n_correct": r["n_correct"], "n_ignored": r["n_ignored"],
-            "precision": round(100 * p, 2), "recall": round(100 * rec, 2),
-            "f_score": round(100 * f_score(p, rec), 2),
-            **{k2: v for k2, v in s.info.items() if k2 != "H"}}
+    return {
+        "name0": s.name0,
+        "name1": s.name1,
+        "n_lines0": int(len(f0["lines"])),
+        "n_lines1": int(len(f1["lines"])),
+        "n_gt": r["n_gt"],
+        "n_pred": r["n_pred"],
+        "n_correct": r["n_correct"],
+        "n_ignored": r["n_ignored"],
+        "precision": round(100 * p, 2),
+        "recall": round(100 * rec, 2),
+        "f_score": round(100 * f_score(p, rec), 2),
+        **{k2: v for k2, v in s.info.items() if k2 != "H"},
+    }
 
 
 def score_pairs(predictions, plot_dir=None, n_plots: int = 5, on_pair=None) -> tuple[dict, list[dict]]:
@@ -386,15 +431,25 @@ def score_pairs(predictions, plot_dir=None, n_plots: int = 5, on_pair=None) -> t
             def safe(n: str) -> str:
                 return n.replace("/", "-").replace("#", "-")
 
-            save_png(Path(plot_dir) / f"{k:03d}_{safe(s.name0)}__{safe(s.name1)}.png",
-                     draw_pair(s, f0, f1, m, g["gt0"], g["gt1"]))
+            save_png(
+                Path(plot_dir) / f"{k:03d}_{safe(s.name0)}__{safe(s.name1)}.png",
+                draw_pair(s, f0, f1, m, g["gt0"], g["gt1"]),
+            )
         if on_pair is not None:
             on_pair()
     return pool_pairs(scored), rows
 
 
-def evaluate_matching(samples, method, method_name: str, dataset: str, plot_dir=None,
-                      n_plots: int = 5, on_pair=None, cache: str | Path | None = None) -> MatchingResult:
+def evaluate_matching(
+    samples,
+    method,
+    method_name: str,
+    dataset: str,
+    plot_dir=None,
+    n_plots: int = 5,
+    on_pair=None,
+    cache: str | Path | None = None,
+) -> MatchingResult:
     """:func:`predict_pairs` then :func:`score_pairs`: detect, describe, match and score
     every pair.
 

@@ -15,13 +15,21 @@ mapped, e.g. missing depth; such a line is neither a true nor a false match).
 
 Points are (x, y) in pixels with pixel centres at integers (docs/conventions.md).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 __all__ = [
-    "UNMATCHED", "IGNORE", "sample_points", "depth_transfer", "homography_transfer",
-    "close_counts", "assign_correspondences", "gt_from_depth", "gt_from_homography",
+    "IGNORE",
+    "UNMATCHED",
+    "assign_correspondences",
+    "close_counts",
+    "depth_transfer",
+    "gt_from_depth",
+    "gt_from_homography",
+    "homography_transfer",
+    "sample_points",
 ]
 
 UNMATCHED = -1
@@ -41,8 +49,9 @@ def sample_points(lines: np.ndarray, n: int = 50) -> np.ndarray:
     return lines[:, None, 0] + t[None, :, None] * (lines[:, None, 1] - lines[:, None, 0])
 
 
-def _lookup_depth(points: np.ndarray, depth: np.ndarray, K_color: np.ndarray,
-                  K_depth: np.ndarray, interpolation: str = "nearest") -> np.ndarray:
+def _lookup_depth(
+    points: np.ndarray, depth: np.ndarray, K_color: np.ndarray, K_depth: np.ndarray, interpolation: str = "nearest"
+) -> np.ndarray:
     """Depth (metres, 0 = invalid) at colour-image points.
 
     The depth map is registered to the colour camera but may have another resolution:
@@ -76,14 +85,20 @@ def _lookup_depth(points: np.ndarray, depth: np.ndarray, K_color: np.ndarray,
         fu, fv = u[inside] - uu, v[inside] - vv
         c = [d[vv, uu], d[vv, uu + 1], d[vv + 1, uu], d[vv + 1, uu + 1]]
         ok = np.all([np.isfinite(x) & (x > 0) for x in c], axis=0)
-        val = (c[0] * (1 - fu) * (1 - fv) + c[1] * fu * (1 - fv)
-               + c[2] * (1 - fu) * fv + c[3] * fu * fv)
+        val = c[0] * (1 - fu) * (1 - fv) + c[1] * fu * (1 - fv) + c[2] * (1 - fu) * fv + c[3] * fu * fv
         z[inside] = np.where(ok, val, 0.0)
     return z
 
 
-def depth_transfer(points: np.ndarray, depth0: np.ndarray, K0: np.ndarray, Kd0: np.ndarray,
-                   T_0to1: np.ndarray, K1: np.ndarray, interpolation: str = "nearest"):
+def depth_transfer(
+    points: np.ndarray,
+    depth0: np.ndarray,
+    K0: np.ndarray,
+    Kd0: np.ndarray,
+    T_0to1: np.ndarray,
+    K1: np.ndarray,
+    interpolation: str = "nearest",
+):
     """Map colour pixels of image 0 into image 1 with image 0's depth and the relative pose.
 
     Args:
@@ -130,8 +145,14 @@ def homography_transfer(points: np.ndarray, H: np.ndarray):
     return out, valid
 
 
-def close_counts(points: np.ndarray, visible: np.ndarray, lines: np.ndarray,
-                 dist_th: float = 5.0, chunk: int = 256, return_closeness: bool = False):
+def close_counts(
+    points: np.ndarray,
+    visible: np.ndarray,
+    lines: np.ndarray,
+    dist_th: float = 5.0,
+    chunk: int = 256,
+    return_closeness: bool = False,
+):
     """How many of each line's mapped points are close to each target segment.
 
     "Close": perpendicular distance to the segment's supporting line < ``dist_th`` and the
@@ -151,27 +172,34 @@ def close_counts(points: np.ndarray, visible: np.ndarray, lines: np.ndarray,
     out = np.zeros((n0, n1), np.int64)
     closeness = np.zeros((n0, n1), np.float64)
     if n0 and n1:
-        a = lines[:, 0]                           # (N1, 2)
+        a = lines[:, 0]  # (N1, 2)
         d = lines[:, 1] - a
         L = np.linalg.norm(d, axis=1)
-        u = d / np.maximum(L, 1e-9)[:, None]      # unit direction (N1, 2)
+        u = d / np.maximum(L, 1e-9)[:, None]  # unit direction (N1, 2)
         pts = np.where(np.asarray(visible)[..., None], points, np.nan)
         for s in range(0, n0, chunk):
-            rel = pts[s:s + chunk, :, None, :] - a[None, None]        # (c, S, N1, 2)
-            along = rel[..., 0] * u[:, 0] + rel[..., 1] * u[:, 1]     # (c, S, N1)
+            rel = pts[s : s + chunk, :, None, :] - a[None, None]  # (c, S, N1, 2)
+            along = rel[..., 0] * u[:, 0] + rel[..., 1] * u[:, 1]  # (c, S, N1)
             perp = np.abs(rel[..., 0] * u[:, 1] - rel[..., 1] * u[:, 0])
             with np.errstate(invalid="ignore"):
                 close = (perp < dist_th) & (along >= 0) & (along <= L)
-            out[s:s + chunk] = close.sum(1)
+            out[s : s + chunk] = close.sum(1)
             if return_closeness:
-                closeness[s:s + chunk] = np.where(close, 1.0 - perp / dist_th, 0.0).sum(1)
+                closeness[s : s + chunk] = np.where(close, 1.0 - perp / dist_th, 0.0).sum(1)
     return (out, closeness) if return_closeness else out
 
 
-def assign_correspondences(c01: np.ndarray, vis0: np.ndarray, c10: np.ndarray,
-                           vis1: np.ndarray, ignore0: np.ndarray, ignore1: np.ndarray,
-                           min_ratio: float = 0.2, tie01: np.ndarray | None = None,
-                           tie10: np.ndarray | None = None):
+def assign_correspondences(
+    c01: np.ndarray,
+    vis0: np.ndarray,
+    c10: np.ndarray,
+    vis1: np.ndarray,
+    ignore0: np.ndarray,
+    ignore1: np.ndarray,
+    min_ratio: float = 0.2,
+    tie01: np.ndarray | None = None,
+    tie10: np.ndarray | None = None,
+):
     """Candidates by the close-point ratio both ways, then a one-to-one max-weight assignment.
 
     The weight of a candidate is its close-point count A->B plus B->A. Equal counts (common
@@ -194,10 +222,14 @@ def assign_correspondences(c01: np.ndarray, vis0: np.ndarray, c10: np.ndarray,
     gt1 = np.where(ignore1, IGNORE, UNMATCHED).astype(np.int64)
     if n0 == 0 or n1 == 0:
         return gt0, gt1
-    cand = ((c01 > min_ratio * np.asarray(vis0)[:, None])
-            & (c10.T > min_ratio * np.asarray(vis1)[None, :])
-            & (np.asarray(vis0)[:, None] > 0) & (np.asarray(vis1)[None, :] > 0)
-            & ~np.asarray(ignore0)[:, None] & ~np.asarray(ignore1)[None, :])
+    cand = (
+        (c01 > min_ratio * np.asarray(vis0)[:, None])
+        & (c10.T > min_ratio * np.asarray(vis1)[None, :])
+        & (np.asarray(vis0)[:, None] > 0)
+        & (np.asarray(vis1)[None, :] > 0)
+        & ~np.asarray(ignore0)[:, None]
+        & ~np.asarray(ignore1)[None, :]
+    )
     rows = np.flatnonzero(cand.any(1))
     cols = np.flatnonzero(cand.any(0))
     if len(rows) == 0:
@@ -219,26 +251,39 @@ def _inside(points: np.ndarray, size) -> np.ndarray:
     """(..., 2) -> (...) bool: inside an image of size (W, H) (pixel-centre convention)."""
     w, h = size
     with np.errstate(invalid="ignore"):
-        return ((points[..., 0] >= -0.5) & (points[..., 0] <= w - 0.5)
-                & (points[..., 1] >= -0.5) & (points[..., 1] <= h - 0.5))
+        return (
+            (points[..., 0] >= -0.5)
+            & (points[..., 0] <= w - 0.5)
+            & (points[..., 1] >= -0.5)
+            & (points[..., 1] <= h - 0.5)
+        )
 
 
-def _finish(lines0, lines1, p01, v01, p10, v10, vis0, vis1, n_samples, dist_th, min_ratio,
-            min_valid) -> dict:
+def _finish(lines0, lines1, p01, v01, p10, v10, vis0, vis1, n_samples, dist_th, min_ratio, min_valid) -> dict:
     c01, t01 = close_counts(p01, vis0, lines1, dist_th, return_closeness=True)
     c10, t10 = close_counts(p10, vis1, lines0, dist_th, return_closeness=True)
     ignore0 = v01.sum(1) < min_valid * n_samples
     ignore1 = v10.sum(1) < min_valid * n_samples
-    gt0, gt1 = assign_correspondences(c01, vis0.sum(1), c10, vis1.sum(1), ignore0, ignore1,
-                                      min_ratio, t01, t10)
+    gt0, gt1 = assign_correspondences(c01, vis0.sum(1), c10, vis1.sum(1), ignore0, ignore1, min_ratio, t01, t10)
     return {"gt0": gt0, "gt1": gt1, "counts01": c01, "counts10": c10}
 
 
-def gt_from_depth(lines0: np.ndarray, lines1: np.ndarray, depth0: np.ndarray,
-                  depth1: np.ndarray, K0: np.ndarray, K1: np.ndarray, Kd0: np.ndarray,
-                  Kd1: np.ndarray, T_0to1: np.ndarray, n_samples: int = 50,
-                  dist_th: float = 5.0, min_ratio: float = 0.2, min_valid: float = 0.5,
-                  interpolation: str = "nearest") -> dict:
+def gt_from_depth(
+    lines0: np.ndarray,
+    lines1: np.ndarray,
+    depth0: np.ndarray,
+    depth1: np.ndarray,
+    K0: np.ndarray,
+    K1: np.ndarray,
+    Kd0: np.ndarray,
+    Kd1: np.ndarray,
+    T_0to1: np.ndarray,
+    n_samples: int = 50,
+    dist_th: float = 5.0,
+    min_ratio: float = 0.2,
+    min_valid: float = 0.5,
+    interpolation: str = "nearest",
+) -> dict:
     """Ground-truth correspondences of two RGB-D views.
 
     Args:
@@ -257,13 +302,19 @@ def gt_from_depth(lines0: np.ndarray, lines1: np.ndarray, depth0: np.ndarray,
     s0, s1 = sample_points(lines0, n_samples), sample_points(lines1, n_samples)
     p01, v01 = depth_transfer(s0, depth0, K0, Kd0, T, K1, interpolation)
     p10, v10 = depth_transfer(s1, depth1, K1, Kd1, np.linalg.inv(T), K0, interpolation)
-    return _finish(lines0, lines1, p01, v01, p10, v10, v01, v10, n_samples, dist_th,
-                   min_ratio, min_valid)
+    return _finish(lines0, lines1, p01, v01, p10, v10, v01, v10, n_samples, dist_th, min_ratio, min_valid)
 
 
-def gt_from_homography(lines0: np.ndarray, lines1: np.ndarray, H: np.ndarray, size0,
-                       size1, n_samples: int = 50, dist_th: float = 5.0,
-                       min_ratio: float = 0.2) -> dict:
+def gt_from_homography(
+    lines0: np.ndarray,
+    lines1: np.ndarray,
+    H: np.ndarray,
+    size0,
+    size1,
+    n_samples: int = 50,
+    dist_th: float = 5.0,
+    min_ratio: float = 0.2,
+) -> dict:
     """Ground-truth correspondences of two images related by a homography.
 
     Args:
@@ -279,5 +330,4 @@ def gt_from_homography(lines0: np.ndarray, lines1: np.ndarray, H: np.ndarray, si
     p10, v10 = homography_transfer(s1, np.linalg.inv(H))
     vis0 = v01 & _inside(p01, size1)
     vis1 = v10 & _inside(p10, size0)
-    return _finish(lines0, lines1, p01, v01, p10, v10, vis0, vis1, n_samples, dist_th,
-                   min_ratio, 0.0)
+    return _finish(lines0, lines1, p01, v01, p10, v10, vis0, vis1, n_samples, dist_th, min_ratio, 0.0)

@@ -11,6 +11,7 @@
 ``elsd eval --output-dir DIR`` uses it for both tasks (detection:
 :mod:`elsd_core.evaluation.detection`, matching: :mod:`elsd_core.evaluation.matching`).
 """
+
 from __future__ import annotations
 
 import json
@@ -55,8 +56,7 @@ def prepare_run(out_dir: str | Path, config: dict) -> Path:
             raise EvalDirError(f"cannot read {path}: {e}") from None
         if old != config:
             diff = "; ".join(_differences(old, config)[:5])
-            raise EvalDirError(f"{str(out)!r} holds an evaluation with another config ({diff}); "
-                               "use another output_dir")
+            raise EvalDirError(f"{str(out)!r} holds an evaluation with another config ({diff}); use another output_dir")
     try:
         out.mkdir(parents=True, exist_ok=True)
         if not path.is_file():

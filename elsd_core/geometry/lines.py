@@ -8,11 +8,13 @@ measured from the +x axis towards +y (image y points down).
 
 Every function here accepts numpy arrays and torch tensors alike and returns the same type.
 """
+
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
 
 def _lib(x):
     """numpy or torch module matching ``x``."""

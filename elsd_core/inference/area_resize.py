@@ -18,6 +18,7 @@ normalised (``(v - shift) * scale``) as float32:
 Integer ratios on both axes (1280x960 to 640x480) go to OpenCV, whose integer path is
 fast and rounds differently.
 """
+
 from __future__ import annotations
 
 import functools
@@ -123,8 +124,9 @@ def _area_rows(flat, row_first, row_weight, col_first, col_weight, shift, scale,
             flat_out[r, i] = (np.rint(acc[i]) - shift_n[i]) * scale_n[i]
 
 
-def resize_area_normalized(image: np.ndarray, size: tuple[int, int], shift: np.ndarray,
-                           scale: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+def resize_area_normalized(
+    image: np.ndarray, size: tuple[int, int], shift: np.ndarray, scale: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
     """``(cv2.resize(image, size, interpolation=cv2.INTER_AREA) - shift) * scale`` per
     channel, for a downscaling (``size`` no larger than the image on either side).
 
@@ -142,13 +144,14 @@ def resize_area_normalized(image: np.ndarray, size: tuple[int, int], shift: np.n
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 image, got {image.shape} {image.dtype}")
     if not (0 < w <= image.shape[1] and 0 < h <= image.shape[0]):
-        raise ValueError(f"resize_area_normalized downscales: expected 0 < {w} <= "
-                         f"{image.shape[1]} and 0 < {h} <= {image.shape[0]} (n_out <= n_in)")
+        raise ValueError(
+            f"resize_area_normalized downscales: expected 0 < {w} <= "
+            f"{image.shape[1]} and 0 < {h} <= {image.shape[0]} (n_out <= n_in)"
+        )
     if out is None:
         out = np.empty((h, w, 3), np.float32)
     elif out.shape != (h, w, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
-        raise ValueError(f"out must be a C-contiguous ({h}, {w}, 3) float32 array, got "
-                         f"{out.shape} {out.dtype}")
+        raise ValueError(f"out must be a C-contiguous ({h}, {w}, 3) float32 array, got {out.shape} {out.dtype}")
     if image.shape[1] % w == 0 and image.shape[0] % h == 0:  # OpenCV's fast integer path
         import cv2
 
@@ -158,8 +161,16 @@ def resize_area_normalized(image: np.ndarray, size: tuple[int, int], shift: np.n
     col_first, col_weight = area_taps(image.shape[1], w)
     row_first, row_weight = area_taps(image.shape[0], h)
     flat = np.ascontiguousarray(image).reshape(image.shape[0], -1)
-    args = (flat, row_first, row_weight, col_first, col_weight,
-            np.asarray(shift, np.float32), np.asarray(scale, np.float32), out)
+    args = (
+        flat,
+        row_first,
+        row_weight,
+        col_first,
+        col_weight,
+        np.asarray(shift, np.float32),
+        np.asarray(scale, np.float32),
+        out,
+    )
     pool = worker_pool() if h >= 64 else None
     if pool is None:
         _area_rows(*args, 0, h)
@@ -168,4 +179,3 @@ def resize_area_normalized(image: np.ndarray, size: tuple[int, int], shift: np.n
         _area_rows(*args, 0, h // 2)
         job.result()
     return out
-

@@ -16,6 +16,7 @@ cannot drift off its first piece's line. The merged segment lies on the line fit
 pieces' endpoints (length-weighted), between the extreme projections; its score is the
 best of its pieces'. Distances are in the pixels of the frame given (the refinement's).
 """
+
 from __future__ import annotations
 
 import math
@@ -62,8 +63,7 @@ def _collinear(a: np.ndarray, b: np.ndarray, cfg: RefineConfig) -> np.ndarray:
     nb = np.stack([-db[:, 1], db[:, 0]], 1) / lb[:, None]
     far_b = np.abs(((b - a[:, :1]) * na[:, None]).sum(2)).max(1)
     far_a = np.abs(((a - b[:, :1]) * nb[:, None]).sum(2)).max(1)
-    return (valid & (cos >= np.cos(np.deg2rad(cfg.merge_angle_deg)))
-            & (np.maximum(far_a, far_b) <= cfg.merge_distance))
+    return valid & (cos >= np.cos(np.deg2rad(cfg.merge_angle_deg))) & (np.maximum(far_a, far_b) <= cfg.merge_distance)
 
 
 def _gap(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,10 +95,12 @@ def _collinear_pair(a: np.ndarray, b: np.ndarray, cfg: RefineConfig) -> bool:
         return False
     if abs(dax * dbx + day * dby) / (la * lb) < math.cos(math.radians(cfg.merge_angle_deg)):
         return False
-    far = max(abs((bx0 - ax0) * -day + (by0 - ay0) * dax) / la,
-              abs((bx1 - ax0) * -day + (by1 - ay0) * dax) / la,
-              abs((ax0 - bx0) * -dby + (ay0 - by0) * dbx) / lb,
-              abs((ax1 - bx0) * -dby + (ay1 - by0) * dbx) / lb)
+    far = max(
+        abs((bx0 - ax0) * -day + (by0 - ay0) * dax) / la,
+        abs((bx1 - ax0) * -day + (by1 - ay0) * dax) / la,
+        abs((ax0 - bx0) * -dby + (ay0 - by0) * dbx) / lb,
+        abs((ax1 - bx0) * -dby + (ay1 - by0) * dbx) / lb,
+    )
     return far <= cfg.merge_distance
 
 
@@ -156,14 +158,16 @@ def _candidates(lines: np.ndarray, gap: float, distance: float) -> np.ndarray:
     t = (np.arange(len(owner)) - start[owner]) / (k[owner] - 1)
     pts = lines[owner, 0] + t[:, None] * (lines[owner, 1] - lines[owner, 0])
     near = cKDTree(lines.reshape(-1, 2)).sparse_distance_matrix(
-        cKDTree(pts), float(np.hypot(gap, distance)) + 1e-6, output_type="ndarray")
+        cKDTree(pts), float(np.hypot(gap, distance)) + 1e-6, output_type="ndarray"
+    )
     i, j = near["i"] // 2, owner[near["j"]]
     code = np.unique((np.minimum(i, j) * n + np.maximum(i, j))[i != j])
     return np.stack([code // n, code % n], 1).astype(int)
 
 
-def merge_collinear(lines: np.ndarray, scores: np.ndarray, grads: np.ndarray,
-                    cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
+def merge_collinear(
+    lines: np.ndarray, scores: np.ndarray, grads: np.ndarray, cfg: RefineConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """Merge collinear pieces (module docstring).
 
     Args:
@@ -221,5 +225,7 @@ def merge_collinear(lines: np.ndarray, scores: np.ndarray, grads: np.ndarray,
         ref.pop(keep, None)
         current.pop(drop)
     kept = sorted(current)  # indices in score order
-    return (np.stack([current[k] for k in kept]).astype(np.float32),
-            np.array([scores[members[k]].max() for k in kept], scores.dtype))
+    return (
+        np.stack([current[k] for k in kept]).astype(np.float32),
+        np.array([scores[members[k]].max() for k in kept], scores.dtype),
+    )

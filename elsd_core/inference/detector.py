@@ -1,9 +1,10 @@
 """Detector: images -> lines, scores and descriptors in original image coordinates.
 
-    >>> from elsd_core.inference.detector import Detector
-    >>> det = Detector()                      # the bundled default model
-    >>> out = det.detect(rgb_uint8_image)     # {"lines": (N,2,2), "scores": (N,)}
+>>> from elsd_core.inference.detector import Detector
+>>> det = Detector()                      # the bundled default model
+>>> out = det.detect(rgb_uint8_image)     # {"lines": (N,2,2), "scores": (N,)}
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -14,17 +15,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-# torch through elsd_core.threads: loaded with passive OpenMP waiting unless the user chose
-# (os.environ is left as it was; docs/api.md, "Threads").
+# torch through elsd_core.threads, before any module that imports torch itself: loaded with
+# passive OpenMP waiting unless the user chose (os.environ is left as it was; docs/api.md,
+# "Threads"). The import sorter must not move it.
+# isort: off
 from elsd_core.threads import torch
+
+# isort: on
+from elsd_core.geometry.lines import rescale_segments
+from elsd_core.inference.decode import decode
+from elsd_core.inference.params import ParameterError
+from elsd_core.inference.refine import clip_lines, refine_detections
 from elsd_core.model.checkpoint import load_model, resolve_model
 from elsd_core.model.config import DecodeConfig, ModelConfig, preset
-from elsd_core.inference.decode import decode
-from elsd_core.geometry.lines import rescale_segments
 from elsd_core.model.frozen import FrozenForward
-from elsd_core.inference.refine import clip_lines, refine_detections
-from elsd_core.inference.params import ParameterError
-
 
 _DEVICE = re.compile(r"(cpu|cuda(:\d+)?|mps)")
 
@@ -42,7 +46,9 @@ def _thread_policy() -> dict:
         logging.getLogger(__name__).debug(
             "torch was imported before elsd_core: its OpenMP threads keep the wait policy "
             "they were loaded with (%s); set OMP_WAIT_POLICY=PASSIVE before importing torch "
-            "on a machine whose cores other processes use", policy["wait_policy"] or "libgomp default")
+            "on a machine whose cores other processes use",
+            policy["wait_policy"] or "libgomp default",
+        )
         _POLICY_LOGGED = True
     return policy
 
@@ -63,12 +69,14 @@ def pick_device(device: str = "auto") -> torch.device:
         raise ParameterError("device", f"unknown device {device!r}: use auto, cpu, cuda or cuda:N")
     if device.startswith("cuda"):
         if not torch.cuda.is_available():
-            raise ParameterError("device", f"{device!r} was asked for but no CUDA device is available "
-                                 "(use cpu or auto)")
+            raise ParameterError(
+                "device", f"{device!r} was asked for but no CUDA device is available (use cpu or auto)"
+            )
         index = int(device.partition(":")[2] or 0)
         if index >= torch.cuda.device_count():
-            raise ParameterError("device", f"{device!r}: there are {torch.cuda.device_count()} CUDA "
-                                 "devices (cuda:0 ...)")
+            raise ParameterError(
+                "device", f"{device!r}: there are {torch.cuda.device_count()} CUDA devices (cuda:0 ...)"
+            )
     return torch.device(device)
 
 
@@ -88,8 +96,9 @@ def to_rgb_uint8(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img[..., :3])
 
 
-def override_decoding(cfg: DecodeConfig, threshold: float | None = None,
-                      max_lines: int | None = None, refine: bool | None = None) -> DecodeConfig:
+def override_decoding(
+    cfg: DecodeConfig, threshold: float | None = None, max_lines: int | None = None, refine: bool | None = None
+) -> DecodeConfig:
     """``cfg`` with the given (non-None) settings replaced."""
     if threshold is not None:
         cfg = dataclasses.replace(cfg, threshold=threshold)
@@ -160,10 +169,17 @@ class Detector:
     """Whether :meth:`_prepare` normalizes the batch (else it is RGB in [0, 1]): the
     PyTorch network is run with ``normalized=True`` (an ONNX backend's graph normalizes)."""
 
-    def __init__(self, model: str | Path = "default", device: str = "auto",
-                 input_size: int | None = None, threshold: float | None = None,
-                 max_lines: int | None = None, seed: int = 0,
-                 freeze: bool | None = None, refine: bool | None = None) -> None:
+    def __init__(
+        self,
+        model: str | Path = "default",
+        device: str = "auto",
+        input_size: int | None = None,
+        threshold: float | None = None,
+        max_lines: int | None = None,
+        seed: int = 0,
+        freeze: bool | None = None,
+        refine: bool | None = None,
+    ) -> None:
         self.thread_policy = _thread_policy()
         self.device = pick_device(device)
         model_str = str(model)
@@ -183,8 +199,7 @@ class Detector:
         if input_size is not None:
             if input_size < 32 or input_size % 32:
                 raise ParameterError("input_size", f"must be a positive multiple of 32, got {input_size}")
-        config = dataclasses.replace(config, decode=decode_cfg,
-                                     input_size=input_size or config.input_size)
+        config = dataclasses.replace(config, decode=decode_cfg, input_size=input_size or config.input_size)
         self._setup(net, config, freeze)
 
     def _setup(self, net, config: ModelConfig, freeze: bool | None) -> None:
@@ -193,8 +208,7 @@ class Detector:
         from elsd_core.model.fuse import fuse_for_inference
 
         # Without NCS the centerness map is never read: leave its head out (faster).
-        self.net = fuse_for_inference(net.eval(),
-                                      centerness=config.decode.centerness_power != 0)
+        self.net = fuse_for_inference(net.eval(), centerness=config.decode.centerness_power != 0)
         if self.device.type == "cpu":
             self.net = self.net.to(memory_format=torch.channels_last)
         if freeze is None:
@@ -204,8 +218,11 @@ class Detector:
         self.input_normalized = True
         # The network the forward pass runs: on the CPU a oneDNN-fused copy of self.net.
         self.forward_net = self._onednn_copy() if self.device.type == "cpu" else self.net
-        self._forward = (FrozenForward(self.forward_net, normalized=True) if freeze
-                         else functools.partial(self.forward_net, normalized=True))
+        self._forward = (
+            FrozenForward(self.forward_net, normalized=True)
+            if freeze
+            else functools.partial(self.forward_net, normalized=True)
+        )
 
     def _onednn_copy(self):
         """A copy of ``self.net`` whose convolutions run with their additions and ReLUs as
@@ -224,16 +241,22 @@ class Detector:
         try:
             net = fuse_pointwise(copy.deepcopy(self.net))
             with torch.inference_mode():
-                net(torch.zeros(1, 3, 128, 128).to(memory_format=torch.channels_last),
-                    descriptors=False, normalized=True)
+                net(
+                    torch.zeros(1, 3, 128, 128).to(memory_format=torch.channels_last),
+                    descriptors=False,
+                    normalized=True,
+                )
             return net
-        except Exception as err:  # noqa: BLE001 - a private PyTorch operation: fall back
-            warnings.warn(f"oneDNN's fused convolution failed ({type(err).__name__}: {err}); "
-                          "running the plain network", RuntimeWarning, stacklevel=3)
+        except Exception as err:
+            warnings.warn(
+                f"oneDNN's fused convolution failed ({type(err).__name__}: {err}); running the plain network",
+                RuntimeWarning,
+                stacklevel=3,
+            )
             return self.net
 
     @classmethod
-    def from_network(cls, net, config: ModelConfig, name: str = "network") -> "Detector":
+    def from_network(cls, net, config: ModelConfig, name: str = "network") -> Detector:
         """A Detector around a copy of an in-memory network (training's validation: the
         network itself is left as it is, in its mode and memory format), on its device,
         not frozen."""
@@ -245,8 +268,9 @@ class Detector:
         self._setup(copy.deepcopy(net), config, freeze=False)
         return self
 
-    def forward_maps(self, x: torch.Tensor, descriptors: bool = False,
-                     dense_regression: bool = True) -> dict[str, torch.Tensor]:
+    def forward_maps(
+        self, x: torch.Tensor, descriptors: bool = False, dense_regression: bool = True
+    ) -> dict[str, torch.Tensor]:
         """The network's dense maps (``ELSD.forward``) of a batch from :meth:`_prepare`
         (B, 3, H, W); ``dense_regression=False`` (only where :meth:`regression_at_peaks`)
         leaves the regression maps to :meth:`decode_maps`."""
@@ -260,18 +284,20 @@ class Detector:
         development CPU 4-5 % of the bundled models' time per photo, docs/model-card.md):
         the PyTorch network on the CPU, with fused heads, and no line NMS (which reads the
         dense maps)."""
-        return (self.device.type == "cpu" and getattr(self.net, "fused_heads", None) is not None
-                and self.config.decode.line_nms <= 0)
+        return (
+            self.device.type == "cpu"
+            and getattr(self.net, "fused_heads", None) is not None
+            and self.config.decode.line_nms <= 0
+        )
 
     def decode_maps(self, maps: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """``elsd_core.inference.decode.decode`` of :meth:`forward_maps`' output with this
         detector's decoding config, dense regression maps or not."""
-        at_index = (functools.partial(self.net.regression_at, maps)
-                    if "regression_features" in maps else None)
+        at_index = functools.partial(self.net.regression_at, maps) if "regression_features" in maps else None
         return decode(maps, self.config.decode, self.config.length_norm, at_index)
 
     @classmethod
-    def random(cls, preset: str = "tiny", seed: int = 0, **kwargs) -> "Detector":
+    def random(cls, preset: str = "tiny", seed: int = 0, **kwargs) -> Detector:
         """An untrained network of a preset (deterministic for a seed)."""
         return cls(f"random:{preset}", seed=seed, **kwargs)
 
@@ -287,8 +313,11 @@ class Detector:
         rgb = [to_rgb_uint8(image) for image in images]
         sizes = [(img.shape[1], img.shape[0]) for img in rgb]
         sw, sh = self.config.input_shape(*sizes[0])  # the images share one input shape
-        if self.device.type == "cpu" and self.input_normalized and all(
-                sw <= w and sh <= h and (sw, sh) != (w, h) for w, h in sizes):
+        if (
+            self.device.type == "cpu"
+            and self.input_normalized
+            and all(sw <= w and sh <= h and (sw, sh) != (w, h) for w, h in sizes)
+        ):
             batch = area_downscaled_batch(rgb, (sw, sh))  # resized and normalized in one pass
             return torch.from_numpy(batch).permute(0, 3, 1, 2), sizes
         batch = []
@@ -296,8 +325,11 @@ class Detector:
             interp = cv2.INTER_AREA if max(w / sw, h / sh) > 1 else cv2.INTER_LINEAR
             batch.append(cv2.resize(img, (sw, sh), interpolation=interp))
         if self.device.type == "cpu":  # a (B, H, W, 3) array is a channels-last (B, 3, H, W)
-            batch = normalized_batch(np.stack(batch)) if self.input_normalized else \
-                np.stack(batch).astype(np.float32) / np.float32(255.0)
+            batch = (
+                normalized_batch(np.stack(batch))
+                if self.input_normalized
+                else np.stack(batch).astype(np.float32) / np.float32(255.0)
+            )
             return torch.from_numpy(batch).permute(0, 3, 1, 2), sizes
         x = torch.from_numpy(np.stack(batch)).to(self.device).permute(0, 3, 1, 2)
         x = x.float().div_(255.0)
@@ -335,8 +367,7 @@ class Detector:
         if len(groups) > 1:  # images of several input shapes: one batch per shape
             results: list[dict] = [{}] * len(images)
             for group in groups:
-                for i, res in zip(group, self.detect_batch([images[i] for i in group],
-                                                           descriptors)):
+                for i, res in zip(group, self.detect_batch([images[i] for i in group], descriptors)):
                     results[i] = res
             return results
         x, sizes = self._prepare(images)
@@ -355,8 +386,7 @@ class Detector:
             if refine.enabled and len(lines):
                 lines, scores = refine_detections(to_rgb_uint8(images[b]), lines, scores, refine)
             if descriptors:  # pooled on the clipped segments, exactly as describe() does
-                head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), head))
-                                  .to(self.device))
+                head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), head)).to(self.device))
             results.append({"lines": lines.astype(np.float32), "scores": scores.astype(np.float32)})
         if descriptors:
             for res, desc in zip(results, self.net.describe(maps["desc_map"], head_lines)):
@@ -382,7 +412,6 @@ class Detector:
         x, [(w, h)] = self._prepare([image])
         maps = self.forward_maps(x, descriptors=True, dense_regression=not self.regression_at_peaks())
         head = (maps["desc_map"].shape[-1], maps["desc_map"].shape[-2])  # (w, h)
-        lines_h = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), (w, h),
-                                   head)
+        lines_h = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), (w, h), head)
         desc = self.net.describe(maps["desc_map"], [torch.from_numpy(lines_h).to(self.device)])
         return desc[0].float().cpu().numpy()

@@ -4,11 +4,12 @@ Descriptors are L2-normalised rows (docs/conventions.md), so the squared L2 dist
 ``2 - 2 * cosine_similarity``. Every function takes numpy arrays or torch tensors and
 returns the same kind it was given.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["match_nn", "mutual_matches", "match_quality", "DEFAULT_MATCHING"]
+__all__ = ["DEFAULT_MATCHING", "match_nn", "match_quality", "mutual_matches"]
 
 DEFAULT_MATCHING = {"cross_check": True, "max_distance": None, "ratio": None, "min_score": 0.6}
 """The matcher of ``elsd match`` and ``elsd_core.match``: mutual nearest neighbours with a
@@ -78,8 +79,13 @@ NOT_A_CANDIDATE = -3.0
 """Similarity that marks a pair as excluded in :func:`match_similarity` (below any cosine)."""
 
 
-def match_similarity(sim: np.ndarray, cross_check: bool = True, max_distance: float | None = None,
-                     ratio: float | None = None, min_score: float | None = None):
+def match_similarity(
+    sim: np.ndarray,
+    cross_check: bool = True,
+    max_distance: float | None = None,
+    ratio: float | None = None,
+    min_score: float | None = None,
+):
     """Nearest-neighbour matches from a (N0, N1) cosine similarity matrix of unit
     descriptors; entries set to :data:`NOT_A_CANDIDATE` are never matched (e.g. pairs too
     far apart in the image for tracking). Options as :func:`match_nn`.
@@ -180,18 +186,23 @@ def match_quality(lines0, lines1, matches0, scores0, size1: tuple[int, int]) -> 
     pairs = mutual_matches(matches0)
     s = np.asarray(scores0, np.float64).reshape(-1)[pairs[:, 0]] if len(pairs) else np.zeros(0)
     tol = float(HOMOGRAPHY_TOLERANCE * np.hypot(*size1))
-    out = {"matches": int(len(pairs)), "homography_inliers": 0, "inlier_ratio": 0.0,
-           "tolerance_px": round(tol, 1),
-           "score_median": float(np.median(s)) if len(s) else float("nan"),
-           "score_min": float(s.min()) if len(s) else float("nan"),
-           "score_max": float(s.max()) if len(s) else float("nan")}
+    out = {
+        "matches": int(len(pairs)),
+        "homography_inliers": 0,
+        "inlier_ratio": 0.0,
+        "tolerance_px": round(tol, 1),
+        "score_median": float(np.median(s)) if len(s) else float("nan"),
+        "score_min": float(s.min()) if len(s) else float("nan"),
+        "score_max": float(s.max()) if len(s) else float("nan"),
+    }
     if len(pairs) < 5:
         return out
     mid0 = np.asarray(lines0, np.float64).reshape(-1, 2, 2)[pairs[:, 0]].mean(1)
     mid1 = np.asarray(lines1, np.float64).reshape(-1, 2, 2)[pairs[:, 1]].mean(1)
     cv2.setRNGSeed(0)  # the same matches give the same count
-    H, mask = cv2.findHomography(mid0.astype(np.float32), mid1.astype(np.float32), cv2.RANSAC, tol,
-                                 maxIters=2000, confidence=0.999)
+    H, mask = cv2.findHomography(
+        mid0.astype(np.float32), mid1.astype(np.float32), cv2.RANSAC, tol, maxIters=2000, confidence=0.999
+    )
     if H is not None and mask is not None:
         out["homography_inliers"] = int(mask.sum())
         out["inlier_ratio"] = out["homography_inliers"] / len(pairs)

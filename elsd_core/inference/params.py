@@ -1,4 +1,5 @@
 """The error of a bad parameter value (no heavy imports: the CLI catches it cheaply)."""
+
 from __future__ import annotations
 
 

@@ -54,6 +54,7 @@ segment at a time, are compiled (:mod:`elsd_core.inference.refine_kernels`) and 
 two threads; measured cost and effect on sAP in docs/model-card.md. Collinear pieces are
 then merged when ``merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -62,9 +63,9 @@ import functools
 import cv2
 import numpy as np
 
-from elsd_core.model.config import RefineConfig
 from elsd_core.geometry.lines import rescale_segments
 from elsd_core.inference.workers import refine_threads, worker_pool
+from elsd_core.model.config import RefineConfig
 
 
 def image_gradients(image: np.ndarray) -> np.ndarray:
@@ -78,8 +79,7 @@ def image_gradients(image: np.ndarray) -> np.ndarray:
     return padded_gradients(*cv2.spatialGradient(np.ascontiguousarray(gray, np.uint8)))
 
 
-def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx, ny,
-                    max_tan: float = 0.0) -> np.ndarray:
+def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx, ny, max_tan: float = 0.0) -> np.ndarray:
     """``|grad I . n|`` (bilinear) at the points (x, y), with unit normal components ``nx``,
     ``ny`` broadcast to them; when ``max_tan`` > 0, 0 where the gradient points more than
     ``atan(max_tan)`` away from the normal (texture, another edge crossing): its component
@@ -88,18 +88,26 @@ def normal_response(grads: np.ndarray, x: np.ndarray, y: np.ndarray, nx, ny,
     from elsd_core.inference.refine_kernels import normal_responses
 
     x = np.asarray(x, np.float32)
-    flat = [np.ascontiguousarray(np.broadcast_to(np.asarray(v, np.float32), x.shape)).reshape(-1)
-            for v in (x, y, nx, ny)]
+    flat = [
+        np.ascontiguousarray(np.broadcast_to(np.asarray(v, np.float32), x.shape)).reshape(-1) for v in (x, y, nx, ny)
+    ]
     return normal_responses(_check_gradients(grads), *flat, float(max_tan)).reshape(x.shape)
 
 
 def _check_gradients(grads: np.ndarray) -> np.ndarray:
     """``grads`` if it has :func:`image_gradients`' layout, else a ValueError (an array of
     another layout would be sampled as garbage)."""
-    if not (isinstance(grads, np.ndarray) and grads.ndim == 3 and grads.shape[2] == 2
-            and min(grads.shape[:2]) >= 4 and grads.dtype in (np.int16, np.float32)):
-        raise ValueError("expected gradients from elsd_core.inference.refine.image_gradients "
-                         f"((H + 3, W + 3, 2) int16), got {getattr(grads, 'shape', type(grads))}")
+    if not (
+        isinstance(grads, np.ndarray)
+        and grads.ndim == 3
+        and grads.shape[2] == 2
+        and min(grads.shape[:2]) >= 4
+        and grads.dtype in (np.int16, np.float32)
+    ):
+        raise ValueError(
+            "expected gradients from elsd_core.inference.refine.image_gradients "
+            f"((H + 3, W + 3, 2) int16), got {getattr(grads, 'shape', type(grads))}"
+        )
     return grads
 
 
@@ -114,6 +122,7 @@ def _frames(lines: np.ndarray):
 
 MIN_CHUNK = 64
 """Segments per thread below which the refinement does not split a call over threads."""
+
 
 def _split(kernel, lines: np.ndarray, *args) -> np.ndarray:
     """``kernel(lines, *args)`` (a per-segment kernel that releases the GIL), with the
@@ -141,28 +150,42 @@ def _position_args(cfg: RefineConfig) -> tuple:
 
 def _endpoint_args(cfg: RefineConfig) -> tuple:
     """The arguments after (lines, grads) of ``refine_kernels.refine_endpoints`` for ``cfg``."""
-    return (int(cfg.end_samples), float(cfg.extend), float(cfg.min_extend), float(cfg.support),
-            int(cfg.gap), _max_tan(cfg.align_deg), float(cfg.band))
+    return (
+        int(cfg.end_samples),
+        float(cfg.extend),
+        float(cfg.min_extend),
+        float(cfg.support),
+        int(cfg.gap),
+        _max_tan(cfg.align_deg),
+        float(cfg.band),
+    )
 
 
 def refine_position(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 1 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
     from elsd_core.inference import refine_kernels
 
-    return _split(refine_kernels.refine_position, np.ascontiguousarray(lines, np.float32),
-                  _check_gradients(grads), *_position_args(cfg))
+    return _split(
+        refine_kernels.refine_position,
+        np.ascontiguousarray(lines, np.float32),
+        _check_gradients(grads),
+        *_position_args(cfg),
+    )
 
 
 def refine_endpoints(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     """Step 2 of the module docstring. (N, 2, 2) float32 -> (N, 2, 2) float32."""
     from elsd_core.inference import refine_kernels
 
-    return _split(refine_kernels.refine_endpoints, np.ascontiguousarray(lines, np.float32),
-                  _check_gradients(grads), *_endpoint_args(cfg))
+    return _split(
+        refine_kernels.refine_endpoints,
+        np.ascontiguousarray(lines, np.float32),
+        _check_gradients(grads),
+        *_endpoint_args(cfg),
+    )
 
 
-def _position_then_endpoints(lines: np.ndarray, grads, position_args: tuple,
-                             endpoint_args: tuple) -> np.ndarray:
+def _position_then_endpoints(lines: np.ndarray, grads, position_args: tuple, endpoint_args: tuple) -> np.ndarray:
     """Steps 1 and 2 on one thread's share of the segments."""
     from elsd_core.inference import refine_kernels
 
@@ -170,16 +193,19 @@ def _position_then_endpoints(lines: np.ndarray, grads, position_args: tuple,
     return refine_kernels.refine_endpoints(placed, grads, *endpoint_args)
 
 
-def refine_pass(lines: np.ndarray, grads, cfg: RefineConfig,
-                position_cfg: RefineConfig | None = None) -> np.ndarray:
+def refine_pass(lines: np.ndarray, grads, cfg: RefineConfig, position_cfg: RefineConfig | None = None) -> np.ndarray:
     """One pass: step 1 (with ``position_cfg``'s search, default ``cfg``'s), then step 2,
     each segment's both steps on the same thread: the same segments as
     ``refine_endpoints(refine_position(...))`` with one hand-off to the other thread
     instead of two (waking it took about 0.2 ms a call on the development VM).
     (N, 2, 2) float32 -> (N, 2, 2) float32."""
-    return _split(_position_then_endpoints, np.ascontiguousarray(lines, np.float32),
-                  _check_gradients(grads), _position_args(position_cfg or cfg),
-                  _endpoint_args(cfg))
+    return _split(
+        _position_then_endpoints,
+        np.ascontiguousarray(lines, np.float32),
+        _check_gradients(grads),
+        _position_args(position_cfg or cfg),
+        _endpoint_args(cfg),
+    )
 
 
 def _max_tan(degrees: float) -> float:
@@ -194,8 +220,9 @@ def endpoint_step(lines: np.ndarray, cfg: RefineConfig) -> np.ndarray:
     return 2.0 * np.maximum(cfg.min_extend, cfg.extend * length) / max(cfg.end_samples - 1, 1)
 
 
-def refine_passes(lines: np.ndarray, grads, cfg: RefineConfig,
-                  drop_duplicates: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def refine_passes(
+    lines: np.ndarray, grads, cfg: RefineConfig, drop_duplicates: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Steps 1 and 2, repeated ``cfg.passes`` times on the segments that still move.
 
     An endpoint search reaches ``extend`` x length, so a short piece of a long edge grows
@@ -231,13 +258,11 @@ def refine_passes(lines: np.ndarray, grads, cfg: RefineConfig,
         new = refine_pass(old, grads, cfg, cfg if n == 0 else later)
         lines[idx] = new
         # |new - old| >= cfg.settle * endpoint_step(old, cfg), compiled
-        moving[idx] = still_moving(new, old, cfg.settle, cfg.extend, cfg.min_extend,
-                                   cfg.end_samples)
+        moving[idx] = still_moving(new, old, cfg.settle, cfg.extend, cfg.min_extend, cfg.end_samples)
     return lines, kept
 
 
-def clip_lines(lines: np.ndarray, size: tuple[int, int],
-               min_length: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def clip_lines(lines: np.ndarray, size: tuple[int, int], min_length: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """:func:`elsd_core.geometry.lines.clip_segments` for NumPy segments, compiled
     (:func:`elsd_core.inference.refine_kernels.clip_box`; the same segments to float32
     rounding). (N, 2, 2) xy, size (w, h) -> (clipped (M, 2, 2) float32, keep (N,) bool)."""
@@ -256,8 +281,7 @@ def refine_scale(size: tuple[int, int], cfg: RefineConfig) -> float:
     return min(1.0, cfg.max_side / longer) if cfg.max_side > 0 and longer > 0 else 1.0
 
 
-def refine_segments(image: np.ndarray, lines: np.ndarray, cfg: RefineConfig = RefineConfig(),
-                    grads=None) -> np.ndarray:
+def refine_segments(image: np.ndarray, lines: np.ndarray, cfg: RefineConfig = RefineConfig(), grads=None) -> np.ndarray:
     """Move segments onto the image edges that support them (module docstring).
 
     Args:
@@ -298,8 +322,9 @@ def contrast_adapted(cfg: RefineConfig, grads: np.ndarray) -> RefineConfig:
     g = _check_gradients(grads)
     magnitude = np.abs(g[..., 0].astype(np.float32)) + np.abs(g[..., 1].astype(np.float32))
     level = cfg.gradient_contrast * float(np.percentile(magnitude, cfg.gradient_percentile))
-    return dataclasses.replace(cfg, score_gradient=min(cfg.score_gradient, level),
-                               nfa_gradient=min(cfg.nfa_gradient, level))
+    return dataclasses.replace(
+        cfg, score_gradient=min(cfg.score_gradient, level), nfa_gradient=min(cfg.nfa_gradient, level)
+    )
 
 
 def suppress_duplicates(lines: np.ndarray, distance: float) -> np.ndarray:
@@ -331,12 +356,12 @@ def gradient_shares(lines: np.ndarray, grads, cfg: RefineConfig) -> np.ndarray:
     lines = np.ascontiguousarray(lines, np.float32).reshape(-1, 2, 2)
     minimum = np.array([cfg.score_gradient, cfg.nfa_gradient], np.float64)
     max_tan = np.array([_max_tan(cfg.score_align_deg), _max_tan(cfg.nfa_align_deg)])
-    return _split(support_shares, lines, _check_gradients(grads), int(cfg.score_samples),
-                  minimum, max_tan)
+    return _split(support_shares, lines, _check_gradients(grads), int(cfg.score_samples), minimum, max_tan)
 
 
-def support_scores(lines: np.ndarray, scores: np.ndarray, grads,
-                   cfg: RefineConfig, share: np.ndarray | None = None) -> np.ndarray:
+def support_scores(
+    lines: np.ndarray, scores: np.ndarray, grads, cfg: RefineConfig, share: np.ndarray | None = None
+) -> np.ndarray:
     """Step 4 of the module docstring: ``scores`` x (the gradient-supported share of each
     segment) ** ``cfg.score_power``. ``lines``: (N, 2, 2) in the frame of ``grads``
     (:func:`image_gradients`); scores: (N,); ``share``: the shares (N,) if already
@@ -371,7 +396,7 @@ def min_aligned(p: float, log_p: float, n_max: int) -> np.ndarray:
     out = np.full(n_max + 1, n_max + 1, np.int64)
     open_ = np.ones(n_max + 1, bool)  # rows still without their k
     for k in range(1, n_max + 1):
-        newly = open_ & (1.0 - cdf < 10.0 ** -log_p)  # P[X >= k] = 1 - P[X <= k - 1]
+        newly = open_ & (1.0 - cdf < 10.0**-log_p)  # P[X >= k] = 1 - P[X <= k - 1]
         out[newly] = k
         open_ &= ~newly & (n >= k + 1)  # a row with n < k + 1 has no larger k to try
         if not open_.any():
@@ -381,8 +406,7 @@ def min_aligned(p: float, log_p: float, n_max: int) -> np.ndarray:
     return out
 
 
-def significant(lines: np.ndarray, grads, cfg: RefineConfig,
-                share: np.ndarray | None = None) -> np.ndarray:
+def significant(lines: np.ndarray, grads, cfg: RefineConfig, share: np.ndarray | None = None) -> np.ndarray:
     """Step 5 of the module docstring: which segments pass the a-contrario test (all when
     ``cfg.nfa_log_p`` <= 0). ``lines``: (N, 2, 2) in the frame of ``grads``; ``share``: the
     aligned shares (N,) if already measured (:func:`gradient_shares`' column 1). Returns
@@ -393,13 +417,13 @@ def significant(lines: np.ndarray, grads, cfg: RefineConfig,
     if share is None:
         share = gradient_shares(lines, grads, cfg)[:, 1]
     n, k = aligned_counts(share, np.hypot(*(lines[:, 1] - lines[:, 0]).T))
-    table = min_aligned(cfg.nfa_align_deg / 180.0, float(cfg.nfa_log_p),
-                        max(1024, 1 << int(n.max()).bit_length()))
+    table = min_aligned(cfg.nfa_align_deg / 180.0, float(cfg.nfa_log_p), max(1024, 1 << int(n.max()).bit_length()))
     return k >= table[n]
 
 
-def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
-                      cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
+def refine_detections(
+    image: np.ndarray, lines: np.ndarray, scores: np.ndarray, cfg: RefineConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """What ``Detector`` does after decoding when ``cfg.enabled``: refine, clip to the
     image, drop duplicates (``cfg.duplicate_distance``), merge collinear pieces when
     ``cfg.merge_gap`` > 0 (:mod:`elsd_core.inference.collinear`), score them against the
@@ -433,14 +457,11 @@ def refine_detections(image: np.ndarray, lines: np.ndarray, scores: np.ndarray,
     unique = suppress_duplicates(lines, cfg.duplicate_distance)
     lines, scores = merge_collinear(lines[unique], scores[unique], grads, cfg)
     # Steps 4 and 5 read the same gradient samples: one sampling of each segment for both.
-    shares = (gradient_shares(lines, grads, cfg)
-              if len(lines) and (cfg.score_power > 0 or cfg.nfa_log_p > 0) else None)
-    scores = support_scores(lines, scores, grads, cfg,
-                            None if shares is None else shares[:, 0])
+    shares = gradient_shares(lines, grads, cfg) if len(lines) and (cfg.score_power > 0 or cfg.nfa_log_p > 0) else None
+    scores = support_scores(lines, scores, grads, cfg, None if shares is None else shares[:, 0])
     order = np.argsort(-scores, kind="stable")
     order = order[scores[order] >= cfg.min_score]
-    order = order[significant(lines[order], grads, cfg,
-                              None if shares is None else shares[order, 1])]
+    order = order[significant(lines[order], grads, cfg, None if shares is None else shares[order, 1])]
     lines, scores = lines[order], scores[order]
     if scale < 1.0:
         lines = rescale_segments(lines, frame, (w, h))

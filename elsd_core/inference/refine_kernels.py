@@ -29,6 +29,7 @@ Compiled on first use and cached on disk (:mod:`elsd_core.compiled`), so only th
 refinement on a machine pays the compilation (about 30 s on the development CPU;
 :func:`compiled_on_disk` tells whether it is due).
 """
+
 from __future__ import annotations
 
 import math
@@ -36,7 +37,9 @@ import math
 import cv2
 import numpy as np
 
-from elsd_core.compiled import compiled as _compiled, on_disk
+from elsd_core.compiled import compiled as _compiled
+from elsd_core.compiled import on_disk
+
 
 def padded_gradients(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
     """(H, W) d/dx and d/dy -> the kernels' layout (module docstring), (H + 3, W + 3, 2)
@@ -157,8 +160,7 @@ def refine_position(lines, g, samples, offsets, max_turn_cos):
             t = 0.1 + 0.8 * m / (samples - 1) if samples > 1 else 0.1
             px[m], py[m] = x0 + t * (x1 - x0), y0 + t * (y1 - y0)
             for k in range(k_n):
-                resp[k] = _response(g, px[m] + offsets[k] * nx, py[m] + offsets[k] * ny,
-                                    nx, ny, 0.0)
+                resp[k] = _response(g, px[m] + offsets[k] * nx, py[m] + offsets[k] * ny, nx, ny, 0.0)
             k = np.argmax(resp)
             weight[m] = resp[k]
             sub = 0.0
@@ -202,8 +204,7 @@ def refine_position(lines, g, samples, offsets, max_turn_cos):
 
 
 @_compiled
-def walk_endpoint(g, ex, ey, ux, uy, nx, ny, reach, end_samples, threshold, gap,
-                  max_tan, band):
+def walk_endpoint(g, ex, ey, ux, uy, nx, ny, reach, end_samples, threshold, gap, max_tan, band):
     """The signed distance (px, outwards positive) from an endpoint (ex, ey) to its new
     place, or 0 when no sample is supported.
 
@@ -243,8 +244,7 @@ def refine_endpoints(lines, g, end_samples, extend, min_extend, support, gap, ma
         x0, y0, x1, y1, length, dx, dy, nx, ny = _frame(lines, i)
         for m in range(16):  # reference: the median response over the inner 60 %
             t = 0.2 + 0.6 * m / 15
-            interior[m] = _band_response(g, x0 + t * (x1 - x0), y0 + t * (y1 - y0), nx, ny,
-                                         0.0, band)
+            interior[m] = _band_response(g, x0 + t * (x1 - x0), y0 + t * (y1 - y0), nx, ny, 0.0, band)
         ref = _median(interior, scratch)
         if ref <= 0:
             continue  # no support anywhere: the endpoints stay
@@ -252,8 +252,9 @@ def refine_endpoints(lines, g, end_samples, extend, min_extend, support, gap, ma
         for e in range(2):  # the first endpoint walks backwards along the line
             sign = -1.0 if e == 0 else 1.0
             ex, ey = lines[i, e, 0], lines[i, e, 1]
-            s = walk_endpoint(g, ex, ey, sign * dx, sign * dy, nx, ny, reach, end_samples,
-                              support * ref, gap, max_tan, band)
+            s = walk_endpoint(
+                g, ex, ey, sign * dx, sign * dy, nx, ny, reach, end_samples, support * ref, gap, max_tan, band
+            )
             out[i, e, 0], out[i, e, 1] = ex + s * sign * dx, ey + s * sign * dy
     return out
 
@@ -298,8 +299,10 @@ def still_moving(new, old, settle, extend, min_extend, end_samples):
     for i in range(len(old)):
         length = np.hypot(old[i, 1, 0] - old[i, 0, 0], old[i, 1, 1] - old[i, 0, 1])
         step = np.float32(2.0) * max(min_extend, extend * length) / steps
-        change = max(max(abs(new[i, 0, 0] - old[i, 0, 0]), abs(new[i, 0, 1] - old[i, 0, 1])),
-                     max(abs(new[i, 1, 0] - old[i, 1, 0]), abs(new[i, 1, 1] - old[i, 1, 1])))
+        change = max(
+            max(abs(new[i, 0, 0] - old[i, 0, 0]), abs(new[i, 0, 1] - old[i, 0, 1])),
+            max(abs(new[i, 1, 0] - old[i, 1, 0]), abs(new[i, 1, 1] - old[i, 1, 1])),
+        )
         out[i] = change >= settle * step
     return out
 
@@ -377,8 +380,7 @@ def clip_box(lines, width, height, min_length):
     return out, keep
 
 
-KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_shares, clip_box,
-           still_moving)
+KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_shares, clip_box, still_moving)
 """The loops the refinement calls (each compiled on its first call)."""
 
 

@@ -1,6 +1,7 @@
 """The second thread that compiled loops (which release the GIL) share with the calling
 thread: the refinement (:mod:`elsd_core.inference.refine`) and the input resize
 (:mod:`elsd_core.inference.area_resize`) split their work over it."""
+
 from __future__ import annotations
 
 import os

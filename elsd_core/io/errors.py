@@ -1,5 +1,6 @@
 """Errors of results files, and how h5py's messages are read to raise them (shared by
 :mod:`elsd_core.io.h5` and :mod:`elsd_core.io.salvage`)."""
+
 from __future__ import annotations
 
 

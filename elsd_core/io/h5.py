@@ -23,14 +23,14 @@ default (oldest compatible) format, so that older h5py/HDF5 builds and
 other tools read them, and their superblock has no "file open" flag that a kill would leave
 set.
 """
-from __future__ import annotations
 
-from collections.abc import Iterable
-from pathlib import Path
+from __future__ import annotations
 
 import json
 import logging
 import time
+from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 import h5py
@@ -181,7 +181,11 @@ def read_features(f: h5py.File, key: str) -> dict:
 
 
 def write_matches(
-    f: h5py.File, name0: str, name1: str, matches0: np.ndarray, scores0: np.ndarray,
+    f: h5py.File,
+    name0: str,
+    name1: str,
+    matches0: np.ndarray,
+    scores0: np.ndarray,
     attrs: dict | None = None,
 ) -> None:
     """Write one pair: ``matches0`` (N0,) int32 with -1 = unmatched, ``matching_scores0`` (N0,),
@@ -202,8 +206,7 @@ def stored_pair(f: h5py.File, key: str) -> tuple[str, str] | None:
     attrs = f[key].attrs
     if "name0" not in attrs or "name1" not in attrs:
         return None
-    return tuple(v.decode() if isinstance(v, bytes) else str(v)
-                 for v in (attrs["name0"], attrs["name1"]))
+    return tuple(v.decode() if isinstance(v, bytes) else str(v) for v in (attrs["name0"], attrs["name1"]))
 
 
 def read_matches(f: h5py.File, name0: str, name1: str) -> tuple[np.ndarray, np.ndarray]:
@@ -273,8 +276,12 @@ def _open(path: Path, mode: str) -> h5py.File:
                     f"{wait:g} s (close it there, or use another file)"
                 ) from None
             if not warned:
-                _log.warning("%r is open in another program (it holds the HDF5 file lock); "
-                             "waiting up to %g s for it to be closed", str(path), wait)
+                _log.warning(
+                    "%r is open in another program (it holds the HDF5 file lock); "
+                    "waiting up to %g s for it to be closed",
+                    str(path),
+                    wait,
+                )
                 warned = True
             time.sleep(0.05)
 
@@ -320,8 +327,7 @@ def open_results(path: str | Path, mode: str = "r") -> h5py.File:
 
 def _not_hdf5(path: Path) -> ResultsFileError:
     return ResultsFileError(
-        f"{str(path)!r} exists and is not an HDF5 file; not touching it "
-        "(delete it or choose another file)"
+        f"{str(path)!r} exists and is not an HDF5 file; not touching it (delete it or choose another file)"
     )
 
 
@@ -428,8 +434,13 @@ class ResultsFile:
         with _open(self.path, "a") as f:
             for r in records:
                 write_features(
-                    f, r["key"], r["lines"], r["scores"], r["image_size"],
-                    descriptors=r.get("descriptors"), model=model,
+                    f,
+                    r["key"],
+                    r["lines"],
+                    r["scores"],
+                    r["image_size"],
+                    descriptors=r.get("descriptors"),
+                    model=model,
                 )
                 self.images.add(r["key"])
         self.write_seconds += time.perf_counter() - t

@@ -16,6 +16,7 @@ complete and closed between chunks, a merge killed at any point leaves a valid f
 running it again copies only what is missing. ``OUT``'s file attributes are the first
 part's, so the merged file's attributes are those of an unsharded run.
 """
+
 from __future__ import annotations
 
 import time
@@ -27,8 +28,16 @@ import h5py
 import numpy as np
 
 from elsd_core.io.h5 import (
-    IMAGE_MARKER, PAIR_MARKER, ResultsFile, ResultsFileError, _empty_group, _open, image_keys, list_pairs,
-    open_results, read_file_attrs,
+    IMAGE_MARKER,
+    PAIR_MARKER,
+    ResultsFile,
+    ResultsFileError,
+    _empty_group,
+    _open,
+    image_keys,
+    list_pairs,
+    open_results,
+    read_file_attrs,
 )
 from elsd_core.io.settings import MAX_DIFFS_SHOWN, settings_diff
 
@@ -88,8 +97,10 @@ def _settings_line(a: _Part, b: _Part) -> str | None:
             return f"{str(b.path)!r} was made with other settings than {str(a.path)!r} ({shown})"
     elif sa != sb:
         which, other = (b, a) if sb is None else (a, b)
-        return (f"{str(which.path)!r} holds no record of the settings that made it, "
-                f"{str(other.path)!r} does; not merging results that may differ")
+        return (
+            f"{str(which.path)!r} holds no record of the settings that made it, "
+            f"{str(other.path)!r} does; not merging results that may differ"
+        )
     ma, mb = a.attrs.get("model"), b.attrs.get("model")
     if ma != mb:
         return f"{str(b.path)!r} was made with model {mb!r}, {str(a.path)!r} with {ma!r}"
@@ -188,8 +199,9 @@ def _check_paths(output: Path, paths: list[Path]) -> None:
             raise ResultsFileError(f"{str(p)!r} is given twice")
         seen.add(r)
     if output.exists() and not output.is_dir() and not h5py.is_hdf5(output):
-        raise ResultsFileError(f"{str(output)!r} exists and is not an HDF5 file; not touching it "
-                               "(delete it or choose another file)")
+        raise ResultsFileError(
+            f"{str(output)!r} exists and is not an HDF5 file; not touching it (delete it or choose another file)"
+        )
 
 
 def _check_settings(loaded: list[_Part], out_part: _Part | None) -> None:
@@ -221,8 +233,13 @@ def _plan(loaded: list[_Part], have: set[str], summary: MergeSummary) -> list[tu
     return plan
 
 
-def _copy(output: Path, first: _Part, plan: list[tuple[_Part, list[str]]], summary: MergeSummary,
-          on_group: Callable[[str], None] | None) -> None:
+def _copy(
+    output: Path,
+    first: _Part,
+    plan: list[tuple[_Part, list[str]]],
+    summary: MergeSummary,
+    on_group: Callable[[str], None] | None,
+) -> None:
     """Set ``output``'s file attributes to the first part's, then copy the planned groups,
     :data:`CHUNK` per open of ``output``."""
     results = ResultsFile(output)  # creates it (and its folder) if missing
@@ -237,7 +254,7 @@ def _copy(output: Path, first: _Part, plan: list[tuple[_Part, list[str]]], summa
             continue
         with open_results(part.path, "r") as src:
             for i in range(0, len(keys), CHUNK):
-                chunk = keys[i:i + CHUNK]
+                chunk = keys[i : i + CHUNK]
                 with _open(results.path, "a") as dst:
                     for key in chunk:
                         _copy_group(src[key], dst, key, part.groups[key])
@@ -247,9 +264,13 @@ def _copy(output: Path, first: _Part, plan: list[tuple[_Part, list[str]]], summa
                         on_group(key)
 
 
-def merge_results(output: str | Path, parts: Sequence[str | Path], *,
-                  on_start: Callable[[int], None] | None = None,
-                  on_group: Callable[[str], None] | None = None) -> MergeSummary:
+def merge_results(
+    output: str | Path,
+    parts: Sequence[str | Path],
+    *,
+    on_start: Callable[[int], None] | None = None,
+    on_group: Callable[[str], None] | None = None,
+) -> MergeSummary:
     """Merge the results files ``parts`` into ``output`` (created, or added to).
 
     Args:

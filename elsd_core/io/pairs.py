@@ -2,6 +2,7 @@
 read and checked against the matches file they are written into (:func:`parse_pairs`,
 :func:`refuse_shared_groups`, :func:`refuse_groups_of_other_pairs`), and a pair read
 back from a matches file in either order (as hloc's ``find_pair``, :func:`read_pair`)."""
+
 from __future__ import annotations
 
 from collections.abc import Iterable
@@ -10,8 +11,14 @@ from pathlib import Path
 import numpy as np
 
 from elsd_core.io.h5 import (
-    ResultsFileError, colliding_pairs, has_image, open_results, pair_key, read_matches as _read, stored_pair,
+    ResultsFileError,
+    colliding_pairs,
+    has_image,
+    open_results,
+    pair_key,
+    stored_pair,
 )
+from elsd_core.io.h5 import read_matches as _read
 
 
 class PairsFileError(ValueError):
@@ -64,8 +71,10 @@ def refuse_shared_groups(pairs: list[tuple[str, str]], pairs_path: str | Path, o
     if clashes:
         (a, b), (c, d) = clashes[0]
         more = f" (and {len(clashes) - 1} more)" if len(clashes) > 1 else ""
-        raise PairsFileError(f"{pairs_path}: pairs ({a}, {b}) and ({c}, {d}) would share the group "
-                             f"{pair_key(a, b)!r} of {str(output)!r}{more} {_GROUP_HINT}")
+        raise PairsFileError(
+            f"{pairs_path}: pairs ({a}, {b}) and ({c}, {d}) would share the group "
+            f"{pair_key(a, b)!r} of {str(output)!r}{more} {_GROUP_HINT}"
+        )
 
 
 def refuse_groups_of_other_pairs(pairs: list[tuple[str, str]], results, output: str | Path) -> None:
@@ -79,9 +88,11 @@ def refuse_groups_of_other_pairs(pairs: list[tuple[str, str]], results, output: 
         for pair in held:
             stored = stored_pair(f, pair_key(*pair))
             if stored is not None and stored != pair:
-                raise PairsFileError(f"the group {pair_key(*pair)!r} of {str(output)!r} holds the pair "
-                                     f"({stored[0]}, {stored[1]}), not ({pair[0]}, {pair[1]}) "
-                                     f"{_GROUP_HINT}, or write to another file")
+                raise PairsFileError(
+                    f"the group {pair_key(*pair)!r} of {str(output)!r} holds the pair "
+                    f"({stored[0]}, {stored[1]}), not ({pair[0]}, {pair[1]}) "
+                    f"{_GROUP_HINT}, or write to another file"
+                )
 
 
 def read_pair(path: str | Path, name0: str, name1: str, features: str | Path | None = None):
@@ -126,8 +137,11 @@ def _num_lines_in_features(path: Path, key: str, other: str, features, attrs: di
     if features is not None:
         candidates = [Path(features)]
     else:
-        recorded = [str(attrs[k].decode() if isinstance(attrs[k], bytes) else attrs[k])
-                    for k in ("features_path", "features") if k in attrs]
+        recorded = [
+            str(attrs[k].decode() if isinstance(attrs[k], bytes) else attrs[k])
+            for k in ("features_path", "features")
+            if k in attrs
+        ]
         candidates = [path.parent / r for r in recorded]
     for c in candidates:
         if not c.is_file():
@@ -140,9 +154,11 @@ def _num_lines_in_features(path: Path, key: str, other: str, features, attrs: di
         if n is not None:
             return n
     where = " or ".join(repr(str(c)) for c in candidates) or f"{str(path)!r} (no features file recorded)"
-    raise ValueError(f"pair ({key!r}, {other!r}) is stored the other way round; inverting it needs the "
-                     f"number of lines of {key!r}, not found in {where}: pass features= (the features "
-                     "file it was matched from)")
+    raise ValueError(
+        f"pair ({key!r}, {other!r}) is stored the other way round; inverting it needs the "
+        f"number of lines of {key!r}, not found in {where}: pass features= (the features "
+        "file it was matched from)"
+    )
 
 
 def invert_matches(matches0, scores0, n1: int):
@@ -156,8 +172,9 @@ def invert_matches(matches0, scores0, n1: int):
     out_s = np.zeros(n1, np.float32)
     i = np.flatnonzero(m >= 0)
     if len(i) and m[i].max() >= n1:
-        raise ValueError(f"the matches point at line {int(m[i].max())} of an image with {n1} lines "
-                         "(another features file?)")
+        raise ValueError(
+            f"the matches point at line {int(m[i].max())} of an image with {n1} lines (another features file?)"
+        )
     i = i[np.argsort(s[i], kind="stable")]  # best written last
     out_m[m[i]] = i
     out_s[m[i]] = s[i]

@@ -4,6 +4,7 @@ run refused for bad usage leaves no empty file or folder).
 ``os.access`` is not enough: for root it says yes to every folder, ``/proc`` included, so
 the checks create (and at once remove) a probe entry in the nearest existing folder.
 """
+
 from __future__ import annotations
 
 import os

@@ -11,6 +11,7 @@ A file that HDF5 refuses to open at all (cut short, "truncated file: eof = ...",
 damaged superblock) holds no group that can be read: it is kept beside a new, empty file
 in the same way, and the re-run computes everything.
 """
+
 from __future__ import annotations
 
 import logging
@@ -117,8 +118,13 @@ def salvage(path: str | Path) -> tuple[int, int, Path]:
     path.rename(backup)
     if reason is not None:
         h5py.File(path, "w").close()
-        _log.warning("%r was damaged (%s) and HDF5 cannot open it: none of its groups could be kept; "
-                     "a new file is started, the damaged file is at %r", str(path), reason, str(backup))
+        _log.warning(
+            "%r was damaged (%s) and HDF5 cannot open it: none of its groups could be kept; "
+            "a new file is started, the damaged file is at %r",
+            str(path),
+            reason,
+            str(backup),
+        )
         return 0, 0, backup
     kept = found = 0
     with h5py.File(backup, "r") as src, h5py.File(path, "w") as dst:
@@ -131,6 +137,12 @@ def salvage(path: str | Path) -> tuple[int, int, Path]:
         found = len(keys)
         for key in keys:
             kept += _copy_group(src, dst, key)
-    _log.warning("%r was damaged (a run killed while writing it?): kept %d of its %d groups in a new "
-                 "file; the damaged file is at %r", str(path), kept, found, str(backup))
+    _log.warning(
+        "%r was damaged (a run killed while writing it?): kept %d of its %d groups in a new "
+        "file; the damaged file is at %r",
+        str(path),
+        kept,
+        found,
+        str(backup),
+    )
     return kept, found, backup

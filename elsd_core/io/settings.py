@@ -1,6 +1,7 @@
 """The ``settings`` file attribute of a results file: what made its groups, compared
 before a file is added to (:mod:`elsd_core.runs.pipeline`) or merged with another
 (:mod:`elsd_core.io.merge`)."""
+
 from __future__ import annotations
 
 MAX_DIFFS_SHOWN = 5

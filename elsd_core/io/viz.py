@@ -15,6 +15,7 @@
 All functions take and return (H, W, 3) uint8 RGB and segments (N, 2, 2) xy in the
 pixels of the image passed.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -66,7 +67,7 @@ def _draw_legend(canvas: np.ndarray, lo: float, hi: float) -> None:
     k = max(1.0, max(h, w) / 700)  # as the line thickness grows
     bar_w, bar_h, pad = int(min(w // 3, 100 * k)), int(6 * k), int(4 * k)
     font, scale, thick = cv2.FONT_HERSHEY_SIMPLEX, 0.35 * k, max(1, int(round(k)))
-    (tw, th), base = cv2.getTextSize("0.00", font, scale, thick)
+    (_tw, th), base = cv2.getTextSize("0.00", font, scale, thick)
     box_w, box_h = bar_w + 2 * pad, bar_h + th + base + 3 * pad
     x0, y0 = w - box_w - pad, h - box_h - pad
     if x0 < 0 or y0 < 0:
@@ -113,8 +114,9 @@ def _draw_segments(canvas, lines, colors, thickness, endpoints=True):
                 cv2.circle(canvas, tuple(map(int, e)), (thickness + 1) * 16, color, -1, cv2.LINE_AA, shift)
 
 
-def draw_lines(image: np.ndarray, lines: np.ndarray, scores: np.ndarray | None = None,
-               legend: bool = True) -> np.ndarray:
+def draw_lines(
+    image: np.ndarray, lines: np.ndarray, scores: np.ndarray | None = None, legend: bool = True
+) -> np.ndarray:
     """Segments over the image, coloured by score.
 
     Args:
@@ -133,8 +135,7 @@ def draw_lines(image: np.ndarray, lines: np.ndarray, scores: np.ndarray | None =
     scores = np.ones(len(lines), np.float32) if scores is None else np.asarray(scores)
     lo, hi = score_range(scores)
     order = np.argsort(scores, kind="stable")  # best lines drawn last, on top
-    _draw_segments(canvas, lines[order], score_colors(scores[order], lo, hi),
-                   _thickness(image.shape))
+    _draw_segments(canvas, lines[order], score_colors(scores[order], lo, hi), _thickness(image.shape))
     if legend and scored and len(lines):
         _draw_legend(canvas, lo, hi)
     return canvas
@@ -251,8 +252,7 @@ def draw_matches(
     if legend:
         if scored and len(i0):
             _draw_legend(canvas, lo, hi)
-        _draw_caption(canvas, f"showing {len(i0)} of {n_all} matches" if len(i0) < n_all
-                      else f"{n_all} matches")
+        _draw_caption(canvas, f"showing {len(i0)} of {n_all} matches" if len(i0) < n_all else f"{n_all} matches")
     return canvas
 
 

@@ -8,6 +8,7 @@
 - ``MobileNetV2Backbone`` (:mod:`elsd_core.model.mobilenet`): MobileNetV2 with M-LSD's
   decoder, at stride 4; it can start from M-LSD's public weights (``TrainConfig.init_backbone``).
 """
+
 from __future__ import annotations
 
 import torch
@@ -28,8 +29,7 @@ class BasicBlock(nn.Module):
         self.bn2 = nn.BatchNorm2d(cout)
         self.shortcut = None
         if stride != 1 or cin != cout:
-            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False),
-                                          nn.BatchNorm2d(cout))
+            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = F.relu(self.bn1(self.conv1(x)), inplace=True)
@@ -45,8 +45,7 @@ class DecoderBlock(nn.Module):
         super().__init__()
         self.in_channels = cin  # of x; the first convolution's input is x's channels, then skip's
         if separable:
-            self.fuse = nn.Sequential(conv_bn_relu(cin + cskip, cout, kernel=1),
-                                      SeparableBlock(cout, cout))
+            self.fuse = nn.Sequential(conv_bn_relu(cin + cskip, cout, kernel=1), SeparableBlock(cout, cout))
         else:
             self.fuse = nn.Sequential(conv_bn_relu(cin + cskip, cout), conv_bn_relu(cout, cout))
 
@@ -62,8 +61,7 @@ class UDecoder(nn.Module):
     channels; the output has ``out_channels`` at the stride of ``skips[0]``.
     """
 
-    def __init__(self, skip_channels: list[int], widths: list[int], out_channels: int,
-                 separable: bool = False) -> None:
+    def __init__(self, skip_channels: list[int], widths: list[int], out_channels: int, separable: bool = False) -> None:
         super().__init__()
         assert len(widths) == len(skip_channels) - 1
         blocks, cin = [], skip_channels[-1]
@@ -121,9 +119,16 @@ class Residual(nn.Module):
         super().__init__()
         mid = cout // 2
         self.body = nn.Sequential(
-            nn.BatchNorm2d(cin), nn.ReLU(inplace=True), nn.Conv2d(cin, mid, 1),
-            nn.BatchNorm2d(mid), nn.ReLU(inplace=True), nn.Conv2d(mid, mid, 3, padding=1),
-            nn.BatchNorm2d(mid), nn.ReLU(inplace=True), nn.Conv2d(mid, cout, 1))
+            nn.BatchNorm2d(cin),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(cin, mid, 1),
+            nn.BatchNorm2d(mid),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(mid, mid, 3, padding=1),
+            nn.BatchNorm2d(mid),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(mid, cout, 1),
+        )
         self.skip = nn.Identity() if cin == cout else nn.Conv2d(cin, cout, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -137,8 +142,7 @@ class HourglassModule(nn.Module):
         super().__init__()
         self.up = Residual(channels, channels)
         self.down = nn.Sequential(nn.MaxPool2d(2), Residual(channels, channels))
-        self.inner = (HourglassModule(depth - 1, channels) if depth > 1
-                      else Residual(channels, channels))
+        self.inner = HourglassModule(depth - 1, channels) if depth > 1 else Residual(channels, channels)
         self.after = Residual(channels, channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -149,15 +153,19 @@ class HourglassModule(nn.Module):
 class Hourglass(nn.Module):
     """Stacked hourglass at stride 4. (B, 3, S, S) -> (B, out_channels, S/4, S/4)."""
 
-    def __init__(self, out_channels: int = 128, stacks: int = 2, depth: int = 4,
-                 channels: int = 128) -> None:
+    def __init__(self, out_channels: int = 128, stacks: int = 2, depth: int = 4, channels: int = 128) -> None:
         super().__init__()
-        self.stem = nn.Sequential(conv_bn_relu(3, 64, kernel=7, stride=2), Residual(64, 128),
-                                  nn.MaxPool2d(2), Residual(128, 128), Residual(128, channels))
+        self.stem = nn.Sequential(
+            conv_bn_relu(3, 64, kernel=7, stride=2),
+            Residual(64, 128),
+            nn.MaxPool2d(2),
+            Residual(128, 128),
+            Residual(128, channels),
+        )
         self.hourglasses = nn.ModuleList(HourglassModule(depth, channels) for _ in range(stacks))
         self.features = nn.ModuleList(
-            nn.Sequential(Residual(channels, channels), conv_bn_relu(channels, channels, 1))
-            for _ in range(stacks))
+            nn.Sequential(Residual(channels, channels), conv_bn_relu(channels, channels, 1)) for _ in range(stacks)
+        )
         self.merges = nn.ModuleList(nn.Conv2d(channels, channels, 1) for _ in range(stacks - 1))
         self.out = conv_bn_relu(channels, out_channels, kernel=1)
 
@@ -197,8 +205,9 @@ class TinyUNet(nn.Module):
             stages.append(nn.Sequential(SeparableBlock(cin, cout, 2), SeparableBlock(cout, cout)))
             cin = cout
         self.stages = nn.ModuleList(stages)
-        self.decoder = UDecoder(list(ws), [max(out_channels, w) for w in reversed(ws[:-1])],
-                                out_channels, separable=True)
+        self.decoder = UDecoder(
+            list(ws), [max(out_channels, w) for w in reversed(ws[:-1])], out_channels, separable=True
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.stem(x)

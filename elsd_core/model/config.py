@@ -3,6 +3,7 @@
 A checkpoint stores ``dataclasses.asdict(config)``; ``from_dict`` rebuilds the config and
 rejects unknown keys, so a model is rebuilt from its checkpoint alone.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -145,12 +146,10 @@ def same_architecture(a: ModelConfig, b: ModelConfig) -> bool:
     input size, aspect handling, length normalisation and decoding)."""
     strip = dict.fromkeys(ARCHITECTURE_FREE_FIELDS)
     da, db = to_dict(a), to_dict(b)
-    return {k: v for k, v in da.items() if k not in strip} == \
-        {k: v for k, v in db.items() if k not in strip}
+    return {k: v for k, v in da.items() if k not in strip} == {k: v for k, v in db.items() if k not in strip}
 
 
-def network_input_shape(width: int, height: int, size: int,
-                        keep_aspect: bool = False) -> tuple[int, int]:
+def network_input_shape(width: int, height: int, size: int, keep_aspect: bool = False) -> tuple[int, int]:
     """(W, H) of the network input for an image of ``width`` x ``height``.
 
     Square ``size`` x ``size``, or with ``keep_aspect`` the longer side ``size`` and the
@@ -246,6 +245,7 @@ def _scalar(cls: type, key: str, hint: str, value):
     YAML reads ``1e-4`` (no dot) as a string; a float field takes it as the number it is.
     Raises TypeError (one line) for a value of the wrong kind.
     """
+
     def bad(kind: str) -> TypeError:
         return TypeError(f"{cls.__name__}.{key}: expected {kind}, got {value!r}")
 

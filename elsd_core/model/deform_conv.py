@@ -5,6 +5,7 @@ this module gathers the K = k*k offset samples of every output pixel with one bi
 ``grid_sample`` call (an im2col with fractional positions) and applies the kernel as one
 matrix product. With zero offsets it equals ``nn.Conv2d`` with the same weights.
 """
+
 from __future__ import annotations
 
 import math
@@ -21,8 +22,7 @@ class DeformConv2d(nn.Module):
     Input (B, C_in, H, W) -> output (B, C_out, H, W).
     """
 
-    def __init__(self, cin: int, cout: int, kernel_size: int = 3, dilation: int = 1,
-                 bias: bool = True) -> None:
+    def __init__(self, cin: int, cout: int, kernel_size: int = 3, dilation: int = 1, bias: bool = True) -> None:
         super().__init__()
         self.cin, self.cout, self.k, self.dilation = cin, cout, kernel_size, dilation
         self.weight = nn.Parameter(torch.empty(cout, cin, kernel_size, kernel_size))
@@ -33,10 +33,8 @@ class DeformConv2d(nn.Module):
         nn.init.zeros_(self.offset.weight)
         nn.init.zeros_(self.offset.bias)
         r = (kernel_size - 1) // 2 * dilation
-        ky, kx = torch.meshgrid(torch.arange(-r, r + 1, dilation), torch.arange(-r, r + 1, dilation),
-                                indexing="ij")
-        self.register_buffer("kernel_xy", torch.stack([kx, ky], -1).reshape(kk, 2).float(),
-                             persistent=False)
+        ky, kx = torch.meshgrid(torch.arange(-r, r + 1, dilation), torch.arange(-r, r + 1, dilation), indexing="ij")
+        self.register_buffer("kernel_xy", torch.stack([kx, ky], -1).reshape(kk, 2).float(), persistent=False)
 
     def forward(self, x: torch.Tensor, offsets: torch.Tensor | None = None) -> torch.Tensor:
         """x (B, C_in, H, W); offsets (B, 2K, H, W) as (dx, dy) per kernel tap, predicted
@@ -46,8 +44,11 @@ class DeformConv2d(nn.Module):
         if offsets is None:
             offsets = self.offset(x)
         off = offsets.view(b, kk, 2, h, w).permute(0, 1, 3, 4, 2)  # (B, K, H, W, 2) xy
-        ys, xs = torch.meshgrid(torch.arange(h, device=x.device, dtype=x.dtype),
-                                torch.arange(w, device=x.device, dtype=x.dtype), indexing="ij")
+        ys, xs = torch.meshgrid(
+            torch.arange(h, device=x.device, dtype=x.dtype),
+            torch.arange(w, device=x.device, dtype=x.dtype),
+            indexing="ij",
+        )
         base = torch.stack([xs, ys], -1)  # (H, W, 2)
         pos = base[None, None] + self.kernel_xy.to(x.dtype)[None, :, None, None] + off
         # (W-1, H-1) taken from the grid itself rather than Python ints, so an ONNX export

@@ -1,4 +1,5 @@
 """The one ELSD network, used by training, evaluation, detection and export."""
+
 from __future__ import annotations
 
 import math
@@ -6,10 +7,10 @@ import math
 import torch
 from torch import nn
 
-from elsd_core.model.config import ModelConfig
-from elsd_core.model.pooling import LinePooling
 from elsd_core.model.backbone import build_backbone
+from elsd_core.model.config import ModelConfig
 from elsd_core.model.heads import DescriptorHead, LocalizationHead, RegressionHead
+from elsd_core.model.pooling import LinePooling
 
 # ImageNet statistics: images enter as RGB in [0, 1] and are standardised inside.
 MEAN = (0.485, 0.456, 0.406)
@@ -31,8 +32,9 @@ def check_image_batch(image: torch.Tensor) -> None:
         raise ValueError(f"the network takes images of shape (B, 3, H, W) (RGB in [0, 1]), got {shape}")
     h, w = shape[2], shape[3]
     if h % INPUT_MULTIPLE or w % INPUT_MULTIPLE or h == 0 or w == 0:
-        raise ValueError(f"the network's input sides must be positive multiples of {INPUT_MULTIPLE}, "
-                         f"got {h}x{w} (H x W)")
+        raise ValueError(
+            f"the network's input sides must be positive multiples of {INPUT_MULTIPLE}, got {h}x{w} (H x W)"
+        )
 
 
 class ELSD(nn.Module):
@@ -50,8 +52,7 @@ class ELSD(nn.Module):
         self.midpoint = LocalizationHead(c, ch, config.deformable)
         self.centerness = LocalizationHead(c, ch, config.deformable)
         if config.angle_encoding not in ("direct", "doubled"):
-            raise ValueError(f"angle_encoding must be 'direct' or 'doubled', "
-                             f"not {config.angle_encoding!r}")
+            raise ValueError(f"angle_encoding must be 'direct' or 'doubled', not {config.angle_encoding!r}")
         self.doubled = config.angle_encoding == "doubled"
         # angle (1 channel, or cos 2 theta and sin 2 theta), then length
         self.geometry = RegressionHead(c, ch, 3 if self.doubled else 2)
@@ -60,15 +61,15 @@ class ELSD(nn.Module):
         self.pooling = None
         if config.descriptor:
             self.descriptor = DescriptorHead(c, config.descriptor_map_channels)
-            self.pooling = LinePooling(config.descriptor_map_channels, config.descriptor_dim,
-                                       config.pooling)
+            self.pooling = LinePooling(config.descriptor_map_channels, config.descriptor_dim, config.pooling)
         # Set by elsd_core.model.fuse.fuse_for_inference: the detector heads as one.
         self.fused_heads: nn.Module | None = None
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, image: torch.Tensor, descriptors: bool = True,
-                normalized: bool = False, dense_regression: bool = True) -> dict[str, torch.Tensor]:
+    def forward(
+        self, image: torch.Tensor, descriptors: bool = True, normalized: bool = False, dense_regression: bool = True
+    ) -> dict[str, torch.Tensor]:
         """Dense maps of a batch of images.
 
         Args:
@@ -105,12 +106,17 @@ class ELSD(nn.Module):
         if self.fused_heads is not None:
             heads = self.fused_heads(feat, dense_regression)
         elif not dense_regression:
-            raise ValueError("only a network fused for inference (elsd_core.model.fuse) "
-                             "computes its regression at the decoded midpoints")
+            raise ValueError(
+                "only a network fused for inference (elsd_core.model.fuse) "
+                "computes its regression at the decoded midpoints"
+            )
         else:
-            heads = {"mid": self.midpoint(feat), "cen": self.centerness(feat),
-                     "geo": self.geometry(feat).contiguous(),  # vectorised element-wise ops
-                     "offset": self.offset(feat)}
+            heads = {
+                "mid": self.midpoint(feat),
+                "cen": self.centerness(feat),
+                "geo": self.geometry(feat).contiguous(),  # vectorised element-wise ops
+                "offset": self.offset(feat),
+            }
         out = {"mid_logits": heads["mid"]}
         if "cen" in heads:
             out["cen_logits"] = heads["cen"]
@@ -122,8 +128,7 @@ class ELSD(nn.Module):
             out["desc_map"] = self.descriptor(feat)
         return out
 
-    def _regression_outputs(self, geo: torch.Tensor,
-                            offset: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _regression_outputs(self, geo: torch.Tensor, offset: torch.Tensor) -> dict[str, torch.Tensor]:
         """The heads' raw geometry (B, G, *S) and offset (B, 2, *S) -> ``length``,
         ``offset``, ``angle`` (and ``angle_vec``) of :meth:`forward`, each (B, C, *S)."""
         out = {"length": nn.functional.softplus(geo[:, -1:]), "offset": offset}
@@ -136,8 +141,7 @@ class ELSD(nn.Module):
             out["angle"] = torch.sigmoid(geo[:, :1])
         return out
 
-    def regression_at(self, maps: dict[str, torch.Tensor],
-                      index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def regression_at(self, maps: dict[str, torch.Tensor], index: torch.Tensor) -> dict[str, torch.Tensor]:
         """The regression maps of :meth:`forward` at some pixels, from the
         ``regression_features`` of ``forward(..., dense_regression=False)`` (on the CPU).
 
@@ -148,8 +152,7 @@ class ELSD(nn.Module):
             dense maps' values at those pixels, up to float rounding.
         """
         if self.fused_heads is None:
-            raise ValueError("only a network fused for inference computes its regression "
-                             "at given pixels")
+            raise ValueError("only a network fused for inference computes its regression at given pixels")
         raw = self.fused_heads.regress_at(maps["regression_features"], index)
         return self._regression_outputs(raw["geo"], raw["offset"])
 

@@ -22,6 +22,7 @@ needs a C++ compiler and tens of seconds of compilation, too slow for a command-
 Its deprecation warnings are silenced here, and if tracing or freezing fails (a PyTorch
 that no longer has them) the eager network is used, with one warning.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -36,15 +37,22 @@ class _TupleForward(nn.Module):
     """``ELSD.forward`` with fixed ``descriptors`` and ``dense_regression`` flags and a tuple
     output (traceable)."""
 
-    def __init__(self, net: ELSD, descriptors: bool, names: tuple[str, ...],
-                 normalized: bool = False, dense_regression: bool = True) -> None:
+    def __init__(
+        self,
+        net: ELSD,
+        descriptors: bool,
+        names: tuple[str, ...],
+        normalized: bool = False,
+        dense_regression: bool = True,
+    ) -> None:
         super().__init__()
         self.net, self.descriptors, self.names = net, descriptors, names
         self.normalized, self.dense_regression = normalized, dense_regression
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        maps = self.net(image, descriptors=self.descriptors, normalized=self.normalized,
-                        dense_regression=self.dense_regression)
+        maps = self.net(
+            image, descriptors=self.descriptors, normalized=self.normalized, dense_regression=self.dense_regression
+        )
         return tuple(maps[n] for n in self.names)
 
 
@@ -70,11 +78,17 @@ class FrozenForward:
         self._graphs: dict[tuple, tuple[torch.jit.ScriptModule, tuple[str, ...]]] = {}
         self._seen: dict[tuple, int] = {}
 
-    def __call__(self, image: torch.Tensor, descriptors: bool = True,
-                 dense_regression: bool = True) -> dict[str, torch.Tensor]:
+    def __call__(
+        self, image: torch.Tensor, descriptors: bool = True, dense_regression: bool = True
+    ) -> dict[str, torch.Tensor]:
         flags = (bool(descriptors), bool(dense_regression))
-        key = (tuple(image.shape), image.dtype, image.device, flags,
-               image.is_contiguous(memory_format=torch.channels_last))
+        key = (
+            tuple(image.shape),
+            image.dtype,
+            image.device,
+            flags,
+            image.is_contiguous(memory_format=torch.channels_last),
+        )
         if key not in self._graphs:
             self._seen[key] = self._seen.get(key, 0) + 1
             if self._seen[key] < TRACE_AFTER:
@@ -86,8 +100,7 @@ class FrozenForward:
         return dict(zip(names, graph(image)))
 
     def _eager(self, image: torch.Tensor, descriptors: bool, dense_regression: bool):
-        return self.net(image, descriptors=descriptors, normalized=self.normalized,
-                        dense_regression=dense_regression)
+        return self.net(image, descriptors=descriptors, normalized=self.normalized, dense_regression=dense_regression)
 
     def _trace(self, image: torch.Tensor, descriptors: bool, dense_regression: bool):
         # Traced outside inference mode on a normal tensor: freezing needs ordinary tensors.
@@ -95,12 +108,14 @@ class FrozenForward:
             warnings.simplefilter("ignore", DeprecationWarning)
             example = image.clone()
             names = tuple(self._eager(example, descriptors, dense_regression))
-            wrapper = _TupleForward(self.net, descriptors, names, self.normalized,
-                                    dense_regression).eval()
+            wrapper = _TupleForward(self.net, descriptors, names, self.normalized, dense_regression).eval()
             try:
                 graph = torch.jit.freeze(torch.jit.trace(wrapper, example, check_trace=False))
-            except Exception as e:  # noqa: BLE001 - any failure: fall back to eager
-                warnings.warn(f"TorchScript tracing failed ({type(e).__name__}: {e}); "
-                              "running the eager network", RuntimeWarning, stacklevel=3)
+            except Exception as e:
+                warnings.warn(
+                    f"TorchScript tracing failed ({type(e).__name__}: {e}); running the eager network",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
                 graph = None
         return graph, names

@@ -1,6 +1,7 @@
 """Inference-time rewrites of a network that keep its outputs: BatchNorm folded into the
 preceding convolution, the separable decoder blocks without their concatenation
 (:class:`FusedDecoderBlock`), and the detector heads merged into one."""
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -24,8 +25,7 @@ def fuse_batchnorm(module: nn.Module) -> nn.Module:
         if isinstance(child, nn.Sequential):
             layers, i, items = [], 0, list(child)
             while i < len(items):
-                if (isinstance(items[i], nn.Conv2d) and i + 1 < len(items)
-                        and isinstance(items[i + 1], nn.BatchNorm2d)):
+                if isinstance(items[i], nn.Conv2d) and i + 1 < len(items) and isinstance(items[i + 1], nn.BatchNorm2d):
                     layers.append(fuse_conv_bn_eval(items[i], items[i + 1]))
                     i += 2
                 else:
@@ -68,10 +68,16 @@ class FusedDecoderBlock(nn.Module):
         """Whether ``block`` (BatchNorm folded) starts with the 1x1 convolution + ReLU that
         this rewrite splits."""
         first = getattr(block, "fuse", [None])[0]
-        return (isinstance(first, nn.Sequential) and len(first) == 2
-                and isinstance(first[0], nn.Conv2d) and first[0].kernel_size == (1, 1)
-                and first[0].groups == 1 and first[0].bias is not None
-                and isinstance(first[1], nn.ReLU) and hasattr(block, "in_channels"))
+        return (
+            isinstance(first, nn.Sequential)
+            and len(first) == 2
+            and isinstance(first[0], nn.Conv2d)
+            and first[0].kernel_size == (1, 1)
+            and first[0].groups == 1
+            and first[0].bias is not None
+            and isinstance(first[1], nn.ReLU)
+            and hasattr(block, "in_channels")
+        )
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         up = F.interpolate(self.low(x), size=skip.shape[-2:], mode="bilinear", align_corners=False)
@@ -92,7 +98,7 @@ def fuse_decoder(module: nn.Module) -> nn.Module:
     return module
 
 
-def fuse_for_inference(net: "ELSD", centerness: bool = True) -> "ELSD":
+def fuse_for_inference(net: ELSD, centerness: bool = True) -> ELSD:
     """BatchNorm folding, the separable decoder blocks without concatenation
     (:func:`fuse_decoder`) and, for plain (non-deformable) heads, the merged detector heads
     (:class:`elsd_core.model.fuse_heads.FusedDetectorHeads`), in place; eval mode only.
@@ -103,6 +109,7 @@ def fuse_for_inference(net: "ELSD", centerness: bool = True) -> "ELSD":
 
     fuse_decoder(fuse_batchnorm(net.eval()))
     if isinstance(net.midpoint.first, nn.Conv2d) and isinstance(net.centerness.first, nn.Conv2d):
-        net.fused_heads = FusedDetectorHeads(net.midpoint, net.centerness if centerness else None,
-                                             net.geometry, net.offset).eval()
+        net.fused_heads = FusedDetectorHeads(
+            net.midpoint, net.centerness if centerness else None, net.geometry, net.offset
+        ).eval()
     return net

@@ -24,6 +24,7 @@ layers:
 Only for heads with plain (non-deformable) first convolutions. Outputs match the separate
 heads up to float rounding (tests/model/test_fuse_heads.py).
 """
+
 from __future__ import annotations
 
 import torch
@@ -40,8 +41,7 @@ def _convs(seq: nn.Sequential) -> list[nn.Conv2d]:
 def _grouped(convs: list[nn.Conv2d]) -> nn.Conv2d:
     """k convolutions of the same shape -> one with groups=k: (B, kC, H, W) -> (B, kC', H, W)."""
     a, k = convs[0], len(convs)
-    conv = nn.Conv2d(a.in_channels * k, a.out_channels * k, a.kernel_size, a.stride,
-                     a.padding, a.dilation, groups=k)
+    conv = nn.Conv2d(a.in_channels * k, a.out_channels * k, a.kernel_size, a.stride, a.padding, a.dilation, groups=k)
     with torch.no_grad():
         conv.weight.copy_(torch.cat([c.weight for c in convs]))
         conv.bias.copy_(torch.cat([c.bias for c in convs]))
@@ -58,8 +58,10 @@ def _grouped_body(bodies: list[list[nn.Conv2d]]) -> nn.Sequential:
 
 
 def _same_shape(convs: list[nn.Conv2d]) -> bool:
-    keys = {(c.in_channels, c.out_channels, c.kernel_size, c.stride, c.padding, c.dilation,
-             c.groups, c.bias is not None) for c in convs}
+    keys = {
+        (c.in_channels, c.out_channels, c.kernel_size, c.stride, c.padding, c.dilation, c.groups, c.bias is not None)
+        for c in convs
+    }
     return len(keys) == 1
 
 
@@ -70,8 +72,13 @@ class FusedDetectorHeads(nn.Module):
     (B,2,2h,2w); with ``dense_regression=False``, ``regression_features``
     (B, C_reg, h, w) instead of ``geo`` and ``offset`` (:meth:`regress_at`)."""
 
-    def __init__(self, midpoint: LocalizationHead, centerness: LocalizationHead | None,
-                 geometry: RegressionHead, offset: RegressionHead) -> None:
+    def __init__(
+        self,
+        midpoint: LocalizationHead,
+        centerness: LocalizationHead | None,
+        geometry: RegressionHead,
+        offset: RegressionHead,
+    ) -> None:
         super().__init__()
         local = [midpoint] if centerness is None else [midpoint, centerness]
         if not all(isinstance(h.first, nn.Conv2d) for h in local):
@@ -82,8 +89,14 @@ class FusedDetectorHeads(nn.Module):
         if not _same_shape(firsts) or firsts[0].groups != 1:
             raise ValueError("the heads' first convolutions differ in shape")
         self.split = [c.out_channels for c in firsts]
-        first = nn.Conv2d(firsts[0].in_channels, sum(self.split), firsts[0].kernel_size,
-                          firsts[0].stride, firsts[0].padding, firsts[0].dilation)
+        first = nn.Conv2d(
+            firsts[0].in_channels,
+            sum(self.split),
+            firsts[0].kernel_size,
+            firsts[0].stride,
+            firsts[0].padding,
+            firsts[0].dilation,
+        )
         with torch.no_grad():
             first.weight.copy_(torch.cat([c.weight for c in firsts]))
             first.bias.copy_(torch.cat([c.bias for c in firsts]))
@@ -91,39 +104,38 @@ class FusedDetectorHeads(nn.Module):
         self.loc_body = _grouped_body([body[1:] for body in loc])
         self.reg_body = _grouped_body([body[1:] for body in reg])
         ups = [h.up for h in local] + [geometry.up, offset.up]
-        self.names = ["mid", "cen"][:len(local)] + ["geo", "offset"]
+        self.names = ["mid", "cen"][: len(local)] + ["geo", "offset"]
         self.outs = [u.out_channels for u in ups]
         n_out = -(-sum(self.outs) // 4) * 4
-        self.up = nn.ConvTranspose2d(sum(u.in_channels for u in ups), n_out,
-                                     ups[0].kernel_size, ups[0].stride, ups[0].padding)
+        self.up = nn.ConvTranspose2d(
+            sum(u.in_channels for u in ups), n_out, ups[0].kernel_size, ups[0].stride, ups[0].padding
+        )
         with torch.no_grad():
             self.up.weight.zero_()  # (C_in, C_out, k, k), block-diagonal
             i = o = 0
             for u in ups:
-                self.up.weight[i:i + u.in_channels, o:o + u.out_channels] = u.weight
+                self.up.weight[i : i + u.in_channels, o : o + u.out_channels] = u.weight
                 i, o = i + u.in_channels, o + u.out_channels
             self.up.bias.zero_()
             self.up.bias[:o] = torch.cat([u.bias for u in ups])
-        self.n_loc = sum(self.split[:len(local)])
+        self.n_loc = sum(self.split[: len(local)])
         # The localization heads' own transposed convolution, and the regression heads'
         # as the taps of elsd_core.model.peak_regression (blocks of ``up``).
-        self.n_loc_out = sum(self.outs[:len(local)])
-        self.loc_up = nn.ConvTranspose2d(self.n_loc, self.n_loc_out, ups[0].kernel_size,
-                                         ups[0].stride, ups[0].padding)
+        self.n_loc_out = sum(self.outs[: len(local)])
+        self.loc_up = nn.ConvTranspose2d(self.n_loc, self.n_loc_out, ups[0].kernel_size, ups[0].stride, ups[0].padding)
         with torch.no_grad():
-            self.loc_up.weight.copy_(self.up.weight[:self.n_loc, :self.n_loc_out])
-            self.loc_up.bias.copy_(self.up.bias[:self.n_loc_out])
+            self.loc_up.weight.copy_(self.up.weight[: self.n_loc, : self.n_loc_out])
+            self.loc_up.bias.copy_(self.up.bias[: self.n_loc_out])
         self._taps = None  # regress_at's weights, made on first use
 
-    def forward(self, feat: torch.Tensor,
-                dense_regression: bool = True) -> dict[str, torch.Tensor]:
+    def forward(self, feat: torch.Tensor, dense_regression: bool = True) -> dict[str, torch.Tensor]:
         x = self.first(feat)
-        loc, reg = self.loc_body(x[:, :self.n_loc]), self.reg_body(x[:, self.n_loc:])
+        loc, reg = self.loc_body(x[:, : self.n_loc]), self.reg_body(x[:, self.n_loc :])
         if not dense_regression:
             maps = self.loc_up(loc).split(self.outs[:-2], dim=1)
             return {**dict(zip(self.names[:-2], maps)), "regression_features": reg}
         maps = self.up(torch.cat([loc, reg], 1)).contiguous()
-        return dict(zip(self.names, maps[:, :sum(self.outs)].split(self.outs, dim=1)))
+        return dict(zip(self.names, maps[:, : sum(self.outs)].split(self.outs, dim=1)))
 
     def regress_at(self, features: torch.Tensor, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """The ``geo`` and ``offset`` maps at some pixels, from ``regression_features``
@@ -134,7 +146,9 @@ class FusedDetectorHeads(nn.Module):
 
         if self._taps is None:
             outputs = slice(self.n_loc_out, sum(self.outs))
-            self._taps = (regression_taps(self.up.weight[self.n_loc:, outputs]),
-                          self.up.bias[outputs].detach().float().cpu().numpy())
+            self._taps = (
+                regression_taps(self.up.weight[self.n_loc :, outputs]),
+                self.up.bias[outputs].detach().float().cpu().numpy(),
+            )
         values = regress_at(features, index, *self._taps)
         return dict(zip(self.names[-2:], values.split(self.outs[-2:], dim=1)))

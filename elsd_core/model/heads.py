@@ -1,5 +1,6 @@
 """Detector and descriptor heads (paper Sec. 3.3-3.4). Each takes the shared feature
 (B, C, h, w) at the feature stride and returns maps at the head resolution (B, *, 2h, 2w)."""
+
 from __future__ import annotations
 
 import math
@@ -22,13 +23,16 @@ class LocalizationHead(nn.Module):
 
     def __init__(self, cin: int, channels: int, deformable: bool = True) -> None:
         super().__init__()
-        self.first = (DeformConv2d(cin, channels) if deformable
-                      else nn.Conv2d(cin, channels, 3, padding=1))
+        self.first = DeformConv2d(cin, channels) if deformable else nn.Conv2d(cin, channels, 3, padding=1)
         self.body = nn.Sequential(
             nn.ReLU(inplace=True),
-            nn.Conv2d(channels, channels, 3, padding=2, dilation=2), nn.ReLU(inplace=True),
-            nn.Conv2d(channels, channels, 3, padding=2, dilation=2), nn.ReLU(inplace=True),
-            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(inplace=True))
+            nn.Conv2d(channels, channels, 3, padding=2, dilation=2),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, 3, padding=2, dilation=2),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, 3, padding=1),
+            nn.ReLU(inplace=True),
+        )
         self.up = upsample_deconv(channels, 1)
         nn.init.constant_(self.up.bias, -math.log((1 - PRIOR) / PRIOR))
 
@@ -43,9 +47,13 @@ class RegressionHead(nn.Module):
     def __init__(self, cin: int, channels: int, out: int) -> None:
         super().__init__()
         self.body = nn.Sequential(
-            nn.Conv2d(cin, channels, 3, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(channels, channels, 1), nn.ReLU(inplace=True))
+            nn.Conv2d(cin, channels, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, 1),
+            nn.ReLU(inplace=True),
+        )
         self.up = upsample_deconv(channels, out)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -61,9 +69,12 @@ class DescriptorHead(nn.Module):
         super().__init__()
         # BatchNorm centres the channels: features after ReLUs share a large common
         # component that would make every descriptor nearly the same vector.
-        self.body = nn.Sequential(nn.Conv2d(cin, channels, 3, padding=1), nn.ReLU(inplace=True),
-                                  nn.Conv2d(channels, channels, 3, padding=1, bias=False),
-                                  nn.BatchNorm2d(channels))
+        self.body = nn.Sequential(
+            nn.Conv2d(cin, channels, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, 3, padding=1, bias=False),
+            nn.BatchNorm2d(channels),
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = F.normalize(self.body(x), dim=1)

@@ -1,11 +1,13 @@
 """Small building blocks shared by the backbones and heads."""
+
 from __future__ import annotations
 
 from torch import nn
 
 
-def conv_bn_relu(cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation: int = 1,
-                 groups: int = 1) -> nn.Sequential:
+def conv_bn_relu(
+    cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation: int = 1, groups: int = 1
+) -> nn.Sequential:
     """Conv -> BatchNorm -> ReLU with 'same' padding for odd kernels."""
     pad = dilation * (kernel - 1) // 2
     return nn.Sequential(

@@ -9,6 +9,7 @@ maps 7 (centre logits) and 8-11 (the displacements to the first and second endpo
 The weights are M-LSD authors' and lhwcv/mlsd_pytorch's (Apache-2.0); none ship with this
 package.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -22,8 +23,11 @@ CENTER_MAP = 7
 """Index of the centre-logit map in the network's output; 8-11 are the displacements."""
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-PREFIXES = (("backbone.", "encoder."), ("block17.", "upsample."),
-            *((f"block{i}.", f"decoder.block{i}.") for i in range(12, 17)))
+PREFIXES = (
+    ("backbone.", "encoder."),
+    ("block17.", "upsample."),
+    *((f"block{i}.", f"decoder.block{i}.") for i in range(12, 17)),
+)
 """(prefix in the public weights, prefix here)."""
 
 
@@ -58,7 +62,7 @@ def mlsd_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
         key = str(key).removeprefix("module.")
         for old, new in PREFIXES:
             if key.startswith(old):
-                out[new + key[len(old):]] = value
+                out[new + key[len(old) :]] = value
                 break
     return out
 
@@ -72,8 +76,7 @@ def load_mlsd_net(path: str | Path) -> MLSDNet:
     net = MLSDNet()
     missing, unexpected = net.load_state_dict(mlsd_state_dict(path), strict=False)
     if missing or unexpected:
-        raise ValueError(f"{path}: weights do not fit M-LSD tiny (missing {missing[:3]}, "
-                         f"unexpected {unexpected[:3]})")
+        raise ValueError(f"{path}: weights do not fit M-LSD tiny (missing {missing[:3]}, unexpected {unexpected[:3]})")
     return net.eval()
 
 
@@ -94,7 +97,8 @@ def init_backbone_from_mlsd(net: nn.Module, path: str | Path) -> int:
     bad = [k for k, v in weights.items() if v.shape != target[k].shape]
     missing = [k for k in target if k not in weights and not k.startswith("project.")]
     if bad or missing:
-        raise ValueError(f"{path}: M-LSD weights do not fit the mbv2 backbone "
-                         f"(shape differs: {bad[:3]}, missing: {missing[:3]})")
+        raise ValueError(
+            f"{path}: M-LSD weights do not fit the mbv2 backbone (shape differs: {bad[:3]}, missing: {missing[:3]})"
+        )
     backbone.load_state_dict(weights, strict=False)
     return len(weights)

@@ -11,6 +11,7 @@ peer network (:mod:`elsd_core.model.mlsd`) and ELSD's ``mbv2`` backbone.
 Module names follow the layout of M-LSD's public PyTorch weights, so that those weights
 load by a plain renaming of their prefixes (:func:`elsd_core.model.mlsd.mlsd_state_dict`).
 """
+
 from __future__ import annotations
 
 import torch
@@ -24,11 +25,12 @@ TAPS = (1, 3, 6, 10)
 """Indices in ``features`` of the blocks whose outputs are the four encoder features."""
 
 
-def _conv_bn_relu6(cin: int, cout: int, kernel: int = 3, stride: int = 1,
-                   groups: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, kernel, stride, (kernel - 1) // 2, groups=groups,
-                                   bias=False),
-                         nn.BatchNorm2d(cout), nn.ReLU6(inplace=True))
+def _conv_bn_relu6(cin: int, cout: int, kernel: int = 3, stride: int = 1, groups: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, kernel, stride, (kernel - 1) // 2, groups=groups, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU6(inplace=True),
+    )
 
 
 class InvertedResidual(nn.Module):
@@ -39,8 +41,11 @@ class InvertedResidual(nn.Module):
         super().__init__()
         hidden = cin * expansion
         layers = [] if expansion == 1 else [_conv_bn_relu6(cin, hidden, kernel=1)]
-        layers += [_conv_bn_relu6(hidden, hidden, stride=stride, groups=hidden),
-                   nn.Conv2d(hidden, cout, 1, bias=False), nn.BatchNorm2d(cout)]
+        layers += [
+            _conv_bn_relu6(hidden, hidden, stride=stride, groups=hidden),
+            nn.Conv2d(hidden, cout, 1, bias=False),
+            nn.BatchNorm2d(cout),
+        ]
         self.conv = nn.Sequential(*layers)
         self.residual = stride == 1 and cin == cout
 
@@ -71,9 +76,11 @@ class MobileNetV2Encoder(nn.Module):
 
 
 def _conv_bn_relu(cin: int, cout: int, kernel: int, dilation: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, kernel, padding=dilation * (kernel - 1) // 2,
-                                   dilation=dilation),
-                         nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, kernel, padding=dilation * (kernel - 1) // 2, dilation=dilation),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
 
 
 class Fuse(nn.Module):
@@ -86,8 +93,7 @@ class Fuse(nn.Module):
         self.conv2 = _conv_bn_relu(c_shallow, out_shallow, 1)
 
     def forward(self, shallow: torch.Tensor, deep: torch.Tensor) -> torch.Tensor:
-        deep = F.interpolate(self.conv1(deep), size=shallow.shape[-2:], mode="bilinear",
-                             align_corners=True)
+        deep = F.interpolate(self.conv1(deep), size=shallow.shape[-2:], mode="bilinear", align_corners=True)
         return torch.cat((self.conv2(shallow), deep), 1)
 
 

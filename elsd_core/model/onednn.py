@@ -26,11 +26,11 @@ have it): :func:`onednn_available` tells, and ``Detector`` runs a rewritten copy
 network on the CPU only where it is and where the copy works (else the plain network,
 with a warning).
 """
+
 from __future__ import annotations
 
 import functools
 import warnings
-from typing import List, Optional, Union
 
 import torch
 import torch.nn.functional as F
@@ -47,9 +47,11 @@ def onednn_available() -> bool:
     reorder), so that :func:`fuse_pointwise` applies."""
     try:
         ops = torch.ops.mkldnn
-        return (torch.backends.mkldnn.is_available()
-                and hasattr(ops, "_convolution_pointwise")
-                and hasattr(ops, "_reorder_convolution_weight"))
+        return (
+            torch.backends.mkldnn.is_available()
+            and hasattr(ops, "_convolution_pointwise")
+            and hasattr(ops, "_reorder_convolution_weight")
+        )
     except (AttributeError, RuntimeError):
         return False
 
@@ -62,7 +64,7 @@ class ConvAct(nn.Module):
         super().__init__()
         self.conv, self.relu = conv, relu
 
-    def forward(self, x: torch.Tensor, other: Optional[torch.Tensor] = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, other: torch.Tensor | None = None) -> torch.Tensor:
         y = self.conv(x)
         if other is not None:
             y = y + other
@@ -71,24 +73,32 @@ class ConvAct(nn.Module):
 
 def _convertible(conv: nn.Module) -> bool:
     """A plain 2-D convolution with zero padding given in pixels."""
-    return (type(conv) is nn.Conv2d and conv.padding_mode == "zeros"
-            and not isinstance(conv.padding, str))
+    return type(conv) is nn.Conv2d and conv.padding_mode == "zeros" and not isinstance(conv.padding, str)
 
 
-def _fused_conv(x: torch.Tensor, other: Optional[torch.Tensor], weight: torch.Tensor,
-                bias: Optional[torch.Tensor], padding: List[int], stride: List[int],
-                dilation: List[int], groups: int, attr: str) -> torch.Tensor:
+def _fused_conv(
+    x: torch.Tensor,
+    other: torch.Tensor | None,
+    weight: torch.Tensor,
+    bias: torch.Tensor | None,
+    padding: list[int],
+    stride: list[int],
+    dilation: list[int],
+    groups: int,
+    attr: str,
+) -> torch.Tensor:
     """One oneDNN convolution with the post-ops: ``+ other`` when given, then ``attr``
     ("relu" or "none"). Scripted (:func:`_scripted_fused_conv`), as tracing cannot record
     the operation's empty list of optional scalars."""
-    scalars: List[Optional[Union[int, float, complex]]] = []  # the ReLU takes none
+    scalars: list[int | float | complex | None] = []  # the ReLU takes none
     if other is None:
-        return torch.ops.mkldnn._convolution_pointwise(x, weight, bias, padding, stride,
-                                                       dilation, groups, attr, scalars, "")
-    unary: Optional[str] = None if attr == "none" else attr
-    return torch.ops.mkldnn._convolution_pointwise(x, other, weight, bias, padding, stride,
-                                                   dilation, groups, "add", None, unary,
-                                                   scalars, "")
+        return torch.ops.mkldnn._convolution_pointwise(
+            x, weight, bias, padding, stride, dilation, groups, attr, scalars, ""
+        )
+    unary: str | None = None if attr == "none" else attr
+    return torch.ops.mkldnn._convolution_pointwise(
+        x, other, weight, bias, padding, stride, dilation, groups, "add", None, unary, scalars, ""
+    )
 
 
 @functools.lru_cache(maxsize=1)
@@ -115,15 +125,15 @@ class OneDNNConvAct(nn.Module):
         shape = [1, conv.in_channels, *NOMINAL_SIZE]
         with torch.no_grad():
             weight = torch.ops.mkldnn._reorder_convolution_weight(
-                conv.weight.detach().float(), self.padding, self.stride, self.dilation,
-                self.groups, shape)
+                conv.weight.detach().float(), self.padding, self.stride, self.dilation, self.groups, shape
+            )
         self.register_buffer("weight", weight, persistent=False)
-        self.register_buffer("bias", None if conv.bias is None else conv.bias.detach().float(),
-                             persistent=False)
+        self.register_buffer("bias", None if conv.bias is None else conv.bias.detach().float(), persistent=False)
 
-    def forward(self, x: torch.Tensor, other: Optional[torch.Tensor] = None) -> torch.Tensor:
-        return _scripted_fused_conv()(x, other, self.weight, self.bias, self.padding,
-                                      self.stride, self.dilation, self.groups, self.attr)
+    def forward(self, x: torch.Tensor, other: torch.Tensor | None = None) -> torch.Tensor:
+        return _scripted_fused_conv()(
+            x, other, self.weight, self.bias, self.padding, self.stride, self.dilation, self.groups, self.attr
+        )
 
 
 class FusedSeparableBlock(nn.Module):
@@ -143,17 +153,21 @@ class FusedSeparableBlock(nn.Module):
         """Whether ``block`` is a separable block whose BatchNorms are folded."""
         from elsd_core.model.backbone import SeparableBlock
 
-        return (isinstance(block, SeparableBlock) and len(block.dw) == 2
-                and _convertible(block.dw[0]) and isinstance(block.dw[1], nn.ReLU)
-                and len(block.pw) == 1 and _convertible(block.pw[0]))
+        return (
+            isinstance(block, SeparableBlock)
+            and len(block.dw) == 2
+            and _convertible(block.dw[0])
+            and isinstance(block.dw[1], nn.ReLU)
+            and len(block.pw) == 1
+            and _convertible(block.pw[0])
+        )
 
 
 def _conv_acts(seq: nn.Sequential) -> nn.Sequential:
     """``Conv2d -> ReLU`` pairs of a Sequential as :class:`ConvAct` (the rest kept)."""
     items, layers, i = list(seq), [], 0
     while i < len(items):
-        pair = (i + 1 < len(items) and _convertible(items[i])
-                and isinstance(items[i + 1], nn.ReLU))
+        pair = i + 1 < len(items) and _convertible(items[i]) and isinstance(items[i + 1], nn.ReLU)
         layers.append(ConvAct(items[i], relu=True) if pair else items[i])
         i += 2 if pair else 1
     return nn.Sequential(*layers)
@@ -164,8 +178,9 @@ def _rewrite(module: nn.Module) -> None:
     :class:`ConvAct`, in place."""
     for name, child in list(module.named_children()):
         if FusedSeparableBlock.applies(child):
-            child = FusedSeparableBlock(ConvAct(child.dw[0], relu=True),
-                                        ConvAct(child.pw[0], relu=True), child.residual)
+            child = FusedSeparableBlock(
+                ConvAct(child.dw[0], relu=True), ConvAct(child.pw[0], relu=True), child.residual
+            )
         elif isinstance(child, nn.Sequential):
             child = _conv_acts(child)
         else:

@@ -15,6 +15,7 @@ bias plus the four products of those input pixels' C features with the tap's (C,
 weights. The values equal the dense layer's up to float rounding
 (tests/inference/test_peak_regression.py).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -29,14 +30,14 @@ def regression_taps(weight: torch.Tensor) -> np.ndarray:
     its products are with zeros; skipping them by channel ranges made the loop slower, as
     it then no longer vectorises.)"""
     if weight.dim() != 4 or tuple(weight.shape[2:]) != (4, 4):
-        raise ValueError(f"expected a (C, G, 4, 4) transposed-convolution weight, got "
-                         f"{tuple(weight.shape)}")
+        raise ValueError(f"expected a (C, G, 4, 4) transposed-convolution weight, got {tuple(weight.shape)}")
     return np.ascontiguousarray(weight.detach().float().cpu().permute(2, 3, 1, 0).numpy())
 
 
 @_compiled(fastmath={"reassoc", "contract"})
-def _tap_products(features: np.ndarray, index: np.ndarray, head_width: int, taps: np.ndarray,
-                  bias: np.ndarray) -> np.ndarray:
+def _tap_products(
+    features: np.ndarray, index: np.ndarray, head_width: int, taps: np.ndarray, bias: np.ndarray
+) -> np.ndarray:
     """(B, h, w, C) float32, (B, K) int64, head width 2w, (4, 4, G, C), (G,) -> (B, G, K)."""
     n_batch, h, w, n_channels = features.shape
     groups = taps.shape[2]
@@ -64,8 +65,7 @@ def _tap_products(features: np.ndarray, index: np.ndarray, head_width: int, taps
     return out
 
 
-def regress_at(features: torch.Tensor, index: torch.Tensor, taps: np.ndarray,
-               bias: np.ndarray) -> torch.Tensor:
+def regress_at(features: torch.Tensor, index: torch.Tensor, taps: np.ndarray, bias: np.ndarray) -> torch.Tensor:
     """The 4x4 stride-2 (padding 1) transposed convolution of ``features`` at some of its
     output pixels.
 
@@ -77,8 +77,9 @@ def regress_at(features: torch.Tensor, index: torch.Tensor, taps: np.ndarray,
         (B, G, K) float32: the layer's output at those pixels.
     """
     if features.device.type != "cpu":
-        raise ValueError("the regression at the midpoints runs on the CPU; on another "
-                         "device run the network's dense regression")
+        raise ValueError(
+            "the regression at the midpoints runs on the CPU; on another device run the network's dense regression"
+        )
     b, c, h, w = features.shape
     if taps.shape[3] != c:
         raise ValueError(f"the taps take {taps.shape[3]} channels, the features have {c}")
@@ -86,5 +87,4 @@ def regress_at(features: torch.Tensor, index: torch.Tensor, taps: np.ndarray,
     idx = np.ascontiguousarray(index.detach().cpu().numpy(), np.int64).reshape(b, -1)
     if idx.size and (idx.min() < 0 or idx.max() >= 4 * h * w):
         raise ValueError(f"indices outside the {2 * w}x{2 * h} output")
-    return torch.from_numpy(_tap_products(feats, idx, 2 * w, taps,
-                                          np.ascontiguousarray(bias, np.float32)))
+    return torch.from_numpy(_tap_products(feats, idx, 2 * w, taps, np.ascontiguousarray(bias, np.float32)))

@@ -1,12 +1,13 @@
 """Line pooling (paper Sec. 3.4): segments + dense descriptor map -> (N, D) unit vectors."""
+
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from elsd_core.model.config import LinePoolingConfig
 from elsd_core.geometry.lines import canonical_order
+from elsd_core.model.config import LinePoolingConfig
 
 
 def line_sample_grid(lines: torch.Tensor, cfg: LinePoolingConfig) -> torch.Tensor:
@@ -24,8 +25,7 @@ def line_sample_grid(lines: torch.Tensor, cfg: LinePoolingConfig) -> torch.Tenso
     u = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     normal = torch.stack([-u[:, 1], u[:, 0]], -1)
     t = torch.linspace(0, 1, cfg.samples_along, device=lines.device, dtype=lines.dtype)
-    s = torch.linspace(-cfg.width / 2, cfg.width / 2, cfg.samples_across, device=lines.device,
-                       dtype=lines.dtype)
+    s = torch.linspace(-cfg.width / 2, cfg.width / 2, cfg.samples_across, device=lines.device, dtype=lines.dtype)
     along = p1[:, None] + t[None, :, None] * d[:, None]  # (N, H', 2)
     return along[:, :, None] + s[None, None, :, None] * normal[:, None, None]
 
@@ -40,8 +40,7 @@ class LinePooling(nn.Module):
             raise ValueError("samples_along must be a multiple of pool_stride")
         self.cfg = cfg
         # No biases: a constant offset would pull every descriptor towards one direction.
-        self.depthwise = nn.Conv2d(channels, channels, (1, cfg.samples_across), groups=channels,
-                                   bias=False)
+        self.depthwise = nn.Conv2d(channels, channels, (1, cfg.samples_across), groups=channels, bias=False)
         self.fc = nn.Linear(channels * cfg.samples_along // cfg.pool_stride, dim, bias=False)
 
     def forward(self, desc_map: torch.Tensor, lines: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -53,7 +52,7 @@ class LinePooling(nn.Module):
         Returns:
             B tensors (N_b, D), L2-normalised (empty (0, D) where N_b = 0).
         """
-        b, c, h, w = desc_map.shape
+        _b, c, h, w = desc_map.shape
         cfg = self.cfg
         counts = [len(x) for x in lines]
         if sum(counts) == 0:
@@ -65,12 +64,15 @@ class LinePooling(nn.Module):
                 continue
             grid = line_sample_grid(segs.to(desc_map.dtype), cfg) * scale - 1  # (N, H', W', 2)
             n = len(segs)
-            sampled = F.grid_sample(desc_map[i : i + 1], grid.reshape(1, n * cfg.samples_along,
-                                    cfg.samples_across, 2), mode="bilinear",
-                                    padding_mode="border", align_corners=True)
+            sampled = F.grid_sample(
+                desc_map[i : i + 1],
+                grid.reshape(1, n * cfg.samples_along, cfg.samples_across, 2),
+                mode="bilinear",
+                padding_mode="border",
+                align_corners=True,
+            )
             # (1, C, N*H', W') -> (N, C, H', W')
-            feats.append(sampled.reshape(c, n, cfg.samples_along, cfg.samples_across)
-                         .permute(1, 0, 2, 3))
+            feats.append(sampled.reshape(c, n, cfg.samples_along, cfg.samples_across).permute(1, 0, 2, 3))
         x = self.depthwise(torch.cat(feats))  # (N, C, H', 1)
         x = F.max_pool1d(x.squeeze(-1), cfg.pool_stride, cfg.pool_stride)  # (N, C, H'/S)
         x = F.normalize(self.fc(x.flatten(1)), dim=-1)

@@ -11,6 +11,7 @@ of homographic adaptation (:mod:`elsd_core.data.adaptation`).
 Both take an (H, W, 3) uint8 RGB image and return ``(lines (N, 2, 2) float32 xy in pixels,
 scores (N,) float32)``.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable

@@ -18,6 +18,7 @@ above ``threshold`` and its length above ``min_length`` (both in the 256 x 256 o
 map's pixels), and the endpoints are scaled to the image's pixels. The weights are not
 part of this package (Apache-2.0, their authors'; see their README for provenance).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -41,8 +42,9 @@ class MLSDConfig:
     input_size: int = 512
 
 
-def decode_centers(centers_yx: np.ndarray, scores: np.ndarray, displacement: np.ndarray,
-                   config: MLSDConfig) -> tuple[np.ndarray, np.ndarray]:
+def decode_centers(
+    centers_yx: np.ndarray, scores: np.ndarray, displacement: np.ndarray, config: MLSDConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """Segments from centres and the displacement map, in output-map pixels.
 
     Args:
@@ -102,7 +104,7 @@ class _TorchModel:
         from elsd_core.model.mlsd import CENTER_MAP
 
         centers, scores = nms_centers(out[CENTER_MAP], self.config.top_k)
-        return centers, scores, out[CENTER_MAP + 1:CENTER_MAP + 5].transpose(1, 2, 0)
+        return centers, scores, out[CENTER_MAP + 1 : CENTER_MAP + 5].transpose(1, 2, 0)
 
 
 class _TFLiteModel:
@@ -112,8 +114,10 @@ class _TFLiteModel:
         try:
             from ai_edge_litert.interpreter import Interpreter
         except ImportError:
-            raise PeerError("TFLite M-LSD weights need the ai-edge-litert package: "
-                            "pip install \"elsd[mlsd]\" (or use the .pth weights)") from None
+            raise PeerError(
+                "TFLite M-LSD weights need the ai-edge-litert package: "
+                'pip install "elsd[mlsd]" (or use the .pth weights)'
+            ) from None
         try:
             self.interp = Interpreter(model_path=str(path), num_threads=threads)
             self.interp.allocate_tensors()
@@ -127,8 +131,10 @@ class _TFLiteModel:
 
     def __call__(self, rgb: np.ndarray):
         s = self.config.input_size
-        x = np.concatenate([cv2.resize(rgb, (s, s), interpolation=cv2.INTER_AREA).astype(np.float32),
-                            np.ones((s, s, 1), np.float32)], -1)
+        x = np.concatenate(
+            [cv2.resize(rgb, (s, s), interpolation=cv2.INTER_AREA).astype(np.float32), np.ones((s, s, 1), np.float32)],
+            -1,
+        )
         self.interp.set_tensor(self.input["index"], x[None])
         self.interp.invoke()
         centers, scores, disp = (self.interp.get_tensor(i)[0] for i in self.outputs)
@@ -143,8 +149,7 @@ class MLSD:
         PeerError: the file is missing, of an unknown kind, or not M-LSD weights.
     """
 
-    def __init__(self, weights: str | Path, config: MLSDConfig = MLSDConfig(),
-                 threads: int = 2) -> None:
+    def __init__(self, weights: str | Path, config: MLSDConfig = MLSDConfig(), threads: int = 2) -> None:
         path = Path(weights)
         if not path.is_file():
             raise PeerError(f"no M-LSD weights file {str(path)!r}")

@@ -10,6 +10,7 @@ settings that made it and refuses others, matches are written in batches, a pair
 cannot be matched is reported through ``on_error`` and skipped, and an interrupted run
 (KeyboardInterrupt) keeps the pairs finished so far.
 """
+
 from __future__ import annotations
 
 import json
@@ -23,7 +24,13 @@ from elsd_core.inference.matching import DEFAULT_MATCHING, match_nn
 from elsd_core.inference.params import ParameterError
 from elsd_core.io.errors import MissingDescriptorsError
 from elsd_core.io.h5 import (
-    ResultsFile, ResultsFileError, image_keys, open_results, pair_key, read_features, read_file_attrs,
+    ResultsFile,
+    ResultsFileError,
+    image_keys,
+    open_results,
+    pair_key,
+    read_features,
+    read_file_attrs,
 )
 from elsd_core.io.pairs import PairsFileError, parse_pairs, refuse_groups_of_other_pairs, refuse_shared_groups
 
@@ -113,9 +120,14 @@ def pairs_settings(feats, features: str | Path, options: dict) -> dict:
     name, and the model and config that made the features."""
     fattrs = read_file_attrs(feats)
     fsettings = fattrs.get("settings") if isinstance(fattrs.get("settings"), dict) else {}
-    return normalized({**options, "features": Path(features).name,
-                       "model": fsettings.get("model", fattrs.get("model")),
-                       "config": fsettings.get("config", fattrs.get("config"))})
+    return normalized(
+        {
+            **options,
+            "features": Path(features).name,
+            "model": fsettings.get("model", fattrs.get("model")),
+            "config": fsettings.get("config", fattrs.get("config")),
+        }
+    )
 
 
 def _relative_to_output(features: Path, output: Path) -> str:
@@ -186,8 +198,7 @@ def run_matching(
     Nothing is created or changed when one of these (but the last) is raised.
     """
     features, output = Path(features), Path(output)
-    options = {"cross_check": cross_check, "max_distance": max_distance, "ratio": ratio,
-               "min_score": min_score}
+    options = {"cross_check": cross_check, "max_distance": max_distance, "ratio": ratio, "min_score": min_score}
     _check_inputs(pairs, features, output)
     summary = MatchSummary()
     with open_results(features, "r") as feats:
@@ -205,9 +216,15 @@ def run_matching(
             if not listed:
                 raise PairsFileError("no pairs given")
         refuse_shared_groups(listed, where, output)
-        results = open_matches(output, pairs_settings(feats, features, options), overwrite,
-                               created_by=created_by, features=features.name,
-                               features_path=_relative_to_output(features, output), matching=options)
+        results = open_matches(
+            output,
+            pairs_settings(feats, features, options),
+            overwrite,
+            created_by=created_by,
+            features=features.name,
+            features_path=_relative_to_output(features, output),
+            matching=options,
+        )
         refuse_groups_of_other_pairs(listed, results, output)
         todo = [p for p in listed if overwrite or pair_key(*p) not in results.pairs]
         summary.total, summary.skipped = len(listed), len(listed) - len(todo)
@@ -220,8 +237,18 @@ def run_matching(
     return summary
 
 
-def _match_all(todo, feats, known, features: Path, results: ResultsFile, options: dict,
-               summary: MatchSummary, on_start, on_pair, on_error) -> None:
+def _match_all(
+    todo,
+    feats,
+    known,
+    features: Path,
+    results: ResultsFile,
+    options: dict,
+    summary: MatchSummary,
+    on_start,
+    on_pair,
+    on_error,
+) -> None:
     cache: dict[str, dict] = {}
 
     def get(name):

@@ -19,6 +19,7 @@ keeps its work queue and writer apart from ``main``):
 - :func:`run_local` / :func:`run_detection`: the single-process loop;
   :func:`elsd_core.runs.ray_engine.run_detection_ray` the Ray one.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -85,8 +86,7 @@ def detector_settings(detector, descriptors: bool) -> dict:
     return json.loads(json.dumps(settings, sort_keys=True, default=str))
 
 
-def mismatch_message(output: Path, held: str, old, new: dict,
-                     unknown: str = " (not from elsd detect/describe)") -> str:
+def mismatch_message(output: Path, held: str, old, new: dict, unknown: str = " (not from elsd detect/describe)") -> str:
     """One line: why ``output`` (holding ``held``, e.g. ``"103 images"``, made with the
     settings ``old``) is not added to with the settings ``new``; names only the settings
     that differ (:func:`settings_diff`). ``unknown`` follows "without a record of the
@@ -128,9 +128,7 @@ def _open_output(output: Path, settings: dict, overwrite: bool, created_by: str)
     old = results.attrs.get("settings")
     if results.images and old != settings:
         raise ResultsFileError(mismatch_message(output, f"{len(results.images)} images", old, settings))
-    results.set_attrs(
-        settings=settings, model=settings["model"], config=settings["config"], created_by=created_by
-    )
+    results.set_attrs(settings=settings, model=settings["model"], config=settings["config"], created_by=created_by)
     return results
 
 
@@ -184,7 +182,7 @@ def given_lines(lines_file, key: str, loaded: LoadedImage, name: str) -> tuple[n
         lines = np.asarray(given["lines"], np.float32)
         scores = given["scores"]
         scores = None if scores is None else np.asarray(scores, np.float32).reshape(-1)
-    except Exception as e:  # noqa: BLE001 - any layout another program may have written
+    except Exception as e:
         raise GivenLinesError(f"cannot read its lines in {name!r}: {_reason(e)}") from None
     if lines.size == 0:
         lines = lines.reshape(0, 2, 2)
@@ -196,8 +194,9 @@ def given_lines(lines_file, key: str, loaded: LoadedImage, name: str) -> tuple[n
         raise GivenLinesError(f"{len(lines)} lines but {len(scores)} scores for it in {name!r}")
     size = given["image_size"]
     if size is not None and tuple(size) != tuple(loaded.original_size):
-        raise GivenLinesError(f"{name!r} gives its image size (w, h) as {tuple(size)}, "
-                              f"the image is {tuple(loaded.original_size)}")
+        raise GivenLinesError(
+            f"{name!r} gives its image size (w, h) as {tuple(size)}, the image is {tuple(loaded.original_size)}"
+        )
     return _to_decoded(lines, loaded), scores
 
 
@@ -224,8 +223,7 @@ class _Overlays:
     thread, at most ``pending`` queued; counts them into ``summary`` and reports each
     failure through ``on_fail(key, reason)``."""
 
-    def __init__(self, folder: Path, summary: RunSummary, on_fail: Callable[[str, str], None],
-                 pending: int = 4):
+    def __init__(self, folder: Path, summary: RunSummary, on_fail: Callable[[str, str], None], pending: int = 4):
         self.folder, self.summary, self.on_fail, self.pending = folder, summary, on_fail, pending
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="elsd-overlay")
         self.jobs: list[tuple[str, bool, Future]] = []
@@ -242,7 +240,7 @@ class _Overlays:
             key, from_file, job = self.jobs.pop(0)
             try:
                 job.result()
-            except Exception as e:  # noqa: BLE001
+            except Exception as e:
                 self.on_fail(key, _reason(e))
             else:
                 self.summary.overlays += 1
@@ -295,14 +293,14 @@ def _detect(detector, batch: list[LoadedImage], descriptors: bool) -> list[dict 
     """The detector's results for each image, or a one-line reason for one that fails."""
     try:
         return list(detector.detect_batch([b.image for b in batch], descriptors=descriptors))
-    except Exception:  # noqa: BLE001 - isolate the image that fails, below
+    except Exception:
         if len(batch) == 1:
             raise
     outs: list[dict | str] = []
     for b in batch:
         try:
             outs.append(detector.detect(b.image, descriptors=descriptors))
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             outs.append(f"detection failed: {_reason(e)}")
     return outs
 
@@ -318,15 +316,16 @@ def _describe(detector, batch: list[LoadedImage], lines_file, lines_name: str) -
             continue
         try:
             desc = _numpy(detector.describe(b.image, lines))
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             outs.append(f"description failed: {_reason(e)}")
             continue
         outs.append({"lines": lines, "scores": scores, "descriptors": desc})
     return outs
 
 
-def infer_batch(detector, batch: Sequence[LoadedImage], *, descriptors: bool = False,
-                lines_file=None, lines_name: str = "") -> list[Outcome]:
+def infer_batch(
+    detector, batch: Sequence[LoadedImage], *, descriptors: bool = False, lines_file=None, lines_name: str = ""
+) -> list[Outcome]:
     """Detect (or describe) one batch of decoded images: what a worker of any engine runs.
 
     Args:
@@ -344,9 +343,12 @@ def infer_batch(detector, batch: Sequence[LoadedImage], *, descriptors: bool = F
     verb = "description" if lines_file is not None else "detection"
     good = [b for b in batch if b.error is None]
     try:
-        outs = (_describe(detector, good, lines_file, lines_name) if lines_file is not None
-                else _detect(detector, good, descriptors))
-    except Exception as e:  # noqa: BLE001
+        outs = (
+            _describe(detector, good, lines_file, lines_name)
+            if lines_file is not None
+            else _detect(detector, good, descriptors)
+        )
+    except Exception as e:
         outs = [f"{verb} failed: {_reason(e)}"] * len(good)
     by_key: dict[str, dict | str] = {b.item.key: res for b, res in zip(good, outs)}
     outcomes = []
@@ -358,8 +360,7 @@ def infer_batch(detector, batch: Sequence[LoadedImage], *, descriptors: bool = F
             continue
         lines_dec = np.asarray(_numpy(res["lines"]), np.float32).reshape(-1, 2, 2)
         scores = np.asarray(_numpy(res["scores"]), np.float32).reshape(-1)
-        rec = {"key": key, "lines": _to_original(lines_dec, b), "scores": scores,
-               "image_size": b.original_size}
+        rec = {"key": key, "lines": _to_original(lines_dec, b), "scores": scores, "image_size": b.original_size}
         if descriptors:
             rec["descriptors"] = np.asarray(_numpy(res["descriptors"]), np.float32)
         outcomes.append(Outcome(key, record=rec, lines=lines_dec))
@@ -369,8 +370,9 @@ def infer_batch(detector, batch: Sequence[LoadedImage], *, descriptors: bool = F
 # --------------------------------------------------------------------------- the work queue
 
 
-def work_batches(frames: Iterable[LoadedImage], redraw: set[str], batch_size: int
-                 ) -> Iterator[tuple[str, list[LoadedImage]]]:
+def work_batches(
+    frames: Iterable[LoadedImage], redraw: set[str], batch_size: int
+) -> Iterator[tuple[str, list[LoadedImage]]]:
     """The local loop's work queue: decoded images grouped into ``(kind, images)``.
 
     ``kind`` is ``"infer"`` (a batch of up to ``batch_size`` images to detect or describe),
@@ -517,8 +519,14 @@ def run_settings(detector, descriptors: bool, lines_from: str | Path | None = No
 
 
 @contextlib.contextmanager
-def open_run(detector, items: Sequence[ImageItem], output: str | Path, options: DetectionOptions | None = None,
-             *, queue_overlays: bool = True) -> Iterator[Run]:
+def open_run(
+    detector,
+    items: Sequence[ImageItem],
+    output: str | Path,
+    options: DetectionOptions | None = None,
+    *,
+    queue_overlays: bool = True,
+) -> Iterator[Run]:
     """Check and open a run's output and plan its work; closes what it opened on exit.
 
     The steps shared by every engine: the output checked to hold only results of these
@@ -561,8 +569,11 @@ def open_run(detector, items: Sequence[ImageItem], output: str | Path, options: 
             todo = keep
         if overlay_dir is not None and queue_overlays:
             writer.overlays = _Overlays(Path(overlay_dir), summary, writer.fail_overlay)
-        redraw = ({it.key for it in items if it.key in results.images and overlay_missing(overlay_dir, it.key)}
-                  if overlay_dir is not None else set())
+        redraw = (
+            {it.key for it in items if it.key in results.images and overlay_missing(overlay_dir, it.key)}
+            if overlay_dir is not None
+            else set()
+        )
         wanted = {it.key for it in todo} | redraw
         stream = [it for it in items if it.key in wanted]
         yield Run(writer, summary, settings, descriptors, todo, redraw, stream, lines_file, lines_name)
@@ -610,7 +621,7 @@ class _WriterThread:
         ``raise_errors=False`` (the caller is already raising): their errors are dropped."""
         try:
             self._wait(0)
-        except Exception:  # noqa: BLE001
+        except Exception:
             if raise_errors:
                 raise
         finally:
@@ -633,8 +644,9 @@ def run_local(detector, run: Run, frames: Iterable[LoadedImage], batch_size: int
             elif kind == "redraw":
                 queue.submit(writer.redraw, batch)
             else:
-                outcomes = infer_batch(detector, batch, descriptors=run.descriptors,
-                                       lines_file=run.lines_file, lines_name=run.lines_name)
+                outcomes = infer_batch(
+                    detector, batch, descriptors=run.descriptors, lines_file=run.lines_file, lines_name=run.lines_name
+                )
                 queue.submit(writer.write, outcomes, batch)
     except BaseException:
         queue.close(raise_errors=False)
@@ -704,8 +716,9 @@ class DetectionOptions:
             return base
         unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
-            raise TypeError(f"unexpected keyword argument{'s' if len(unknown) > 1 else ''} "
-                            f"{', '.join(map(repr, unknown))}")
+            raise TypeError(
+                f"unexpected keyword argument{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}"
+            )
         return dataclasses.replace(base, **changes)
 
     @property
@@ -756,8 +769,11 @@ def run_detection(
     with open_run(detector, items, output, opts) as run:
         if opts.on_start:
             opts.on_start(len(run.stream))
-        frames = (source(run.stream) if source is not None
-                  else iter_images(run.stream, workers=opts.workers, max_pixels=opts.max_pixels))
+        frames = (
+            source(run.stream)
+            if source is not None
+            else iter_images(run.stream, workers=opts.workers, max_pixels=opts.max_pixels)
+        )
         run_local(detector, run, frames, opts.batch_size)
     summary = run.summary
     summary.seconds = time.perf_counter() - t_start

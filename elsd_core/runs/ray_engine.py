@@ -25,6 +25,7 @@ Ray is imported only here, and only when a run starts (``pip install 'elsd[ray]'
 inputs, the ``--lines`` file and the overlay folder must be reachable under the same paths
 from every node (a shared file system); the output is written by the driver alone.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -46,8 +47,17 @@ from elsd_core.data.images import ImageItem, iter_images
 from elsd_core.io.h5 import ResultsFileError, image_keys, list_pairs, open_results, read_file_attrs
 from elsd_core.io.settings import settings_diff
 from elsd_core.runs.pipeline import (
-    DetectionOptions, Outcome, Run, RunSummary, _reason, _to_decoded, draw_overlay, infer_batch, open_run,
-    overlay_missing, run_settings,
+    DetectionOptions,
+    Outcome,
+    Run,
+    RunSummary,
+    _reason,
+    _to_decoded,
+    draw_overlay,
+    infer_batch,
+    open_run,
+    overlay_missing,
+    run_settings,
 )
 
 logger = logging.getLogger(__name__)
@@ -67,7 +77,7 @@ def import_ray():
     """``ray`` with Ray Data, or ImportError with a one-line install hint."""
     try:
         import ray
-        import ray.data  # noqa: F401
+        import ray.data
     except ImportError:
         raise ImportError(INSTALL_HINT) from None
     return ray
@@ -98,12 +108,24 @@ class DetectorSpec:
         if self.backend == "onnxruntime":
             from elsd_core.deploy.backends.onnx import OnnxDetector
 
-            return OnnxDetector(self.model, input_size=self.input_size, threshold=self.threshold,
-                                max_lines=self.max_lines, threads=self.threads, refine=self.refine)
+            return OnnxDetector(
+                self.model,
+                input_size=self.input_size,
+                threshold=self.threshold,
+                max_lines=self.max_lines,
+                threads=self.threads,
+                refine=self.refine,
+            )
         from elsd_core.inference.detector import Detector
 
-        return Detector(model=self.model, device=self.device, input_size=self.input_size,
-                        threshold=self.threshold, max_lines=self.max_lines, refine=self.refine)
+        return Detector(
+            model=self.model,
+            device=self.device,
+            input_size=self.input_size,
+            threshold=self.threshold,
+            max_lines=self.max_lines,
+            refine=self.refine,
+        )
 
 
 class _Worker:
@@ -111,9 +133,17 @@ class _Worker:
     stored)`` rows into outcome rows (``stored``: the pickled stored lines and scores of an
     image already in the file whose overlay is to be drawn, else empty)."""
 
-    def __init__(self, make_detector: Callable, settings: dict, descriptors: bool,
-                 lines_from: str | None, overlay_dir: str | None, max_pixels: int | None,
-                 decode_threads: int, threads: int):
+    def __init__(
+        self,
+        make_detector: Callable,
+        settings: dict,
+        descriptors: bool,
+        lines_from: str | None,
+        overlay_dir: str | None,
+        max_pixels: int | None,
+        decode_threads: int,
+        threads: int,
+    ):
         self.descriptors = descriptors
         self.lines_file = None
         self.lines_name = Path(lines_from).name if lines_from else ""
@@ -133,21 +163,27 @@ class _Worker:
                 raise ValueError(f"its model differs from the driver's ({diffs})")
             if lines_from:
                 self.lines_file = open_results(lines_from, "r")
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             self.fatal = f"a Ray worker cannot load the model: {_reason(e)}"
 
     def __call__(self, batch: dict) -> dict:
         keys = [str(k) for k in batch["key"]]
         if self.fatal:
-            return {"key": np.array(keys, dtype=object), "outcome": np.array([b""] * len(keys), dtype=object),
-                    "fatal": np.array([self.fatal] * len(keys), dtype=object)}
+            return {
+                "key": np.array(keys, dtype=object),
+                "outcome": np.array([b""] * len(keys), dtype=object),
+                "fatal": np.array([self.fatal] * len(keys), dtype=object),
+            }
         items = [ImageItem(k, Path(str(p))) for k, p in zip(keys, batch["path"])]
         stored = [bytes(s) for s in batch["stored"]]
-        loaded = list(iter_images(items, workers=min(self.decode_threads, len(items)),
-                                  max_pixels=self.max_pixels))
+        loaded = list(iter_images(items, workers=min(self.decode_threads, len(items)), max_pixels=self.max_pixels))
         new = [b for b, s in zip(loaded, stored) if not s]
-        outcomes = {o.key: o for o in infer_batch(self.detector, new, descriptors=self.descriptors,
-                                                  lines_file=self.lines_file, lines_name=self.lines_name)}
+        outcomes = {
+            o.key: o
+            for o in infer_batch(
+                self.detector, new, descriptors=self.descriptors, lines_file=self.lines_file, lines_name=self.lines_name
+            )
+        }
         rows = []
         for b, s in zip(loaded, stored):
             key = b.item.key
@@ -163,8 +199,11 @@ class _Worker:
                     self._overlay(o, b.image, o.record["scores"])
                     o.lines = None  # the driver needs only the record
             rows.append(pickle.dumps(o, protocol=pickle.HIGHEST_PROTOCOL))
-        return {"key": np.array(keys, dtype=object), "outcome": np.array(rows, dtype=object),
-                "fatal": np.array([""] * len(keys), dtype=object)}
+        return {
+            "key": np.array(keys, dtype=object),
+            "outcome": np.array(rows, dtype=object),
+            "fatal": np.array([""] * len(keys), dtype=object),
+        }
 
     def _overlay(self, o: Outcome, image: np.ndarray, scores) -> None:
         if self.overlay_dir is None:
@@ -172,7 +211,7 @@ class _Worker:
         try:
             draw_overlay(self.overlay_dir, o.key, image, o.lines, scores)
             o.overlay_written = True
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             o.overlay_error = _reason(e)
 
 
@@ -219,15 +258,20 @@ def _ray_data_settings() -> Iterator[None]:
     from ray.data import DataContext
 
     logger = logging.getLogger("ray.data")
-    consoles = [h for h in logger.handlers
-                if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler)]
+    consoles = [
+        h for h in logger.handlers if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler)
+    ]
     levels = [h.level for h in consoles]
     for h in consoles:
         h.setLevel(logging.CRITICAL + 1)  # the session's log files still get everything
     ctx = DataContext.get_current()
-    wanted = {"enable_progress_bars": False, "enable_operator_progress_bars": False,
-              "print_on_execution_start": False, "enable_auto_log_stats": False,
-              "max_errored_blocks": -1}
+    wanted = {
+        "enable_progress_bars": False,
+        "enable_operator_progress_bars": False,
+        "print_on_execution_start": False,
+        "enable_auto_log_stats": False,
+        "max_errored_blocks": -1,
+    }
     saved = {k: getattr(ctx, k) for k in wanted if hasattr(ctx, k)}
     options = getattr(ctx, "execution_options", None)
     verbose = getattr(options, "verbose_progress", None)
@@ -289,8 +333,9 @@ def _check_reachable(address: str, timeout: float = 5.0) -> None:
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
     except OSError as e:
-        raise RayEngineError(f"cannot reach the Ray cluster at {address!r}: {e.strerror or e} "
-                             "(is `ray start --head` running there?)") from None
+        raise RayEngineError(
+            f"cannot reach the Ray cluster at {address!r}: {e.strerror or e} (is `ray start --head` running there?)"
+        ) from None
 
 
 def connect(address: str | None = None, num_cpus: int | None = None) -> bool:
@@ -321,14 +366,15 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> bool:
                 ray.init(address=address, **kwargs)
             else:
                 ray.init(num_cpus=num_cpus, **kwargs)
-    except Exception as e:  # noqa: BLE001 - ConnectionError, RuntimeError, ValueError...
+    except Exception as e:
         where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
         raise RayEngineError(f"cannot start or reach {where}: {_reason(e)}") from None
     return True
 
 
-def _plan_workers(ray, num_workers: int | None, threads: int, gpus: float | None, device: str,
-                  n_batches: int) -> tuple[int, float]:
+def _plan_workers(
+    ray, num_workers: int | None, threads: int, gpus: float | None, device: str, n_batches: int
+) -> tuple[int, float]:
     """(actors, GPUs per actor): by default as many actors as the cluster's CPUs hold at
     ``threads`` each (or its GPUs, one per actor, when it has GPUs and ``device`` allows)."""
     resources = ray.cluster_resources()
@@ -358,16 +404,29 @@ def _rows(run: Run) -> list[dict]:
     return rows
 
 
-def _dataset(ray, rows: list[dict], batch_size: int, actors: int, threads: int, gpus: float,
-             constructor: dict, max_task_retries: int):
+def _dataset(
+    ray,
+    rows: list[dict],
+    batch_size: int,
+    actors: int,
+    threads: int,
+    gpus: float,
+    constructor: dict,
+    max_task_retries: int,
+):
     """The Ray dataset of the run: ``rows`` in blocks of ``batch_size`` through the actor pool."""
     blocks = max(1, math.ceil(len(rows) / batch_size))
     try:
         ds = ray.data.from_items(rows, override_num_blocks=blocks)
     except TypeError:  # Ray < 2.10
         ds = ray.data.from_items(rows, parallelism=blocks)
-    args = dict(batch_size=batch_size, batch_format="numpy", fn_constructor_kwargs=constructor,
-                num_cpus=threads, compute=ray.data.ActorPoolStrategy(size=actors))
+    args = dict(
+        batch_size=batch_size,
+        batch_format="numpy",
+        fn_constructor_kwargs=constructor,
+        num_cpus=threads,
+        compute=ray.data.ActorPoolStrategy(size=actors),
+    )
     if gpus:
         args["num_gpus"] = gpus
     # Restart a dead actor as often as needed (a lost node), but rerun one batch only a few
@@ -445,10 +504,21 @@ def run_detection_ray(
             if run.stream:
                 if not ray.is_initialized():
                     started = _connect(ray, address, num_cpus, phases)
-                _run_on_ray(ray, make_detector, run, num_workers=num_workers, threads=threads_per_worker,
-                            gpus=gpus_per_worker, batch_size=max(1, opts.batch_size),
-                            decode_threads=max(0, opts.workers), lines_from=lines_from, overlay_dir=overlay_dir,
-                            max_pixels=opts.max_pixels, max_task_retries=max_task_retries, phases=phases)
+                _run_on_ray(
+                    ray,
+                    make_detector,
+                    run,
+                    num_workers=num_workers,
+                    threads=threads_per_worker,
+                    gpus=gpus_per_worker,
+                    batch_size=max(1, opts.batch_size),
+                    decode_threads=max(0, opts.workers),
+                    lines_from=lines_from,
+                    overlay_dir=overlay_dir,
+                    max_pixels=opts.max_pixels,
+                    max_task_retries=max_task_retries,
+                    phases=phases,
+                )
     finally:
         phases.done()
         if started:
@@ -489,14 +559,25 @@ class _Phases:
 def _connect(ray, address: str | None, num_cpus: int | None, phases: _Phases) -> bool:
     """:func:`connect`, reported as a phase."""
     if not ray.is_initialized():
-        phases.begin(f"connecting to the Ray cluster at {address}" if address and address != "local"
-                     else "starting a local Ray instance")
+        phases.begin(
+            f"connecting to the Ray cluster at {address}"
+            if address and address != "local"
+            else "starting a local Ray instance"
+        )
     return connect(address, num_cpus)
 
 
-def start_ray_while(load: Callable, *, items: Sequence[ImageItem], output, overwrite: bool = False,
-                    overlay_dir=None, address: str | None = None, num_cpus: int | None = None,
-                    on_phase: Callable[[str | None], None] | None = None):
+def start_ray_while(
+    load: Callable,
+    *,
+    items: Sequence[ImageItem],
+    output,
+    overwrite: bool = False,
+    overlay_dir=None,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    on_phase: Callable[[str | None], None] | None = None,
+):
     """``load()`` (the driver's copy of the model, say) on a thread while Ray starts, or is
     reached, on this one, so that the two waits overlap; Ray is not started when the run
     surely needs none (every item already in ``output``, with its overlay).
@@ -554,8 +635,22 @@ def _needs_ray(items: Sequence[ImageItem], output, overwrite: bool, overlay_dir,
     return overlay_dir is not None and any(overlay_missing(overlay_dir, it.key) for it in items)
 
 
-def _run_on_ray(ray, make_detector, run: Run, *, num_workers, threads, gpus, batch_size, decode_threads,
-                lines_from, overlay_dir, max_pixels, max_task_retries, phases: _Phases | None = None) -> None:
+def _run_on_ray(
+    ray,
+    make_detector,
+    run: Run,
+    *,
+    num_workers,
+    threads,
+    gpus,
+    batch_size,
+    decode_threads,
+    lines_from,
+    overlay_dir,
+    max_pixels,
+    max_task_retries,
+    phases: _Phases | None = None,
+) -> None:
     """Stream the run's images through the actors and the outcomes into its writer; report
     the images lost."""
     phases = phases or _Phases(None)
@@ -570,10 +665,14 @@ def _run_on_ray(ray, make_detector, run: Run, *, num_workers, threads, gpus, bat
     elif gpus and isinstance(make_detector, DetectorSpec) and not make_detector.device.startswith("cuda"):
         make_detector = dataclasses.replace(make_detector, device="cuda")
     constructor = {
-        "make_detector": make_detector, "settings": run.settings, "descriptors": run.descriptors,
+        "make_detector": make_detector,
+        "settings": run.settings,
+        "descriptors": run.descriptors,
         "lines_from": os.path.abspath(lines_from) if lines_from is not None else None,
         "overlay_dir": os.path.abspath(overlay_dir) if overlay_dir is not None else None,
-        "max_pixels": max_pixels, "decode_threads": decode_threads, "threads": threads,
+        "max_pixels": max_pixels,
+        "decode_threads": decode_threads,
+        "threads": threads,
     }
     phases.begin(f"{actors} Ray actor{'s' if actors != 1 else ''} loading the model")
     with _quiet_ray_data():
@@ -602,8 +701,10 @@ def _one_line(e: BaseException) -> str:
 
 def _report_lost(run: Run, seen: set[str], retries: int) -> None:
     """Images whose batch never came back (its worker died on every try): failed."""
-    reason = (f"lost: its worker died on its batch {retries + 1} time{'s' if retries else ''} "
-              "(Ray's logs: /tmp/ray/session_latest/logs); run again to retry it")
+    reason = (
+        f"lost: its worker died on its batch {retries + 1} time{'s' if retries else ''} "
+        "(Ray's logs: /tmp/ray/session_latest/logs); run again to retry it"
+    )
     for it in run.stream:
         if it.key in seen:
             continue

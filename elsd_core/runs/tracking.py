@@ -15,8 +15,10 @@ Tracks files (``elsd match --track``) hold, per video (docs/conventions.md): one
 frame ``<video key>/<frame>`` with ``track_ids``, and one hloc-style pair group per pair of
 consecutive frames with ``matches0`` and ``matching_scores0``.
 """
+
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,10 +35,16 @@ def midpoints(lines: np.ndarray) -> np.ndarray:
     return np.asarray(lines, np.float32).reshape(-1, 2, 2).mean(1)
 
 
-def link_frames(feats0: dict, feats1: dict, *, cross_check: bool = True,
-                max_distance: float | None = None, ratio: float | None = None,
-                max_displacement: float | None = None,
-                min_score: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def link_frames(
+    feats0: dict,
+    feats1: dict,
+    *,
+    cross_check: bool = True,
+    max_distance: float | None = None,
+    ratio: float | None = None,
+    max_displacement: float | None = None,
+    min_score: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Match the lines of two frames.
 
     Args:
@@ -52,18 +60,17 @@ def link_frames(feats0: dict, feats1: dict, *, cross_check: bool = True,
     d0 = np.asarray(feats0["descriptors"], np.float32)
     d1 = np.asarray(feats1["descriptors"], np.float32)
     if max_displacement is None:
-        return match_nn(d0, d1, cross_check=cross_check, max_distance=max_distance, ratio=ratio,
-                        min_score=min_score)
+        return match_nn(d0, d1, cross_check=cross_check, max_distance=max_distance, ratio=ratio, min_score=min_score)
     if len(d0) == 0 or len(d1) == 0:
         return match_similarity(np.zeros((len(d0), len(d1)), np.float32))
-    gap = np.linalg.norm(midpoints(feats0["lines"])[:, None] - midpoints(feats1["lines"])[None],
-                         axis=-1)
+    gap = np.linalg.norm(midpoints(feats0["lines"])[:, None] - midpoints(feats1["lines"])[None], axis=-1)
     sim = np.where(gap <= max_displacement, d0 @ d1.T, NOT_A_CANDIDATE)
     return match_similarity(sim, cross_check, max_distance, ratio, min_score)
 
 
-def track_lines(frames: Sequence[dict], bridge: int = 0, bridge_max_distance: float = 0.8,
-                **link_opts) -> tuple[list[np.ndarray], list[tuple]]:
+def track_lines(
+    frames: Sequence[dict], bridge: int = 0, bridge_max_distance: float = 0.8, **link_opts
+) -> tuple[list[np.ndarray], list[tuple]]:
     """Track lines through frames in order.
 
     Args:
@@ -93,8 +100,7 @@ def track_lines(frames: Sequence[dict], bridge: int = 0, bridge_max_distance: fl
             ok = m >= 0
             ids[m[ok]] = ids_all[-1][ok]
             if bridge > 0:
-                opts = {**link_opts, "max_distance": min(link_opts.get("max_distance") or 2.0,
-                                                         bridge_max_distance)}
+                opts = {**link_opts, "max_distance": min(link_opts.get("max_distance") or 2.0, bridge_max_distance)}
                 _bridge(frames, feats, ids, last_seen, t, bridge, opts)
             new = ids < 0
             ids[new] = np.arange(next_id, next_id + int(new.sum()))
@@ -106,8 +112,7 @@ def track_lines(frames: Sequence[dict], bridge: int = 0, bridge_max_distance: fl
     return ids_all, links
 
 
-def _bridge(frames, feats: dict, ids: np.ndarray, last_seen: dict, t: int, bridge: int,
-            link_opts: dict) -> None:
+def _bridge(frames, feats: dict, ids: np.ndarray, last_seen: dict, t: int, bridge: int, link_opts: dict) -> None:
     """Give the unmatched lines of frame ``t`` (``ids`` -1) the ids of tracks last seen in
     frames ``t-1-bridge .. t-2`` they match, in place."""
     lost = [(tid, f, i) for tid, (f, i) in last_seen.items() if t - 1 - bridge <= f <= t - 2]
@@ -115,8 +120,9 @@ def _bridge(frames, feats: dict, ids: np.ndarray, last_seen: dict, t: int, bridg
     if not lost or not len(free):
         return
     pick = {k: np.asarray(feats[k])[free] for k in ("descriptors", "lines") if k in feats}
-    old = {k: np.stack([np.asarray(frames[f][k])[i] for _, f, i in lost])
-           for k in ("descriptors", "lines") if k in feats}
+    old = {
+        k: np.stack([np.asarray(frames[f][k])[i] for _, f, i in lost]) for k in ("descriptors", "lines") if k in feats
+    }
     m, _ = link_frames(old, pick, **link_opts)
     for j in np.flatnonzero(m >= 0):
         ids[free[m[j]]] = lost[j][0]
@@ -127,12 +133,17 @@ def track_stats(track_ids: Sequence[np.ndarray]) -> dict:
     if not track_ids or not sum(len(t) for t in track_ids):
         return {"tracks": 0, "mean_length": 0.0, "max_length": 0}
     _, counts = np.unique(np.concatenate(track_ids), return_counts=True)
-    return {"tracks": int(len(counts)), "mean_length": float(counts.mean()),
-            "max_length": int(counts.max())}
+    return {"tracks": int(len(counts)), "mean_length": float(counts.mean()), "max_length": int(counts.max())}
 
 
-def write_tracks(path: str | Path, video_key: str, frame_keys: Sequence[str],
-                 track_ids: Sequence[np.ndarray], links: Sequence[tuple], **attrs) -> None:
+def write_tracks(
+    path: str | Path,
+    video_key: str,
+    frame_keys: Sequence[str],
+    track_ids: Sequence[np.ndarray],
+    links: Sequence[tuple],
+    **attrs,
+) -> None:
     """Write (replace) one video's tracks into a tracks file.
 
     The video's ``track_ids`` group is written under a temporary name and moved into place
@@ -166,11 +177,11 @@ def write_tracks(path: str | Path, video_key: str, frame_keys: Sequence[str],
         for k, v in per_video.items():
             g.attrs[k] = json.dumps(v, sort_keys=True) if isinstance(v, (dict, list)) else v
         for key, ids in zip(frame_keys, track_ids):
-            sub = g.create_group(key[len(video_key) + 1:])
+            sub = g.create_group(key[len(video_key) + 1 :])
             sub.create_dataset(TRACKS_MARKER, data=np.asarray(ids, np.int64))
         g.attrs["frames"] = len(frame_keys)
         g.attrs["tracks"] = stats["tracks"]
-        for (k0, k1), (m, s) in zip(zip(frame_keys[:-1], frame_keys[1:]), links):
+        for (k0, k1), (m, s) in zip(itertools.pairwise(frame_keys), links):
             write_matches(f, k0, k1, m, s)
         if video_key in f:
             del f[video_key]
@@ -187,7 +198,7 @@ def read_tracks(path: str | Path, video_key: str) -> dict[str, np.ndarray]:
             raise KeyError(f"no tracks of {video_key!r} in {path}")
         g = f[video_key]
         keys = frame_keys([f"{video_key}/{k}" for k in g if TRACKS_MARKER in g[k]], video_key)
-        return {k: g[k[len(video_key) + 1:]][TRACKS_MARKER][()] for k in keys}
+        return {k: g[k[len(video_key) + 1 :]][TRACKS_MARKER][()] for k in keys}
 
 
 @dataclass
@@ -204,11 +215,19 @@ class TrackSummary:
     seconds: float
 
 
-def track_video(features: str | Path, output: str | Path, video_key: str | None = None, *,
-                cross_check: bool = True, max_distance: float | None = None,
-                ratio: float | None = None, min_score: float | None = 0.6,
-                max_displacement: float | None = None, bridge: int = 0,
-                created_by: str = "elsd_core.runs.tracking") -> TrackSummary:
+def track_video(
+    features: str | Path,
+    output: str | Path,
+    video_key: str | None = None,
+    *,
+    cross_check: bool = True,
+    max_distance: float | None = None,
+    ratio: float | None = None,
+    min_score: float | None = 0.6,
+    max_displacement: float | None = None,
+    bridge: int = 0,
+    created_by: str = "elsd_core.runs.tracking",
+) -> TrackSummary:
     """Track the lines of one video's frames in a features file into a tracks file.
 
     Reads the frames ``<video_key>/<frame>`` of ``features`` (``elsd detect VIDEO
@@ -235,9 +254,9 @@ def track_video(features: str | Path, output: str | Path, video_key: str | None 
     import time
 
     from elsd_core.inference.params import ParameterError
-    from elsd_core.runs.video import frame_keys, video_keys
     from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
     from elsd_core.io.h5 import image_keys, open_results, read_features
+    from elsd_core.runs.video import frame_keys, video_keys
 
     features, output = Path(features), Path(output)
     if not features.is_file():
@@ -251,26 +270,39 @@ def track_video(features: str | Path, output: str | Path, video_key: str | None 
         if video_key is None:
             if len(videos) != 1:
                 found = ", ".join(map(repr, videos)) or "none"
-                raise ParameterError("video_key", f"needed: {str(features)!r} holds the frames of "
-                                     f"{len(videos)} videos ({found})")
+                raise ParameterError(
+                    "video_key", f"needed: {str(features)!r} holds the frames of {len(videos)} videos ({found})"
+                )
             video_key = videos[0]
         frames = frame_keys(keys, video_key)
         if not frames:
-            raise ResultsFileError(f"no frames of {video_key!r} in {str(features)!r} "
-                                   f"(videos: {', '.join(map(repr, videos)) or 'none'})")
+            raise ResultsFileError(
+                f"no frames of {video_key!r} in {str(features)!r} (videos: {', '.join(map(repr, videos)) or 'none'})"
+            )
         feats = [read_features(f, k) for k in frames]
     if any("descriptors" not in x for x in feats):
         raise MissingDescriptorsError(f"{str(features)!r} has frames without descriptors")
-    opts = {"cross_check": cross_check, "max_distance": max_distance, "ratio": ratio,
-            "min_score": min_score}
+    opts = {"cross_check": cross_check, "max_distance": max_distance, "ratio": ratio, "min_score": min_score}
     ids, links = track_lines(feats, max_displacement=max_displacement, bridge=bridge, **opts)
     try:
-        write_tracks(output, video_key, frames, ids, links, created_by=created_by,
-                     features=features.name,
-                     matching={**opts, "max_displacement": max_displacement, "bridge": bridge})
+        write_tracks(
+            output,
+            video_key,
+            frames,
+            ids,
+            links,
+            created_by=created_by,
+            features=features.name,
+            matching={**opts, "max_displacement": max_displacement, "bridge": bridge},
+        )
     except (ResultsFileError, OSError) as e:
         raise ResultsFileError(f"cannot write {str(output)!r}: {e}") from None
     st = track_stats(ids)
-    return TrackSummary(video_key=video_key, frames=frames, tracks=st["tracks"],
-                        mean_length=st["mean_length"], max_length=st["max_length"],
-                        seconds=time.perf_counter() - t0)
+    return TrackSummary(
+        video_key=video_key,
+        frames=frames,
+        tracks=st["tracks"],
+        mean_length=st["mean_length"],
+        max_length=st["max_length"],
+        seconds=time.perf_counter() - t0,
+    )

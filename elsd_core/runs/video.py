@@ -8,6 +8,7 @@ reader of image groups works on videos too, and resuming skips frames already wr
     >>> from elsd_core.runs.video import run_video
     >>> run_video(detector, "clip.mp4", "out.h5", every=5)
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
@@ -112,8 +113,7 @@ def video_info(path: str | Path) -> VideoInfo:
     return VideoInfo(n, fps if np.isfinite(fps) else 0.0, size)
 
 
-def iter_frames(path: str | Path, indices: Sequence[int] | None = None
-                ) -> Iterator[tuple[int, np.ndarray]]:
+def iter_frames(path: str | Path, indices: Sequence[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """Decode frames in stream order.
 
     Args:
@@ -148,8 +148,9 @@ def frame_items(video_key: str, path: str | Path, n_frames: int, every: int = 1)
     return [ImageItem(frame_key(video_key, i), Path(path)) for i in range(0, n_frames, max(1, every))]
 
 
-def frame_source(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS
-                 ) -> Callable[[list[ImageItem]], Iterator[LoadedImage]]:
+def frame_source(
+    path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS
+) -> Callable[[list[ImageItem]], Iterator[LoadedImage]]:
     """A ``source`` for :func:`elsd_core.runs.pipeline.run_detection`: decodes the requested
     frame items of one video in order; a frame that cannot be decoded gets ``error``."""
     from elsd_core.data.images import _fit
@@ -173,8 +174,16 @@ def frame_source(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS
     return source
 
 
-def run_video(detector, path: str | Path, output: str | Path, *, key: str | None = None,
-              every: int = 1, info: VideoInfo | None = None, **kwargs):
+def run_video(
+    detector,
+    path: str | Path,
+    output: str | Path,
+    *,
+    key: str | None = None,
+    every: int = 1,
+    info: VideoInfo | None = None,
+    **kwargs,
+):
     """Detect lines in every ``every``-th frame of a video into a results file.
 
     Args:
@@ -212,8 +221,7 @@ def video_writer(path: str | Path, fps: float, size: tuple[int, int]):
 
     path = Path(path)
     if path.suffix.lower() not in VIDEO_SUFFIXES:
-        raise VideoError(f"cannot write video {str(path)!r}: the file name must end in "
-                         f"{', '.join(VIDEO_SUFFIXES)}")
+        raise VideoError(f"cannot write video {str(path)!r}: the file name must end in {', '.join(VIDEO_SUFFIXES)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     codec = "mp4v" if path.suffix.lower() in (".mp4", ".m4v", ".mov") else "MJPG"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*codec), max(fps, 1.0), size)
@@ -222,8 +230,14 @@ def video_writer(path: str | Path, fps: float, size: tuple[int, int]):
     return writer
 
 
-def write_overlay_video(video_path: str | Path, results_path: str | Path, out_path: str | Path,
-                        *, key: str | None = None, fps: float | None = None) -> int:
+def write_overlay_video(
+    video_path: str | Path,
+    results_path: str | Path,
+    out_path: str | Path,
+    *,
+    key: str | None = None,
+    fps: float | None = None,
+) -> int:
     """The frames of a video that have lines in a results file, with their lines drawn,
     as a video. Reads the lines back from the file, so after a resumed run the overlay
     still covers every frame in it.

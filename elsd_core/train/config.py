@@ -1,5 +1,6 @@
 """Training configuration: frozen dataclasses loaded from YAML presets or files, with
 ``key=value`` overrides (dotted keys for nested fields). Unknown keys are errors."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -129,8 +130,7 @@ def load_train_config(source: str | Path | None = None, overrides: list[str] = (
         if not path.is_file():
             path = PRESET_DIR / f"{source}.yaml"
         if not path.is_file():
-            raise ValueError(f"no config file or preset {str(source)!r} "
-                             f"(presets: {', '.join(list_presets())})")
+            raise ValueError(f"no config file or preset {str(source)!r} (presets: {', '.join(list_presets())})")
         data = yaml.safe_load(path.read_text()) or {}
         if not isinstance(data, dict):
             raise ValueError(f"{path}: a config file must hold a mapping")

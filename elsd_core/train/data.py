@@ -9,6 +9,7 @@ workers or processes, and a resumed run, see the same data. :func:`build_dataset
 validation images (synthetic scenes, Wireframe-form or YorkUrban folders, a held-out
 subset, a second source mixed in).
 """
+
 from __future__ import annotations
 
 import logging
@@ -19,8 +20,7 @@ import numpy as np
 import torch
 
 from elsd_core.data.clutter import add_clutter
-from elsd_core.data.transforms import (flip_rotate, photometric, random_crop,
-                                       resize_longer_side, resize_sample)
+from elsd_core.data.transforms import flip_rotate, photometric, random_crop, resize_longer_side, resize_sample
 from elsd_core.train.config import DataConfig, TrainConfig
 
 Source = Callable[[int], tuple[np.ndarray, np.ndarray]]  # index -> (RGB image, lines)
@@ -28,7 +28,7 @@ Source = Callable[[int], tuple[np.ndarray, np.ndarray]]  # index -> (RGB image, 
 
 def synthetic_source(cfg: DataConfig, size: int, seed_offset: int = 0) -> Source:
     """Fresh synthetic scenes, one per index (the index space is unbounded)."""
-    from elsd_core.data.synthetic.dataset import generate, family_of
+    from elsd_core.data.synthetic.dataset import family_of, generate
     from elsd_core.data.synthetic.families import FAMILIES
 
     families = tuple(cfg.families) or tuple(FAMILIES)
@@ -41,9 +41,8 @@ def synthetic_source(cfg: DataConfig, size: int, seed_offset: int = 0) -> Source
             try:
                 d = generate(fam, size, s, cfg.effects)
                 return d["image"], d["lines"]
-            except Exception as exc:  # noqa: BLE001 - logged and replaced by another scene
-                logging.getLogger(__name__).warning("synthetic %s scene %d failed (%s); "
-                                                    "drawing another", fam, i, exc)
+            except Exception as exc:
+                logging.getLogger(__name__).warning("synthetic %s scene %d failed (%s); drawing another", fam, i, exc)
         raise RuntimeError(f"synthetic family {fam!r} failed 5 times at index {i}")
 
     return source
@@ -90,11 +89,21 @@ class TrainSamples(torch.utils.data.Dataset):
     ``set_epoch`` changes the data of every index (fresh synthetic scenes, new augmentations).
     """
 
-    def __init__(self, source: Source, length: int, size: int, cfg: DataConfig,
-                 augment: bool = True, pairs: bool = True, head_size: int | None = None,
-                 reg_radius: int = 0, line_angles: bool = False, scale_to: int = 0,
-                 mix: tuple[Source, int] | None = None,
-                 unlabelled: tuple[Source, int] | None = None) -> None:
+    def __init__(
+        self,
+        source: Source,
+        length: int,
+        size: int,
+        cfg: DataConfig,
+        augment: bool = True,
+        pairs: bool = True,
+        head_size: int | None = None,
+        reg_radius: int = 0,
+        line_angles: bool = False,
+        scale_to: int = 0,
+        mix: tuple[Source, int] | None = None,
+        unlabelled: tuple[Source, int] | None = None,
+    ) -> None:
         self.source, self.length, self.size, self.cfg = source, length, size, cfg
         self.augment, self.pairs, self.head_size = augment, pairs, head_size
         self.target_kw = dict(reg_radius=reg_radius, line_angles=line_angles)
@@ -121,8 +130,7 @@ class TrainSamples(torch.utils.data.Dataset):
             source, n = self.mix
             image, lines = source(self.epoch * n + i - self.length)
         else:
-            image, lines = self.source(self.epoch * self.length + i if self.fresh_per_epoch
-                                       else i)
+            image, lines = self.source(self.epoch * self.length + i if self.fresh_per_epoch else i)
         return image, np.asarray(lines, np.float32).reshape(-1, 2, 2), True
 
     def __getitem__(self, i: int) -> dict:
@@ -143,8 +151,7 @@ class TrainSamples(torch.utils.data.Dataset):
             from elsd_core.data.synthetic.pairs import homography_pair
 
             p = homography_pair(image, lines, rng)
-            item.update(image1=p["image1"], lines1=p["lines1"], matches=p["matches"],
-                        H=p["H"].astype(np.float32))
+            item.update(image1=p["image1"], lines1=p["lines1"], matches=p["matches"], H=p["H"].astype(np.float32))
         if self.augment and cfg.photometric:
             for k in ("image0", "image1"):
                 if k in item:
@@ -155,8 +162,8 @@ class TrainSamples(torch.utils.data.Dataset):
             for k in ("0", "1"):
                 if "lines" + k in item:
                     item["targets" + k] = targets_for_image(
-                        item["lines" + k], (self.size, self.size), self.head_size,
-                        **self.target_kw)
+                        item["lines" + k], (self.size, self.size), self.head_size, **self.target_kw
+                    )
         return item
 
 
@@ -195,9 +202,11 @@ def _annotated_samples(name: str, root: str, split: str, key: str = "data.root")
     from elsd_core.data.york import load_york
 
     if name not in DATASETS[1:]:
-        raise ValueError(f"unknown training dataset {name!r}: use {', '.join(DATASETS)} "
-                         f"(wireframe: any folder in the Wireframe L-CNN or HAWP json form, "
-                         f"such as `elsd synth wireframe` output; york: YorkUrban's own layout)")
+        raise ValueError(
+            f"unknown training dataset {name!r}: use {', '.join(DATASETS)} "
+            f"(wireframe: any folder in the Wireframe L-CNN or HAWP json form, "
+            f"such as `elsd synth wireframe` output; york: YorkUrban's own layout)"
+        )
     if not root:
         raise ValueError(f"{key}: the {name} dataset needs a folder: set {key}")
     try:
@@ -210,15 +219,15 @@ def _stem(sample) -> str:
     return Path(sample.key).stem
 
 
-def _source(cfg: TrainConfig, name: str, root: str, seed_offset: int = 0,
-            shuffle: bool = False, key: str = "data.root"):
+def _source(
+    cfg: TrainConfig, name: str, root: str, seed_offset: int = 0, shuffle: bool = False, key: str = "data.root"
+):
     """(source, number of distinct items or None for an unbounded synthetic source).
     ``shuffle``: a fixed random order of the samples (for the mix source, which is read
     in consecutive windows of ``mix_length`` items, so that each window mixes all kinds)."""
     if name == "synthetic":
         return synthetic_source(cfg.data, cfg.model.input_size, seed_offset), None
-    samples = [s for s in _annotated_samples(name, root, "train", key)
-               if _stem(s) not in set(cfg.data.holdout)]
+    samples = [s for s in _annotated_samples(name, root, "train", key) if _stem(s) not in set(cfg.data.holdout)]
     if not samples:
         raise ValueError(f"no training images left in {root} after data.holdout")
     if shuffle:
@@ -243,11 +252,13 @@ def validation_samples(cfg: TrainConfig) -> tuple[Callable, int]:
         if missing:
             raise ValueError(f"data.holdout names not in {root}: {', '.join(sorted(missing))}")
     elif same and name == "york":
-        raise ValueError("YorkUrban has no validation split: name the validation images in "
-                         "data.holdout, or validate on another set (data.val_dataset)")
+        raise ValueError(
+            "YorkUrban has no validation split: name the validation images in "
+            "data.holdout, or validate on another set (data.val_dataset)"
+        )
     else:
         samples = _annotated_samples(name, root, "test", key)
-    samples = samples[:d.val_length]
+    samples = samples[: d.val_length]
     if not samples:
         raise ValueError(f"no validation images in {root}")
     return annotated_source(samples), len(samples)
@@ -263,9 +274,11 @@ def _unlabelled(cfg: TrainConfig) -> tuple[Source, int] | None:
     consistency = d.pairs and cfg.model.descriptor and cfg.loss.w_consistency > 0
     distill = bool(cfg.distill_from) and cfg.loss.w_distill > 0
     if not (consistency or distill):
-        raise ValueError("unlabelled photos are only used by the consistency loss (set "
-                         "data.pairs=true and loss.w_consistency > 0) or by distillation "
-                         "(set distill_from and loss.w_distill > 0)")
+        raise ValueError(
+            "unlabelled photos are only used by the consistency loss (set "
+            "data.pairs=true and loss.w_consistency > 0) or by distillation "
+            "(set distill_from and loss.w_distill > 0)"
+        )
     return photo_source(d.unlabelled_root), d.unlabelled_length
 
 
@@ -276,21 +289,34 @@ def build_datasets(cfg: TrainConfig) -> TrainSamples:
     size = d.crop or m.input_size
     head = size * 2 // m.feature_stride
     if d.crop and m.length_norm != head:
-        raise ValueError(f"data.crop={d.crop} trains lengths in units of the crop's head side: "
-                         f"set model.length_norm={head} (and model.keep_aspect=true to infer "
-                         f"at the training scale)")
+        raise ValueError(
+            f"data.crop={d.crop} trains lengths in units of the crop's head side: "
+            f"set model.length_norm={head} (and model.keep_aspect=true to infer "
+            f"at the training scale)"
+        )
     source, n = _source(cfg, d.dataset, d.root)
     mix = None
     if d.mix_dataset:
         if d.mix_length <= 0:
             raise ValueError("data.mix_dataset needs data.mix_length > 0 (items per epoch)")
-        mix = (_source(cfg, d.mix_dataset, d.mix_root, seed_offset=2_000_003, shuffle=True,
-                       key="data.mix_root")[0],
-               d.mix_length)
+        mix = (
+            _source(cfg, d.mix_dataset, d.mix_root, seed_offset=2_000_003, shuffle=True, key="data.mix_root")[0],
+            d.mix_length,
+        )
     length = d.train_length if n is None else n * max(d.repeat, 1)
-    train = TrainSamples(source, length, size, d, True, pairs, head,
-                         reg_radius=cfg.loss.reg_radius, line_angles=cfg.loss.w_angle_line > 0,
-                         scale_to=m.input_size if d.crop else 0, mix=mix,
-                         unlabelled=_unlabelled(cfg))
+    train = TrainSamples(
+        source,
+        length,
+        size,
+        d,
+        True,
+        pairs,
+        head,
+        reg_radius=cfg.loss.reg_radius,
+        line_angles=cfg.loss.w_angle_line > 0,
+        scale_to=m.input_size if d.crop else 0,
+        mix=mix,
+        unlabelled=_unlabelled(cfg),
+    )
     train.fresh_per_epoch = n is None
     return train

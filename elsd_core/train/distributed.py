@@ -2,10 +2,11 @@
 train ...`` sets RANK / WORLD_SIZE / LOCAL_RANK; each process trains on its own shard of
 every epoch with DistributedDataParallel (nccl on GPUs, gloo on CPUs). The effective batch
 is ``optim.batch_size x WORLD_SIZE``. Logging and checkpoints happen on rank 0 only."""
+
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -15,7 +16,7 @@ class DistContext:
     rank: int = 0
     world_size: int = 1
     local_rank: int = 0
-    device: torch.device = torch.device("cpu")
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
 
     @property
     def is_main(self) -> bool:
@@ -48,8 +49,7 @@ def wrap(model: torch.nn.Module, ctx: DistContext) -> torch.nn.Module:
         return model
     ids = [ctx.device.index] if ctx.device.type == "cuda" else None
     # Descriptor heads are unused in detector-only epochs.
-    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids,
-                                                     find_unused_parameters=True)
+    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
 
 
 def barrier(ctx: DistContext) -> None:

@@ -1,5 +1,6 @@
 """Dynamic lines for the descriptor loss (paper Sec. 3.4): the detector's own predictions
 that lie close to a GT line, each labelled with that GT line, one per GT line."""
+
 from __future__ import annotations
 
 import torch
@@ -13,8 +14,9 @@ def squared_endpoint_distance(pred: torch.Tensor, gt: torch.Tensor) -> torch.Ten
     return torch.minimum(d1, d2)
 
 
-def label_dynamic(pred: torch.Tensor, gt: torch.Tensor, max_distance: float,
-                  scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+def label_dynamic(
+    pred: torch.Tensor, gt: torch.Tensor, max_distance: float, scale: float = 1.0
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Keep, per GT line, the closest prediction within ``max_distance``.
 
     Args:
@@ -33,8 +35,7 @@ def label_dynamic(pred: torch.Tensor, gt: torch.Tensor, max_distance: float,
     return pred[best_p[gt_idx]], gt_idx
 
 
-def dynamic_matches(gt_idx_a: torch.Tensor, gt_idx_b: torch.Tensor,
-                    gt_matches: torch.Tensor) -> torch.Tensor:
+def dynamic_matches(gt_idx_a: torch.Tensor, gt_idx_b: torch.Tensor, gt_matches: torch.Tensor) -> torch.Tensor:
     """Correspondences between dynamic lines of A and B: a pair matches when their GT lines
     match. gt_idx_a (Ka,), gt_idx_b (Kb,), gt_matches (M, 2) -> (K, 2) indices into the
     dynamic lines."""

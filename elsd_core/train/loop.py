@@ -4,6 +4,7 @@ resume exactly, a JSONL metrics log and a PNG of the curves.
 
 Run folder layout: ``config.yaml``, ``metrics.jsonl``, ``last.pt``, ``best.pt``, ``curves.png``.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -14,7 +15,7 @@ import signal
 import threading
 import time
 import warnings
-from typing import Callable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,9 +76,15 @@ TRAINED_PARTS: dict[str, tuple[str, ...] | None] = {
 class Trainer:
     """Trains ``ELSD(cfg.model)`` into ``run_dir``; ``resume`` continues from ``last.pt``."""
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
-                 device: str = "cpu", progress: bool = True,
-                 on_epoch: Callable[[dict], None] | None = None) -> None:
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        run_dir: str | Path,
+        resume: bool = False,
+        device: str = "cpu",
+        progress: bool = True,
+        on_epoch: Callable[[dict], None] | None = None,
+    ) -> None:
         """``on_epoch(summary)``: called in the main process after each epoch (and its
         validation) with ``epoch`` (1-based, as in metrics.jsonl), ``epochs``, ``step``,
         ``loss`` (the mean total loss of the epoch's steps), ``samples_per_s``,
@@ -101,29 +108,31 @@ class Trainer:
 
             init, init_cfg, _ = load_model(resolve_model(cfg.init_from))
             if not same_architecture(init_cfg, cfg.model):
-                raise ValueError(f"init_from {cfg.init_from}: its network differs from this "
-                                 f"run's (only input size, aspect, length_norm and decoding "
-                                 f"may differ)")
-            keep = {k: v for k, v in init.state_dict().items()
-                    if not k.startswith(tuple(cfg.init_skip))}
+                raise ValueError(
+                    f"init_from {cfg.init_from}: its network differs from this "
+                    f"run's (only input size, aspect, length_norm and decoding "
+                    f"may differ)"
+                )
+            keep = {k: v for k, v in init.state_dict().items() if not k.startswith(tuple(cfg.init_skip))}
             self.model.load_state_dict(keep, strict=not cfg.init_skip)
         elif cfg.init_backbone and ckpt is None:
             from elsd_core.model.mlsd import init_backbone_from_mlsd
 
             init_backbone_from_mlsd(self.model, cfg.init_backbone)
         self._freeze(cfg)
-        self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad],
-                                          lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+        self.optimizer = torch.optim.Adam(
+            [p for p in self.model.parameters() if p.requires_grad],
+            lr=cfg.optim.lr,
+            weight_decay=cfg.optim.weight_decay,
+        )
         if ckpt is not None:
-            self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
-                                        for k, v in ckpt["model"].items()})
+            self.model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()})
             self.optimizer.load_state_dict(ckpt["optimizer"])
             self.state = TrainState(**ckpt["state"])
             torch.set_rng_state(ckpt["torch_rng"])
         self.ddp_step = dist.wrap(TrainStep(self.model, cfg, self.device), self.ctx)
         self.train_set = build_datasets(cfg)
-        self.val_source, self.val_count = (validation_samples(cfg) if cfg.val_every
-                                           else (None, 0))
+        self.val_source, self.val_count = validation_samples(cfg) if cfg.val_every else (None, 0)
         self.progress = progress and self.ctx.is_main
         if self.ctx.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -142,12 +151,17 @@ class Trainer:
             order = np.arange(n)
         else:
             order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
-        order = order[self.ctx.rank::self.ctx.world_size]  # each process its own shard
+        order = order[self.ctx.rank :: self.ctx.world_size]  # each process its own shard
         bs = cfg.optim.batch_size
-        order = order[start_step * bs: len(order) // bs * bs]
-        return torch.utils.data.DataLoader(self.train_set, batch_size=bs, sampler=order.tolist(),
-                                           collate_fn=collate, num_workers=cfg.data.workers,
-                                           drop_last=True)
+        order = order[start_step * bs : len(order) // bs * bs]
+        return torch.utils.data.DataLoader(
+            self.train_set,
+            batch_size=bs,
+            sampler=order.tolist(),
+            collate_fn=collate,
+            num_workers=cfg.data.workers,
+            drop_last=True,
+        )
 
     def steps_per_epoch(self) -> int:
         return len(self.train_set) // self.ctx.world_size // self.cfg.optim.batch_size
@@ -180,8 +194,7 @@ class Trainer:
                         self.optimizer.zero_grad(set_to_none=True)
                         losses["total"].backward()
                         if cfg.optim.grad_clip > 0:
-                            torch.nn.utils.clip_grad_norm_(self.model.parameters(),
-                                                           cfg.optim.grad_clip)
+                            torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.optim.grad_clip)
                         self.optimizer.step()
                         st.step_in_epoch += 1
                         st.global_step += 1
@@ -190,14 +203,23 @@ class Trainer:
                         record = {k: float(v.detach()) for k, v in losses.items()}
                         st.history.append(record["total"])
                         epoch_loss += record["total"]
-                        rate = (cfg.optim.batch_size * self.ctx.world_size * epoch_steps
-                                / max(time.perf_counter() - t0, 1e-9))
+                        rate = (
+                            cfg.optim.batch_size
+                            * self.ctx.world_size
+                            * epoch_steps
+                            / max(time.perf_counter() - t0, 1e-9)
+                        )
                         bar.advance(record, rate)
                         # "epoch" counts from 1 (the bar's "epoch 1/N"); validation
                         # records carry the number of the epoch they follow
-                        unlogged = {"step": st.global_step, "epoch": st.epoch + 1, "lr": lr,
-                                    "world_size": self.ctx.world_size,
-                                    "samples_per_s": rate, **record}
+                        unlogged = {
+                            "step": st.global_step,
+                            "epoch": st.epoch + 1,
+                            "lr": lr,
+                            "world_size": self.ctx.world_size,
+                            "samples_per_s": rate,
+                            **record,
+                        }
                         if st.global_step % cfg.log_every == 0:
                             self._log(unlogged)
                             unlogged = None
@@ -212,12 +234,20 @@ class Trainer:
                     self.save("last")
                     if self.on_epoch is not None and self.ctx.is_main:
                         secs = time.perf_counter() - t0
-                        self.on_epoch({
-                            "epoch": st.epoch, "epochs": cfg.optim.epochs, "step": st.global_step,
-                            "loss": epoch_loss / epoch_steps if epoch_steps else float("nan"),
-                            "samples_per_s": cfg.optim.batch_size * self.ctx.world_size * epoch_steps
-                            / max(secs, 1e-9),
-                            "seconds": secs, **{f"val_{k}": v for k, v in val.items()}})
+                        self.on_epoch(
+                            {
+                                "epoch": st.epoch,
+                                "epochs": cfg.optim.epochs,
+                                "step": st.global_step,
+                                "loss": epoch_loss / epoch_steps if epoch_steps else float("nan"),
+                                "samples_per_s": cfg.optim.batch_size
+                                * self.ctx.world_size
+                                * epoch_steps
+                                / max(secs, 1e-9),
+                                "seconds": secs,
+                                **{f"val_{k}": v for k, v in val.items()},
+                            }
+                        )
         except KeyboardInterrupt:
             self.save("last")
             raise
@@ -231,9 +261,8 @@ class Trainer:
 
                 try:
                     plot_curves(self.run_dir / "metrics.jsonl", self.run_dir / "curves.png")
-                except Exception as e:  # noqa: BLE001 - a plot must not hide the run's outcome
-                    warnings.warn(f"curves.png not written: {type(e).__name__}: {e}",
-                                  stacklevel=2)
+                except Exception as e:
+                    warnings.warn(f"curves.png not written: {type(e).__name__}: {e}", stacklevel=2)
         return st
 
     @torch.no_grad()
@@ -241,15 +270,18 @@ class Trainer:
         """sAP on the validation images, exactly as ``elsd eval`` scores a model: whole
         images at the model's input size (aspect kept for keep_aspect models), lines in
         original pixels, refined if ``val_refine``. Main process only."""
-        from elsd_core.inference.detector import Detector
         from elsd_core.evaluation.metrics.sap import SAPAccumulator
+        from elsd_core.inference.detector import Detector
 
         metrics = {}
         if self.ctx.is_main and self.val_count:
             m = self.cfg.model
-            config = dataclasses.replace(m, decode=dataclasses.replace(
-                m.decode, refine=dataclasses.replace(m.decode.refine,
-                                                     enabled=self.cfg.val_refine)))
+            config = dataclasses.replace(
+                m,
+                decode=dataclasses.replace(
+                    m.decode, refine=dataclasses.replace(m.decode.refine, enabled=self.cfg.val_refine)
+                ),
+            )
             detector = Detector.from_network(self.model, config)
             acc = SAPAccumulator()
             for i in range(self.val_count):
@@ -258,8 +290,13 @@ class Trainer:
                 acc.add(out["lines"], out["scores"], lines, (image.shape[1], image.shape[0]))
             res = acc.compute()
             metrics = {k: res[k] for k in ("sAP5", "sAP10", "sAP15", "msAP")}
-            self._log({"step": self.state.global_step, "epoch": self.state.epoch,
-                       **{f"val_{k}": v for k, v in metrics.items()}})
+            self._log(
+                {
+                    "step": self.state.global_step,
+                    "epoch": self.state.epoch,
+                    **{f"val_{k}": v for k, v in metrics.items()},
+                }
+            )
             if metrics["sAP10"] > self.state.best_sap10:
                 self.state.best_sap10 = metrics["sAP10"]
                 self.save("best")
@@ -269,8 +306,7 @@ class Trainer:
     def _freeze(self, cfg: TrainConfig) -> None:
         """Stop the gradients of the parts that ``cfg.train_parts`` leaves as they are."""
         if cfg.train_parts not in TRAINED_PARTS:
-            raise ValueError(f"train_parts must be one of {', '.join(TRAINED_PARTS)}, "
-                             f"not {cfg.train_parts!r}")
+            raise ValueError(f"train_parts must be one of {', '.join(TRAINED_PARTS)}, not {cfg.train_parts!r}")
         if cfg.train_parts == "descriptor" and not cfg.model.descriptor:
             raise ValueError("train_parts=descriptor needs a model with the descriptor branch")
         trained = TRAINED_PARTS[cfg.train_parts]
@@ -294,15 +330,30 @@ class Trainer:
             return None
         st = self.state
         return save_checkpoint(
-            self.run_dir / f"{name}.pt", self.model, self.cfg.model,
-            train_config=to_dict(self.cfg), optimizer=self.optimizer.state_dict(),
-            state={"epoch": st.epoch, "step_in_epoch": st.step_in_epoch,
-                   "global_step": st.global_step, "best_sap10": st.best_sap10,
-                   "history": list(st.history[-1000:])},
-            torch_rng=torch.get_rng_state())
+            self.run_dir / f"{name}.pt",
+            self.model,
+            self.cfg.model,
+            train_config=to_dict(self.cfg),
+            optimizer=self.optimizer.state_dict(),
+            state={
+                "epoch": st.epoch,
+                "step_in_epoch": st.step_in_epoch,
+                "global_step": st.global_step,
+                "best_sap10": st.best_sap10,
+                "history": list(st.history[-1000:]),
+            },
+            torch_rng=torch.get_rng_state(),
+        )
 
     def _log(self, record: dict) -> None:
         if self.ctx.is_main:
             with open(self.run_dir / "metrics.jsonl", "a") as f:
-                f.write(json.dumps({k: (round(v, 6) if isinstance(v, float) and math.isfinite(v)
-                                        else v) for k, v in record.items()}) + "\n")
+                f.write(
+                    json.dumps(
+                        {
+                            k: (round(v, 6) if isinstance(v, float) and math.isfinite(v) else v)
+                            for k, v in record.items()
+                        }
+                    )
+                    + "\n"
+                )

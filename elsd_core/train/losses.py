@@ -3,6 +3,7 @@
 Every function returns a dict of named terms plus ``total``; each term is about 0 for a
 perfect prediction.
 """
+
 from __future__ import annotations
 
 import math
@@ -57,8 +58,7 @@ def _per_sample_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return per.mean()
 
 
-def focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0,
-               beta: float = 4.0) -> torch.Tensor:
+def focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:
     """CornerNet's focal-loss variant, normalised by each image's number of midpoints.
     logits, target: (B, 1, H, W); target == 1 at midpoints. Returns a scalar."""
     pos = target >= 1.0
@@ -103,8 +103,9 @@ def angle_error(maps: dict[str, torch.Tensor], target: torch.Tensor) -> torch.Te
     return (maps["angle_vec"] - vec).abs().sum(1, keepdim=True) / (2 * math.pi)
 
 
-def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor],
-                  cfg: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
+def detector_loss(
+    maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], cfg: LossConfig = LossConfig()
+) -> dict[str, torch.Tensor]:
     """L_p (Eq. 4) of a batch. ``maps`` from ``ELSD.forward``; ``targets`` from
     ``elsd_core.train.targets.batch_targets``. Returns ``mid, cen, angle, length, geo, off, total``
     (and ``angle_line`` when ``cfg.w_angle_line`` > 0)."""
@@ -112,8 +113,9 @@ def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor
     mid = focal_loss(maps["mid_logits"], targets["mid"], cfg.focal_alpha, cfg.focal_beta)
     cen = balanced_bce(maps["cen_logits"], targets["cen"])
     ang = _per_sample_mean(angle_error(maps, targets["angle"]), mask)
-    length = _per_sample_mean(F.smooth_l1_loss(maps["length"], targets["length"],
-                                               reduction="none", beta=cfg.length_beta), mask)
+    length = _per_sample_mean(
+        F.smooth_l1_loss(maps["length"], targets["length"], reduction="none", beta=cfg.length_beta), mask
+    )
     geo = cfg.w_angle * ang + cfg.w_length * length
     out = {"mid": mid, "cen": cen, "angle": ang, "length": length}
     if cfg.w_angle_line > 0:
@@ -125,8 +127,9 @@ def detector_loss(maps: dict[str, torch.Tensor], targets: dict[str, torch.Tensor
     return {**out, "geo": geo, "off": off, "total": total}
 
 
-def distill_loss(student: dict[str, torch.Tensor], teacher: dict[str, torch.Tensor],
-                 w_mid: float = 25.0) -> dict[str, torch.Tensor]:
+def distill_loss(
+    student: dict[str, torch.Tensor], teacher: dict[str, torch.Tensor], w_mid: float = 25.0
+) -> dict[str, torch.Tensor]:
     """How far a student's detector maps are from a teacher's on the same images (both
     from ``ELSD.forward``, (B, *, Hh, Wh)): ``mid``, the binary cross-entropy of the
     student's midpoint logits against the teacher's probabilities p less the teacher's
@@ -136,19 +139,21 @@ def distill_loss(student: dict[str, torch.Tensor], teacher: dict[str, torch.Tens
     so at the teacher's lines; ``total`` = ``w_mid`` x mid + reg (by default the
     detector loss's weight of its midpoint term)."""
     p = torch.sigmoid(teacher["mid_logits"])
-    mid = (F.binary_cross_entropy_with_logits(student["mid_logits"], p)
-           - F.binary_cross_entropy_with_logits(teacher["mid_logits"], p))
+    mid = F.binary_cross_entropy_with_logits(student["mid_logits"], p) - F.binary_cross_entropy_with_logits(
+        teacher["mid_logits"], p
+    )
     key = "angle_vec" if "angle_vec" in teacher and "angle_vec" in student else "angle"
-    reg_map = ((student[key] - teacher[key]).abs().sum(1, keepdim=True)
-               + 10.0 * (student["length"] - teacher["length"]).abs()
-               + (student["offset"] - teacher["offset"]).abs().sum(1, keepdim=True))
+    reg_map = (
+        (student[key] - teacher[key]).abs().sum(1, keepdim=True)
+        + 10.0 * (student["length"] - teacher["length"]).abs()
+        + (student["offset"] - teacher["offset"]).abs().sum(1, keepdim=True)
+    )
     weight = p / p.sum(dim=(1, 2, 3), keepdim=True).clamp_min(1e-6)
     reg = (weight * reg_map).sum(dim=(1, 2, 3)).mean()
     return {"mid": mid, "reg": reg, "total": w_mid * mid + reg}
 
 
-def warp_to_view(maps0: torch.Tensor, H: torch.Tensor, size: tuple[int, int]
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+def warp_to_view(maps0: torch.Tensor, H: torch.Tensor, size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
     """Maps of view 0 resampled on view 1's grid (bilinear), for homographies of the images.
 
     Args:
@@ -161,21 +166,24 @@ def warp_to_view(maps0: torch.Tensor, H: torch.Tensor, size: tuple[int, int]
     b, _, h, w = maps0.shape
     W, Hh = size
     dev = maps0.device
-    ys, xs = torch.meshgrid((torch.arange(h, device=dev) + 0.5) * Hh / h - 0.5,
-                            (torch.arange(w, device=dev) + 0.5) * W / w - 0.5, indexing="ij")
+    ys, xs = torch.meshgrid(
+        (torch.arange(h, device=dev) + 0.5) * Hh / h - 0.5,
+        (torch.arange(w, device=dev) + 0.5) * W / w - 0.5,
+        indexing="ij",
+    )
     pts = torch.stack([xs, ys, torch.ones_like(xs)], -1).reshape(1, -1, 3)  # view-1 pixels
     src = pts @ torch.linalg.inv(H.double()).to(maps0.dtype).transpose(1, 2)  # (B, hw, 3)
     xy = src[..., :2] / src[..., 2:].clamp_min(1e-9)
     grid = torch.stack([2 * (xy[..., 0] + 0.5) / W - 1, 2 * (xy[..., 1] + 0.5) / Hh - 1], -1)
     grid = grid.reshape(b, h, w, 2)
     valid = (grid.abs() <= 1).all(-1) & (src[..., 2].reshape(b, h, w) > 0)
-    warped = F.grid_sample(maps0, grid, mode="bilinear", padding_mode="zeros",
-                           align_corners=False)
+    warped = F.grid_sample(maps0, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     return warped, valid[:, None]
 
 
-def consistency_loss(logits0: torch.Tensor, logits1: torch.Tensor, H: torch.Tensor,
-                     size: tuple[int, int], floor: float = 0.1) -> torch.Tensor:
+def consistency_loss(
+    logits0: torch.Tensor, logits1: torch.Tensor, H: torch.Tensor, size: tuple[int, int], floor: float = 0.1
+) -> torch.Tensor:
     """Cross-view consistency of a detection map on homography pairs.
 
     The view-0 probabilities are warped onto view 1 (``warp_to_view``); both are
@@ -196,8 +204,9 @@ def consistency_loss(logits0: torch.Tensor, logits1: torch.Tensor, H: torch.Tens
     return _per_sample_mean((p0 - p1) ** 2, active)
 
 
-def triplet_loss(desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tensor,
-                 margin: float = 0.5) -> torch.Tensor:
+def triplet_loss(
+    desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tensor, margin: float = 0.5
+) -> torch.Tensor:
     """Hardest-negative triplet loss from A to B (Eq. 8).
 
     Args:
@@ -214,15 +223,16 @@ def triplet_loss(desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tens
     return F.relu(margin - pos + neg).mean()
 
 
-def symmetric_triplet(desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tensor,
-                      margin: float = 0.5) -> torch.Tensor:
+def symmetric_triplet(
+    desc_a: torch.Tensor, desc_b: torch.Tensor, matches: torch.Tensor, margin: float = 0.5
+) -> torch.Tensor:
     """T(A, B) + T(B, A)."""
-    return (triplet_loss(desc_a, desc_b, matches, margin)
-            + triplet_loss(desc_b, desc_a, matches.flip(1), margin))
+    return triplet_loss(desc_a, desc_b, matches, margin) + triplet_loss(desc_b, desc_a, matches.flip(1), margin)
 
 
-def descriptor_loss(static: tuple, dynamic: tuple | None, epoch: float, epochs: float,
-                    cfg: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
+def descriptor_loss(
+    static: tuple, dynamic: tuple | None, epoch: float, epochs: float, cfg: LossConfig = LossConfig()
+) -> dict[str, torch.Tensor]:
     """L_d (Eq. 9): lambda_D (T^D(A,B) + T^D(B,A)) + lambda_S (T^S(A,B) + T^S(B,A)),
     lambda_D = sqrt(e / E), lambda_S = 1 - lambda_D.
 
@@ -236,8 +246,7 @@ def descriptor_loss(static: tuple, dynamic: tuple | None, epoch: float, epochs: 
     return {"static": t_s, "dynamic": t_d, "total": lam_d * t_d + (1 - lam_d) * t_s}
 
 
-def total_loss(det_a: dict, det_b: dict | None, desc: dict | None,
-               cfg: LossConfig = LossConfig()) -> torch.Tensor:
+def total_loss(det_a: dict, det_b: dict | None, desc: dict | None, cfg: LossConfig = LossConfig()) -> torch.Tensor:
     """L(A, B) = lambda_p (L_p(A) + L_p(B)) + lambda_d L_d(A, B) (Eq. 4, top)."""
     total = cfg.w_detector * (det_a["total"] + (det_b["total"] if det_b is not None else 0))
     if desc is not None:

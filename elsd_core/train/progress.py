@@ -1,12 +1,13 @@
 """Training progress: a rich progress bar with the loss terms and samples/s, and a PNG of
 the loss and validation curves from the JSONL log."""
+
 from __future__ import annotations
 
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 
 def format_eta(seconds: float | None) -> str:
@@ -25,8 +26,9 @@ class TrainProgress:
     since this process started (validation and checkpoints included after the first
     epoch)."""
 
-    def __init__(self, enabled: bool, epochs: int, steps_per_epoch: int,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+    def __init__(
+        self, enabled: bool, epochs: int, steps_per_epoch: int, clock: Callable[[], float] = time.perf_counter
+    ) -> None:
         self.enabled, self.epochs, self.steps = enabled, epochs, steps_per_epoch
         self._clock = clock
         self._progress = None
@@ -37,14 +39,24 @@ class TrainProgress:
 
     def __enter__(self):
         if self.enabled:
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                       TimeElapsedColumn, TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
-            self._progress = Progress(TextColumn("{task.description}"), BarColumn(),
-                                      MofNCompleteColumn(), TimeElapsedColumn(),
-                                      TimeRemainingColumn(),
-                                      TextColumn("run eta {task.fields[run_eta]}"),
-                                      TextColumn("{task.fields[info]}"))
+            self._progress = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                TextColumn("run eta {task.fields[run_eta]}"),
+                TextColumn("{task.fields[info]}"),
+            )
             self._progress.__enter__()
         return self
 
@@ -69,9 +81,13 @@ class TrainProgress:
             return
         if self._task is not None:
             self._progress.remove_task(self._task)
-        self._task = self._progress.add_task(f"epoch {epoch + 1}/{self.epochs}",
-                                             total=self.steps, completed=done, info="",
-                                             run_eta=format_eta(self.run_remaining))
+        self._task = self._progress.add_task(
+            f"epoch {epoch + 1}/{self.epochs}",
+            total=self.steps,
+            completed=done,
+            info="",
+            run_eta=format_eta(self.run_remaining),
+        )
 
     def advance(self, record: dict, rate: float) -> None:
         self._pos += 1
@@ -79,8 +95,9 @@ class TrainProgress:
             return
         keys = ("total", "mid", "cen", "geo", "off", "desc_static", "desc_dynamic")
         info = " ".join(f"{k}={record[k]:.3g}" for k in keys if k in record)
-        self._progress.update(self._task, advance=1, info=f"{info} {rate:.1f} samples/s",
-                              run_eta=format_eta(self.run_remaining))
+        self._progress.update(
+            self._task, advance=1, info=f"{info} {rate:.1f} samples/s", run_eta=format_eta(self.run_remaining)
+        )
 
 
 def plot_curves(log: str | Path, out: str | Path) -> Path | None:

@@ -1,17 +1,17 @@
 """One training step's losses as a module, so DistributedDataParallel sees every parameter
 use (the dense maps and the line pooling) inside one ``forward``."""
+
 from __future__ import annotations
 
 import numpy as np
 import torch
 from torch import nn
 
-from elsd_core.inference.decode import decode
 from elsd_core.geometry.lines import rescale_segments
-from elsd_core.train.losses import (consistency_loss, descriptor_loss, detector_loss,
-                                    distill_loss, total_loss)
+from elsd_core.inference.decode import decode
 from elsd_core.train.config import TrainConfig
 from elsd_core.train.dynamic import dynamic_matches, label_dynamic
+from elsd_core.train.losses import consistency_loss, descriptor_loss, detector_loss, distill_loss, total_loss
 
 
 class TrainStep(nn.Module):
@@ -38,8 +38,7 @@ class TrainStep(nn.Module):
             images = images.contiguous(memory_format=torch.channels_last)
         targets = batch["targets0"]
         if pairs:
-            targets = {k: torch.cat([batch["targets0"][k], batch["targets1"][k]])
-                       for k in targets}
+            targets = {k: torch.cat([batch["targets0"][k], batch["targets1"][k]]) for k in targets}
         targets = {k: v.to(self.device) for k, v in targets.items()}
         maps = self.model(images, descriptors=use_desc)
         both = pairs and cfg.loss.detector_views == 2
@@ -50,8 +49,9 @@ class TrainStep(nn.Module):
         if pairs and cfg.loss.w_consistency > 0:
             b, _, h, w = batch["image0"].shape
             logits = maps["mid_logits"]
-            cons = consistency_loss(logits[:b], logits[b:], batch["H"].to(self.device), (w, h),
-                                    cfg.loss.consistency_floor)
+            cons = consistency_loss(
+                logits[:b], logits[b:], batch["H"].to(self.device), (w, h), cfg.loss.consistency_floor
+            )
             det_total["total"] = det_total["total"] + cfg.loss.w_consistency * cons
             out["consistency"] = cons.detach()
         if self.teacher is not None and cfg.loss.w_distill > 0:
@@ -70,8 +70,7 @@ class TrainStep(nn.Module):
             out["total"] = total_loss(det_total, None, desc, cfg.loss)
         return out
 
-    def _detector_losses(self, maps: dict, targets: dict, batch: dict, pairs: bool,
-                         both: bool) -> dict:
+    def _detector_losses(self, maps: dict, targets: dict, batch: dict, pairs: bool, both: bool) -> dict:
         """``detector_loss`` over the labelled items (of pairs: both views, or with
         ``both`` False the first only); zeros when the batch has none."""
         b = len(batch["image0"])
@@ -83,8 +82,9 @@ class TrainStep(nn.Module):
             idx = torch.cat([idx, idx + b])
         if len(idx) == 0:  # the same terms, all zero
             return {k: v * 0 for k, v in detector_loss(maps, targets, self.cfg.loss).items()}
-        return detector_loss({k: v[idx] for k, v in maps.items()},
-                             {k: v[idx] for k, v in targets.items()}, self.cfg.loss)
+        return detector_loss(
+            {k: v[idx] for k, v in maps.items()}, {k: v[idx] for k, v in targets.items()}, self.cfg.loss
+        )
 
     def _descriptor_losses(self, batch: dict, maps: dict, epoch: int) -> dict:
         """Static (GT) and dynamic (predicted, close to GT) triplet losses, batch mean."""
@@ -93,14 +93,14 @@ class TrainStep(nn.Module):
         b = len(batch["lines0"])
 
         def to_head(lines: torch.Tensor) -> torch.Tensor:
-            return torch.from_numpy(rescale_segments(lines.numpy().astype(np.float32), (s, s),
-                                                     (head, head))).to(self.device)
+            return torch.from_numpy(rescale_segments(lines.numpy().astype(np.float32), (s, s), (head, head))).to(
+                self.device
+            )
 
         gt = [to_head(l) for l in batch["lines0"]] + [to_head(l) for l in batch["lines1"]]
         static = self.model.describe(maps["desc_map"], gt)
         with torch.no_grad():
-            dec = decode({k: v.detach() for k, v in maps.items()}, cfg.model.decode,
-                         cfg.model.length_norm)
+            dec = decode({k: v.detach() for k, v in maps.items()}, cfg.model.decode, cfg.model.length_norm)
         dyn_lines, dyn_gt = [], []
         for i in range(2 * b):
             pred = dec["lines"][i][dec["valid"][i]]
@@ -112,22 +112,26 @@ class TrainStep(nn.Module):
         for i in range(b):
             m = batch["matches"][i].to(self.device)
             dm = dynamic_matches(dyn_gt[i], dyn_gt[b + i], m)
-            losses.append(descriptor_loss((static[i], static[b + i], m),
-                                          (dynamic[i], dynamic[b + i], dm),
-                                          epoch, cfg.optim.epochs, cfg.loss))
+            losses.append(
+                descriptor_loss(
+                    (static[i], static[b + i], m), (dynamic[i], dynamic[b + i], dm), epoch, cfg.optim.epochs, cfg.loss
+                )
+            )
         return {k: torch.stack([l[k] for l in losses]).mean() for k in losses[0]}
 
 
-def _teacher(cfg: TrainConfig, device: torch.device) -> "_Frozen":
+def _teacher(cfg: TrainConfig, device: torch.device) -> _Frozen:
     """The frozen teacher network of ``cfg.distill_from``, in eval mode, not a submodule
     (its weights are neither trained nor saved)."""
     from elsd_core.model.checkpoint import load_model, resolve_model
 
     net, teacher_cfg, _ = load_model(resolve_model(cfg.distill_from), device)
     if teacher_cfg.angle_encoding != cfg.model.angle_encoding:
-        raise ValueError(f"distill_from {cfg.distill_from}: its angle encoding "
-                         f"({teacher_cfg.angle_encoding}) differs from this run's "
-                         f"({cfg.model.angle_encoding})")
+        raise ValueError(
+            f"distill_from {cfg.distill_from}: its angle encoding "
+            f"({teacher_cfg.angle_encoding}) differs from this run's "
+            f"({cfg.model.angle_encoding})"
+        )
     net = net.float().eval().requires_grad_(False)
     if cfg.channels_last:
         net = net.to(memory_format=torch.channels_last)

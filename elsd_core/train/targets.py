@@ -3,6 +3,7 @@
 All maps are for one image, numpy float32, in head-map coordinates (pixel centres at
 integers). ``batch_targets`` stacks them into torch tensors for a batch.
 """
+
 from __future__ import annotations
 
 import math
@@ -12,8 +13,9 @@ import numpy as np
 from elsd_core.geometry.lines import clip_segments, rescale_segments, segments_to_cal
 
 
-def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 1.0,
-                 reg_radius: int = 0, line_angles: bool = False) -> dict:
+def make_targets(
+    lines: np.ndarray, size: int | tuple[int, int], sigma: float = 1.0, reg_radius: int = 0, line_angles: bool = False
+) -> dict:
     """Training targets of one image.
 
     Args:
@@ -47,8 +49,16 @@ def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 
     offset = np.zeros((2, h, w), np.float32)
     mask = np.zeros((h, w), bool)
     line_mask = np.zeros((h, w), bool)
-    out = dict(mid=mid, cen=cen, angle=angle, length=length, offset=offset, mask=mask,
-               line_mask=line_mask, num_lines=len(lines))
+    out = dict(
+        mid=mid,
+        cen=cen,
+        angle=angle,
+        length=length,
+        offset=offset,
+        mask=mask,
+        line_mask=line_mask,
+        num_lines=len(lines),
+    )
     if len(lines) == 0:
         return out
 
@@ -64,8 +74,12 @@ def make_targets(lines: np.ndarray, size: int | tuple[int, int], sigma: float = 
     a, rho = angles[order] / math.pi, lengths[order] / max(w, h)
     if line_angles:
         _draw_line_angles(angle, line_mask, lines[order].astype(np.float64), a)
-    shifts = [(dx, dy) for dy in range(-reg_radius, reg_radius + 1)
-              for dx in range(-reg_radius, reg_radius + 1) if (dx, dy) != (0, 0)]
+    shifts = [
+        (dx, dy)
+        for dy in range(-reg_radius, reg_radius + 1)
+        for dx in range(-reg_radius, reg_radius + 1)
+        if (dx, dy) != (0, 0)
+    ]
     for dx, dy in shifts + [(0, 0)]:
         px, py = ix + dx, iy + dy
         ok = (px >= 0) & (px < w) & (py >= 0) & (py < h)
@@ -100,8 +114,7 @@ def _draw_midpoints(mid: np.ndarray, centers: np.ndarray, sigma: float):
     g = np.minimum(g / g.max(1, keepdims=True), 1 - 1e-3)
     rows = np.arange(len(centers))
     g[rows, best] = 1.0
-    np.maximum.at(mid, (cand_y[inside].astype(np.int64), cand_x[inside].astype(np.int64)),
-                  g[inside].astype(np.float32))
+    np.maximum.at(mid, (cand_y[inside].astype(np.int64), cand_x[inside].astype(np.int64)), g[inside].astype(np.float32))
     return cand_x[rows, best].astype(np.int64), cand_y[rows, best].astype(np.int64)
 
 
@@ -127,8 +140,7 @@ def _draw_centerness(cen: np.ndarray, lines: np.ndarray) -> None:
     np.maximum.at(cen, (iy, ix), value.astype(np.float32))
 
 
-def _draw_line_angles(angle: np.ndarray, line_mask: np.ndarray, lines: np.ndarray,
-                      values: np.ndarray) -> None:
+def _draw_line_angles(angle: np.ndarray, line_mask: np.ndarray, lines: np.ndarray, values: np.ndarray) -> None:
     """Write ``values[i]`` (theta / pi) on every pixel segment i crosses; later lines win
     (fancy assignment with repeated indices keeps the last write)."""
     line_idx, _, ix, iy = _line_pixels(lines, angle.shape)
@@ -136,12 +148,16 @@ def _draw_line_angles(angle: np.ndarray, line_mask: np.ndarray, lines: np.ndarra
     line_mask[iy, ix] = True
 
 
-def targets_for_image(lines: np.ndarray, image_size: tuple[int, int], head_size: int,
-                      sigma: float = 1.0, reg_radius: int = 0,
-                      line_angles: bool = False) -> dict:
+def targets_for_image(
+    lines: np.ndarray,
+    image_size: tuple[int, int],
+    head_size: int,
+    sigma: float = 1.0,
+    reg_radius: int = 0,
+    line_angles: bool = False,
+) -> dict:
     """``make_targets`` for GT given in image pixels of an image of size (w, h)."""
-    head = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), image_size,
-                            (head_size, head_size))
+    head = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), image_size, (head_size, head_size))
     return make_targets(head, head_size, sigma, reg_radius, line_angles)
 
 

@@ -1,4 +1,5 @@
 """Fixtures for the CLI tests: tiny generated images and the fast random model."""
+
 from __future__ import annotations
 
 import sys
@@ -7,10 +8,22 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
-from image_factory import write_scene  # noqa: E402
+from image_factory import write_scene
 
-FAST = ["--model", "random:tiny", "--input-size", "64", "--device", "cpu",
-        "--threshold", "0", "--max-lines", "12", "--workers", "1"]
+FAST = [
+    "--model",
+    "random:tiny",
+    "--input-size",
+    "64",
+    "--device",
+    "cpu",
+    "--threshold",
+    "0",
+    "--max-lines",
+    "12",
+    "--workers",
+    "1",
+]
 
 
 @pytest.fixture
@@ -21,8 +34,11 @@ def fast_args():
 @pytest.fixture
 def lines_args():
     """FAST without the detection options (--threshold, --max-lines): for describe --lines."""
-    return [a for i, a in enumerate(FAST)
-            if a not in ("--threshold", "--max-lines") and FAST[i - 1] not in ("--threshold", "--max-lines")]
+    return [
+        a
+        for i, a in enumerate(FAST)
+        if a not in ("--threshold", "--max-lines") and FAST[i - 1] not in ("--threshold", "--max-lines")
+    ]
 
 
 @pytest.fixture

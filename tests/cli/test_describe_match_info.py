@@ -75,8 +75,9 @@ def test_describe_lines_of_another_image_size(runner, folder, tmp_path, lines_ar
     with h5py.File(given, "w") as f:
         f["a.png/lines"] = np.ones((1, 2, 2))
         f["a.png"].attrs["image_size"] = (640, 480)  # made on another copy of the image
-    r = runner.invoke(app, ["describe", str(folder / "a.png"), "--lines", str(given),
-                            "-o", str(tmp_path / "d.h5"), *lines_args])
+    r = runner.invoke(
+        app, ["describe", str(folder / "a.png"), "--lines", str(given), "-o", str(tmp_path / "d.h5"), *lines_args]
+    )
     assert r.exit_code == 1 and "(640, 480)" in r.stderr and "(64, 48)" in r.stderr
 
 
@@ -110,8 +111,9 @@ def test_match_file_settings_describe_every_pair(runner, feats, tmp_path):
     out = tmp_path / "matches.h5"
 
     def run(pairs, *extra):
-        return runner.invoke(app, ["match", "--pairs", str(tmp_path / pairs), "--features", str(feats),
-                                   "-o", str(out), *extra])
+        return runner.invoke(
+            app, ["match", "--pairs", str(tmp_path / pairs), "--features", str(feats), "-o", str(out), *extra]
+        )
 
     assert run("p1.txt").exit_code == 0
     with h5py.File(out, "r") as f:
@@ -156,8 +158,9 @@ def test_match_two_images_settings_and_overlay(runner, folder, tmp_path, fast_ar
     assert runner.invoke(app, two).exit_code == 0
     r = runner.invoke(app, [*two, "--no-cross-check"])
     assert r.exit_code == 2 and "cross_check True -> False" in r.stderr and "decode" not in r.stderr
-    r = runner.invoke(app, [*two, "--no-cross-check", "--overwrite", "--overlay", str(tmp_path / "o.png"),
-                            "--max-draw", "3"])
+    r = runner.invoke(
+        app, [*two, "--no-cross-check", "--overwrite", "--overlay", str(tmp_path / "o.png"), "--max-draw", "3"]
+    )
     assert r.exit_code == 0, r.output
     with h5py.File(out, "r") as f:
         from elsd_core.io.h5 import read_file_attrs
@@ -190,8 +193,9 @@ def test_match_pairs_names_with_spaces(runner, tmp_path, fast_args):
     feats = tmp_path / "f.h5"
     assert runner.invoke(app, ["describe", str(tmp_path / "in"), "-o", str(feats), *fast_args]).exit_code == 0
     (tmp_path / "p.txt").write_text("my photo.png other one.png\n")
-    r = runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats),
-                            "-o", str(tmp_path / "m.h5")])
+    r = runner.invoke(
+        app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats), "-o", str(tmp_path / "m.h5")]
+    )
     assert r.exit_code == 0, r.output
 
 
@@ -201,8 +205,10 @@ def test_match_two_images(runner, folder, tmp_path, fast_args):
     fast_args = fast_args[:-2]  # no --workers here
 
     out, ov = tmp_path / "m.h5", tmp_path / "m.png"
-    r = runner.invoke(app, ["match", str(folder / "a.png"), str(folder / "sub/b.jpg"), "-o", str(out),
-                            "--overlay", str(ov), *fast_args])
+    r = runner.invoke(
+        app,
+        ["match", str(folder / "a.png"), str(folder / "sub/b.jpg"), "-o", str(out), "--overlay", str(ov), *fast_args],
+    )
     assert r.exit_code == 0, r.output
     assert "12 lines" in r.stdout and "matches" in r.stdout
     with h5py.File(out, "r") as f:
@@ -212,8 +218,9 @@ def test_match_two_images(runner, folder, tmp_path, fast_args):
     assert img.shape == (60, 64 + 10 + 80, 3)
     # Matching an image with itself: every match is perfect (an untrained network may
     # give several lines the same descriptor, so not necessarily to itself).
-    r = runner.invoke(app, ["match", str(folder / "a.png"), str(folder / "a.png"), "-o", str(tmp_path / "self.h5"),
-                            *fast_args])
+    r = runner.invoke(
+        app, ["match", str(folder / "a.png"), str(folder / "a.png"), "-o", str(tmp_path / "self.h5"), *fast_args]
+    )
     assert r.exit_code == 0, r.output
     with h5py.File(tmp_path / "self.h5", "r") as f:
         m = f[list_pairs(f)[0]]["matches0"][()]
@@ -252,14 +259,14 @@ def test_match_pairs_that_would_share_a_group(runner, tmp_path, fast_args):
     for name, seed in (("a.png", 0), ("sub/b.jpg", 1), ("sub-b.jpg", 2)):
         write_scene(tmp_path / "in" / name, 48, 36, seed=seed)
     feats = tmp_path / "f.h5"
-    assert runner.invoke(app, ["describe", str(tmp_path / "in"), "-r", "-o", str(feats),
-                               *fast_args]).exit_code == 0
+    assert runner.invoke(app, ["describe", str(tmp_path / "in"), "-r", "-o", str(feats), *fast_args]).exit_code == 0
     out = tmp_path / "m.h5"
 
     def run(text):
         (tmp_path / "p.txt").write_text(text)
-        return runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features",
-                                   str(feats), "-o", str(out)])
+        return runner.invoke(
+            app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats), "-o", str(out)]
+        )
 
     r = run("a.png sub/b.jpg\na.png sub-b.jpg\n")
     assert r.exit_code == 2 and "would share the group 'a.png/sub-b.jpg'" in r.stderr
@@ -309,8 +316,7 @@ def test_detect_and_describe_refuse_a_matches_file(runner, feats, folder, tmp_pa
     relabel it and overwrite the pair groups (a.png/sub-b.jpg lies in a.png)."""
     (tmp_path / "p.txt").write_text("a.png sub/b.jpg\n")
     out = tmp_path / "matches.h5"
-    r = runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats),
-                            "-o", str(out)])
+    r = runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats), "-o", str(out)])
     assert r.exit_code == 0, r.output
     before = out.read_bytes()
     for command in ("detect", "describe"):
@@ -339,8 +345,15 @@ def test_info_shows_what_pairs_and_tracks_files_record(runner, feats, tmp_path):
     pairs = tmp_path / "matches.h5"
     runner.invoke(app, ["match", "--pairs", str(tmp_path / "p.txt"), "--features", str(feats), "-o", str(pairs)])
     tracks = tmp_path / "tracks.h5"
-    write_tracks(tracks, "clip.mp4", ["clip.mp4/000000", "clip.mp4/000001"], [np.arange(2), np.arange(2)],
-                 [(np.array([0, 1]), np.ones(2))], created_by="elsd match --track", features="f.h5")
+    write_tracks(
+        tracks,
+        "clip.mp4",
+        ["clip.mp4/000000", "clip.mp4/000001"],
+        [np.arange(2), np.arange(2)],
+        [(np.array([0, 1]), np.ones(2))],
+        created_by="elsd match --track",
+        features="f.h5",
+    )
     for path, model in ((pairs, "random:tiny"), (tracks, None)):
         r = runner.invoke(app, ["info", str(path)])
         assert r.exit_code == 0, r.output
@@ -369,10 +382,15 @@ def test_describe_lines_refuses_the_detection_options(runner, folder, tmp_path, 
     with h5py.File(given, "w") as f:
         f["a.png/lines"] = np.array([[[1, 2], [40, 30]]], np.float32)
     out = tmp_path / "desc.h5"
-    for extra in (["--threshold", "0.5"], ["--max-lines", "10"], ["--no-refine"],
-                  ["--threshold", "0.5", "--max-lines", "10"]):
-        r = runner.invoke(app, ["describe", str(folder / "a.png"), "--lines", str(given), "-o", str(out),
-                                *lines_args, *extra])
+    for extra in (
+        ["--threshold", "0.5"],
+        ["--max-lines", "10"],
+        ["--no-refine"],
+        ["--threshold", "0.5", "--max-lines", "10"],
+    ):
+        r = runner.invoke(
+            app, ["describe", str(folder / "a.png"), "--lines", str(given), "-o", str(out), *lines_args, *extra]
+        )
         assert r.exit_code == 2, r.output
         lines = [ln for ln in r.output.splitlines() if ln.strip()]
         assert len(lines) == 1 and "--lines" in lines[0] and extra[0] in lines[0], r.output
@@ -423,8 +441,9 @@ def test_match_two_images_warns_when_few_matches_agree(runner, folder, tmp_path,
 def test_info_images_columns_are_aligned(runner, feats):
     r = runner.invoke(app, ["info", str(feats), "--images"])
     assert r.exit_code == 0, r.output
-    rows = [ln.rstrip() for ln in r.stdout.splitlines()
-            if ln.rstrip().endswith(" 12") and (".png" in ln or ".jpg" in ln)]
+    rows = [
+        ln.rstrip() for ln in r.stdout.splitlines() if ln.rstrip().endswith(" 12") and (".png" in ln or ".jpg" in ln)
+    ]
     assert len(rows) == 3 and "\t" not in r.stdout
     assert len({len(ln) for ln in rows}) == 1, rows  # the counts end in one column
     assert any(ln.split()[:2] == ["image", "lines"] for ln in r.stdout.splitlines())

@@ -97,9 +97,17 @@ def make_bad_folder(d):
     cv2.imwrite(str(d / "tiny.png"), np.zeros((1, 1, 3), np.uint8))
     (d / "ünïcödé name with spaces.jpg").write_bytes(jpg)
     (d / "[brackets].png").write_bytes(cv2.imencode(".png", bgr)[1].tobytes())
-    return {"truncated.jpg": "bad", "zero.png": "bad", "text.png": "bad", "tiny.png": "bad",
-            "deep16.png": "ok", "rgba.png": "ok", "gray.png": "ok",
-            "ünïcödé name with spaces.jpg": "ok", "[brackets].png": "ok"}
+    return {
+        "truncated.jpg": "bad",
+        "zero.png": "bad",
+        "text.png": "bad",
+        "tiny.png": "bad",
+        "deep16.png": "ok",
+        "rgba.png": "ok",
+        "gray.png": "ok",
+        "ünïcödé name with spaces.jpg": "ok",
+        "[brackets].png": "ok",
+    }
 
 
 def test_bad_inputs_are_skipped(runner, tmp_path, fast_args):
@@ -131,8 +139,17 @@ def test_same_name_in_two_subfolders(runner, tmp_path, fast_args):
         assert image_keys(f) == ["x/img.png", "y/img.png"]
         assert read_features(f, "y/img.png")["image_size"] == (30, 40)
     # Given as two files they would collide: a usage error, nothing written.
-    r = run(runner, ["detect", str(tmp_path / "in/x/img.png"), str(tmp_path / "in/y/img.png"),
-                     "-o", str(tmp_path / "o2.h5"), *fast_args])
+    r = run(
+        runner,
+        [
+            "detect",
+            str(tmp_path / "in/x/img.png"),
+            str(tmp_path / "in/y/img.png"),
+            "-o",
+            str(tmp_path / "o2.h5"),
+            *fast_args,
+        ],
+    )
     assert r.exit_code == 2 and "common parent" in r.stderr and not (tmp_path / "o2.h5").exists()
 
 
@@ -143,8 +160,10 @@ def test_huge_image(runner, tmp_path, fast_args):
     cv2.imwrite(str(tmp_path / "huge.jpg"), big)
     del big
     out = tmp_path / "o.h5"
-    r = run(runner, ["detect", str(tmp_path / "huge.jpg"), "-o", str(out),
-                     "--overlay-dir", str(tmp_path / "ov"), *fast_args])
+    r = run(
+        runner,
+        ["detect", str(tmp_path / "huge.jpg"), "-o", str(out), "--overlay-dir", str(tmp_path / "ov"), *fast_args],
+    )
     assert r.exit_code == 0, r.output
     with h5py.File(out, "r") as f:
         feat = read_features(f, "huge.jpg")
@@ -191,8 +210,7 @@ def test_read_only_folder(runner, folder, tmp_path, fast_args):
     assert r.exit_code == 2 and "Traceback" not in r.output
     assert "cannot create" in r.stderr and "not a folder" in r.stderr
     ok = tmp_path / "ok.h5"
-    r = run(runner, ["detect", str(folder), "-o", str(ok), "--overlay-dir",
-                     str(blocker / "overlays"), *fast_args])
+    r = run(runner, ["detect", str(folder), "-o", str(ok), "--overlay-dir", str(blocker / "overlays"), *fast_args])
     assert r.exit_code == 2 and "cannot write overlays" in r.stderr and "not a folder" in r.stderr
     assert blocker.read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["imgs", "ro"]
     ro = tmp_path / "ro_dir"
@@ -235,8 +253,7 @@ def test_overwrite_starts_a_new_file(runner, folder, tmp_path, fast_args):
     out = tmp_path / "y.h5"
     args = ["detect", str(folder), "-r", "-o", str(out), *fast_args]
     assert run(runner, [*args, "--threshold", "0.15"]).exit_code == 0
-    r = run(runner, ["detect", str(folder / "a.png"), "-o", str(out), *fast_args,
-                     "--threshold", "0.3", "--overwrite"])
+    r = run(runner, ["detect", str(folder / "a.png"), "-o", str(out), *fast_args, "--threshold", "0.3", "--overwrite"])
     assert r.exit_code == 0, r.output
     assert "1 images processed, 0 already in the file" in r.stdout
     with h5py.File(out, "r") as f:
@@ -355,8 +372,7 @@ def test_first_compilation_is_announced(runner, folder, tmp_path, fast_args, mon
     assert r.exit_code == 0 and "compiling" not in r.output
 
 
-def test_a_truncated_output_is_recovered_not_waited_for(runner, folder, tmp_path, fast_args, monkeypatch,
-                                                        caplog):
+def test_a_truncated_output_is_recovered_not_waited_for(runner, folder, tmp_path, fast_args, monkeypatch, caplog):
     """HDF5's message for a file cut short names the superblock ("sblock->base_addr"),
     which was taken for a file lock: 30 s of waiting, exit 2, nothing recovered. It is
     kept as .damaged and the run starts a new file (docs/conventions.md)."""

@@ -1,4 +1,5 @@
 """Help text details and the one-line messages of `elsd detect` (issue #17, small ones)."""
+
 from __future__ import annotations
 
 import sys
@@ -8,12 +9,24 @@ import cv2
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
-from image_factory import scene, write_scene  # noqa: E402
+from image_factory import scene, write_scene
 
-from elsd_cli.app import app  # noqa: E402
+from elsd_cli.app import app
 
-COMMANDS = [[], ["detect"], ["describe"], ["match"], ["info"], ["train"], ["eval"],
-            ["export"], ["pseudo-label"], ["synth"], ["synth", "wireframe"], ["synth", "scannet"]]
+COMMANDS = [
+    [],
+    ["detect"],
+    ["describe"],
+    ["match"],
+    ["info"],
+    ["train"],
+    ["eval"],
+    ["export"],
+    ["pseudo-label"],
+    ["synth"],
+    ["synth", "wireframe"],
+    ["synth", "scannet"],
+]
 
 
 def _help(runner, args):
@@ -57,7 +70,7 @@ def test_corrupt_png_gives_only_the_one_line_message(tmp_path, capfd):
     fd 2 directly); the CLI's one-line skip message stays."""
     from typer.testing import CliRunner
 
-    ok, png = cv2.imencode(".png", scene(64, 48))
+    _ok, png = cv2.imencode(".png", scene(64, 48))
     png = png.tobytes()
     d = tmp_path / "imgs"
     d.mkdir()
@@ -67,9 +80,23 @@ def test_corrupt_png_gives_only_the_one_line_message(tmp_path, capfd):
     write_scene(d / "good.png", 64, 48)
     before = cv2.utils.logging.getLogLevel()
     runner = CliRunner()
-    r = runner.invoke(app, ["detect", str(d), "-o", str(tmp_path / "o.h5"), "--model",
-                            "random:tiny", "--input-size", "64", "--device", "cpu",
-                            "--workers", "2"])
+    r = runner.invoke(
+        app,
+        [
+            "detect",
+            str(d),
+            "-o",
+            str(tmp_path / "o.h5"),
+            "--model",
+            "random:tiny",
+            "--input-size",
+            "64",
+            "--device",
+            "cpu",
+            "--workers",
+            "2",
+        ],
+    )
     captured = capfd.readouterr()
     assert r.exit_code == 1, r.output
     skips = [line for line in r.output.splitlines() if line.startswith("skipped")]
@@ -106,8 +133,9 @@ def test_device_and_input_size_errors_say_what_is_wrong_with_the_option(runner, 
     if not torch.cuda.is_available():
         line = _one_line(runner.invoke(app, [*base, *fast_args, "--device", "cuda"]))
         assert line.startswith("error: --device: 'cuda' was asked for but no CUDA device")
-    line = _one_line(runner.invoke(app, ["train", "synthetic-tiny", "--device", "gpu",
-                                         "--run-dir", str(tmp_path / "run")]))
+    line = _one_line(
+        runner.invoke(app, ["train", "synthetic-tiny", "--device", "gpu", "--run-dir", str(tmp_path / "run")])
+    )
     assert "--device: unknown device 'gpu'" in line and not (tmp_path / "run").exists()
 
 
@@ -126,15 +154,21 @@ def test_core_messages_name_parameters_the_cli_says_flags():
 
     from elsd_cli.commands._common import flag_message
 
-    assert flag_message("'o.h5' holds 3 images made with other settings (x); use overwrite=True to "
-                        "start a new file (drops them), or another output file") == (
+    assert flag_message(
+        "'o.h5' holds 3 images made with other settings (x); use overwrite=True to "
+        "start a new file (drops them), or another output file"
+    ) == (
         "'o.h5' holds 3 images made with other settings (x); use --overwrite to start a new file "
-        "(drops them), or another output file")
-    assert flag_message("the output file must differ from the lines_from file") == \
-        "the output file must differ from the --lines file"
-    assert flag_message("m.onnx was exported for input size 512 only; export with dynamic=True to use "
-                        "input_size=640") == \
-        "m.onnx was exported for input size 512 only; export with --dynamic to use --input-size 640"
+        "(drops them), or another output file"
+    )
+    assert (
+        flag_message("the output file must differ from the lines_from file")
+        == "the output file must differ from the --lines file"
+    )
+    assert (
+        flag_message("m.onnx was exported for input size 512 only; export with dynamic=True to use input_size=640")
+        == "m.onnx was exported for input size 512 only; export with --dynamic to use --input-size 640"
+    )
     assert flag_message("the Ray engine needs Ray: pip install 'elsd[ray]'").startswith("--engine ray needs")
     root = Path(__file__).resolve().parents[2] / "elsd_core"
     quoted = []

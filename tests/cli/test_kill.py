@@ -1,4 +1,5 @@
 """A run killed with SIGKILL keeps every finished image; running it again completes it."""
+
 import os
 import signal
 import subprocess
@@ -30,9 +31,29 @@ def test_sigkill_then_resume(tmp_path, kill_after):
     for i in range(N):
         write_scene(d / f"img_{i:03d}.png", 96, 72, seed=i)
     out = tmp_path / "out.h5"
-    cmd = [sys.executable, "-m", "elsd_cli", "detect", str(d), "-o", str(out), "--batch-size", "1",
-           "--model", "random:tiny", "--input-size", "128", "--device", "cpu", "--threshold", "0",
-           "--max-lines", "20", "--workers", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "elsd_cli",
+        "detect",
+        str(d),
+        "-o",
+        str(out),
+        "--batch-size",
+        "1",
+        "--model",
+        "random:tiny",
+        "--input-size",
+        "128",
+        "--device",
+        "cpu",
+        "--threshold",
+        "0",
+        "--max-lines",
+        "20",
+        "--workers",
+        "1",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120

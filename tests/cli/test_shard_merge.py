@@ -1,6 +1,7 @@
 """`elsd detect --shard K/N` + `elsd merge`: the parts merged are the unsharded file (same
 `elsd info`); bad --shard, conflicts and other settings are one-line errors (exit 2); Ray
 options are checked (and --engine ray without Ray says what to install)."""
+
 import shutil
 import sys
 
@@ -55,9 +56,11 @@ def test_merge_refusals_are_one_line(runner, folder, tmp_path, fast_args):
     with h5py.File(b, "a") as f:
         f["a.png"]["scores"][0] += 0.5
     out = tmp_path / "out.h5"
-    for parts, words in (([a, b], ["'a.png' differs between", "a.h5", "b.h5"]),
-                         ([a, c], ["other settings", "decode.max_lines 12 -> 5"]),
-                         ([a, tmp_path / "missing.h5"], ["no such file", "missing.h5"])):
+    for parts, words in (
+        ([a, b], ["'a.png' differs between", "a.h5", "b.h5"]),
+        ([a, c], ["other settings", "decode.max_lines 12 -> 5"]),
+        ([a, tmp_path / "missing.h5"], ["no such file", "missing.h5"]),
+    ):
         r = run(runner, ["merge", str(out), *map(str, parts)])
         assert r.exit_code == 2, r.output
         assert r.stderr.count("\n") == 1 and r.stderr.startswith("error:"), r.stderr

@@ -1,4 +1,5 @@
 """What a start of `elsd` imports: help, version and a command's help load no model code."""
+
 import subprocess
 import sys
 
@@ -6,10 +7,12 @@ import pytest
 
 HEAVY = ("torch", "cv2", "h5py", "numba", "ray", "numpy", "onnxruntime")
 
-_RUN = ("import sys\nsys.argv = ['elsd'] + sys.argv[1:]\n"
-        "from elsd_cli.app import main\n"
-        "try:\n    main()\nexcept SystemExit:\n    pass\n"
-        "print('LOADED', ' '.join(m for m in {heavy!r} if m in sys.modules))\n")
+_RUN = (
+    "import sys\nsys.argv = ['elsd'] + sys.argv[1:]\n"
+    "from elsd_cli.app import main\n"
+    "try:\n    main()\nexcept SystemExit:\n    pass\n"
+    "print('LOADED', ' '.join(m for m in {heavy!r} if m in sys.modules))\n"
+)
 
 
 @pytest.mark.parametrize("args", [["--help"], ["--version"], ["detect", "--help"]])

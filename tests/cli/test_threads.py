@@ -1,4 +1,5 @@
 """The CLI's OpenMP defaults for shared machines (elsd_cli/app.py::_thread_defaults)."""
+
 import subprocess
 import sys
 
@@ -27,11 +28,13 @@ def test_cli_waits_passively_unless_the_user_chose(clean_env):
 
 def test_the_setting_reaches_torch_in_a_real_cli_process():
     # The variable must be set before torch (and its OpenMP runtime) is imported.
-    code = ("import os, sys; [os.environ.pop(k, None) for k in ('OMP_WAIT_POLICY', 'GOMP_SPINCOUNT', "
-            "'OMP_NUM_THREADS')]; sys.argv = ['elsd', '--help']\n"
-            "from elsd_cli.app import main\n"
-            "try:\n    main()\nexcept SystemExit:\n    pass\n"
-            "assert 'torch' not in sys.modules, 'torch imported before the CLI ran'\n"
-            "print(os.environ.get('OMP_WAIT_POLICY'))")
+    code = (
+        "import os, sys; [os.environ.pop(k, None) for k in ('OMP_WAIT_POLICY', 'GOMP_SPINCOUNT', "
+        "'OMP_NUM_THREADS')]; sys.argv = ['elsd', '--help']\n"
+        "from elsd_cli.app import main\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "assert 'torch' not in sys.modules, 'torch imported before the CLI ran'\n"
+        "print(os.environ.get('OMP_WAIT_POLICY'))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "PASSIVE"

@@ -1,10 +1,12 @@
 """Video input end to end (detect per frame, --every, resume, overlays) and line tracks
 (hand-built features with known tracks, gating, and a synthetic moving camera)."""
+
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 import pytest
-
 from image_factory import scene
 
 W, H = 128, 96
@@ -55,8 +57,20 @@ def test_video_detect_every_resume_overlays(tmp_path, runner, fast_args):
     assert (feats["lines"] >= -0.5).all() and (feats["lines"][..., 0] <= W - 0.5).all()
 
     ov = tmp_path / "ov" / "lines.mp4"
-    r = runner.invoke(app, ["detect", str(clip), "-o", str(out), *fast_args,
-                            "--overlay-video", str(ov), "--overlay-dir", str(tmp_path / "png")])
+    r = runner.invoke(
+        app,
+        [
+            "detect",
+            str(clip),
+            "-o",
+            str(out),
+            *fast_args,
+            "--overlay-video",
+            str(ov),
+            "--overlay-dir",
+            str(tmp_path / "png"),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "6 frames processed, 4 already in the file" in r.output
     with open_results(out) as f:
@@ -64,8 +78,7 @@ def test_video_detect_every_resume_overlays(tmp_path, runner, fast_args):
     # The overlay video covers every frame in the file, also those of the first run; so
     # do the PNGs: those of the first run's frames are drawn from their stored lines.
     assert video_info(ov).frames == 10 and video_info(ov).size == (W, H)
-    assert sorted(p.name for p in (tmp_path / "png" / "clip.mp4").iterdir()) == \
-        [f"{i:06d}.png" for i in range(10)]
+    assert sorted(p.name for p in (tmp_path / "png" / "clip.mp4").iterdir()) == [f"{i:06d}.png" for i in range(10)]
     assert "overlays: 10 written (4 of frames already in the file)" in r.output
 
 
@@ -146,8 +159,7 @@ def known_tracks(n_frames: int = 6, seed: int = 0):
         desc = base[ids] + 0.1 * rng.normal(size=(len(ids), 16)).astype(np.float32)
         desc /= np.linalg.norm(desc, axis=1, keepdims=True)
         lines = start[ids] + np.float32(3 * t) * np.array([1, 0.5], np.float32)
-        frames.append({"lines": lines, "scores": np.ones(len(ids), np.float32),
-                       "descriptors": desc})
+        frames.append({"lines": lines, "scores": np.ones(len(ids), np.float32), "descriptors": desc})
         truth.append(np.array(ids))
     return frames, truth
 
@@ -192,6 +204,7 @@ def test_bridge_resumes_a_track_that_missed_frames():
     from elsd_core.runs.tracking import track_lines
 
     frames, truth = tracks_with_a_gap()
+
     def id_of_line2(ids, t):
         return int(ids[t][truth[t] == 2][0])
 
@@ -213,10 +226,8 @@ def test_max_displacement_resolves_repeated_structure():
     a, b = np.eye(4, dtype=np.float32)[:2]
     mix = (a + 0.2 * b) / np.linalg.norm(a + 0.2 * b)
     mix2 = (b + 0.2 * a) / np.linalg.norm(b + 0.2 * a)
-    f0 = {"descriptors": np.stack([a, b]),
-          "lines": np.array([[[10, 10], [10, 40]], [[80, 10], [80, 40]]], np.float32)}
-    f1 = {"descriptors": np.stack([mix2, mix]),
-          "lines": f0["lines"] + np.array([2, 1], np.float32)}
+    f0 = {"descriptors": np.stack([a, b]), "lines": np.array([[[10, 10], [10, 40]], [[80, 10], [80, 40]]], np.float32)}
+    f1 = {"descriptors": np.stack([mix2, mix]), "lines": f0["lines"] + np.array([2, 1], np.float32)}
     m, _ = link_frames(f0, f1)
     assert m.tolist() == [1, 0]  # appearance alone swaps them
     m, s = link_frames(f0, f1, max_displacement=10)
@@ -233,8 +244,7 @@ def test_cli_track_hand_built_features(tmp_path, runner):
     frames, truth = known_tracks()
     feats = tmp_path / "feats.h5"
     rf = ResultsFile(feats)
-    rf.write_images([{"key": f"cam.mp4/{2 * t:06d}", "image_size": (W, H), **fr}
-                     for t, fr in enumerate(frames)])
+    rf.write_images([{"key": f"cam.mp4/{2 * t:06d}", "image_size": (W, H), **fr} for t, fr in enumerate(frames)])
     rf.write_images([{"key": "other.png", "image_size": (W, H), **frames[0]}])
     out = tmp_path / "tracks.h5"
     r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(out)])
@@ -245,16 +255,14 @@ def test_cli_track_hand_built_features(tmp_path, runner):
     assert_tracks_follow(list(tracks.values()), truth)
     keys = list(tracks)
     with open_results(out) as f:  # consecutive pairs, consistent with the ids
-        for k0, k1 in zip(keys[:-1], keys[1:]):
+        for k0, k1 in itertools.pairwise(keys):
             m, _ = read_matches(f, k0, k1)
             ok = m >= 0
             assert (tracks[k1][m[ok]] == tracks[k0][ok]).all()
     # Running again replaces the tracks (no duplicates, same result).
-    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(out),
-                            "--video-key", "cam.mp4"])
+    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(out), "--video-key", "cam.mp4"])
     assert r.exit_code == 0 and list(read_tracks(out, "cam.mp4")) == keys
-    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "--video-key", "x.mp4",
-                            "-o", str(out)])
+    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "--video-key", "x.mp4", "-o", str(out)])
     assert r.exit_code == 2 and "cam.mp4" in r.output
 
 
@@ -265,11 +273,11 @@ def test_cli_track_bridge(tmp_path, runner):
 
     frames, truth = tracks_with_a_gap()
     feats = tmp_path / "feats.h5"
-    ResultsFile(feats).write_images([{"key": f"cam.mp4/{t:06d}", "image_size": (W, H), **fr}
-                                     for t, fr in enumerate(frames)])
+    ResultsFile(feats).write_images(
+        [{"key": f"cam.mp4/{t:06d}", "image_size": (W, H), **fr} for t, fr in enumerate(frames)]
+    )
     out = tmp_path / "tracks.h5"
-    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(out),
-                            "--bridge", "2"])
+    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(out), "--bridge", "2"])
     assert r.exit_code == 0, r.output
     assert "9 tracks" in r.output
     assert_tracks_follow(list(read_tracks(out, "cam.mp4").values()), truth)
@@ -283,9 +291,12 @@ def test_cli_track_without_descriptors_is_usage_error(tmp_path, runner):
 
     frames, _ = known_tracks(2)
     feats = tmp_path / "f.h5"
-    ResultsFile(feats).write_images([{"key": f"v.mp4/{t:06d}", "image_size": (W, H),
-                                      "lines": fr["lines"], "scores": fr["scores"]}
-                                     for t, fr in enumerate(frames)])
+    ResultsFile(feats).write_images(
+        [
+            {"key": f"v.mp4/{t:06d}", "image_size": (W, H), "lines": fr["lines"], "scores": fr["scores"]}
+            for t, fr in enumerate(frames)
+        ]
+    )
     r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(tmp_path / "t.h5")])
     assert r.exit_code == 2 and "--descriptors" in r.output
 
@@ -303,8 +314,7 @@ def test_moving_camera_end_to_end(tmp_path, runner, fast_args):
     r = runner.invoke(app, ["detect", str(clip), "-o", str(feats), "--descriptors", *fast_args])
     assert r.exit_code == 0, r.output
     out = tmp_path / "t.h5"
-    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(out),
-                            "--max-displacement", "8"])
+    r = runner.invoke(app, ["match", "--track", "--features", str(feats), "-o", str(out), "--max-displacement", "8"])
     assert r.exit_code == 0, r.output
     f = read_all_features(feats)
     tracks = read_tracks(out, "pan.mp4")

@@ -1,4 +1,5 @@
 """Tiny generated test images (simple man-made scenes drawn with OpenCV)."""
+
 from __future__ import annotations
 
 from pathlib import Path

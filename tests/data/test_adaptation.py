@@ -1,5 +1,6 @@
 """Homographic adaptation: views are warped and mapped back correctly, and the vote keeps
 the lines the views agree on and drops the ones a single view saw."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -8,8 +9,8 @@ import cv2
 import numpy as np
 
 from elsd_core.data.adaptation import AdaptationConfig, aggregate_views, homographic_adaptation
-from elsd_core.peers.classical import lsd_detector
 from elsd_core.evaluation.metrics.sap import segment_distances
+from elsd_core.peers.classical import lsd_detector
 
 TRUE = np.array([[[40, 40], [160, 40]], [[40, 40], [40, 120]], [[60, 150], [170, 100]]], np.float32)
 
@@ -56,8 +57,13 @@ def test_lines_outside_a_view_do_not_count_against_it():
     left = np.array([[[10, 10], [10, 80]]], np.float32)
     right = np.array([[[150, 20], [150, 180]]], np.float32)
     lines = [np.concatenate([left, right]), left + 0.2]
-    out = aggregate_views(lines, [np.ones(2), np.ones(1)], np.stack([np.eye(3), H]), (200, 200),
-                          AdaptationConfig(tolerance=5.0, min_support=0.9, min_views=1))
+    out = aggregate_views(
+        lines,
+        [np.ones(2), np.ones(1)],
+        np.stack([np.eye(3), H]),
+        (200, 200),
+        AdaptationConfig(tolerance=5.0, min_support=0.9, min_views=1),
+    )
     assert len(out["lines"]) == 2
     assert sorted(out["views"].tolist()) == [1, 2]
 
@@ -65,8 +71,9 @@ def test_lines_outside_a_view_do_not_count_against_it():
 def test_adaptation_of_a_real_detector_recovers_the_drawn_lines():
     img = np.full((200, 200, 3), 30, np.uint8)
     cv2.rectangle(img, (50, 60), (150, 140), (220, 220, 220), -1)
-    edges = np.array([[[50, 60], [150, 60]], [[150, 60], [150, 140]],
-                      [[150, 140], [50, 140]], [[50, 140], [50, 60]]], np.float32)
+    edges = np.array(
+        [[[50, 60], [150, 60]], [[150, 60], [150, 140]], [[150, 140], [50, 140]], [[50, 140], [50, 60]]], np.float32
+    )
     det = LsdDetector()
     cfg = AdaptationConfig(homographies=6, tolerance=6.0, batch_size=4)
     out = homographic_adaptation(det, img, cfg, np.random.default_rng(1))
@@ -81,8 +88,7 @@ def test_adaptation_of_a_real_detector_recovers_the_drawn_lines():
 def test_nothing_detected_gives_empty_arrays():
     class Blind:
         def detect_batch(self, images):
-            return [{"lines": np.zeros((0, 2, 2), np.float32), "scores": np.zeros(0, np.float32)}
-                    for _ in images]
+            return [{"lines": np.zeros((0, 2, 2), np.float32), "scores": np.zeros(0, np.float32)} for _ in images]
 
     black = np.zeros((64, 64, 3), np.uint8)
     out = homographic_adaptation(Blind(), black, AdaptationConfig(homographies=2))
@@ -141,8 +147,7 @@ def test_lsd_agreement_drops_lines_lsd_never_sees(rng):
     Hs = sample_views((160, 120), cfg, np.random.default_rng(3))
     plain = homographic_adaptation(Fixed(), img, cfg, np.random.default_rng(3))
     assert len(plain["lines"]) == 2
-    checked = homographic_adaptation(Fixed(), img, dataclasses.replace(cfg, agree_lsd=0.5),
-                                     np.random.default_rng(3))
+    checked = homographic_adaptation(Fixed(), img, dataclasses.replace(cfg, agree_lsd=0.5), np.random.default_rng(3))
     assert len(checked["lines"]) == 1
     np.testing.assert_allclose(np.sort(checked["lines"][0][:, 0]), [40, 119], atol=1.5)
 

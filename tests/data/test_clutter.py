@@ -6,10 +6,15 @@ from elsd_core.data.clutter import add_clutter, blob_outlines, visible_parts
 def test_visible_parts_cuts_lines_under_the_mask():
     hidden = np.zeros((50, 100), bool)
     hidden[:, 40:60] = True  # a vertical band
-    lines = np.array([[[10, 10], [90, 10]],  # crosses the band: two pieces
-                      [[10, 30], [30, 30]],  # left of it: unchanged
-                      [[45, 5], [55, 45]],  # inside it: gone
-                      [[36, 40], [50, 40]]], np.float32)  # 3.5 visible px: dropped
+    lines = np.array(
+        [
+            [[10, 10], [90, 10]],  # crosses the band: two pieces
+            [[10, 30], [30, 30]],  # left of it: unchanged
+            [[45, 5], [55, 45]],  # inside it: gone
+            [[36, 40], [50, 40]],
+        ],
+        np.float32,
+    )  # 3.5 visible px: dropped
     out = visible_parts(lines, hidden, min_length=4.0)
     assert len(out) == 3
     np.testing.assert_array_equal(out[2], lines[1])

@@ -6,11 +6,18 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from image_factory import scene, write_scene  # noqa: E402
+from image_factory import scene, write_scene
 
 from elsd_core.data.images import (
-    MIN_SIZE, ImageError, ImageItem, InputError, decode_image, iter_images, list_images,
-    load_image, read_header_size,
+    MIN_SIZE,
+    ImageError,
+    ImageItem,
+    InputError,
+    decode_image,
+    iter_images,
+    list_images,
+    load_image,
+    read_header_size,
 )
 
 
@@ -44,7 +51,7 @@ def test_listing_keys(tmp_path):
 def test_listing_errors(tmp_path):
     write_scene(tmp_path / "x" / "same.png", 20, 20)
     write_scene(tmp_path / "y" / "same.png", 20, 20)
-    with pytest.raises(InputError, match="same.png"):
+    with pytest.raises(InputError, match=r"same.png"):
         list_images([tmp_path / "x" / "same.png", tmp_path / "y" / "same.png"])
     with pytest.raises(InputError, match="no such"):
         list_images([tmp_path / "missing"])
@@ -177,7 +184,7 @@ def test_corrupt_png_is_refused_without_decoder_noise(capfd):
     # An ancillary chunk with a bad CRC is skipped by libpng: the image still decodes.
     body = b"tEXtkey\x00value"
     chunk = struct.pack(">I", len(body) - 4) + body + struct.pack(">I", zlib.crc32(body) ^ 1)
-    img, size = decode_image(png[:33] + chunk + png[33:])
+    _img, size = decode_image(png[:33] + chunk + png[33:])
     assert size == (40, 30)
     decode_image(png + b"trailing bytes")  # data after IEND is allowed
     level = _cv2.utils.logging.getLogLevel()
@@ -223,8 +230,12 @@ def _png_header_only(w: int, h: int) -> bytes:
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(b"\0")) + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+        + chunk(b"IDAT", zlib.compress(b"\0"))
+        + chunk(b"IEND", b"")
+    )
 
 
 def test_non_jpeg_above_400_megapixels_is_refused_before_decoding(monkeypatch):

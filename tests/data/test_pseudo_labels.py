@@ -1,5 +1,6 @@
 """`elsd pseudo-label` / write_pseudo_labels: a Wireframe-format folder the training loader
 reads, resumable, with bad images reported and skipped."""
+
 from __future__ import annotations
 
 import json
@@ -9,13 +10,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from image_factory import write_scene  # noqa: E402
-from test_adaptation import LsdDetector  # noqa: E402
+from image_factory import write_scene
+from test_adaptation import LsdDetector
 
-from elsd_core.data.adaptation import AdaptationConfig  # noqa: E402
-from elsd_core.data.images import list_images  # noqa: E402
-from elsd_core.data.wireframe import load_wireframe  # noqa: E402
-from elsd_core.data.pseudo_labels import write_pseudo_labels  # noqa: E402
+from elsd_core.data.adaptation import AdaptationConfig
+from elsd_core.data.images import list_images
+from elsd_core.data.pseudo_labels import write_pseudo_labels
+from elsd_core.data.wireframe import load_wireframe
 
 CFG = AdaptationConfig(homographies=3, tolerance=8.0, min_views=2)
 
@@ -31,8 +32,14 @@ def _folder(tmp_path):
 def test_writes_a_dataset_the_wireframe_loader_reads(tmp_path):
     out = tmp_path / "pl"
     errors = []
-    s = write_pseudo_labels(LsdDetector(), list_images([_folder(tmp_path)], recursive=True), out,
-                            CFG, max_side=128, on_error=lambda k, r: errors.append(k))
+    s = write_pseudo_labels(
+        LsdDetector(),
+        list_images([_folder(tmp_path)], recursive=True),
+        out,
+        CFG,
+        max_side=128,
+        on_error=lambda k, r: errors.append(k),
+    )
     assert (s.labelled, s.skipped) == (2, 0)
     assert [k for k, _ in s.failed] == errors == ["broken.jpg"]
     samples = {x.key: x for x in load_wireframe(out, "train")}
@@ -113,13 +120,27 @@ def test_cli(tmp_path):
 
     photos = _folder(tmp_path)
     runner = CliRunner()
-    args = ["pseudo-label", str(photos), "-r", "-o", str(tmp_path / "pl"), "-m", "random:tiny",
-            "--input-size", "64", "--device", "cpu", "--homographies", "2", "--workers", "0"]
+    args = [
+        "pseudo-label",
+        str(photos),
+        "-r",
+        "-o",
+        str(tmp_path / "pl"),
+        "-m",
+        "random:tiny",
+        "--input-size",
+        "64",
+        "--device",
+        "cpu",
+        "--homographies",
+        "2",
+        "--workers",
+        "0",
+    ]
     r = runner.invoke(app, args)
     assert r.exit_code == 1, r.output  # broken.jpg failed, the others are labelled
     assert "broken.jpg" in r.output and "2 images labelled" in r.output
     r = runner.invoke(app, args)
     assert "0 images labelled, 2 already labelled" in r.output
-    r = runner.invoke(app, ["pseudo-label", str(tmp_path / "nothing-here"), "-o",
-                            str(tmp_path / "q")])
+    r = runner.invoke(app, ["pseudo-label", str(tmp_path / "nothing-here"), "-o", str(tmp_path / "q")])
     assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1

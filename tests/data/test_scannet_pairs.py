@@ -1,12 +1,20 @@
 """ScanNet pair selection and SuperGlue/LoFTR pair lists (elsd_core.data.scannet_pairs)."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from elsd_core.data.scannet_pairs import (
-    PairSpec, estimate_overlap, find_scenes, read_pairs, relative_pose, rotation_angle_deg,
-    scene_and_frame, select_pairs, write_pairs,
+    PairSpec,
+    estimate_overlap,
+    find_scenes,
+    read_pairs,
+    relative_pose,
+    rotation_angle_deg,
+    scene_and_frame,
+    select_pairs,
+    write_pairs,
 )
 
 
@@ -16,10 +24,8 @@ def root(tmp_path_factory):
     from elsd_core.data.synthetic.writers import write_scannet
 
     r = tmp_path_factory.mktemp("scans")
-    write_scannet(r, frames=12, seed=0, scene_name="scene0000_00", color_size=(160, 120),
-                  invalid_fraction=0.0)
-    write_scannet(r, frames=10, seed=3, scene_name="scene0001_00", color_size=(160, 120),
-                  invalid_fraction=0.0)
+    write_scannet(r, frames=12, seed=0, scene_name="scene0000_00", color_size=(160, 120), invalid_fraction=0.0)
+    write_scannet(r, frames=10, seed=3, scene_name="scene0001_00", color_size=(160, 120), invalid_fraction=0.0)
     # an invalid pose, as ScanNet has them: the frame must never be paired
     (r / "scene0001_00" / "pose" / "4.txt").write_text("-inf -inf -inf -inf\n" * 4)
     return r
@@ -94,8 +100,7 @@ def test_overlap_estimate(root):
 def test_selection_respects_ranges_and_is_deterministic(root):
     from elsd_core.data.scannet import ScanNetScene
 
-    kw = dict(rotation_deg=(5.0, 50.0), translation_m=(0.05, 3.0), overlap=(0.2, 0.9),
-              frame_step=1)
+    kw = dict(rotation_deg=(5.0, 50.0), translation_m=(0.05, 3.0), overlap=(0.2, 0.9), frame_step=1)
     pairs = select_pairs(root, **kw)
     assert len(pairs) >= 10
     assert [p.line() for p in pairs] == [p.line() for p in select_pairs(root, **kw)]
@@ -117,12 +122,19 @@ def test_selection_respects_ranges_and_is_deterministic(root):
 
 
 def test_selection_quota_and_limits(root):
-    few = select_pairs(root, max_pairs=3, frame_step=1, rotation_deg=(0, 180),
-                       translation_m=(0, 100), overlap=(0.0, 1.0))
+    few = select_pairs(
+        root, max_pairs=3, frame_step=1, rotation_deg=(0, 180), translation_m=(0, 100), overlap=(0.0, 1.0)
+    )
     assert len(few) == 3
     assert select_pairs(root, overlap=(0.99, 1.0), frame_step=1) == []
     # a scene as the root: names relative to it
-    one = select_pairs(root / "scene0000_00", max_pairs=2, frame_step=1, overlap=(0.0, 1.0),
-                       rotation_deg=(0, 180), translation_m=(0, 100))
+    one = select_pairs(
+        root / "scene0000_00",
+        max_pairs=2,
+        frame_step=1,
+        overlap=(0.0, 1.0),
+        rotation_deg=(0, 180),
+        translation_m=(0, 100),
+    )
     assert one and all(p.name0.startswith("color/") for p in one)
     assert find_scenes(root / "scene0000_00" / "color") == []

@@ -1,4 +1,5 @@
 """Wireframe / YorkUrban loaders on fixtures written in the real file formats."""
+
 from __future__ import annotations
 
 import json
@@ -42,11 +43,17 @@ def test_lcnn_raw_form(tmp_path):
 
 def test_hawp_forms(tmp_path):
     write_image(tmp_path / "images" / "a.png", 80, 60)
-    train = [{"filename": "a.png", "height": 60, "width": 80,
-              "junctions": [[1, 2], [30, 40], [70, 10]],
-              "edges_positive": [[0, 1], [2, 1]], "edges_negative": [[0, 2]]}]
-    test = [{"filename": "a.png", "height": 60, "width": 80, "lines": L1,
-             "junc": [[1.5, 2.0], [30.0, 40.25]]}]
+    train = [
+        {
+            "filename": "a.png",
+            "height": 60,
+            "width": 80,
+            "junctions": [[1, 2], [30, 40], [70, 10]],
+            "edges_positive": [[0, 1], [2, 1]],
+            "edges_negative": [[0, 2]],
+        }
+    ]
+    test = [{"filename": "a.png", "height": 60, "width": 80, "lines": L1, "junc": [[1.5, 2.0], [30.0, 40.25]]}]
     (tmp_path / "train.json").write_text(json.dumps(train))
     (tmp_path / "test.json").write_text(json.dumps(test))
     tr = load_wireframe(tmp_path, "train")[0]
@@ -76,9 +83,10 @@ def write_york(root, name, lines_2n):
 
     d = root / name
     write_image(d / f"{name}.jpg", 640, 480)
-    savemat(str(d / f"{name}LinesAndVP.mat"),
-            {"lines": np.asarray(lines_2n, np.float64),
-             "vp_association": np.ones((len(lines_2n) // 2, 1))})
+    savemat(
+        str(d / f"{name}LinesAndVP.mat"),
+        {"lines": np.asarray(lines_2n, np.float64), "vp_association": np.ones((len(lines_2n) // 2, 1))},
+    )
     (d / f"{name}GroundTruthVP_CamParams.mat").write_bytes(b"not needed")
 
 
@@ -96,12 +104,13 @@ def test_york_original_layout(tmp_path):
 
 def test_york_hawp_form_and_errors(tmp_path):
     write_image(tmp_path / "images" / "P1.png", 640, 480)
-    (tmp_path / "test.json").write_text(json.dumps(
-        [{"filename": "P1.png", "height": 480, "width": 640, "lines": L1, "junc": []}]))
+    (tmp_path / "test.json").write_text(
+        json.dumps([{"filename": "P1.png", "height": 480, "width": 640, "lines": L1, "junc": []}])
+    )
     assert load_york(tmp_path)[0].lines.shape == (2, 2, 2)
     empty = tmp_path / "empty"
     empty.mkdir()
-    with pytest.raises(DatasetError, match="LinesAndVP.mat"):
+    with pytest.raises(DatasetError, match=r"LinesAndVP.mat"):
         load_york(empty)
 
 

@@ -1,4 +1,5 @@
 """ONNX export of the tiny preset: metadata, parity with PyTorch, the check gate, the CLI."""
+
 from __future__ import annotations
 
 import json
@@ -26,8 +27,8 @@ def exported(det, tmp_path_factory):
 
 
 def test_export_metadata_and_check(det, exported):
-    from elsd_core.model.config import to_dict
     from elsd_core.deploy.export import decode_state
+    from elsd_core.model.config import to_dict
 
     assert exported["path"].is_file()
     assert set(exported["check"]) == {"random", "synthetic", "random_64x96"}
@@ -118,8 +119,7 @@ def test_cli_export(tmp_path, monkeypatch):
     assert out.is_file()
 
     real = ex.compare
-    monkeypatch.setattr(ex, "compare", lambda *a, **k: {
-        n: {**d, "angle": 1.0} for n, d in real(*a, **k).items()})
+    monkeypatch.setattr(ex, "compare", lambda *a, **k: {n: {**d, "angle": 1.0} for n, d in real(*a, **k).items()})
     bad = tmp_path / "bad.onnx"
     r = CliRunner().invoke(app, args[:-1] + [str(bad)])
     assert r.exit_code == 1 and not bad.exists()
@@ -155,15 +155,16 @@ def test_export_without_ncs_leaves_the_centerness_map_out(tmp_path, rng):
     import dataclasses
 
     from elsd_core.deploy.backends.onnx import OnnxDetector
-    from elsd_core.model.checkpoint import save_checkpoint
-    from elsd_core.model.config import preset
     from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
+    from elsd_core.model.checkpoint import save_checkpoint
+    from elsd_core.model.config import preset
     from elsd_core.model.elsd import ELSD
 
     config = preset("tiny", input_size=64)
-    config = dataclasses.replace(config, decode=dataclasses.replace(
-        config.decode, centerness_power=0.0, threshold=0.0, max_lines=50))
+    config = dataclasses.replace(
+        config, decode=dataclasses.replace(config.decode, centerness_power=0.0, threshold=0.0, max_lines=50)
+    )
     ckpt = save_checkpoint(tmp_path / "m.pt", ELSD(config), config)
     det = Detector(ckpt, device="cpu")
     result = export_onnx(det, tmp_path / "m.onnx")

@@ -1,4 +1,5 @@
 """`elsd eval --task matching` on a tiny synthetic ScanNet sequence and homography pairs."""
+
 from __future__ import annotations
 
 import json
@@ -18,9 +19,9 @@ def data(tmp_path_factory):
 
     import torch
 
+    from elsd_core.data.synthetic.writers import write_scannet
     from elsd_core.model.checkpoint import save_checkpoint
     from elsd_core.model.config import preset
-    from elsd_core.data.synthetic.writers import write_scannet
     from elsd_core.model.elsd import ELSD
 
     root = tmp_path_factory.mktemp("evalm")
@@ -40,9 +41,26 @@ def _run(*args):
 def test_lbd_on_scannet_writes_json_and_plots(data, tmp_path):
     root, ckpt = data
     out, plots, pairs = tmp_path / "m.json", tmp_path / "plots", tmp_path / "pairs.txt"
-    r, text = _run("--dataset", "scannet", "--data-root", root / "scans", "--method", "lbd",
-                   "--model", ckpt, "--input-size", 128, "--limit", 4, "--json", out,
-                   "--plot-dir", plots, "--pairs", pairs)
+    r, text = _run(
+        "--dataset",
+        "scannet",
+        "--data-root",
+        root / "scans",
+        "--method",
+        "lbd",
+        "--model",
+        ckpt,
+        "--input-size",
+        128,
+        "--limit",
+        4,
+        "--json",
+        out,
+        "--plot-dir",
+        plots,
+        "--pairs",
+        pairs,
+    )
     assert r.exit_code == 0, text
     assert "precision" in text and "lbd" in text
     s = json.loads(out.read_text())
@@ -63,8 +81,22 @@ def test_lbd_on_scannet_writes_json_and_plots(data, tmp_path):
     # the selected pairs were written; a second run reads them and gives the same numbers
     assert len(pairs.read_text().splitlines()) == 4
     out2 = tmp_path / "m2.json"
-    r, text = _run("--dataset", "scannet", "--data-root", root / "scans", "--method", "lbd",
-                   "--model", ckpt, "--input-size", 128, "--json", out2, "--pairs", pairs)
+    r, text = _run(
+        "--dataset",
+        "scannet",
+        "--data-root",
+        root / "scans",
+        "--method",
+        "lbd",
+        "--model",
+        ckpt,
+        "--input-size",
+        128,
+        "--json",
+        out2,
+        "--pairs",
+        pairs,
+    )
     assert r.exit_code == 0, text
     core = ("name0", "name1", "n_gt", "n_pred", "n_correct", "precision", "recall")
     again = json.loads(out2.read_text())["pairs"]
@@ -74,8 +106,22 @@ def test_lbd_on_scannet_writes_json_and_plots(data, tmp_path):
 def test_elsd_random_tiny_on_scannet(data, tmp_path):
     root, _ = data
     out = tmp_path / "e.json"
-    r, text = _run("--dataset", "scannet", "--data-root", root / "scans", "--method", "elsd",
-                   "--model", "random:tiny", "--input-size", 128, "--limit", 2, "--json", out)
+    r, text = _run(
+        "--dataset",
+        "scannet",
+        "--data-root",
+        root / "scans",
+        "--method",
+        "elsd",
+        "--model",
+        "random:tiny",
+        "--input-size",
+        128,
+        "--limit",
+        2,
+        "--json",
+        out,
+    )
     assert r.exit_code == 0, text
     s = json.loads(out.read_text())
     assert s["method"] == "elsd" and s["n_pairs"] == 2
@@ -85,8 +131,22 @@ def test_elsd_random_tiny_on_scannet(data, tmp_path):
 def test_elsd_descriptors_with_lines(data, tmp_path):
     root, ckpt = data
     out = tmp_path / "e.json"
-    r, text = _run("--dataset", "scannet", "--data-root", root / "scans", "--method", "elsd",
-                   "--model", ckpt, "--input-size", 128, "--limit", 2, "--json", out)
+    r, text = _run(
+        "--dataset",
+        "scannet",
+        "--data-root",
+        root / "scans",
+        "--method",
+        "elsd",
+        "--model",
+        ckpt,
+        "--input-size",
+        128,
+        "--limit",
+        2,
+        "--json",
+        out,
+    )
     assert r.exit_code == 0, text
     s = json.loads(out.read_text())
     assert s["n_pred"] > 0 and all(p["n_lines0"] == 60 for p in s["pairs"])
@@ -96,24 +156,28 @@ def test_lbd_lsd_on_homography_pairs(data, tmp_path):
     """LBD on its own LSD lines under an exact warp: far better than chance."""
     root, _ = data
     out = tmp_path / "h.json"
-    r, text = _run("--dataset", "homography", "--data-root", root / "scans", "--method",
-                   "lbd-lsd", "--limit", 4, "--json", out)
+    r, text = _run(
+        "--dataset", "homography", "--data-root", root / "scans", "--method", "lbd-lsd", "--limit", 4, "--json", out
+    )
     assert r.exit_code == 0, text
     s = json.loads(out.read_text())
     assert s["dataset"] == "homography" and s["n_pairs"] == 4
     assert s["n_gt"] >= 40 and s["precision"] > 30, s
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--dataset", "scannet", "--data-root", "{tmp}/missing"], "no scannet data"),
-    (["--dataset", "scannet", "--data-root", "{tmp}"], "no ScanNet scene"),
-    (["--dataset", "homography", "--data-root", "{tmp}"], "no images"),
-    (["--dataset", "wireframe", "--data-root", "{tmp}"], "needs --dataset scannet"),
-    (["--dataset", "scannet", "--data-root", "{tmp}", "--method", "lsd"], "needs --method"),
-    (["--dataset", "scannet", "--data-root", "{root}", "--pairs", "{tmp}/bad.txt"], "bad pair list"),
-    (["--dataset", "homography", "--data-root", "{root}", "--pairs", "{tmp}/bad.txt"], "--pairs is for"),
-    (["--dataset", "scannet", "--data-root", "{root}", "--method", "lbd-lsd", "--rotation"], "No such option"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--dataset", "scannet", "--data-root", "{tmp}/missing"], "no scannet data"),
+        (["--dataset", "scannet", "--data-root", "{tmp}"], "no ScanNet scene"),
+        (["--dataset", "homography", "--data-root", "{tmp}"], "no images"),
+        (["--dataset", "wireframe", "--data-root", "{tmp}"], "needs --dataset scannet"),
+        (["--dataset", "scannet", "--data-root", "{tmp}", "--method", "lsd"], "needs --method"),
+        (["--dataset", "scannet", "--data-root", "{root}", "--pairs", "{tmp}/bad.txt"], "bad pair list"),
+        (["--dataset", "homography", "--data-root", "{root}", "--pairs", "{tmp}/bad.txt"], "--pairs is for"),
+        (["--dataset", "scannet", "--data-root", "{root}", "--method", "lbd-lsd", "--rotation"], "No such option"),
+    ],
+)
 def test_bad_usage_is_one_line_exit_2(data, tmp_path, args, message):
     root, _ = data
     (tmp_path / "bad.txt").write_text("a.jpg b.jpg\n")
@@ -152,7 +216,8 @@ def test_output_dir_predictions_first_then_scoring(data, tmp_path, monkeypatch):
     assert r.exit_code == 0, text
     again = json.loads((out / "summary.json").read_text())["summary"]
     assert {k: again[k] for k in ("precision", "recall", "f_score", "n_gt")} == {
-        k: first[k] for k in ("precision", "recall", "f_score", "n_gt")}
+        k: first[k] for k in ("precision", "recall", "f_score", "n_gt")
+    }
     r, text = _run(*base, "--method", "lbd", "--model", data[1])
     assert r.exit_code == 2 and "another config" in text
 
@@ -170,8 +235,7 @@ def test_a_corrupt_image_skips_its_pair_not_the_evaluation(data, tmp_path):
         shutil.copy(f, imgs / f"{i}.jpg")
     (imgs / "1b.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40)  # corrupt PNG
     out = tmp_path / "h.json"
-    r, text = _run("--dataset", "homography", "--data-root", imgs, "--method", "lbd-lsd",
-                   "--json", out)
+    r, text = _run("--dataset", "homography", "--data-root", imgs, "--method", "lbd-lsd", "--json", out)
     assert r.exit_code == 1, text
     assert "skipped '1b.png'" in text and "1 unreadable image(s) skipped" in text
     s = json.loads(out.read_text())

@@ -1,4 +1,5 @@
 """`elsd eval` end to end on a tiny L-CNN-raw dataset written here (drawn rectangles)."""
+
 from __future__ import annotations
 
 import json
@@ -42,8 +43,19 @@ def dataset(tmp_path_factory):
 
 def test_eval_lsd_table_json_plots_cache(dataset, tmp_path):
     out, cache = tmp_path / "r.json", tmp_path / "pred.h5"
-    args = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "lsd",
-            "--json", str(out), "--cache", str(cache)]
+    args = [
+        "eval",
+        "--dataset",
+        "synthetic",
+        "--data-root",
+        str(dataset),
+        "--method",
+        "lsd",
+        "--json",
+        str(out),
+        "--cache",
+        str(cache),
+    ]
     res = runner.invoke(app, [*args, "--plot-dir", str(tmp_path / "plots")])
     assert res.exit_code == 0, res.output
     assert "sAP10" in res.output and "FPS" in res.output and "device cpu" in res.output
@@ -62,8 +74,7 @@ def test_eval_lsd_table_json_plots_cache(dataset, tmp_path):
     assert res.exit_code == 0, res.output
     rec2 = json.loads(out.read_text())
     assert rec2["fps"] is None
-    assert {k: rec2[k] for k in SUMMARY_KEYS if k != "fps"} == {
-        k: rec[k] for k in SUMMARY_KEYS if k != "fps"}
+    assert {k: rec2[k] for k in SUMMARY_KEYS if k != "fps"} == {k: rec[k] for k in SUMMARY_KEYS if k != "fps"}
 
     # A cache made by another method is refused.
     res = runner.invoke(app, [*args[:6], "fld", *args[7:]])
@@ -74,19 +85,20 @@ def test_sap_only_skips_the_heatmap_metrics(dataset, tmp_path):
     full, quick = tmp_path / "full.json", tmp_path / "quick.json"
     base = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "lsd"]
     assert runner.invoke(app, [*base, "--json", str(full)]).exit_code == 0
-    res = runner.invoke(app, [*base, "--json", str(quick), "--sap-only",
-                              "--plot-dir", str(tmp_path / "plots")])
+    res = runner.invoke(app, [*base, "--json", str(quick), "--sap-only", "--plot-dir", str(tmp_path / "plots")])
     assert res.exit_code == 0, res.output
     a, b = json.loads(full.read_text()), json.loads(quick.read_text())
     assert b["APH"] is None and b["FH"] is None and a["APH"] > 0
     assert [p.name for p in (tmp_path / "plots").iterdir()] == ["sap_pr.png"]
     assert {k: b[k] for k in ("sAP5", "sAP10", "sAP15", "sF10")} == {
-        k: a[k] for k in ("sAP5", "sAP10", "sAP15", "sF10")}
+        k: a[k] for k in ("sAP5", "sAP10", "sAP15", "sF10")
+    }
 
 
 def test_eval_fld_limit(dataset):
-    res = runner.invoke(app, ["eval", "--dataset", "synthetic", "--data-root", str(dataset),
-                              "--method", "fld", "--limit", "2"])
+    res = runner.invoke(
+        app, ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "fld", "--limit", "2"]
+    )
     assert res.exit_code == 0, res.output
     assert "fld on synthetic" in res.output
 
@@ -99,21 +111,35 @@ def test_missing_data_root_says_where(tmp_path, monkeypatch):
 
 
 def test_wrong_data_root_is_one_line(tmp_path):
-    res = runner.invoke(app, ["eval", "--dataset", "york", "--data-root", str(tmp_path),
-                              "--method", "lsd"])
+    res = runner.invoke(app, ["eval", "--dataset", "york", "--data-root", str(tmp_path), "--method", "lsd"])
     assert res.exit_code == 2
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "LinesAndVP.mat" in lines[0]
-    res = runner.invoke(app, ["eval", "--dataset", "wireframe", "--data-root", str(tmp_path),
-                              "--method", "lsd"])
+    res = runner.invoke(app, ["eval", "--dataset", "wireframe", "--data-root", str(tmp_path), "--method", "lsd"])
     assert res.exit_code == 2 and "valid.json or test.json" in res.output
 
 
 def test_eval_elsd_random_network(dataset, tmp_path):
     cache = tmp_path / "elsd.h5"
-    args = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "elsd",
-            "--model", "random:tiny", "--input-size", "128", "--limit", "2", "--cache", str(cache),
-            "--json", str(tmp_path / "e.json")]
+    args = [
+        "eval",
+        "--dataset",
+        "synthetic",
+        "--data-root",
+        str(dataset),
+        "--method",
+        "elsd",
+        "--model",
+        "random:tiny",
+        "--input-size",
+        "128",
+        "--limit",
+        "2",
+        "--cache",
+        str(cache),
+        "--json",
+        str(tmp_path / "e.json"),
+    ]
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     rec = json.loads((tmp_path / "e.json").read_text())
@@ -127,8 +153,7 @@ def test_eval_elsd_random_network(dataset, tmp_path):
 
 def test_output_dir_holds_config_predictions_and_scores_and_refuses_another_config(dataset, tmp_path):
     out = tmp_path / "run"
-    base = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--sap-only",
-            "--output-dir", str(out)]
+    base = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--sap-only", "--output-dir", str(out)]
     res = runner.invoke(app, [*base, "--method", "lsd"])
     assert res.exit_code == 0, res.output
     assert {p.name for p in out.iterdir()} == {"config.json", "predictions.h5", "summary.json", "sap_pr.png"}
@@ -171,7 +196,7 @@ def _fake_mlsd(path):
     state = {}
     for key, value in MLSDNet().state_dict().items():
         old, new = next((o, n) for o, n in PREFIXES if key.startswith(n))
-        state[old + key[len(new):]] = value
+        state[old + key[len(new) :]] = value
     torch.save(state, path)
     return path
 
@@ -217,8 +242,20 @@ def test_eval_scales_a_wide_image_by_width_and_height(tmp_path, monkeypatch):
 
     monkeypatch.setitem(detection.METHODS, "lsd", lambda *a: detection.Method("lsd", "fake", fn))
     out, cache = tmp_path / "r.json", tmp_path / "pred.h5"
-    args = ["eval", "--dataset", "synthetic", "--data-root", str(root), "--method", "lsd",
-            "--json", str(out), "--cache", str(cache), "--sap-only"]
+    args = [
+        "eval",
+        "--dataset",
+        "synthetic",
+        "--data-root",
+        str(root),
+        "--method",
+        "lsd",
+        "--json",
+        str(out),
+        "--cache",
+        str(cache),
+        "--sap-only",
+    ]
     for _ in range(2):  # run, then re-scored from the cache
         res = runner.invoke(app, args)
         assert res.exit_code == 0, res.output
@@ -236,14 +273,27 @@ def test_bad_images_are_reported_skipped_counted_exit_1(dataset, tmp_path):
     shutil.copytree(dataset, root)
     noise = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
     data = cv2.imencode(".jpg", noise)[1].tobytes()
-    (root / "images" / "cut.jpg").write_bytes(data[:len(data) // 2])
+    (root / "images" / "cut.jpg").write_bytes(data[: len(data) // 2])
     (root / "images" / "broken.png").write_bytes(b"not an image")
     entries = json.loads((root / "valid.json").read_text())
     entries += [{"filename": name, "lines": rect_lines(1, 1, 9, 9)} for name in ("broken.png", "cut.jpg")]
     (root / "valid.json").write_text(json.dumps(entries))
     out = tmp_path / "r.json"
-    res = runner.invoke(app, ["eval", "--dataset", "synthetic", "--data-root", str(root),
-                              "--method", "lsd", "--sap-only", "--json", str(out)])
+    res = runner.invoke(
+        app,
+        [
+            "eval",
+            "--dataset",
+            "synthetic",
+            "--data-root",
+            str(root),
+            "--method",
+            "lsd",
+            "--sap-only",
+            "--json",
+            str(out),
+        ],
+    )
     assert res.exit_code == 1, res.output
     skipped = [ln for ln in res.output.splitlines() if "skipped '" in ln]
     assert len(skipped) == 2 and "truncated JPEG" in skipped[1] and "broken.png" in skipped[0], res.output
@@ -255,8 +305,20 @@ def test_bad_images_are_reported_skipped_counted_exit_1(dataset, tmp_path):
 def test_a_file_as_data_root_says_it_is_a_file(tmp_path, task):
     (tmp_path / "notes.txt").write_text("x")
     dataset = "wireframe" if task == "detection" else "homography"
-    res = runner.invoke(app, ["eval", "--task", task, "--dataset", dataset, "--data-root",
-                              str(tmp_path / "notes.txt"), "--method", "lsd" if task == "detection" else "lbd-lsd"])
+    res = runner.invoke(
+        app,
+        [
+            "eval",
+            "--task",
+            task,
+            "--dataset",
+            dataset,
+            "--data-root",
+            str(tmp_path / "notes.txt"),
+            "--method",
+            "lsd" if task == "detection" else "lbd-lsd",
+        ],
+    )
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert res.exit_code == 2 and len(lines) == 1, res.output
     assert "is a file, not a folder" in lines[0]

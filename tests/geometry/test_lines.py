@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from elsd_core.geometry.lines import (cal_to_segments, canonical_order, clip_segments, rescale_segments,
-                             segments_to_cal)
+from elsd_core.geometry.lines import cal_to_segments, canonical_order, clip_segments, rescale_segments, segments_to_cal
 
 
 def test_cal_round_trip_and_order_invariance(rng):
@@ -35,22 +34,24 @@ def test_cal_known_values():
 
 def test_torch_matches_numpy(rng):
     segs = rng.uniform(0, 100, (50, 2, 2))
-    c, a, l = segments_to_cal(segs)
-    ct, at, lt = segments_to_cal(torch.from_numpy(segs))
+    c, a, _l = segments_to_cal(segs)
+    ct, at, _lt = segments_to_cal(torch.from_numpy(segs))
     np.testing.assert_allclose(ct.numpy(), c)
     np.testing.assert_allclose(at.numpy(), a)
-    np.testing.assert_allclose(canonical_order(torch.from_numpy(segs)).numpy(),
-                               canonical_order(segs))
+    np.testing.assert_allclose(canonical_order(torch.from_numpy(segs)).numpy(), canonical_order(segs))
 
 
 def test_clip_segments():
-    segs = np.array([
-        [[-10, 5], [20, 5]],    # crosses the left border
-        [[2, 2], [8, 8]],       # inside
-        [[-5, -5], [-1, -9]],   # outside
-        [[5, -10], [5, 30]],    # crosses top and bottom
-        [[0, 0], [9, 9]],       # exactly on the corners
-    ], float)
+    segs = np.array(
+        [
+            [[-10, 5], [20, 5]],  # crosses the left border
+            [[2, 2], [8, 8]],  # inside
+            [[-5, -5], [-1, -9]],  # outside
+            [[5, -10], [5, 30]],  # crosses top and bottom
+            [[0, 0], [9, 9]],  # exactly on the corners
+        ],
+        float,
+    )
     out, keep = clip_segments(segs, (10, 10))
     assert keep.tolist() == [True, True, False, True, True]
     np.testing.assert_allclose(out[0], [[0, 5], [9, 5]])

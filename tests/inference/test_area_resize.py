@@ -8,8 +8,7 @@ SHIFT = np.array([10.0, 20.0, 30.0], np.float32)
 SCALE = np.array([0.5, 0.25, 2.0], np.float32)
 
 
-@pytest.mark.parametrize("n_in, n_out", [(640, 512), (480, 320), (97, 40), (8, 8), (9, 3),
-                                          (5, 1)])
+@pytest.mark.parametrize("n_in, n_out", [(640, 512), (480, 320), (97, 40), (8, 8), (9, 3), (5, 1)])
 def test_area_taps_cover_each_output_cell_once(n_in, n_out):
     first, weight = area_taps(n_in, n_out)
     np.testing.assert_allclose(weight.sum(axis=1), 1.0, atol=1e-6)
@@ -30,11 +29,21 @@ def levels(out: np.ndarray) -> np.ndarray:
     return np.rint(out / SCALE + SHIFT)
 
 
-@pytest.mark.parametrize("shape, size", [((480, 640), (512, 384)), ((480, 640), (448, 320)),
-                                         ((61, 97), (40, 31)), ((64, 64), (32, 32)),
-                                         ((200, 300), (250, 150)), ((99, 30), (10, 33)),
-                                         ((480, 640), (640, 360)), ((50, 2000), (300, 40)),
-                                         ((7, 5), (1, 1)), ((384, 512), (384, 288))])
+@pytest.mark.parametrize(
+    "shape, size",
+    [
+        ((480, 640), (512, 384)),
+        ((480, 640), (448, 320)),
+        ((61, 97), (40, 31)),
+        ((64, 64), (32, 32)),
+        ((200, 300), (250, 150)),
+        ((99, 30), (10, 33)),
+        ((480, 640), (640, 360)),
+        ((50, 2000), (300, 40)),
+        ((7, 5), (1, 1)),
+        ((384, 512), (384, 288)),
+    ],
+)
 def test_equals_opencv_area_resize_normalized(rng, shape, size):
     img = rng.integers(0, 256, shape + (3,), dtype=np.uint8)
     img[: shape[0] // 2] = cv2.GaussianBlur(img[: shape[0] // 2], (7, 7), 2)  # smooth half
@@ -66,8 +75,11 @@ def test_writes_into_a_given_array_of_the_output_shape_only(rng):
     out = np.full((32, 40, 3), np.nan, np.float32)
     assert resize_area_normalized(img, (40, 32), SHIFT, SCALE, out=out) is out
     np.testing.assert_array_equal(out, resize_area_normalized(img, (40, 32), SHIFT, SCALE))
-    for bad in (np.empty((32, 41, 3), np.float32), np.empty((32, 40, 3), np.float64),
-                np.empty((32, 80, 3), np.float32)[:, ::2]):  # a strided view
+    for bad in (
+        np.empty((32, 41, 3), np.float32),
+        np.empty((32, 40, 3), np.float64),
+        np.empty((32, 80, 3), np.float32)[:, ::2],
+    ):  # a strided view
         with pytest.raises(ValueError, match="C-contiguous"):
             resize_area_normalized(img, (40, 32), SHIFT, SCALE, out=bad)
 
@@ -80,5 +92,4 @@ def test_equals_opencv_on_a_bundled_photo():
     h, w = img.shape[:2]
     for size in ((w * 4 // 5, h * 4 // 5), (w * 7 // 10, h * 2 // 3)):
         want = cv2.resize(img, size, interpolation=cv2.INTER_AREA).astype(np.float32)
-        np.testing.assert_array_equal(levels(resize_area_normalized(img, size, SHIFT, SCALE)),
-                                      want)
+        np.testing.assert_array_equal(levels(resize_area_normalized(img, size, SHIFT, SCALE)), want)

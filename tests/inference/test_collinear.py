@@ -24,9 +24,14 @@ def grads():
 
 
 def test_pieces_of_one_edge_merge_into_one_segment(grads):
-    pieces = np.array([[[20.0, 49.5], [120.0, 49.5]],  # gap of 6 px over the edge
-                       [[126.0, 49.6], [250.0, 49.4]],
-                       [[240.0, 49.5], [379.0, 49.5]]], np.float32)  # overlaps the second
+    pieces = np.array(
+        [
+            [[20.0, 49.5], [120.0, 49.5]],  # gap of 6 px over the edge
+            [[126.0, 49.6], [250.0, 49.4]],
+            [[240.0, 49.5], [379.0, 49.5]],
+        ],
+        np.float32,
+    )  # overlaps the second
     lines, scores = merge_collinear(pieces, np.array([0.9, 0.8, 0.5]), grads, CFG)
     assert len(lines) == 1 and scores.tolist() == [pytest.approx(0.9)]
     xs = sorted(lines[0, :, 0])
@@ -43,7 +48,7 @@ def test_no_merge_across_an_unsupported_gap_or_a_turn_or_when_off(grads):
     far = np.array([[[20.0, 49.5], [120.0, 49.5]], [[135.0, 49.5], [250.0, 49.5]]], np.float32)  # 15 px gap
     assert len(merge_collinear(far, np.array([0.9, 0.8]), grads, CFG)[0]) == 2
     pieces = far.copy()
-    out, s = merge_collinear(pieces, np.array([0.9, 0.8]), grads, dataclasses.replace(CFG, merge_gap=0.0))
+    out, _s = merge_collinear(pieces, np.array([0.9, 0.8]), grads, dataclasses.replace(CFG, merge_gap=0.0))
     np.testing.assert_array_equal(out, pieces)
 
 
@@ -55,8 +60,12 @@ def test_candidates_are_a_superset_of_near_pairs():
     for i in range(60):
         for j in range(i + 1, 60):
             # an endpoint of one within 6 px of the other's segment must be a candidate
-            for e, seg in ((ends[2 * i], lines[j]), (ends[2 * i + 1], lines[j]),
-                           (ends[2 * j], lines[i]), (ends[2 * j + 1], lines[i])):
+            for e, seg in (
+                (ends[2 * i], lines[j]),
+                (ends[2 * i + 1], lines[j]),
+                (ends[2 * j], lines[i]),
+                (ends[2 * j + 1], lines[i]),
+            ):
                 d = seg[1] - seg[0]
                 t = np.clip((e - seg[0]) @ d / (d @ d), 0, 1)
                 if np.linalg.norm(seg[0] + t * d - e) <= 1.5:

@@ -28,9 +28,12 @@ def test_nms_keeps_only_local_maxima():
 
 
 def _maps(h=16, w=16):
-    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
-    return {"offset": torch.zeros(1, 2, h, w), "angle": torch.zeros(1, 1, h, w),
-            "length": torch.full((1, 1, h, w), 0.25)}  # 4 head px long, horizontal
+    _yy, _xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    return {
+        "offset": torch.zeros(1, 2, h, w),
+        "angle": torch.zeros(1, 1, h, w),
+        "length": torch.full((1, 1, h, w), 0.25),
+    }  # 4 head px long, horizontal
 
 
 def test_line_nms_keeps_the_best_of_near_copies():
@@ -88,8 +91,8 @@ def test_decode_lengths_in_units_of_length_norm():
     size of the maps at inference; without length_norm the longer map side is the unit."""
     import numpy as np
 
-    from elsd_core.model.config import DecodeConfig
     from elsd_core.inference.decode import decode
+    from elsd_core.model.config import DecodeConfig
     from elsd_core.train.targets import make_targets, targets_as_maps
 
     line = np.array([[[4.0, 10.0], [24.0, 10.0]]], np.float32)  # 20 px, head 32x48
@@ -108,17 +111,19 @@ def test_decode_lengths_in_units_of_length_norm():
 def _random_maps(h, w, seed=0):
     """What an untrained network gives: random logits and geometry (lengths >= 2 px)."""
     g = torch.Generator().manual_seed(seed)
-    return {"mid_logits": torch.randn(1, 1, h, w, generator=g),
-            "cen_logits": torch.randn(1, 1, h, w, generator=g),
-            "angle": torch.rand(1, 1, h, w, generator=g),
-            "length": 0.1 + 0.2 * torch.rand(1, 1, h, w, generator=g),
-            "offset": torch.rand(1, 2, h, w, generator=g) - 0.5}
+    return {
+        "mid_logits": torch.randn(1, 1, h, w, generator=g),
+        "cen_logits": torch.randn(1, 1, h, w, generator=g),
+        "angle": torch.rand(1, 1, h, w, generator=g),
+        "length": 0.1 + 0.2 * torch.rand(1, 1, h, w, generator=g),
+        "offset": torch.rand(1, 2, h, w, generator=g) - 0.5,
+    }
 
 
 def test_decode_top_k_is_exactly_max_lines():
     """K = min(max_lines, H*W): exactly the max_lines best NMS peaks, the K-th included."""
-    from elsd_core.model.config import DecodeConfig
     from elsd_core.inference.decode import decode, ncs_score
+    from elsd_core.model.config import DecodeConfig
 
     maps = _random_maps(16, 16)
     peaks = nms(ncs_score(maps["mid_logits"], maps["cen_logits"], 0.5)).flatten()
@@ -138,8 +143,8 @@ def test_decode_top_k_is_exactly_max_lines():
 def test_decode_threshold_is_strict():
     """valid needs score > threshold: at threshold 0 the pixels NMS zeroed are not lines, so
     a random network gives its peaks only, not max_lines lines."""
-    from elsd_core.model.config import DecodeConfig
     from elsd_core.inference.decode import decode, ncs_score
+    from elsd_core.model.config import DecodeConfig
 
     maps = _random_maps(40, 40)  # 1600 pixels, far fewer local maxima
     n_peaks = int((nms(ncs_score(maps["mid_logits"], maps["cen_logits"], 0.5)) > 0).sum())

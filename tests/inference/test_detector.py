@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from elsd_core.model.checkpoint import CheckpointError, save_checkpoint
 from elsd_core.inference.detector import Detector, to_rgb_uint8
+from elsd_core.model.checkpoint import CheckpointError, save_checkpoint
 from elsd_core.model.frozen import FrozenForward
 
 
@@ -37,8 +37,9 @@ def test_detector_from_checkpoint(tmp_path):
     again = Detector(path, device="cpu", threshold=0.0)
     img = np.full((64, 64, 3), 128, np.uint8)
     img[20:24] = 255
-    np.testing.assert_allclose(again.detect(img)["scores"][:5],
-                               Detector(path, device="cpu", threshold=0.0).detect(img)["scores"][:5])
+    np.testing.assert_allclose(
+        again.detect(img)["scores"][:5], Detector(path, device="cpu", threshold=0.0).detect(img)["scores"][:5]
+    )
     with pytest.raises(CheckpointError, match="no model named") as err:
         Detector("no-such-model", device="cpu")
     assert "default, fast, thorough, accurate (another name for default)" in str(err.value)
@@ -70,8 +71,11 @@ def test_refine_override(rng, monkeypatch):
 
     calls = []
     real = inference.refine_detections
-    monkeypatch.setattr(inference, "refine_detections", lambda image, lines, scores, cfg:
-                        calls.append(len(lines)) or real(image, lines, scores, cfg))
+    monkeypatch.setattr(
+        inference,
+        "refine_detections",
+        lambda image, lines, scores, cfg: calls.append(len(lines)) or real(image, lines, scores, cfg),
+    )
     kw = dict(device="cpu", input_size=64, threshold=0.0, max_lines=30)
     plain = Detector.random("tiny", **kw)
     refined = Detector.random("tiny", refine=True, **kw)
@@ -100,18 +104,23 @@ def test_line_nms_drops_near_duplicate_segments(monkeypatch):
     mid[0, 0, 9:12, 19:22] = torch.tensor([[1.0, 2, 1], [2, 4, 2], [1, 2, 1]])
     yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
     offset = torch.stack([20.0 - xx, 10.0 - yy]).float()[None].clamp(-1.5, 1.5)
-    maps = {"mid_logits": mid, "cen_logits": torch.zeros(1, 1, h, w),
-            "angle": torch.full((1, 1, h, w), 0.25), "length": torch.full((1, 1, h, w), 0.3),
-            "offset": offset}
+    maps = {
+        "mid_logits": mid,
+        "cen_logits": torch.zeros(1, 1, h, w),
+        "angle": torch.full((1, 1, h, w), 0.25),
+        "length": torch.full((1, 1, h, w), 0.3),
+        "offset": offset,
+    }
     monkeypatch.setattr(det, "forward_maps", lambda x, descriptors=False, **_: maps)
     img = np.zeros((64, 64, 3), np.uint8)
     d = det.config.decode
     for nms_kernel, line_nms, expected in ((1, 0.0, 9), (1, 1.0, 1), (3, 0.0, 1)):
-        det.config = dataclasses.replace(det.config, decode=dataclasses.replace(
-            d, nms_kernel=nms_kernel, line_nms=line_nms))
+        det.config = dataclasses.replace(
+            det.config, decode=dataclasses.replace(d, nms_kernel=nms_kernel, line_nms=line_nms)
+        )
         out = det.detect(img)
         assert len(out["lines"]) == expected, (nms_kernel, line_nms)
-    peak = 1 / (1 + np.exp(-4.0)) * 0.5 ** d.centerness_power  # NCS with P_cen = 0.5
+    peak = 1 / (1 + np.exp(-4.0)) * 0.5**d.centerness_power  # NCS with P_cen = 0.5
     assert out["scores"][0] == pytest.approx(peak, rel=1e-5)
 
 
@@ -123,8 +132,7 @@ def test_centerness_head_runs_only_when_the_decoding_reads_it(tmp_path, rng, pow
     from elsd_core.model.elsd import ELSD
 
     config = preset("tiny", input_size=64)
-    config = dataclasses.replace(config, decode=dataclasses.replace(config.decode,
-                                                                    centerness_power=power))
+    config = dataclasses.replace(config, decode=dataclasses.replace(config.decode, centerness_power=power))
     path = tmp_path / "m.pt"
     save_checkpoint(path, ELSD(config), config)
     det = Detector(path, device="cpu")
@@ -145,13 +153,14 @@ def test_network_input_shape_keeps_the_aspect_ratio():
 def test_keep_aspect_detector_runs_each_shape_and_maps_back(rng):
     import dataclasses
 
-    det = Detector.random("tiny", device="cpu", input_size=128, threshold=0.0, max_lines=40,
-                          freeze=False)
+    det = Detector.random("tiny", device="cpu", input_size=128, threshold=0.0, max_lines=40, freeze=False)
     det.config = dataclasses.replace(det.config, keep_aspect=True, length_norm=64.0)
     shapes = []
     forward = det._forward
-    det._forward = lambda x, descriptors=False, **kw: (shapes.append(tuple(x.shape[-2:])),
-                                                       forward(x, descriptors=descriptors, **kw))[1]
+    det._forward = lambda x, descriptors=False, **kw: (
+        shapes.append(tuple(x.shape[-2:])),
+        forward(x, descriptors=descriptors, **kw),
+    )[1]
     wide = rng.integers(0, 255, (96, 192, 3), dtype=np.uint8)
     tall = rng.integers(0, 255, (160, 80, 3), dtype=np.uint8)
     both = det.detect_batch([wide, tall, wide], descriptors=True)
@@ -186,7 +195,6 @@ def test_prepared_batch_is_the_networks_normalized_input(rng):
     np.testing.assert_allclose(normalized_batch(batch)[1], normalized_batch(batch[1:])[0])
 
 
-
 def test_downscaled_photo_is_prepared_by_pixel_area(rng):
     """A photo larger than the network input is resized by pixel area and normalized in one
     pass (elsd_core.inference.area_resize): cv2.INTER_AREA's values, normalized."""
@@ -198,8 +206,9 @@ def test_downscaled_photo_is_prepared_by_pixel_area(rng):
     img = cv2.GaussianBlur(rng.integers(0, 255, (90, 120, 3), dtype=np.uint8), (5, 5), 1)
     x, sizes = det._prepare([img, img[::-1]])
     assert sizes == [(120, 90)] * 2 and x.shape == (2, 3, 64, 64)
-    want = normalized_batch(np.stack([cv2.resize(im, (64, 64), interpolation=cv2.INTER_AREA)
-                                      for im in (img, img[::-1])]))
+    want = normalized_batch(
+        np.stack([cv2.resize(im, (64, 64), interpolation=cv2.INTER_AREA) for im in (img, img[::-1])])
+    )
     np.testing.assert_allclose(x.permute(0, 2, 3, 1).numpy(), want, atol=1e-5)
 
 
@@ -221,6 +230,5 @@ def test_cpu_detection_regresses_at_the_midpoints_only_and_gives_the_same_lines(
     np.testing.assert_allclose(got["lines"], want["lines"], atol=1e-3)
     np.testing.assert_allclose(got["descriptors"], want["descriptors"], atol=1e-5)
     monkeypatch.undo()
-    det.config = dataclasses.replace(det.config, decode=dataclasses.replace(
-        det.config.decode, line_nms=1.0))
+    det.config = dataclasses.replace(det.config, decode=dataclasses.replace(det.config.decode, line_nms=1.0))
     assert not det.regression_at_peaks()  # line NMS reads the dense maps

@@ -45,7 +45,7 @@ def test_empty(n0, n1):
     if n0 == 0:
         m, s = match_nn(np.zeros((0,)), np.zeros((n1, 8)))  # a bare empty array
         assert m.shape == (0,)
-    mt, st = match_nn(torch.zeros(n0, 8), torch.zeros(n1, 8))
+    mt, _st = match_nn(torch.zeros(n0, 8), torch.zeros(n1, 8))
     assert mt.shape == (n0,) and mt.dtype == torch.int64 and (mt == -1).all()
 
 
@@ -120,16 +120,20 @@ def test_min_score_and_the_default_matcher():
     d0 = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 0.5]], np.float32)  # row 2: similarity 0.5 with column 2
     m, s = match_nn(d0, d1)
     assert m.tolist() == [0, 1, 2] and abs(s[2] - 0.5) < 1e-6
-    for got in (match_nn(d0, d1, min_score=0.6), match(d0, d1),
-                link_frames({"descriptors": d0}, {"descriptors": d1}, min_score=0.6)):
+    for got in (
+        match_nn(d0, d1, min_score=0.6),
+        match(d0, d1),
+        link_frames({"descriptors": d0}, {"descriptors": d1}, min_score=0.6),
+    ):
         assert got[0].tolist() == [0, 1, -1] and got[1][2] == 0
-    mt, st = match_nn(torch.from_numpy(d0), torch.from_numpy(d1), min_score=0.6)
+    mt, _st = match_nn(torch.from_numpy(d0), torch.from_numpy(d1), min_score=0.6)
     assert mt.tolist() == [0, 1, -1]
     assert match(d0, d1, min_score=None)[0].tolist() == [0, 1, 2]
     # With a displacement gate tracking filters by score too.
     lines = np.zeros((3, 2, 2), np.float32)
-    m, _ = link_frames({"descriptors": d0, "lines": lines}, {"descriptors": d1, "lines": lines},
-                       min_score=0.6, max_displacement=5)
+    m, _ = link_frames(
+        {"descriptors": d0, "lines": lines}, {"descriptors": d1, "lines": lines}, min_score=0.6, max_displacement=5
+    )
     assert m.tolist() == [0, 1, -1]
 
 
@@ -146,8 +150,8 @@ def ratio_descriptors():
     for i, r in enumerate(RATIOS):
         a, b = 2 * np.arcsin(r / 2), np.pi / 3
         d0[i, 2 * i] = 1
-        d1[2 * i, 2 * i:2 * i + 2] = np.cos(a), np.sin(a)
-        d1[2 * i + 1, 2 * i:2 * i + 2] = np.cos(b), -np.sin(b)
+        d1[2 * i, 2 * i : 2 * i + 2] = np.cos(a), np.sin(a)
+        d1[2 * i + 1, 2 * i : 2 * i + 2] = np.cos(b), -np.sin(b)
     return d0, d1
 
 

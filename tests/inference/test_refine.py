@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from elsd_core.model.config import DecodeConfig, RefineConfig, from_dict, to_dict
 from elsd_core.inference.refine import image_gradients, normal_response, refine_segments, suppress_duplicates
+from elsd_core.model.config import DecodeConfig, RefineConfig, from_dict, to_dict
 
 CFG = RefineConfig(enabled=True)
 
@@ -24,7 +24,7 @@ def box_image():
 def test_refine_moves_a_rough_segment_onto_the_edge(box_image):
     # 2 px too low, slightly tilted, 40 px short at the left and 30 px at the right.
     rough = np.array([[[140.0, 151.0], [270.0, 153.0]]])
-    (p, q), = refine_segments(box_image, rough, CFG)
+    ((p, q),) = refine_segments(box_image, rough, CFG)
     assert abs(p[1] - 149.5) < 0.6 and abs(q[1] - 149.5) < 0.6
     assert abs(p[0] - 100) < 3 and abs(q[0] - 299) < 3
 
@@ -39,8 +39,9 @@ def test_refine_keeps_segments_without_edge_support():
 def test_gradients_of_another_layout_are_refused(box_image):
     gx, gy = cv2.spatialGradient(box_image)
     with pytest.raises(ValueError, match="image_gradients"):
-        refine_segments(None, np.array([[[140.0, 151.0], [270.0, 153.0]]]), CFG,
-                        grads=np.stack([gx, gy]).astype(np.float32))
+        refine_segments(
+            None, np.array([[[140.0, 151.0], [270.0, 153.0]]]), CFG, grads=np.stack([gx, gy]).astype(np.float32)
+        )
 
 
 def test_refine_leaves_segments_with_nan_or_far_outside_alone(box_image):
@@ -76,12 +77,15 @@ def test_image_gradients_layout_and_normal_response():
 
 
 def test_suppress_duplicates():
-    lines = np.array([
-        [[0, 0], [100, 0]],
-        [[101, 1], [1, 2]],  # the first, reversed, within 4 px: dropped
-        [[0, 10], [100, 10]],  # a parallel line 10 px away: kept
-        [[0, 0], [50, 0]],  # shares one endpoint only: kept
-    ], np.float32)
+    lines = np.array(
+        [
+            [[0, 0], [100, 0]],
+            [[101, 1], [1, 2]],  # the first, reversed, within 4 px: dropped
+            [[0, 10], [100, 10]],  # a parallel line 10 px away: kept
+            [[0, 0], [50, 0]],  # shares one endpoint only: kept
+        ],
+        np.float32,
+    )
     np.testing.assert_array_equal(suppress_duplicates(lines, 4.0), [True, False, True, True])
     assert suppress_duplicates(lines, 0.0).all()
     assert suppress_duplicates(lines[:0], 4.0).shape == (0,)
@@ -107,22 +111,25 @@ def test_large_images_are_refined_reduced():
     img = cv2.GaussianBlur(img, (9, 9), 2.0)
     assert refine_scale((1600, 1280), CFG) == 640 / 1600
     rough = np.array([[[560.0, 608.0], [1080.0, 608.0]]])  # edge at y = 599.5
-    (p, q), = refine_segments(img, rough, CFG)
+    ((p, q),) = refine_segments(img, rough, CFG)
     assert abs(p[1] - 599.5) < 2.0 and abs(q[1] - 599.5) < 2.0
     assert abs(p[0] - 400) < 10 and abs(q[0] - 1199) < 10
     # Refined at full size (max_side 0), the edge is beyond the 3 px search radius.
-    (p, q), = refine_segments(img, rough, dataclasses.replace(CFG, max_side=0))
+    ((p, q),) = refine_segments(img, rough, dataclasses.replace(CFG, max_side=0))
     assert abs(p[1] - 599.5) > 4.0
 
 
 def test_refine_detections_clips_and_drops_duplicates(box_image):
     from elsd_core.inference.refine import refine_detections
 
-    rough = np.array([[[140.0, 151.0], [270.0, 153.0]],  # two rough copies of the top edge
-                      [[150.0, 152.0], [260.0, 150.0]],
-                      [[100.5, 200.0], [100.5, 400.0]]])  # left edge, running off the image
-    lines, scores = refine_detections(np.dstack([box_image] * 3), rough,
-                                      np.array([0.9, 0.8, 0.7]), CFG)
+    rough = np.array(
+        [
+            [[140.0, 151.0], [270.0, 153.0]],  # two rough copies of the top edge
+            [[150.0, 152.0], [260.0, 150.0]],
+            [[100.5, 200.0], [100.5, 400.0]],
+        ]
+    )  # left edge, running off the image
+    lines, scores = refine_detections(np.dstack([box_image] * 3), rough, np.array([0.9, 0.8, 0.7]), CFG)
     np.testing.assert_array_equal(scores, [0.9, 0.7])  # the second copy is a duplicate
     assert lines[:, :, 1].max() <= 319 and lines.dtype == np.float32
 
@@ -130,29 +137,34 @@ def test_refine_detections_clips_and_drops_duplicates(box_image):
 def test_support_scores_rank_and_drop_by_gradient_support(box_image):
     from elsd_core.inference.refine import refine_detections, support_scores
 
-    lines = np.array([[[120.0, 149.5], [280.0, 149.5]],  # on the top edge
-                      [[150.0, 60.0], [250.0, 60.0]],  # on the flat background
-                      [[110.0, 149.5], [110.0, 260.0]]], np.float32)  # across the box
+    lines = np.array(
+        [
+            [[120.0, 149.5], [280.0, 149.5]],  # on the top edge
+            [[150.0, 60.0], [250.0, 60.0]],  # on the flat background
+            [[110.0, 149.5], [110.0, 260.0]],
+        ],
+        np.float32,
+    )  # across the box
     cfg = dataclasses.replace(CFG, score_power=1.0)
     grads = image_gradients(box_image)
     scores = support_scores(lines, np.array([0.3, 0.9, 0.6]), grads, cfg)
     assert scores[0] == pytest.approx(0.3) and scores[1] < 0.01 and scores[2] < 0.1
     np.testing.assert_array_equal(support_scores(lines, [0.3, 0.9, 0.6], grads, CFG), [0.3, 0.9, 0.6])
     # refine_detections re-sorts by the new scores and drops those under min_score
-    out, out_scores = refine_detections(np.dstack([box_image] * 3), lines[[1, 0]],
-                                        np.array([0.9, 0.3]), dataclasses.replace(cfg, min_score=0.1))
+    out, out_scores = refine_detections(
+        np.dstack([box_image] * 3), lines[[1, 0]], np.array([0.9, 0.3]), dataclasses.replace(cfg, min_score=0.1)
+    )
     assert len(out) == 1 and out_scores[0] == pytest.approx(0.3)
     assert abs(out[0, :, 1] - 149.5).max() < 0.6
-    out, out_scores = refine_detections(np.dstack([box_image] * 3), lines[[1, 0]],
-                                        np.array([0.9, 0.3]), cfg)
+    out, out_scores = refine_detections(np.dstack([box_image] * 3), lines[[1, 0]], np.array([0.9, 0.3]), cfg)
     assert list(np.argsort(-out_scores)) == [0, 1] and out_scores[0] == pytest.approx(0.3)
 
 
 def test_more_passes_grow_a_short_piece_to_the_whole_edge(box_image):
     piece = np.array([[[185.0, 150.5], [215.0, 150.5]]])  # 30 px of the 200 px top edge
-    (p, q), = refine_segments(box_image, piece, CFG)  # one pass reaches 0.6 x 30 px
+    ((p, q),) = refine_segments(box_image, piece, CFG)  # one pass reaches 0.6 x 30 px
     assert q[0] - p[0] < 100
-    (p, q), = refine_segments(box_image, piece, dataclasses.replace(CFG, passes=6))
+    ((p, q),) = refine_segments(box_image, piece, dataclasses.replace(CFG, passes=6))
     assert abs(p[0] - 100) < 3 and abs(q[0] - 299) < 3
     assert abs(p[1] - 149.5) < 0.6 and abs(q[1] - 149.5) < 0.6
 
@@ -162,10 +174,17 @@ def test_settled_segments_are_not_refined_again(box_image, monkeypatch):
 
     seen = []
     original = refine.refine_pass
-    monkeypatch.setattr(refine, "refine_pass", lambda lines, grads, cfg, placed=None:
-                        seen.append(len(lines)) or original(lines, grads, cfg, placed))
-    lines = np.array([[[140.0, 151.0], [270.0, 153.0]],  # moves in pass 1, settles after
-                      [[185.0, 150.5], [215.0, 150.5]]])  # grows for several passes
+    monkeypatch.setattr(
+        refine,
+        "refine_pass",
+        lambda lines, grads, cfg, placed=None: seen.append(len(lines)) or original(lines, grads, cfg, placed),
+    )
+    lines = np.array(
+        [
+            [[140.0, 151.0], [270.0, 153.0]],  # moves in pass 1, settles after
+            [[185.0, 150.5], [215.0, 150.5]],
+        ]
+    )  # grows for several passes
     grads = image_gradients(box_image)
     refine.refine_passes(lines.astype(np.float32), grads, dataclasses.replace(CFG, passes=6))
     assert seen[:2] == [2, 2] and seen[-1] == 1 and len(seen) <= 6
@@ -176,11 +195,16 @@ def test_later_passes_search_within_radius_later(box_image, monkeypatch):
 
     radii = []
     original = refine.refine_pass
-    monkeypatch.setattr(refine, "refine_pass", lambda lines, grads, cfg, placed=None:
-                        radii.append((placed or cfg).radius) or original(lines, grads, cfg, placed))
+    monkeypatch.setattr(
+        refine,
+        "refine_pass",
+        lambda lines, grads, cfg, placed=None: (
+            radii.append((placed or cfg).radius) or original(lines, grads, cfg, placed)
+        ),
+    )
     piece = np.array([[[185.0, 151.5], [215.0, 151.5]]], np.float32)  # 2 px below the edge
     cfg = dataclasses.replace(CFG, passes=4, radius_later=1.0)
-    (p, q), = refine.refine_passes(piece, image_gradients(box_image), cfg)[0]
+    ((p, q),) = refine.refine_passes(piece, image_gradients(box_image), cfg)[0]
     assert radii[0] == 3.0 and set(radii[1:]) == {1.0} and len(radii) > 1
     assert abs(p[1] - 149.5) < 0.6 and abs(q[1] - 149.5) < 0.6 and q[0] - p[0] > 150
 
@@ -188,9 +212,14 @@ def test_later_passes_search_within_radius_later(box_image, monkeypatch):
 def test_refine_passes_drop_duplicates_between_passes(box_image):
     from elsd_core.inference.refine import refine_passes
 
-    rough = np.array([[[140.0, 151.0], [270.0, 153.0]],  # converge onto the same edge
-                      [[150.0, 152.0], [260.0, 150.0]],
-                      [[99.5, 160.0], [100.5, 260.0]]], np.float32)  # the left edge
+    rough = np.array(
+        [
+            [[140.0, 151.0], [270.0, 153.0]],  # converge onto the same edge
+            [[150.0, 152.0], [260.0, 150.0]],
+            [[99.5, 160.0], [100.5, 260.0]],
+        ],
+        np.float32,
+    )  # the left edge
     cfg = dataclasses.replace(CFG, passes=3)
     out, kept = refine_passes(rough, image_gradients(box_image), cfg, drop_duplicates=True)
     np.testing.assert_array_equal(kept, [0, 2])
@@ -234,9 +263,9 @@ def test_aligned_support_stops_endpoints_at_texture():
     img = cv2.GaussianBlur(img, (3, 3), 0.8)
     piece = np.array([[[60.0, 99.5], [180.0, 99.5]]])
     cfg = dataclasses.replace(CFG, passes=3)
-    (_, q), = refine_segments(img, piece, cfg)
+    ((_, q),) = refine_segments(img, piece, cfg)
     assert q[0] > 215  # grew into the stripes
-    (_, q), = refine_segments(img, piece, dataclasses.replace(cfg, align_deg=30.0))
+    ((_, q),) = refine_segments(img, piece, dataclasses.replace(cfg, align_deg=30.0))
     assert abs(q[0] - 200) < 4
 
 
@@ -249,7 +278,7 @@ def test_min_aligned_is_the_binomial_tail_test(p, log_p):
     table = min_aligned(p, log_p, 300)
     for n in (1, 2, 5, 9, 17, 40, 120, 300):
         # the least k with P[X >= k] = P[X > k - 1] < 10 ** -log_p, or n_max + 1
-        rare = [k for k in range(1, n + 1) if bdtrc(k - 1, n, p) < 10.0 ** -log_p]
+        rare = [k for k in range(1, n + 1) if bdtrc(k - 1, n, p) < 10.0**-log_p]
         assert table[n] == (rare[0] if rare else 301), n
 
 
@@ -257,11 +286,16 @@ def test_significant_asks_short_segments_for_more_support(box_image):
     from elsd_core.inference.refine import significant
 
     grads = image_gradients(box_image)
-    lines = np.array([[[120.0, 149.5], [280.0, 149.5]],  # 160 px on the top edge
-                      [[200.0, 149.5], [204.0, 149.5]],  # 4 px of it: 4 of 4 aligned
-                      [[0.0, 149.5], [200.0, 149.5]],  # half on the edge, 200 px
-                      [[95.0, 149.5], [105.0, 149.5]],  # half on it, 10 px
-                      [[150.0, 60.0], [250.0, 60.0]]], np.float32)  # flat background
+    lines = np.array(
+        [
+            [[120.0, 149.5], [280.0, 149.5]],  # 160 px on the top edge
+            [[200.0, 149.5], [204.0, 149.5]],  # 4 px of it: 4 of 4 aligned
+            [[0.0, 149.5], [200.0, 149.5]],  # half on the edge, 200 px
+            [[95.0, 149.5], [105.0, 149.5]],  # half on it, 10 px
+            [[150.0, 60.0], [250.0, 60.0]],
+        ],
+        np.float32,
+    )  # flat background
     cfg = RefineConfig(nfa_log_p=5.0, nfa_align_deg=11.25, nfa_gradient=48.0)
     # 4 aligned of 4 by chance: 0.0625 ** 4 = 1.5e-5, above 1e-5 and below 1e-4
     assert significant(lines, grads, cfg).tolist() == [True, False, True, False, False]
@@ -274,25 +308,22 @@ def test_significant_asks_short_segments_for_more_support(box_image):
 def test_refine_detections_drops_segments_that_fail_the_a_contrario_test(box_image):
     from elsd_core.inference.refine import refine_detections
 
-    lines = np.array([[[120.0, 149.5], [280.0, 149.5]], [[200.0, 269.5], [204.0, 269.5]]],
-                     np.float32)  # the top edge, 4 px of the bottom edge
+    lines = np.array(
+        [[[120.0, 149.5], [280.0, 149.5]], [[200.0, 269.5], [204.0, 269.5]]], np.float32
+    )  # the top edge, 4 px of the bottom edge
     image = np.dstack([box_image] * 3)
     cfg = dataclasses.replace(CFG, passes=0, nfa_log_p=5.0, nfa_gradient=48.0)
     out, scores = refine_detections(image, lines, np.array([0.5, 0.9]), cfg)
     assert len(out) == 1 and scores[0] == pytest.approx(0.5)
-    out, _ = refine_detections(image, lines, np.array([0.5, 0.9]),
-                               dataclasses.replace(cfg, nfa_log_p=0.0))
+    out, _ = refine_detections(image, lines, np.array([0.5, 0.9]), dataclasses.replace(cfg, nfa_log_p=0.0))
     assert len(out) == 2
 
 
-def test_support_and_significance_split_over_threads_give_the_one_thread_result(box_image,
-                                                                                 monkeypatch):
+def test_support_and_significance_split_over_threads_give_the_one_thread_result(box_image, monkeypatch):
     """Steps 4 and 5 split many segments over the refinement's threads (every n-th one to
     each); the shares are those of one call over all of them, in order."""
-    from elsd_core.inference import refine
+    from elsd_core.inference import refine, workers
     from elsd_core.inference.refine_kernels import support_shares
-
-    from elsd_core.inference import workers
 
     monkeypatch.setattr(refine, "refine_threads", lambda: 2)  # split on any machine
     monkeypatch.setattr(workers, "refine_threads", lambda: 2)
@@ -303,16 +334,20 @@ def test_support_and_significance_split_over_threads_give_the_one_thread_result(
     grads = image_gradients(box_image)
     cfg = RefineConfig(score_power=1.0, nfa_log_p=5.0, nfa_gradient=48.0)
     scores = rng.random(n)
-    want = support_shares(lines, grads, cfg.score_samples,
-                          np.array([cfg.score_gradient, cfg.nfa_gradient]),
-                          np.tan(np.deg2rad([cfg.score_align_deg, cfg.nfa_align_deg])))
+    want = support_shares(
+        lines,
+        grads,
+        cfg.score_samples,
+        np.array([cfg.score_gradient, cfg.nfa_gradient]),
+        np.tan(np.deg2rad([cfg.score_align_deg, cfg.nfa_align_deg])),
+    )
     np.testing.assert_array_equal(refine.gradient_shares(lines, grads, cfg), want)
-    np.testing.assert_allclose(refine.support_scores(lines, scores, grads, cfg),
-                               scores * np.maximum(want[:, 0], 1e-3))
+    np.testing.assert_allclose(refine.support_scores(lines, scores, grads, cfg), scores * np.maximum(want[:, 0], 1e-3))
     assert refine.significant(lines, grads, cfg)[::3].all()
     # given the shares, steps 4 and 5 do not measure them again, and agree
-    np.testing.assert_array_equal(refine.significant(lines, grads, cfg, share=want[:, 1]),
-                                  refine.significant(lines, grads, cfg))
+    np.testing.assert_array_equal(
+        refine.significant(lines, grads, cfg, share=want[:, 1]), refine.significant(lines, grads, cfg)
+    )
 
 
 def test_refine_pass_is_position_then_endpoints(box_image):

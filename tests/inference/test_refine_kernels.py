@@ -1,8 +1,8 @@
 import dataclasses
 
 import numpy as np
-import torch
 import pytest
+import torch
 
 from elsd_core.inference.refine_kernels import _median, padded_gradients, walk_endpoint
 
@@ -20,13 +20,16 @@ def gradient_row(support: list[bool], strong: float = 100.0) -> np.ndarray:
 T, F = True, False
 
 
-@pytest.mark.parametrize("support, expected", [
-    ([F, T, T, F, T, F, F, F, T], 4),  # a gap of 3 after index 4 stops the walk there
-    ([T, T, T, T, T, T, T, T, T], 8),  # all supported -> the outermost
-    ([F, F, F, F, F, F, F, F, F], None),  # none -> the endpoint stays
-    ([F, F, F, F, T, T, F, F, F], 5),  # leading misses do not stop the walk
-    ([T, F, F, T, F, F, F, T, T], 3),  # a gap of 2 is bridged, 3 is not
-])
+@pytest.mark.parametrize(
+    "support, expected",
+    [
+        ([F, T, T, F, T, F, F, F, T], 4),  # a gap of 3 after index 4 stops the walk there
+        ([T, T, T, T, T, T, T, T, T], 8),  # all supported -> the outermost
+        ([F, F, F, F, F, F, F, F, F], None),  # none -> the endpoint stays
+        ([F, F, F, F, T, T, F, F, F], 5),  # leading misses do not stop the walk
+        ([T, F, F, T, F, F, F, T, T], 3),  # a gap of 2 is bridged, 3 is not
+    ],
+)
 def test_walk_endpoint_stops_at_the_first_gap(support, expected):
     # endpoint (10, 5), outwards +x, reach 4 px in 9 samples: sample j lies at x = 6 + j,
     # at signed distance j - 4 from the endpoint
@@ -58,20 +61,25 @@ def test_without_a_writable_cache_the_loops_still_compile(tmp_path):
     if not hasattr(config, "CACHE_LOCATOR_CLASSES"):
         pytest.skip("this Numba cannot override its cache locators")
     (tmp_path / "no_locator.py").write_text(
-        "class Never:\n    @classmethod\n    def from_function(cls, py_func, path):\n        return None\n")
-    code = ("import warnings; warnings.simplefilter('error', RuntimeWarning)\n"
-            "try:\n    import elsd_core.inference.refine_kernels\nexcept RuntimeWarning as w:\n"
-            "    print('warned', 'NUMBA_CACHE_DIR' in str(w))\n"
-            "warnings.simplefilter('ignore')\n"
-            "import numpy as np, elsd_core.inference.refine_kernels as k\n"
-            "g = k.padded_gradients(np.zeros((8, 8), np.int16), np.full((8, 8), 9, np.int16))\n"
-            "import elsd_core.compiled as c\n"
-            "print(c.CACHE_ON_DISK, k.walk_endpoint(g, 3.0, 3.0, 1.0, 0.0, 0.0, 1.0, 2.0, 5, 5.0, 3, 0.0, 0.0),\n"
-            "      k.compiled_on_disk())\n")
-    env = dict(os.environ, NUMBA_CACHE_LOCATOR_CLASSES="no_locator.Never",
-               PYTHONPATH=os.pathsep.join([str(tmp_path)] + sys.path))
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         timeout=300)
+        "class Never:\n    @classmethod\n    def from_function(cls, py_func, path):\n        return None\n"
+    )
+    code = (
+        "import warnings; warnings.simplefilter('error', RuntimeWarning)\n"
+        "try:\n    import elsd_core.inference.refine_kernels\nexcept RuntimeWarning as w:\n"
+        "    print('warned', 'NUMBA_CACHE_DIR' in str(w))\n"
+        "warnings.simplefilter('ignore')\n"
+        "import numpy as np, elsd_core.inference.refine_kernels as k\n"
+        "g = k.padded_gradients(np.zeros((8, 8), np.int16), np.full((8, 8), 9, np.int16))\n"
+        "import elsd_core.compiled as c\n"
+        "print(c.CACHE_ON_DISK, k.walk_endpoint(g, 3.0, 3.0, 1.0, 0.0, 0.0, 1.0, 2.0, 5, 5.0, 3, 0.0, 0.0),\n"
+        "      k.compiled_on_disk())\n"
+    )
+    env = dict(
+        os.environ,
+        NUMBA_CACHE_LOCATOR_CLASSES="no_locator.Never",
+        PYTHONPATH=os.pathsep.join([str(tmp_path)] + sys.path),
+    )
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["warned", "True", "False", "2.0", "False"]
 
@@ -85,22 +93,25 @@ def test_support_shares_count_aligned_strong_gradient():
     gy[10, :20] = 100
     gy[10, 20:40] = 30
     g = padded_gradients(gx, gy)
-    lines = np.array([[[2.0, 10.0], [17.0, 10.0]],  # on the strong part
-                      [[0.0, 10.0], [39.0, 10.0]],  # half strong, half weak
-                      [[22.0, 10.0], [38.0, 10.0]],  # on the weak part only
-                      [[5.0, 2.0], [5.0, 20.0]]], np.float32)  # across it: gradient along the segment
+    lines = np.array(
+        [
+            [[2.0, 10.0], [17.0, 10.0]],  # on the strong part
+            [[0.0, 10.0], [39.0, 10.0]],  # half strong, half weak
+            [[22.0, 10.0], [38.0, 10.0]],  # on the weak part only
+            [[5.0, 2.0], [5.0, 20.0]],
+        ],
+        np.float32,
+    )  # across it: gradient along the segment
     # Two tests on the same samples: step 4's (48, 22.5 degrees) and a lower threshold
     # with no alignment test, which counts the weak part too (not the crossing segment:
     # the gradient along it has no component across it).
-    share = support_shares(lines, g, 32, np.array([48.0, 20.0]),
-                           np.array([np.tan(np.deg2rad(22.5)), 0.0]))
+    share = support_shares(lines, g, 32, np.array([48.0, 20.0]), np.array([np.tan(np.deg2rad(22.5)), 0.0]))
     assert share.shape == (4, 2) and share.dtype == np.float32
     np.testing.assert_allclose(share[[0, 2, 3], 0], [1.0, 0.0, 0.0])
     assert 0.4 < share[1, 0] < 0.6
     np.testing.assert_allclose(share[:, 1], [1.0, 1.0, 1.0, 0.0])
     # each column is the share of a call with that test alone
-    np.testing.assert_array_equal(support_shares(lines, g, 32, np.array([20.0]),
-                                                 np.array([0.0]))[:, 0], share[:, 1])
+    np.testing.assert_array_equal(support_shares(lines, g, 32, np.array([20.0]), np.array([0.0]))[:, 0], share[:, 1])
 
 
 def test_compiled_on_disk_once_every_loop_has_run():
@@ -119,8 +130,12 @@ def test_compiled_on_disk_once_every_loop_has_run():
     from elsd_core.model.peak_regression import regress_at
 
     resize_area_normalized(np.zeros((80, 100, 3), np.uint8), (64, 64), np.zeros(3), np.ones(3))
-    regress_at(torch.zeros(1, 4, 3, 3), torch.zeros(1, 2, dtype=torch.long),
-               np.zeros((4, 4, 2, 4), np.float32), np.zeros(2, np.float32))
+    regress_at(
+        torch.zeros(1, 4, 3, 3),
+        torch.zeros(1, 2, dtype=torch.long),
+        np.zeros((4, 4, 2, 4), np.float32),
+        np.zeros(2, np.float32),
+    )
     from elsd_core import compiled
 
     assert k.compiled_on_disk() is (True if compiled.CACHE_ON_DISK else False)
@@ -225,8 +240,9 @@ def test_position_fit_leaves_out_points_off_the_median_offset():
     gy[12, 30:] = 150.0
     g = padded_gradients(gx, gy)
     lines = np.array([[[0.0, 10.5], [40.0, 10.5]]], np.float32)
-    out = refine_position(lines, g, RefineConfig(enabled=True, samples=16, radius=3.0,
-                                                 radius_step=0.5, max_turn_deg=10.0))
+    out = refine_position(
+        lines, g, RefineConfig(enabled=True, samples=16, radius=3.0, radius_step=0.5, max_turn_deg=10.0)
+    )
     np.testing.assert_allclose(out[0], [[0.0, 10.0], [40.0, 10.0]], atol=1e-4)
 
 

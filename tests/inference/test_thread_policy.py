@@ -1,5 +1,6 @@
 """Detector's OpenMP settings (elsd_core.threads): passive waiting for torch's import,
 the user's environment unchanged."""
+
 import subprocess
 import sys
 
@@ -34,8 +35,7 @@ print(seen['torch'], det.thread_policy['source'], det.thread_policy['wait_policy
 
 
 def _run(user: dict) -> list[str]:
-    r = subprocess.run([sys.executable, "-c", _SPY.format(user=user)], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-c", _SPY.format(user=user)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return r.stdout.split()
 
@@ -62,9 +62,11 @@ def test_thread_defaults(monkeypatch):
 
 
 def test_torch_imported_first_is_reported():
-    code = ("import torch, elsd_core.threads as t\n"
-            "from elsd_core import Detector\n"
-            "print(Detector.random('tiny').thread_policy['source'])")
+    code = (
+        "import torch, elsd_core.threads as t\n"
+        "from elsd_core import Detector\n"
+        "print(Detector.random('tiny').thread_policy['source'])"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "before elsd"

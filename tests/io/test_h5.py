@@ -3,9 +3,21 @@ import numpy as np
 import pytest
 
 from elsd_core.io.h5 import (
-    ResultsFile, ResultsFileError, check_output, colliding_pairs, has_image, image_keys,
-    list_pairs, pair_key, stored_pair,
-    read_features, read_file_attrs, read_matches, write_file_attrs, write_features, write_matches,
+    ResultsFile,
+    ResultsFileError,
+    check_output,
+    colliding_pairs,
+    has_image,
+    image_keys,
+    list_pairs,
+    pair_key,
+    read_features,
+    read_file_attrs,
+    read_matches,
+    stored_pair,
+    write_features,
+    write_file_attrs,
+    write_matches,
 )
 
 
@@ -13,11 +25,19 @@ def test_features_roundtrip_and_nesting(tmp_path):
     path = tmp_path / "r.h5"
     rf = ResultsFile(path, model="m", config={"a": 1, "b": [1, 2]})
     lines = np.arange(12, dtype=np.float32).reshape(3, 2, 2)
-    rf.write_images([
-        {"key": "sub/ü x.png", "lines": lines, "scores": np.ones(3), "image_size": (40, 30),
-         "descriptors": np.ones((3, 8))},
-        {"key": "empty.png", "lines": np.zeros((0, 2, 2)), "scores": np.zeros(0), "image_size": (8, 8)},
-    ], model="m")
+    rf.write_images(
+        [
+            {
+                "key": "sub/ü x.png",
+                "lines": lines,
+                "scores": np.ones(3),
+                "image_size": (40, 30),
+                "descriptors": np.ones((3, 8)),
+            },
+            {"key": "empty.png", "lines": np.zeros((0, 2, 2)), "scores": np.zeros(0), "image_size": (8, 8)},
+        ],
+        model="m",
+    )
     with h5py.File(path, "r") as f:
         assert image_keys(f) == ["empty.png", "sub/ü x.png"]
         r = read_features(f, "sub/ü x.png")
@@ -137,8 +157,7 @@ def test_marker_dataset_is_written_last(tmp_path, monkeypatch):
 
     monkeypatch.setattr(h5py.Group, "create_dataset", recording)
     with h5py.File(tmp_path / "r.h5", "w") as f:
-        write_features(f, "a.png", np.zeros((2, 2, 2)), np.ones(2), (10, 10),
-                       descriptors=np.ones((2, 4)))
+        write_features(f, "a.png", np.zeros((2, 2, 2)), np.ones(2), (10, 10), descriptors=np.ones((2, 4)))
         assert order == ["scores", "descriptors", "lines"]
         order.clear()
         write_features(f, "b.png", np.zeros((1, 2, 2)), np.ones(1), (10, 10))
@@ -154,8 +173,7 @@ def test_marker_dataset_is_written_last(tmp_path, monkeypatch):
     monkeypatch.setattr(h5py.Group, "create_dataset", failing)
     with h5py.File(tmp_path / "r.h5", "a") as f:
         with pytest.raises(OSError):
-            write_features(f, "c.png", np.zeros((2, 2, 2)), np.ones(2), (10, 10),
-                           descriptors=np.ones((2, 4)))
+            write_features(f, "c.png", np.zeros((2, 2, 2)), np.ones(2), (10, 10), descriptors=np.ones((2, 4)))
         assert "c.png" in f and not has_image(f, "c.png")
         assert image_keys(f) == ["a.png", "b.png"]
 
@@ -165,10 +183,11 @@ def _hold_open(path, seconds: float):
     import subprocess
     import sys
 
-    code = ("import h5py, sys, time; f = h5py.File(sys.argv[1], 'a'); print('open', flush=True); "
-            "time.sleep(float(sys.argv[2]))")
-    p = subprocess.Popen([sys.executable, "-c", code, str(path), str(seconds)],
-                         stdout=subprocess.PIPE, text=True)
+    code = (
+        "import h5py, sys, time; f = h5py.File(sys.argv[1], 'a'); print('open', flush=True); "
+        "time.sleep(float(sys.argv[2]))"
+    )
+    p = subprocess.Popen([sys.executable, "-c", code, str(path), str(seconds)], stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "open"
     return p
 
@@ -182,7 +201,7 @@ def test_locked_file_says_at_once_that_it_waits_then_gives_up(tmp_path, monkeypa
     holder = _hold_open(path, 30)
     try:
         with caplog.at_level("WARNING", logger="elsd_core.io.h5"):
-            with pytest.raises(ResultsFileError, match="open in another program and was not released within 0.5 s"):
+            with pytest.raises(ResultsFileError, match=r"open in another program and was not released within 0.5 s"):
                 ResultsFile(path)
         waits = [r.getMessage() for r in caplog.records if "waiting up to 0.5 s" in r.getMessage()]
         assert len(waits) == 1 and "open in another program" in waits[0]  # said once, with the reason
@@ -215,17 +234,25 @@ def test_output_in_a_folder_that_refuses_new_files_says_cannot_create(tmp_path, 
         raise FileNotFoundError(2, "No such file or directory")
 
     monkeypatch.setattr(h5.h5py, "File", refuse)  # what /proc answers
-    with pytest.raises(ResultsFileError, match="cannot create .*does not accept new files"):
+    with pytest.raises(ResultsFileError, match=r"cannot create .*does not accept new files"):
         h5._open_once(tmp_path / "x.h5", "a")
     with pytest.raises(ResultsFileError, match="does not exist"):
         h5._open_once(tmp_path / "x.h5", "r")
 
 
 def test_colliding_pairs():
-    pairs = [("a/x.png", "b.png"), ("a-x.png", "b.png"), ("a/x.png", "b.png"),
-             ("b.png", "a/x.png"), ("c.png", "d/e.png"), ("c.png", "d-e.png")]
-    assert colliding_pairs(pairs) == [(("a/x.png", "b.png"), ("a-x.png", "b.png")),
-                                      (("c.png", "d/e.png"), ("c.png", "d-e.png"))]
+    pairs = [
+        ("a/x.png", "b.png"),
+        ("a-x.png", "b.png"),
+        ("a/x.png", "b.png"),
+        ("b.png", "a/x.png"),
+        ("c.png", "d/e.png"),
+        ("c.png", "d-e.png"),
+    ]
+    assert colliding_pairs(pairs) == [
+        (("a/x.png", "b.png"), ("a-x.png", "b.png")),
+        (("c.png", "d/e.png"), ("c.png", "d-e.png")),
+    ]
     assert colliding_pairs([("a.png", "b.png"), ("b.png", "a.png")]) == []
 
 
@@ -234,8 +261,12 @@ def _two_image_file(path, other: str, lines_a=None):
     (whose group "a.png/OTHER" lies inside the image group "a.png")."""
     lines_a = np.arange(8, dtype=np.float32).reshape(2, 2, 2) if lines_a is None else lines_a
     rf = ResultsFile(path, settings={"model": "m"})
-    rf.write_images([{"key": "a.png", "lines": lines_a, "scores": np.ones(2), "image_size": (8, 8)},
-                     {"key": other, "lines": np.ones((1, 2, 2)), "scores": np.ones(1), "image_size": (8, 8)}])
+    rf.write_images(
+        [
+            {"key": "a.png", "lines": lines_a, "scores": np.ones(2), "image_size": (8, 8)},
+            {"key": other, "lines": np.ones((1, 2, 2)), "scores": np.ones(1), "image_size": (8, 8)},
+        ]
+    )
     rf.write_pairs([("a.png", other, np.array([0, -1]), np.array([0.9, 0]))])
     return rf
 
@@ -266,7 +297,7 @@ def test_a_truncated_file_is_damaged_not_open_in_another_program(tmp_path, monke
     path.write_bytes(data[: len(data) // 2])
     monkeypatch.setattr(h5, "LOCK_WAIT_SECONDS", 0.5)
     for mode in ("r", "a"):
-        with pytest.raises(h5.DamagedFileError, match="is damaged .truncated file") as e:
+        with pytest.raises(h5.DamagedFileError, match=r"is damaged .truncated file") as e:
             h5._open_once(path, mode)
         assert "another program" not in str(e.value)
     t = time.monotonic()

@@ -1,5 +1,6 @@
 """elsd_core.io.merge: shards merged equal the unsharded file; conflicts and other settings
 are refused (writing nothing); a merge cut short is completed by running it again."""
+
 import sys
 from pathlib import Path
 
@@ -8,13 +9,13 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
-from image_factory import write_scene  # noqa: E402
+from image_factory import write_scene
 
-from elsd_core.data.images import list_images  # noqa: E402
-from elsd_core.inference.detector import Detector  # noqa: E402
-from elsd_core.runs.pipeline import run_detection, shard  # noqa: E402
-from elsd_core.io.h5 import image_keys, read_file_attrs  # noqa: E402
-from elsd_core.io.merge import MergeConflict, merge_results  # noqa: E402
+from elsd_core.data.images import list_images
+from elsd_core.inference.detector import Detector
+from elsd_core.io.h5 import image_keys, read_file_attrs
+from elsd_core.io.merge import MergeConflict, merge_results
+from elsd_core.runs.pipeline import run_detection, shard
 
 FAST = dict(device="cpu", input_size=64, threshold=0.0, max_lines=12)
 
@@ -28,8 +29,9 @@ def assert_same_file(a, b, atol=0.0):
         for k in keys:
             ga, gb = fa[k], fb[k]
             assert sorted(ga) == sorted(gb), k
-            assert {n: np.asarray(v).tolist() for n, v in ga.attrs.items()} == \
-                   {n: np.asarray(v).tolist() for n, v in gb.attrs.items()}, k
+            assert {n: np.asarray(v).tolist() for n, v in ga.attrs.items()} == {
+                n: np.asarray(v).tolist() for n, v in gb.attrs.items()
+            }, k
             for name in ga:
                 x, y = ga[name][()], gb[name][()]
                 assert x.shape == y.shape and x.dtype == y.dtype, (k, name)
@@ -100,7 +102,7 @@ def test_identical_duplicates_are_copied_once(made, tmp_path):
 
 
 def test_conflicting_duplicate_is_refused(made, tmp_path):
-    tmp, _, _, parts = made
+    _tmp, _, _, parts = made
     other = tmp_path / "other.h5"
     merge_results(other, [parts[0]])
     with h5py.File(other, "a") as f:
@@ -115,7 +117,7 @@ def test_conflicting_duplicate_is_refused(made, tmp_path):
 
 
 def test_other_settings_are_refused(made, tmp_path):
-    tmp, items, _, parts = made
+    _tmp, items, _, parts = made
     five = tmp_path / "five.h5"
     run_detection(Detector.random("tiny", **{**FAST, "max_lines": 5}), items[:2], five, workers=0)
     out = tmp_path / "merged.h5"
@@ -135,8 +137,12 @@ def _two_image_file(path, other: str, lines_a):
     from elsd_core.io.h5 import ResultsFile
 
     rf = ResultsFile(path, settings={"model": "m", "cross_check": True}, model="m")
-    rf.write_images([{"key": "a.png", "lines": lines_a, "scores": np.ones(2), "image_size": (8, 8)},
-                     {"key": other, "lines": np.ones((1, 2, 2)), "scores": np.ones(1), "image_size": (8, 8)}])
+    rf.write_images(
+        [
+            {"key": "a.png", "lines": lines_a, "scores": np.ones(2), "image_size": (8, 8)},
+            {"key": other, "lines": np.ones((1, 2, 2)), "scores": np.ones(1), "image_size": (8, 8)},
+        ]
+    )
     rf.write_pairs([("a.png", other, np.array([0, -1]), np.array([0.9, 0]))])
 
 
@@ -158,7 +164,7 @@ def test_two_image_matches_files_sharing_an_image_merge(tmp_path):
         assert read_matches(f, "a.png", "c.png")[0].tolist() == [0, -1]
         np.testing.assert_array_equal(read_features(f, "a.png")["lines"], lines)
     _two_image_file(tmp_path / "other.h5", "d.png", lines + 1)  # another a.png
-    with pytest.raises(MergeConflict, match="'a.png' differs"):
+    with pytest.raises(MergeConflict, match=r"'a.png' differs"):
         merge_results(tmp_path / "m2.h5", [tmp_path / "ab.h5", tmp_path / "other.h5"])
 
 
@@ -167,8 +173,16 @@ def _one_image_file(path, lines, key="a.png"):
     from elsd_core.io.h5 import ResultsFile
 
     rf = ResultsFile(path, settings={"model": "m"}, model="m")
-    rf.write_images([{"key": key, "lines": np.asarray(lines, np.float32),
-                      "scores": np.ones(len(lines), np.float32), "image_size": (8, 8)}])
+    rf.write_images(
+        [
+            {
+                "key": key,
+                "lines": np.asarray(lines, np.float32),
+                "scores": np.ones(len(lines), np.float32),
+                "image_size": (8, 8),
+            }
+        ]
+    )
 
 
 LINES = np.array([[[1.0, 1.0], [2.0, 1.0]], [[1.0, 2.0], [1.0, 1.5]]], np.float32)
@@ -187,7 +201,7 @@ def test_duplicates_equal_to_float32_rounding_only(tmp_path, delta, same):
     if same:
         assert merge_results(out, [tmp_path / "p1.h5", tmp_path / "p2.h5"]).duplicates == 1
     else:
-        with pytest.raises(MergeConflict, match="'a.png' differs"):
+        with pytest.raises(MergeConflict, match=r"'a.png' differs"):
             merge_results(out, [tmp_path / "p1.h5", tmp_path / "p2.h5"])
         assert not out.exists()
 
@@ -201,7 +215,7 @@ def test_a_part_conflicting_with_the_output_is_refused(tmp_path):
     _one_image_file(tmp_path / "p2.h5", LINES + 1, key="a.png")
     _one_image_file(tmp_path / "p3.h5", LINES, key="b.png")
     merge_results(out, [tmp_path / "p1.h5"])
-    with pytest.raises(MergeConflict, match="'a.png' differs"):
+    with pytest.raises(MergeConflict, match=r"'a.png' differs"):
         merge_results(out, [tmp_path / "p2.h5", tmp_path / "p3.h5"])
     with h5py.File(out, "r") as f:
         assert image_keys(f) == ["a.png"]

@@ -1,10 +1,11 @@
 """``elsd_core.read_matches`` finds a pair stored in either order (as hloc's find_pair)."""
+
 import numpy as np
 import pytest
 
 from elsd_core import read_matches
-from elsd_core.io.pairs import invert_matches
 from elsd_core.io.h5 import ResultsFile
+from elsd_core.io.pairs import invert_matches
 
 M_AB = np.array([2, -1, 0])  # a has 3 lines, b has 4: a0 -> b2, a2 -> b0
 S_AB = np.array([0.9, 0.0, 0.7])
@@ -12,8 +13,12 @@ S_AB = np.array([0.9, 0.0, 0.7])
 
 def _features(path, n_a=3, n_b=4):
     rf = ResultsFile(path)
-    rf.write_images([{"key": k, "lines": np.zeros((n, 2, 2)), "scores": np.ones(n), "image_size": (8, 8)}
-                     for k, n in (("a.png", n_a), ("sub/b.png", n_b))])
+    rf.write_images(
+        [
+            {"key": k, "lines": np.zeros((n, 2, 2)), "scores": np.ones(n), "image_size": (8, 8)}
+            for k, n in (("a.png", n_a), ("sub/b.png", n_b))
+        ]
+    )
     return rf
 
 

@@ -1,5 +1,6 @@
 """Output-path checks: they see what os.access does not (root may not write to /proc) and
 leave nothing behind."""
+
 from __future__ import annotations
 
 import sys

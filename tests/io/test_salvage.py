@@ -1,4 +1,5 @@
 """A results file damaged by a kill during a write is recovered by the next ResultsFile."""
+
 import h5py
 import numpy as np
 import pytest
@@ -10,8 +11,16 @@ from elsd_core.io.salvage import salvage
 def _write(path, n):
     rf = ResultsFile(path, settings={"model": "m"})
     for i in range(n):
-        rf.write_images([{"key": f"img_{i:02d}.png", "lines": np.full((3, 2, 2), i, np.float32),
-                          "scores": np.ones(3), "image_size": (8, 8)}])
+        rf.write_images(
+            [
+                {
+                    "key": f"img_{i:02d}.png",
+                    "lines": np.full((3, 2, 2), i, np.float32),
+                    "scores": np.ones(3),
+                    "image_size": (8, 8),
+                }
+            ]
+        )
 
 
 def _damage(path, key):

@@ -39,6 +39,7 @@ def test_colour_map_spans_the_score_range_and_has_a_legend():
     img = np.zeros((200, 300, 3), np.uint8)
     lines = np.array([[[10, 20], [150, 20]], [[10, 60], [150, 60]]], np.float32)
     out = draw_lines(img, lines, np.array([0.3, 0.9]))
+
     def nearest(px):  # the turbo colour closest to a (anti-aliased) line pixel
         lut = score_colors(np.linspace(0, 1, 256))
         return int(np.abs(lut.astype(int) - px.astype(int)).sum(1).argmin())

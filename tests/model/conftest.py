@@ -1,4 +1,5 @@
 """Fixtures shared by the model tests."""
+
 from __future__ import annotations
 
 import pytest
@@ -10,12 +11,14 @@ from torch import nn
 def assert_same_maps():
     """``check(net, rewritten, x, atol, rtol)``: both networks give the same dict of maps
     on the batch ``x`` (the same keys, each map close)."""
+
     def check(net, rewritten, x: torch.Tensor, atol: float, rtol: float) -> None:
         with torch.no_grad():
             a, b = net(x), rewritten(x)
         assert a.keys() == b.keys()
         for k in a:
             torch.testing.assert_close(b[k], a[k], atol=atol, rtol=rtol)
+
     return check
 
 

@@ -2,6 +2,7 @@
 thorough.pt) on
 examples/: their stored configs, and lines that lie on the image's edges (measured against
 OpenCV LSD)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,10 +12,10 @@ import pytest
 import torch
 
 from elsd_core.data.adaptation import lsd_coverage
-from elsd_core.peers.classical import make_baseline
 from elsd_core.data.images import load_image
 from elsd_core.inference.detector import Detector
 from elsd_core.model.checkpoint import resolve_model
+from elsd_core.peers.classical import make_baseline
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.png"))
 
@@ -43,8 +44,7 @@ def test_bundled_model_config(detector):
     assert resolve_model("accurate") == resolve_model("default")
 
 
-def test_fast_model_is_the_default_network_at_448_without_the_a_contrario_test(detector,
-                                                                               fast):
+def test_fast_model_is_the_default_network_at_448_without_the_a_contrario_test(detector, fast):
     """Model v8's own decoding (the default model before 2026-12-17)."""
     c, r = fast.config, fast.config.decode.refine
     assert c.input_size == 448 and c.input_shape(640, 480) == (448, 320) and c.keep_aspect
@@ -65,8 +65,9 @@ def test_thorough_model_is_the_default_with_six_passes_at_lower_thresholds(detec
     assert r.passes == 6 and c.decode.threshold == 0.08 and r.min_score == 0.08
     assert (r.nfa_log_p, r.nfa_align_deg, r.nfa_gradient) == (5.0, 11.25, 64.0)
     other = {"passes", "min_score"}
-    assert {k: v for k, v in vars(r).items() if k not in other} == \
-        {k: v for k, v in vars(d.decode.refine).items() if k not in other}
+    assert {k: v for k, v in vars(r).items() if k not in other} == {
+        k: v for k, v in vars(d.decode.refine).items() if k not in other
+    }
     default_weights = detector.net.state_dict()
     for name, value in thorough.net.state_dict().items():
         assert torch.equal(value, default_weights[name]), name

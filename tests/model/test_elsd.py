@@ -23,8 +23,7 @@ def test_output_shapes(name):
     assert out["offset"].shape == (2, 2, hs, hs)
     assert out["desc_map"].shape == (2, cfg.descriptor_map_channels, hs, hs)
     assert 0 <= out["angle"].min() and out["angle"].max() <= 1 and out["length"].min() >= 0
-    lines = [torch.tensor([[[3.0, 4.0], [20.0, 25.0]], [[1.0, 1.0], [1.0, 30.0]]]),
-             torch.zeros(0, 2, 2)]
+    lines = [torch.tensor([[[3.0, 4.0], [20.0, 25.0]], [[1.0, 1.0], [1.0, 30.0]]]), torch.zeros(0, 2, 2)]
     desc = model.describe(out["desc_map"], lines)
     assert desc[0].shape == (2, cfg.descriptor_dim) and desc[1].shape == (0, cfg.descriptor_dim)
     torch.testing.assert_close(desc[0].norm(dim=1), torch.ones(2))
@@ -51,8 +50,7 @@ def test_deform_conv_equals_conv_with_zero_offsets():
     off[:, 0::2] = 1.0
     shifted = torch.cat([x[..., 1:], torch.zeros_like(x[..., :1])], -1)
     # (Column 0 differs by construction: there the deformable taps still see x[..., 0].)
-    torch.testing.assert_close(dc(x, off)[..., 1:], conv(shifted)[..., 1:], atol=1e-5,
-                               rtol=1e-5)
+    torch.testing.assert_close(dc(x, off)[..., 1:], conv(shifted)[..., 1:], atol=1e-5, rtol=1e-5)
 
 
 def test_deform_conv_gradients_reach_offsets():
@@ -76,8 +74,9 @@ def test_batchnorm_fusion_keeps_outputs():
             m.running_mean.uniform_(-0.5, 0.5)
             m.running_var.uniform_(0.5, 2.0)
     fused = fuse_batchnorm(copy.deepcopy(model))
-    assert sum(isinstance(m, nn.BatchNorm2d) for m in fused.modules()) < \
-        sum(isinstance(m, nn.BatchNorm2d) for m in model.modules())
+    assert sum(isinstance(m, nn.BatchNorm2d) for m in fused.modules()) < sum(
+        isinstance(m, nn.BatchNorm2d) for m in model.modules()
+    )
     x = torch.rand(1, 3, 64, 64)
     with torch.no_grad():
         a, b = model(x), fused(x)
@@ -109,8 +108,7 @@ def test_doubled_angle_encoding():
     vec, theta = out["angle_vec"], out["angle"] * math.pi
     assert vec.shape == (1, 2, 32, 32) and 0 <= out["angle"].min() and out["angle"].max() < 1
     unit = vec / vec.norm(dim=1, keepdim=True)
-    torch.testing.assert_close(unit, torch.cat([(2 * theta).cos(), (2 * theta).sin()], 1),
-                               atol=1e-5, rtol=0)
+    torch.testing.assert_close(unit, torch.cat([(2 * theta).cos(), (2 * theta).sin()], 1), atol=1e-5, rtol=0)
     direct = ELSD(preset("tiny", angle_encoding="direct")).eval()
     assert "angle_vec" not in direct(torch.rand(1, 3, 64, 64), descriptors=False)
     with pytest.raises(ValueError, match="angle_encoding"):

@@ -7,11 +7,9 @@ from torch import nn
 
 from elsd_core.model.frozen import FrozenForward
 from elsd_core.model.fuse import fuse_for_inference
-from elsd_core.model.onednn import (ConvAct, FusedSeparableBlock, OneDNNConvAct,
-                                    fuse_pointwise, onednn_available)
+from elsd_core.model.onednn import ConvAct, FusedSeparableBlock, OneDNNConvAct, fuse_pointwise, onednn_available
 
-needs_onednn = pytest.mark.skipif(not onednn_available(),
-                                  reason="this PyTorch has no oneDNN fused convolution")
+needs_onednn = pytest.mark.skipif(not onednn_available(), reason="this PyTorch has no oneDNN fused convolution")
 
 
 @pytest.fixture
@@ -41,12 +39,13 @@ def test_conv_act_is_conv_plus_other_then_relu():
 
 
 @needs_onednn
-@pytest.mark.parametrize("relu, groups, stride, dilation, bias", [
-    (True, 1, 1, 1, True), (False, 1, 2, 1, True), (True, 4, 1, 2, False), (True, 8, 2, 1, True)])
+@pytest.mark.parametrize(
+    "relu, groups, stride, dilation, bias",
+    [(True, 1, 1, 1, True), (False, 1, 2, 1, True), (True, 4, 1, 2, False), (True, 8, 2, 1, True)],
+)
 def test_onednn_conv_act_gives_the_conv_act(relu, groups, stride, dilation, bias):
     torch.manual_seed(1)
-    conv = nn.Conv2d(8, 8, 3, stride, padding=dilation, dilation=dilation, groups=groups,
-                     bias=bias).eval()
+    conv = nn.Conv2d(8, 8, 3, stride, padding=dilation, dilation=dilation, groups=groups, bias=bias).eval()
     plain, fused = ConvAct(conv, relu), OneDNNConvAct(conv, relu)
     for shape in ((1, 8, 13, 17), (2, 8, 64, 48)):  # not the layout's nominal size
         x = torch.randn(*shape).to(memory_format=torch.channels_last)
@@ -70,9 +69,13 @@ def test_fuse_pointwise_keeps_every_map_eager_and_frozen(assert_same_maps, fused
     assert not any(type(m) is ConvAct for m in rewritten.modules())
     for shape in ((2, 3, 64, 64), (1, 3, 96, 64)):
         x = torch.rand(*shape).to(memory_format=torch.channels_last)
-        assert_same_maps(lambda v: net(v, normalized=True, dense_regression=False),
-                         lambda v: rewritten(v, normalized=True, dense_regression=False),
-                         x, atol=1e-5, rtol=1e-5)
+        assert_same_maps(
+            lambda v: net(v, normalized=True, dense_regression=False),
+            lambda v: rewritten(v, normalized=True, dense_regression=False),
+            x,
+            atol=1e-5,
+            rtol=1e-5,
+        )
     frozen = FrozenForward(rewritten, normalized=True)
     x = torch.rand(1, 3, 64, 64).to(memory_format=torch.channels_last)
     with torch.inference_mode():
@@ -112,8 +115,7 @@ def test_detector_runs_the_onednn_copy_and_keeps_its_plain_network(tiny_image, m
     np.testing.assert_allclose(a["descriptors"], b["descriptors"], atol=1e-4)
 
 
-def test_detector_falls_back_to_the_plain_network_when_the_rewrite_fails(monkeypatch,
-                                                                          tiny_image):
+def test_detector_falls_back_to_the_plain_network_when_the_rewrite_fails(monkeypatch, tiny_image):
     from elsd_core.inference.detector import Detector
     from elsd_core.model import onednn
 

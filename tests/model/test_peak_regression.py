@@ -16,8 +16,7 @@ def test_regress_at_equals_the_transposed_convolution(channels_last):
         dense = up(features)  # (2, 3, 10, 14)
     h2, w2 = dense.shape[-2:]
     corners = [0, w2 - 1, (h2 - 1) * w2, h2 * w2 - 1]  # taps outside the input on two sides
-    index = torch.stack([torch.tensor(corners + torch.randperm(h2 * w2)[:20].tolist())
-                         for _ in range(2)])
+    index = torch.stack([torch.tensor(corners + torch.randperm(h2 * w2)[:20].tolist()) for _ in range(2)])
     got = regress_at(features, index, regression_taps(up.weight), up.bias.detach().numpy())
     want = dense.flatten(2).gather(2, index[:, None].expand(-1, 3, -1))
     assert got.shape == (2, 3, 24)
@@ -36,4 +35,3 @@ def test_regress_at_refuses_what_it_cannot_compute():
     assert regression_taps(up.weight).shape == (4, 4, 2, 4)
     empty = regress_at(torch.randn(1, 4, 3, 3), torch.zeros((1, 0), dtype=torch.int64), taps, bias)
     assert empty.shape == (1, 2, 0)
-

@@ -5,6 +5,7 @@ The public weights are not in this repository: the tests with them run only wher
 and skip with the reason otherwise. The rest use weights written here in the public
 files' layout.
 """
+
 from __future__ import annotations
 
 import os
@@ -19,8 +20,7 @@ from elsd_core.model.elsd import ELSD
 from elsd_core.model.mlsd import PREFIXES, MLSDNet, init_backbone_from_mlsd, load_mlsd_net, mlsd_state_dict
 from elsd_core.peers.mlsd import MLSD, MLSDConfig, PeerError, decode_centers, nms_centers
 
-WEIGHTS = Path(os.environ.get("ELSD_MLSD_WEIGHTS",
-                              Path(__file__).resolve().parents[2] / "../shared/teachers/mlsd"))
+WEIGHTS = Path(os.environ.get("ELSD_MLSD_WEIGHTS", Path(__file__).resolve().parents[2] / "../shared/teachers/mlsd"))
 
 
 def public_layout(net: MLSDNet) -> dict[str, torch.Tensor]:
@@ -29,7 +29,7 @@ def public_layout(net: MLSDNet) -> dict[str, torch.Tensor]:
     for key, value in net.state_dict().items():
         for old, new in PREFIXES:
             if key.startswith(new):
-                out[old + key[len(new):]] = value
+                out[old + key[len(new) :]] = value
                 break
         else:
             raise AssertionError(f"no public prefix for {key}")
@@ -55,13 +55,13 @@ def test_decode_centers_exact_segments_filtered_and_sorted():
     disp[5, 6] = (0, -1, 0, 1)  # centre (x 6, y 5): vertical, length 2
     disp[1, 1] = (-3, -3, 3, 3)
     centers = np.array([[2, 3], [5, 6], [1, 1]])
-    lines, scores = decode_centers(centers, np.array([0.5, 0.9, 0.01]), disp,
-                                   MLSDConfig(threshold=0.05, min_length=1.0))
+    lines, scores = decode_centers(
+        centers, np.array([0.5, 0.9, 0.01]), disp, MLSDConfig(threshold=0.05, min_length=1.0)
+    )
     # the third is below the threshold; the order is by score
     np.testing.assert_allclose(lines, [[[6, 4], [6, 6]], [[1, 2], [5, 2]]])
     np.testing.assert_allclose(scores, [0.9, 0.5])
-    lines, _ = decode_centers(centers, np.array([0.5, 0.9, 0.01]), disp,
-                              MLSDConfig(threshold=0.05, min_length=3.0))
+    lines, _ = decode_centers(centers, np.array([0.5, 0.9, 0.01]), disp, MLSDConfig(threshold=0.05, min_length=3.0))
     np.testing.assert_allclose(lines, [[[1, 2], [5, 2]]])
 
 
@@ -94,7 +94,7 @@ def test_wrong_weights_are_refused(tmp_path):
     with pytest.raises(PeerError, match="no M-LSD weights file"):
         MLSD(tmp_path / "missing.pth")
     (tmp_path / "w.onnx").write_bytes(b"x")
-    with pytest.raises(PeerError, match=".pth .PyTorch. or .tflite"):
+    with pytest.raises(PeerError, match=r".pth .PyTorch. or .tflite"):
         MLSD(tmp_path / "w.onnx")
 
 
@@ -138,8 +138,10 @@ def test_init_backbone_with_maps_appends_the_teachers_maps(fake_weights):
         assert student(x)["mid_logits"].shape[-2:] == (32, 32)
 
 
-@pytest.mark.skipif(not (WEIGHTS / "mlsd_tiny_512_retrained.pth").is_file(),
-                    reason="M-LSD's public weights are not here (set ELSD_MLSD_WEIGHTS)")
+@pytest.mark.skipif(
+    not (WEIGHTS / "mlsd_tiny_512_retrained.pth").is_file(),
+    reason="M-LSD's public weights are not here (set ELSD_MLSD_WEIGHTS)",
+)
 def test_public_pth_finds_the_edges_of_a_drawn_box():
     img = np.full((240, 320, 3), 40, np.uint8)
     img[60:180, 80:240] = 210

@@ -1,4 +1,5 @@
 """``DetectionOptions``: one set of options for the local and the Ray detection run."""
+
 from __future__ import annotations
 
 import sys
@@ -13,7 +14,7 @@ from elsd_core.io.h5 import image_keys, read_features
 from elsd_core.runs.pipeline import DetectionOptions, run_detection
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
-from image_factory import write_scene  # noqa: E402
+from image_factory import write_scene
 
 
 def test_of_replaces_named_fields_and_refuses_others():

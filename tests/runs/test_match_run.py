@@ -1,4 +1,5 @@
 """``run_matching``: the pairs of a list matched into a matches file, from Python."""
+
 from __future__ import annotations
 
 import sys
@@ -8,15 +9,15 @@ import h5py
 import numpy as np
 import pytest
 
-from elsd_core.runs.match_run import MatchSummary, run_matching
 from elsd_core.inference.matching import match_nn
 from elsd_core.inference.params import ParameterError
 from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
 from elsd_core.io.h5 import ResultsFile, list_pairs, read_features, read_matches
 from elsd_core.io.pairs import PairsFileError, read_pair
+from elsd_core.runs.match_run import MatchSummary, run_matching
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
-from image_factory import write_scene  # noqa: E402
+from image_factory import write_scene
 
 
 def _unit(rng, n, d=16):
@@ -31,9 +32,18 @@ def feats(tmp_path):
     a = _unit(rng, 6)
     desc = {"a.png": a, "sub/b.png": a[::-1].copy(), "c.png": _unit(rng, 4)}
     path = tmp_path / "feats.h5"
-    ResultsFile(path).write_images([
-        {"key": k, "lines": np.zeros((len(d), 2, 2), np.float32), "scores": np.ones(len(d), np.float32),
-         "image_size": (32, 32), "descriptors": d} for k, d in desc.items()])
+    ResultsFile(path).write_images(
+        [
+            {
+                "key": k,
+                "lines": np.zeros((len(d), 2, 2), np.float32),
+                "scores": np.ones(len(d), np.float32),
+                "image_size": (32, 32),
+                "descriptors": d,
+            }
+            for k, d in desc.items()
+        ]
+    )
     return path
 
 
@@ -47,8 +57,14 @@ def test_pairs_file_matched_skipped_and_failed(feats, tmp_path):
     pairs = _pairs(tmp_path, "# pairs\na.png sub/b.png\nc.png a.png\na.png sub/b.png\na.png nope.png\n")
     out = tmp_path / "matches.h5"
     seen, errors = [], []
-    s = run_matching(pairs, feats, out, on_start=seen.append,
-                     on_pair=lambda a, b, n: seen.append((a, b, n)), on_error=lambda p, r: errors.append((p, r)))
+    s = run_matching(
+        pairs,
+        feats,
+        out,
+        on_start=seen.append,
+        on_pair=lambda a, b, n: seen.append((a, b, n)),
+        on_error=lambda p, r: errors.append((p, r)),
+    )
     assert isinstance(s, MatchSummary)
     assert (s.total, s.matched, s.skipped, len(s.failed)) == (3, 2, 0, 1)
     assert seen[0] == 3 and seen[-1] == ("a.png", "nope.png", -1)
@@ -93,8 +109,9 @@ def test_refusals(feats, tmp_path):
     with pytest.raises(PairsFileError, match="would share the group"):
         run_matching([("a.png", "sub/b.png"), ("a.png", "sub-b.png")], feats, out)
     bare = tmp_path / "bare.h5"
-    ResultsFile(bare).write_images([{"key": "a.png", "lines": np.zeros((1, 2, 2)), "scores": [1.0],
-                                     "image_size": (8, 8)}])
+    ResultsFile(bare).write_images(
+        [{"key": "a.png", "lines": np.zeros((1, 2, 2)), "scores": [1.0], "image_size": (8, 8)}]
+    )
     with pytest.raises(MissingDescriptorsError, match="has no descriptors"):
         run_matching([("a.png", "a.png")], bare, out)
     assert not out.exists()  # every refusal comes before the output is made
@@ -126,7 +143,7 @@ def test_on_detected_tiny_images(tmp_path):
     feats = tmp_path / "feats.h5"
     run_detection(det, list_images([tmp_path / "imgs"]), feats, descriptors=True, workers=0)
     s = run_matching([("a.png", "b.png")], feats, tmp_path / "m.h5")
-    m, sc = read_pair(tmp_path / "m.h5", "a.png", "b.png")
+    m, _sc = read_pair(tmp_path / "m.h5", "a.png", "b.png")
     with h5py.File(feats, "r") as f:
         n0, n1 = (len(read_features(f, k)["lines"]) for k in ("a.png", "b.png"))
     assert s.matched == 1 and m.shape == (n0,) and ((m >= -1) & (m < n1)).all()

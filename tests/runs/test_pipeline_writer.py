@@ -1,4 +1,5 @@
 """The local loop's writer thread (elsd_core.runs.pipeline._WriterThread)."""
+
 import threading
 import time
 

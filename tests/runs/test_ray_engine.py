@@ -2,6 +2,7 @@
 the tests: a folder with bad images is run on Ray with an actor that is killed (twice) on
 the last batch; then `elsd detect --engine ray` runs again on the same file and completes
 it. The file is checked against a single-process `elsd detect` of the same folder."""
+
 import logging
 import os
 import sys
@@ -21,15 +22,29 @@ from image_factory import write_scene  # noqa: E402
 from elsd_cli.app import app  # noqa: E402
 from elsd_cli.commands.info import summarize  # noqa: E402
 from elsd_core.data.images import list_images  # noqa: E402
-from elsd_core.runs.ray_engine import DetectorSpec, run_detection_ray  # noqa: E402
 from elsd_core.io.h5 import image_keys, read_features, read_file_attrs  # noqa: E402
+from elsd_core.runs.ray_engine import DetectorSpec, run_detection_ray  # noqa: E402
 
-FAST = ["--model", "random:tiny", "--input-size", "64", "--device", "cpu",
-        "--threshold", "0", "--max-lines", "12", "--workers", "1"]
+FAST = [
+    "--model",
+    "random:tiny",
+    "--input-size",
+    "64",
+    "--device",
+    "cpu",
+    "--threshold",
+    "0",
+    "--max-lines",
+    "12",
+    "--workers",
+    "1",
+]
 SPEC = DetectorSpec("random:tiny", input_size=64, threshold=0.0, max_lines=12)
 ATOL = 1e-4  # lines in pixels, scores, descriptors: float32 results of other thread counts
-BAD = ["skipped 'bad/empty.png': empty file (0 bytes)",
-       "skipped 'bad/text.jpg': not a readable image (unknown format or corrupt data)"]
+BAD = [
+    "skipped 'bad/empty.png': empty file (0 bytes)",
+    "skipped 'bad/text.jpg': not a readable image (unknown format or corrupt data)",
+]
 DIE_SHAPE = (56, 72)  # (h, w) of zz_die.png, alone in the last batch
 
 
@@ -80,8 +95,9 @@ def assert_same_results(a, b, atol=ATOL):
         assert image_keys(fa) == image_keys(fb)
         for k in image_keys(fa):
             assert sorted(fa[k]) == sorted(fb[k])
-            assert {n: np.asarray(v).tolist() for n, v in fa[k].attrs.items()} == \
-                   {n: np.asarray(v).tolist() for n, v in fb[k].attrs.items()}
+            assert {n: np.asarray(v).tolist() for n, v in fa[k].attrs.items()} == {
+                n: np.asarray(v).tolist() for n, v in fb[k].attrs.items()
+            }
             for name in fa[k]:
                 x, y = fa[k][name][()], fb[k][name][()]
                 assert x.shape == y.shape and x.dtype == y.dtype
@@ -98,8 +114,9 @@ def runs(ray_cluster, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ray")
     d = tmp / "imgs"
     for i in range(8):
-        write_scene(d / ("sub" if i % 3 == 0 else "") / f"img_{i}.{'jpg' if i % 2 else 'png'}",
-                    64 + 8 * i, 48 + 4 * i, seed=i)
+        write_scene(
+            d / ("sub" if i % 3 == 0 else "") / f"img_{i}.{'jpg' if i % 2 else 'png'}", 64 + 8 * i, 48 + 4 * i, seed=i
+        )
     write_scene(d / "zz_die.png", DIE_SHAPE[1], DIE_SHAPE[0], seed=9)
     (d / "bad").mkdir()
     (d / "bad" / "empty.png").write_bytes(b"")
@@ -111,16 +128,34 @@ def runs(ray_cluster, tmp_path_factory):
     markers = tmp / "markers"
     markers.mkdir()
     phases = []
-    killed = run_detection_ray(DyingSpec(str(markers), DIE_SHAPE, deaths=2), list_images([d], recursive=True),
-                               tmp / "ray.h5", num_workers=1, batch_size=2, workers=1, descriptors=True,
-                               max_task_retries=1, created_by="elsd detect", on_phase=phases.append)
+    killed = run_detection_ray(
+        DyingSpec(str(markers), DIE_SHAPE, deaths=2),
+        list_images([d], recursive=True),
+        tmp / "ray.h5",
+        num_workers=1,
+        batch_size=2,
+        workers=1,
+        descriptors=True,
+        max_task_retries=1,
+        created_by="elsd detect",
+        on_phase=phases.append,
+    )
     with h5py.File(tmp / "ray.h5", "r") as f:  # a normal open: the file is valid
         left = {k: read_features(f, k)["lines"].shape for k in image_keys(f)}
     deaths = len(list(markers.iterdir()))
-    rerun = runner.invoke(app, [*common, "-o", str(tmp / "ray.h5"), "--engine", "ray", "--num-workers", "2",
-                                "--overlay-dir", str(tmp / "ov")])
-    return {"tmp": tmp, "local": local, "killed": killed, "left": left, "deaths": deaths, "rerun": rerun,
-            "phases": phases}
+    rerun = runner.invoke(
+        app,
+        [*common, "-o", str(tmp / "ray.h5"), "--engine", "ray", "--num-workers", "2", "--overlay-dir", str(tmp / "ov")],
+    )
+    return {
+        "tmp": tmp,
+        "local": local,
+        "killed": killed,
+        "left": left,
+        "deaths": deaths,
+        "rerun": rerun,
+        "phases": phases,
+    }
 
 
 def test_the_first_seconds_are_reported_as_phases(runs):
@@ -167,8 +202,8 @@ def test_killed_worker_leaves_a_valid_file_that_a_rerun_completes(runs):
 def test_no_ray_for_a_matches_file(tmp_path):
     """A run into a matches file is refused by open_run: Ray is not started for it."""
     from elsd_core.data.images import ImageItem
-    from elsd_core.runs.ray_engine import _needs_ray
     from elsd_core.io.h5 import ResultsFile
+    from elsd_core.runs.ray_engine import _needs_ray
 
     out = tmp_path / "matches.h5"
     ResultsFile(out, settings={"cross_check": True}).write_pairs([("a.png", "b.png", np.zeros(2), np.ones(2))])
@@ -208,18 +243,28 @@ def test_the_driver_writes_each_batch_as_it_comes(tmp_path, monkeypatch):
                     seen_before.append(image_keys(f))
                 if n == 2:
                     raise Crash("the driver died")
-                rows = self.rows[i:i + 2]
-                yield self.worker({k: np.array([r[k] for r in rows], dtype=object)
-                                   for k in ("key", "path", "stored")})
+                rows = self.rows[i : i + 2]
+                yield self.worker({k: np.array([r[k] for r in rows], dtype=object) for k in ("key", "path", "stored")})
 
     monkeypatch.setattr(ray_engine, "_dataset", lambda ray, rows, *a: Batches(rows, a[-2]))
     monkeypatch.setattr(ray_engine, "_plan_workers", lambda *a, **k: (1, 0))
     fake_ray = SimpleNamespace(exceptions=SimpleNamespace(RayError=RuntimeError))
     with pytest.raises(Crash):
         with open_run(SPEC(), items, out, queue_overlays=False) as run:
-            ray_engine._run_on_ray(fake_ray, SPEC, run, num_workers=1, threads=1, gpus=0, batch_size=2,
-                                   decode_threads=0, lines_from=None, overlay_dir=None, max_pixels=None,
-                                   max_task_retries=0)
+            ray_engine._run_on_ray(
+                fake_ray,
+                SPEC,
+                run,
+                num_workers=1,
+                threads=1,
+                gpus=0,
+                batch_size=2,
+                decode_threads=0,
+                lines_from=None,
+                overlay_dir=None,
+                max_pixels=None,
+                max_task_retries=0,
+            )
     assert seen_before == [[], keys[:2], keys[:4]]
     with h5py.File(out, "r") as f:
         assert image_keys(f) == keys[:4]

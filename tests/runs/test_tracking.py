@@ -1,13 +1,14 @@
 """``track_video``: the lines of a video's frames in a features file tracked into a tracks file."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from elsd_core.inference.params import ParameterError
-from elsd_core.runs.tracking import TrackSummary, read_tracks, track_video
 from elsd_core.io.errors import MissingDescriptorsError, ResultsFileError
 from elsd_core.io.h5 import ResultsFile
+from elsd_core.runs.tracking import TrackSummary, read_tracks, track_video
 
 
 def _frames(path, video="clip.mp4", n=3, descriptors=True, seed=0):
@@ -16,9 +17,18 @@ def _frames(path, video="clip.mp4", n=3, descriptors=True, seed=0):
     d = rng.normal(size=(5, 16)).astype(np.float32)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     lines = rng.uniform(0, 32, (5, 2, 2)).astype(np.float32)
-    ResultsFile(path).write_images([
-        {"key": f"{video}/{t:06d}", "lines": lines, "scores": np.ones(5, np.float32), "image_size": (32, 32),
-         **({"descriptors": d} if descriptors else {})} for t in range(n)])
+    ResultsFile(path).write_images(
+        [
+            {
+                "key": f"{video}/{t:06d}",
+                "lines": lines,
+                "scores": np.ones(5, np.float32),
+                "image_size": (32, 32),
+                **({"descriptors": d} if descriptors else {}),
+            }
+            for t in range(n)
+        ]
+    )
     return path
 
 
@@ -38,7 +48,7 @@ def test_track_video_refusals(tmp_path):
     with pytest.raises(ParameterError) as e:
         track_video(feats, tmp_path / "t.h5")
     assert e.value.param == "video_key" and "2 videos" in e.value.reason
-    with pytest.raises(ResultsFileError, match="no frames of 'x.mp4'"):
+    with pytest.raises(ResultsFileError, match=r"no frames of 'x.mp4'"):
         track_video(feats, tmp_path / "t.h5", "x.mp4")
     with pytest.raises(ParameterError) as e:
         track_video(feats, feats, "clip.mp4")

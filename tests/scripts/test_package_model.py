@@ -1,4 +1,5 @@
 """scripts/package_model.py: fp16 weights, decoding options stored in the config."""
+
 from __future__ import annotations
 
 import subprocess
@@ -18,11 +19,35 @@ def test_package_sets_decoding_and_halves_weights(tmp_path):
     config = preset("tiny", input_size=64)
     src = save_checkpoint(tmp_path / "last.pt", ELSD(config), config)
     dst = tmp_path / "shipped.pt"
-    r = subprocess.run([sys.executable, str(SCRIPT), str(src), str(dst), "--threshold", "0.15",
-                        "--centerness-power", "0", "--refine", "--note", "test", "--nms-kernel", "1",
-                        "--line-nms", "1", "--line-nms-angle", "7", "--duplicate-distance", "6",
-                        "--refine-option", "samples=12", "--refine-option", "radius_step=0.75"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(SCRIPT),
+            str(src),
+            str(dst),
+            "--threshold",
+            "0.15",
+            "--centerness-power",
+            "0",
+            "--refine",
+            "--note",
+            "test",
+            "--nms-kernel",
+            "1",
+            "--line-nms",
+            "1",
+            "--line-nms-angle",
+            "7",
+            "--duplicate-distance",
+            "6",
+            "--refine-option",
+            "samples=12",
+            "--refine-option",
+            "radius_step=0.75",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     blob = torch.load(dst, weights_only=True)
     assert all(v.dtype == torch.float16 for v in blob["model"].values() if v.is_floating_point())
@@ -34,10 +59,14 @@ def test_package_sets_decoding_and_halves_weights(tmp_path):
     assert cfg.decode.line_nms_angle == 7.0
     assert cfg.decode.refine.duplicate_distance == 6.0
     assert cfg.decode.refine.samples == 12 and cfg.decode.refine.radius_step == 0.75
-    bad = subprocess.run([sys.executable, str(SCRIPT), str(src), str(tmp_path / "x.pt"),
-                          "--refine-option", "nosuch=1"], capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, str(SCRIPT), str(src), str(tmp_path / "x.pt"), "--refine-option", "nosuch=1"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "RefineConfig" in bad.stderr
-    r = subprocess.run([sys.executable, str(SCRIPT), str(dst), str(tmp_path / "off.pt"),
-                        "--no-refine"], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, str(SCRIPT), str(dst), str(tmp_path / "off.pt"), "--no-refine"], capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     assert not load_model(tmp_path / "off.pt")[1].decode.refine.enabled

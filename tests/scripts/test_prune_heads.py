@@ -1,4 +1,5 @@
 """scripts/prune_heads.py: narrower detector heads that keep the channels carrying signal."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -81,8 +82,9 @@ def test_dropped_channels_are_those_without_signal(dead):
         unfolded = ELSD(cfg).eval()
         no_mean = {k: torch.cat([v[:8], v[8:] * 0]) for k, v in acts.items()}
         unfolded.load_state_dict(prune_heads.prune_state(net.state_dict(), no_mean, 8))
-        assert not torch.allclose(outputs(unfolded, x)["mid_logits"][inner],
-                                  outputs(net, x)["mid_logits"][inner], atol=1e-4)
+        assert not torch.allclose(
+            outputs(unfolded, x)["mid_logits"][inner], outputs(net, x)["mid_logits"][inner], atol=1e-4
+        )
 
 
 def test_script_writes_a_loadable_narrower_checkpoint(tmp_path):
@@ -97,12 +99,18 @@ def test_script_writes_a_loadable_narrower_checkpoint(tmp_path):
     config = preset("tiny", input_size=64)
     src = save_checkpoint(tmp_path / "last.pt", ELSD(config), config)
     dst = tmp_path / "pruned.pt"
-    r = subprocess.run([sys.executable, str(SCRIPT), str(src), str(dst), "--channels", "8",
-                        "--images", str(root)], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, str(SCRIPT), str(src), str(dst), "--channels", "8", "--images", str(root)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     net, cfg, blob = load_model(dst)
     assert cfg.head_channels == 8 and net.midpoint.first.out_channels == 8
     assert blob["provenance"]["head_channels"] == 8
-    r = subprocess.run([sys.executable, str(SCRIPT), str(src), str(dst), "--channels", "16",
-                        "--images", str(root)], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, str(SCRIPT), str(src), str(dst), "--channels", "16", "--images", str(root)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode != 0 and "below" in r.stderr

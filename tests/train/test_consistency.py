@@ -1,5 +1,6 @@
 """Cross-view consistency: warping maps between homographic views, the consistency loss,
 unlabelled photos as training items, and the detector loss on one view of each pair."""
+
 from __future__ import annotations
 
 import cv2
@@ -7,15 +8,23 @@ import numpy as np
 import pytest
 import torch
 
+from elsd_core.model.elsd import ELSD
 from elsd_core.train.config import load_train_config
 from elsd_core.train.data import build_datasets, collate
-from elsd_core.train.losses import consistency_loss, detector_loss, warp_to_view
 from elsd_core.train.loop import Trainer
+from elsd_core.train.losses import consistency_loss, detector_loss, warp_to_view
 from elsd_core.train.step import TrainStep
-from elsd_core.model.elsd import ELSD
 
-TINY = ["model.input_size=64", "data.val_length=2", "optim.batch_size=2", "optim.epochs=1",
-        "data.workers=0", "log_every=1", "data.train_length=2", "descriptor_from_epoch=9"]
+TINY = [
+    "model.input_size=64",
+    "data.val_length=2",
+    "optim.batch_size=2",
+    "optim.epochs=1",
+    "data.workers=0",
+    "log_every=1",
+    "data.train_length=2",
+    "descriptor_from_epoch=9",
+]
 
 
 def shift(dx: float, dy: float) -> torch.Tensor:
@@ -67,9 +76,17 @@ def photos(tmp_path_factory):
 
 
 def config(photos, *extra):
-    return load_train_config("synthetic-tiny", TINY + [
-        f"data.unlabelled_root={photos}", "data.unlabelled_length=3",
-        "loss.w_consistency=100", "loss.consistency_floor=0", *extra])  # untrained: low maps
+    return load_train_config(
+        "synthetic-tiny",
+        TINY
+        + [
+            f"data.unlabelled_root={photos}",
+            "data.unlabelled_length=3",
+            "loss.w_consistency=100",
+            "loss.consistency_floor=0",
+            *extra,
+        ],
+    )  # untrained: low maps
 
 
 def test_unlabelled_photos_become_pairs_without_lines(photos):
@@ -87,7 +104,7 @@ def test_unlabelled_photos_become_pairs_without_lines(photos):
 def test_unlabelled_photos_need_the_consistency_loss_and_pairs(photos, tmp_path):
     with pytest.raises(ValueError, match="w_consistency"):
         build_datasets(config(photos, "loss.w_consistency=0"))
-    with pytest.raises(ValueError, match="data.pairs=true"):
+    with pytest.raises(ValueError, match=r"data.pairs=true"):
         build_datasets(config(photos, "data.pairs=false"))
     with pytest.raises(ValueError, match="unlabelled_length"):
         build_datasets(config(photos, "data.unlabelled_length=0"))
@@ -113,8 +130,7 @@ def test_unlabelled_items_get_only_the_consistency_loss(photos):
 
 
 def test_detector_loss_on_the_first_view_only(photos):
-    cfg = config(photos, "loss.detector_views=1", "loss.w_consistency=0",
-                 "data.unlabelled_root=''")
+    cfg = config(photos, "loss.detector_views=1", "loss.w_consistency=0", "data.unlabelled_root=''")
     train = build_datasets(cfg)
     out, model, batch = _step_losses(cfg, [train[0], train[1]])
     with torch.no_grad():  # the same batch (BatchNorm in training mode), view 0's maps
@@ -133,5 +149,4 @@ def test_training_with_unlabelled_photos_logs_the_consistency(photos, tmp_path):
 
 def test_detector_views_must_be_one_or_two(photos):
     with pytest.raises(ValueError, match="detector_views"):
-        TrainStep(ELSD(config(photos).model), config(photos, "loss.detector_views=3"),
-                  torch.device("cpu"))
+        TrainStep(ELSD(config(photos).model), config(photos, "loss.detector_views=3"), torch.device("cpu"))

@@ -15,8 +15,7 @@ def _source(i):
 def test_clutter_probability_controls_the_augmentation():
     cfg = DataConfig(flips=False, rotate=False, photometric=False, pairs=False)
     plain = TrainSamples(_source, 8, 64, cfg, augment=True, pairs=False)
-    cluttered = TrainSamples(_source, 8, 64, dataclasses.replace(cfg, clutter=1.0),
-                             augment=True, pairs=False)
+    cluttered = TrainSamples(_source, 8, 64, dataclasses.replace(cfg, clutter=1.0), augment=True, pairs=False)
     visible = 0.0
     for i in range(8):
         a, b = plain[i], cluttered[i]

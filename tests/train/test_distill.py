@@ -1,5 +1,6 @@
 """Distillation: the loss between a student's and a teacher's detector maps, and training
 with a teacher checkpoint (distill_from), unlabelled photos included."""
+
 from __future__ import annotations
 
 import cv2
@@ -15,15 +16,22 @@ from elsd_core.train.loop import Trainer
 from elsd_core.train.losses import distill_loss
 from elsd_core.train.step import TrainStep
 
-TINY = ["model.input_size=64", "data.val_length=2", "optim.batch_size=2", "optim.epochs=1",
-        "data.workers=0", "log_every=1", "data.train_length=2", "descriptor_from_epoch=9",
-        "data.pairs=false"]
+TINY = [
+    "model.input_size=64",
+    "data.val_length=2",
+    "optim.batch_size=2",
+    "optim.epochs=1",
+    "data.workers=0",
+    "log_every=1",
+    "data.train_length=2",
+    "descriptor_from_epoch=9",
+    "data.pairs=false",
+]
 
 
 def maps(seed: int) -> dict[str, torch.Tensor]:
     torch.manual_seed(seed)
-    return ELSD(load_train_config("synthetic-tiny", TINY).model).eval()(
-        torch.rand(2, 3, 64, 64), descriptors=False)
+    return ELSD(load_train_config("synthetic-tiny", TINY).model).eval()(torch.rand(2, 3, 64, 64), descriptors=False)
 
 
 def test_distill_loss_is_zero_for_the_teachers_maps_and_grows_apart():
@@ -51,9 +59,9 @@ def teacher_ckpt(tmp_path):
 
 
 def test_a_step_with_a_teacher_adds_its_weighted_loss(teacher_ckpt):
-    cfg = load_train_config("synthetic-tiny", TINY + [f"distill_from={teacher_ckpt}",
-                                                      "loss.w_distill=2",
-                                                      "loss.distill_mid=40"])
+    cfg = load_train_config(
+        "synthetic-tiny", TINY + [f"distill_from={teacher_ckpt}", "loss.w_distill=2", "loss.distill_mid=40"]
+    )
     plain = load_train_config("synthetic-tiny", TINY)
     items = [build_datasets(cfg)[i] for i in range(2)]
     torch.manual_seed(0)
@@ -69,9 +77,9 @@ def test_a_step_with_a_teacher_adds_its_weighted_loss(teacher_ckpt):
 
 
 def test_teacher_must_share_the_angle_encoding(teacher_ckpt):
-    cfg = load_train_config("synthetic-tiny", TINY + [f"distill_from={teacher_ckpt}",
-                                                      "loss.w_distill=1",
-                                                      "model.angle_encoding=direct"])
+    cfg = load_train_config(
+        "synthetic-tiny", TINY + [f"distill_from={teacher_ckpt}", "loss.w_distill=1", "model.angle_encoding=direct"]
+    )
     with pytest.raises(ValueError, match="angle encoding"):
         TrainStep(ELSD(cfg.model), cfg, torch.device("cpu"))
 
@@ -86,8 +94,7 @@ def test_training_on_unlabelled_photos_with_a_teacher(teacher_ckpt, tmp_path):
     extra = [f"data.unlabelled_root={photos}", "data.unlabelled_length=2", "val_every=0"]
     with pytest.raises(ValueError, match="distill_from"):
         build_datasets(load_train_config("synthetic-tiny", TINY + extra))
-    cfg = load_train_config("synthetic-tiny", TINY + extra + [f"distill_from={teacher_ckpt}",
-                                                              "loss.w_distill=1"])
+    cfg = load_train_config("synthetic-tiny", TINY + extra + [f"distill_from={teacher_ckpt}", "loss.w_distill=1"])
     assert len(build_datasets(cfg)) == 4
     Trainer(cfg, tmp_path / "run", progress=False).fit()
     log = (tmp_path / "run" / "metrics.jsonl").read_text()

@@ -4,9 +4,16 @@ import pytest
 import torch
 
 from elsd_core.model.config import preset
-from elsd_core.train.losses import (LossConfig, angle_l1, descriptor_loss, detector_loss,
-                              symmetric_triplet, total_loss, triplet_loss)
 from elsd_core.model.elsd import ELSD
+from elsd_core.train.losses import (
+    LossConfig,
+    angle_l1,
+    descriptor_loss,
+    detector_loss,
+    symmetric_triplet,
+    total_loss,
+    triplet_loss,
+)
 from elsd_core.train.targets import batch_targets, make_targets, targets_as_maps, targets_for_image
 
 
@@ -106,8 +113,9 @@ def test_line_angle_loss_term(rng):
     cfg = LossConfig(reg_radius=1, w_angle_line=50.0)
     perfect = detector_loss(maps, targets, cfg)
     assert abs(float(perfect["angle_line"])) < 1e-6
-    wrong = dict(maps, angle=torch.where(targets["line_mask"] & ~targets["mask"],
-                                         (maps["angle"] + 0.25) % 1.0, maps["angle"]))
+    wrong = dict(
+        maps, angle=torch.where(targets["line_mask"] & ~targets["mask"], (maps["angle"] + 0.25) % 1.0, maps["angle"])
+    )
     worse = detector_loss(wrong, targets, cfg)
     assert abs(float(worse["angle"])) < 1e-6  # the midpoint blocks are untouched
     assert float(worse["angle_line"]) > 0.1
@@ -129,8 +137,9 @@ def test_doubled_angle_loss_is_periodic():
         return {"angle_vec": torch.cat([t.cos(), t.sin()], 1), "angle": theta_over_pi}
 
     assert angle_error(maps_for(target), target).abs().max() < 1e-6
-    torch.testing.assert_close(angle_error(maps_for(target), target),
-                               angle_error(maps_for(target), target + 1.0), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        angle_error(maps_for(target), target), angle_error(maps_for(target), target + 1.0), atol=1e-5, rtol=0
+    )
     err = angle_error(maps_for((target + 0.002) % 1.0), target)
     assert torch.all((err > 0.0015) & (err < 0.004))
     # Across the wrap (0.995 vs 0.005) it is as small as anywhere else.
@@ -199,10 +208,8 @@ def test_length_loss_only_at_the_midpoints(rng):
     mask, line = targets["mask"], targets["line_mask"]
     assert (line & ~mask).any()
     perfect = detector_loss(maps, targets)
-    off_mid = detector_loss(dict(maps, length=torch.where(line & ~mask, maps["length"] + 0.5,
-                                                          maps["length"])), targets)
+    off_mid = detector_loss(dict(maps, length=torch.where(line & ~mask, maps["length"] + 0.5, maps["length"])), targets)
     assert abs(float(off_mid["length"])) < 1e-7
-    at_mid = detector_loss(dict(maps, length=torch.where(mask, maps["length"] + 0.1, maps["length"])),
-                           targets)
+    at_mid = detector_loss(dict(maps, length=torch.where(mask, maps["length"] + 0.1, maps["length"])), targets)
     assert float(at_mid["length"]) == pytest.approx(0.09, rel=1e-4)
     assert float(at_mid["total"] - perfect["total"]) == pytest.approx(10.0 * 0.09, rel=1e-3)

@@ -1,4 +1,5 @@
 """The training bar's run-wide ETA and what a short (--max-steps) run leaves behind."""
+
 import json
 
 import pytest
@@ -7,8 +8,14 @@ from elsd_core.train.config import load_train_config
 from elsd_core.train.loop import Trainer
 from elsd_core.train.progress import TrainProgress, format_eta
 
-TINY = ["model.input_size=64", "data.train_length=8", "data.val_length=2", "optim.batch_size=2",
-        "optim.epochs=2", "data.workers=0"]
+TINY = [
+    "model.input_size=64",
+    "data.train_length=8",
+    "data.val_length=2",
+    "optim.batch_size=2",
+    "optim.epochs=2",
+    "data.workers=0",
+]
 
 
 class Clock:

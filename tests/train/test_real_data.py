@@ -1,5 +1,6 @@
 """Training on real labelled photos: YorkUrban's own layout, held-out validation images,
 crops at the inference scale, and a second (synthetic) source mixed into each epoch."""
+
 from __future__ import annotations
 
 import cv2
@@ -11,8 +12,15 @@ from elsd_core.train.config import load_train_config
 from elsd_core.train.data import build_datasets, validation_samples
 from elsd_core.train.loop import Trainer
 
-TINY = ["model.input_size=96", "data.val_length=8", "optim.batch_size=2", "optim.epochs=1",
-        "data.workers=0", "log_every=1", "data.pairs=false"]
+TINY = [
+    "model.input_size=96",
+    "data.val_length=8",
+    "optim.batch_size=2",
+    "optim.epochs=1",
+    "data.workers=0",
+    "log_every=1",
+    "data.pairs=false",
+]
 NAMES = ["P001", "P002", "P003", "P004"]
 
 
@@ -33,8 +41,9 @@ def york(tmp_path_factory):
 
 
 def config(york, *extra):
-    return load_train_config("synthetic-tiny", TINY + [
-        "data.dataset=york", f"data.root={york}", "data.holdout=[P002]", *extra])
+    return load_train_config(
+        "synthetic-tiny", TINY + ["data.dataset=york", f"data.root={york}", "data.holdout=[P002]", *extra]
+    )
 
 
 def test_holdout_images_validate_and_stay_out_of_training(york):
@@ -54,8 +63,7 @@ def test_holdout_images_validate_and_stay_out_of_training(york):
 
 def test_york_validation_needs_a_holdout_and_known_names(york):
     with pytest.raises(ValueError, match="no validation split"):
-        validation_samples(load_train_config("synthetic-tiny", TINY + [
-            "data.dataset=york", f"data.root={york}"]))
+        validation_samples(load_train_config("synthetic-tiny", TINY + ["data.dataset=york", f"data.root={york}"]))
     with pytest.raises(ValueError, match="P999"):
         validation_samples(config(york, "data.holdout=[P999]"))
     with pytest.raises(ValueError, match="needs a folder"):
@@ -70,7 +78,7 @@ def test_crops_at_the_inference_scale(york):
     assert item["targets0"]["mid"].shape == (32, 32)  # head of the crop, not of input_size
     lines = item["lines0"]
     assert lines.min() >= 0 and lines.max() <= 63  # clipped to the crop
-    with pytest.raises(ValueError, match="model.length_norm=32"):
+    with pytest.raises(ValueError, match=r"model.length_norm=32"):
         build_datasets(config(york, "data.crop=64"))
 
 
@@ -88,8 +96,14 @@ def test_mixed_source_adds_items_each_epoch(york):
 
 
 def test_train_on_york_validates_on_the_holdout(york, tmp_path):
-    cfg = config(york, "data.crop=64", "model.keep_aspect=true", "model.length_norm=32",
-                 "data.mix_dataset=synthetic", "data.mix_length=1")
+    cfg = config(
+        york,
+        "data.crop=64",
+        "model.keep_aspect=true",
+        "model.length_norm=32",
+        "data.mix_dataset=synthetic",
+        "data.mix_length=1",
+    )
     trainer = Trainer(cfg, tmp_path / "run", progress=False)
     state = trainer.fit()
     assert state.epoch == 1 and state.global_step == 2
@@ -103,7 +117,8 @@ def test_train_on_york_validates_on_the_holdout(york, tmp_path):
 
 def test_a_missing_data_folder_names_its_setting(york, tmp_path):
     with pytest.raises(ValueError, match=r"^data\.mix_root: .*does not exist"):
-        build_datasets(config(york, "data.mix_dataset=wireframe", "data.mix_length=4",
-                              f"data.mix_root={tmp_path / 'no-mix'}"))
+        build_datasets(
+            config(york, "data.mix_dataset=wireframe", "data.mix_length=4", f"data.mix_root={tmp_path / 'no-mix'}")
+        )
     with pytest.raises(ValueError, match=r"^data\.root: .*does not exist"):
         build_datasets(config(york, f"data.root={tmp_path / 'no-york'}"))

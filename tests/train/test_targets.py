@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from elsd_core.model.config import DecodeConfig
-from elsd_core.inference.decode import decode, split_valid
 from elsd_core.geometry.lines import clip_segments, segments_to_cal
+from elsd_core.inference.decode import decode, split_valid
+from elsd_core.model.config import DecodeConfig
 from elsd_core.train.targets import make_targets, targets_as_maps
 
 
@@ -73,14 +73,17 @@ def test_round_trip_random_sets(rng):
 
 def test_round_trip_special_lines():
     size = 128
-    gt = np.array([
-        [[5, 64], [120, 64.2]],   # near-horizontal
-        [[64.4, 3], [64.1, 124]],  # near-vertical, crossing the first
-        [[20, 20], [22.5, 21]],   # very short
-        [[0, 0], [127, 127]],     # long diagonal touching corners
-        [[0, 100], [40, 127]],    # touching two borders
-        [[127, 10], [90, 40]],    # touching the right border
-    ], np.float32)
+    gt = np.array(
+        [
+            [[5, 64], [120, 64.2]],  # near-horizontal
+            [[64.4, 3], [64.1, 124]],  # near-vertical, crossing the first
+            [[20, 20], [22.5, 21]],  # very short
+            [[0, 0], [127, 127]],  # long diagonal touching corners
+            [[0, 100], [40, 127]],  # touching two borders
+            [[127, 10], [90, 40]],  # touching the right border
+        ],
+        np.float32,
+    )
     pred, _ = round_trip(gt, size)
     assert endpoint_error(pred, gt).max() < 1e-3
 
@@ -100,6 +103,7 @@ def test_ncs_removes_fragment_midpoint():
     cfg = DecodeConfig(threshold=0.4)
     with_ncs = split_valid(decode(maps, cfg))[0]["lines"].numpy()
     without = split_valid(decode(maps, DecodeConfig(threshold=0.4, centerness_power=0)))[0]
+
     def mids(lines):
         return {tuple(np.rint(seg.mean(0)).astype(int)) for seg in lines}
 
@@ -118,8 +122,8 @@ def test_empty_targets():
 def test_round_trip_scores_sap_100(rng):
     """GT -> targets -> decoded as a perfect prediction -> back in image pixels: the
     project's own sAP gives 100 at every threshold."""
-    from elsd_core.geometry.lines import rescale_segments
     from elsd_core.evaluation.metrics.sap import SAPAccumulator
+    from elsd_core.geometry.lines import rescale_segments
 
     size, head = (640, 480), 128
     acc = SAPAccumulator()
@@ -177,12 +181,15 @@ def test_midpoints_on_the_border_pixels():
     """Midpoints on the last column / row (and the first) keep their own pixel, and the
     regression block around them is cut at the border, not wrapped to the other side."""
     w, h = 32, 24
-    gt = np.array([
-        [[31, 4], [31, 20]],   # right border: midpoint (31, 12)
-        [[2, 23], [20, 23]],   # bottom border: midpoint (11, 23)
-        [[0, 3], [0, 9]],      # left border: midpoint (0, 6)
-        [[22, 0], [28, 0]],    # top border: midpoint (25, 0)
-    ], np.float32)
+    gt = np.array(
+        [
+            [[31, 4], [31, 20]],  # right border: midpoint (31, 12)
+            [[2, 23], [20, 23]],  # bottom border: midpoint (11, 23)
+            [[0, 3], [0, 9]],  # left border: midpoint (0, 6)
+            [[22, 0], [28, 0]],  # top border: midpoint (25, 0)
+        ],
+        np.float32,
+    )
     mids = [(12, 31), (23, 11), (6, 0), (0, 25)]  # (row, col)
     t = make_targets(gt, (w, h))
     assert (t["mid"] == 1).sum() == 4 and t["mask"].sum() == 4

@@ -14,8 +14,15 @@ from elsd_core.model.checkpoint import load_model
 from elsd_core.train.config import load_train_config
 from elsd_core.train.loop import Trainer, learning_rate
 
-TINY = ["model.input_size=64", "data.train_length=8", "data.val_length=2", "optim.batch_size=2",
-        "optim.epochs=2", "data.workers=0", "log_every=1"]
+TINY = [
+    "model.input_size=64",
+    "data.train_length=8",
+    "data.val_length=2",
+    "optim.batch_size=2",
+    "optim.epochs=2",
+    "data.workers=0",
+    "log_every=1",
+]
 
 
 def test_config_overrides_and_errors():
@@ -37,9 +44,11 @@ def test_config_values_are_typed(tmp_path):
     (tmp_path / "c.yaml").write_text("model: {preset: tiny}\noptim: {lr: 3e-4, weight_decay: 0}\n")
     cfg = load_train_config(tmp_path / "c.yaml")
     assert cfg.optim.lr == 3e-4 and cfg.optim.weight_decay == 0.0
-    for bad, what in [("optim.lr=fast", "expected a number"),
-                      ("optim.epochs=2.5", "expected an integer"),
-                      ("data.flips=1", "expected true or false")]:
+    for bad, what in [
+        ("optim.lr=fast", "expected a number"),
+        ("optim.epochs=2.5", "expected an integer"),
+        ("data.flips=1", "expected true or false"),
+    ]:
         with pytest.raises(ValueError, match=what):
             load_train_config("synthetic-tiny", [bad])
 
@@ -60,7 +69,7 @@ def test_resume_continues_exactly(tmp_path):
     for name in ("config.yaml", "metrics.jsonl", "last.pt", "best.pt", "curves.png"):
         assert (tmp_path / "full" / name).is_file(), name
     # The checkpoint is a model file too.
-    model, mcfg, blob = load_model(tmp_path / "full" / "last.pt")
+    _model, mcfg, blob = load_model(tmp_path / "full" / "last.pt")
     assert mcfg == cfg.model and blob["state"]["epoch"] == 2
     rows = [json.loads(l) for l in (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()]
     assert any("val_sAP10" in r for r in rows) and any("desc_static" in r for r in rows)
@@ -68,15 +77,26 @@ def test_resume_continues_exactly(tmp_path):
 
 def test_cli_train_smoke_and_errors(tmp_path):
     runner = CliRunner()
-    res = runner.invoke(app, ["train", "synthetic-tiny", *TINY, "--run-dir", str(tmp_path / "r"),
-                              "--max-steps", "1", "--no-progress", "--device", "cpu"])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            "synthetic-tiny",
+            *TINY,
+            "--run-dir",
+            str(tmp_path / "r"),
+            "--max-steps",
+            "1",
+            "--no-progress",
+            "--device",
+            "cpu",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "r" / "last.pt").is_file()
-    res = runner.invoke(app, ["train", "synthetic-tiny", "optim.bogus=3", "--run-dir",
-                              str(tmp_path / "x")])
+    res = runner.invoke(app, ["train", "synthetic-tiny", "optim.bogus=3", "--run-dir", str(tmp_path / "x")])
     assert res.exit_code == 2 and "unknown key" in res.output
-    res = runner.invoke(app, ["train", "synthetic-tiny", "--resume", "--run-dir",
-                              str(tmp_path / "none")])
+    res = runner.invoke(app, ["train", "synthetic-tiny", "--resume", "--run-dir", str(tmp_path / "none")])
     assert res.exit_code == 2 and "nothing to resume" in res.output
 
 
@@ -89,10 +109,29 @@ def _free_port() -> int:
 @pytest.mark.slow
 def test_two_processes_with_gloo(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-           "--master_addr", "127.0.0.1", "--master_port", str(_free_port()),
-           "-m", "elsd_cli", "train", "synthetic-tiny", *TINY, "--run-dir", str(tmp_path / "ddp"),
-           "--device", "cpu", "--no-progress", "--max-steps", "2"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_addr",
+        "127.0.0.1",
+        "--master_port",
+        str(_free_port()),
+        "-m",
+        "elsd_cli",
+        "train",
+        "synthetic-tiny",
+        *TINY,
+        "--run-dir",
+        str(tmp_path / "ddp"),
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--max-steps",
+        "2",
+    ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [json.loads(l) for l in (tmp_path / "ddp" / "metrics.jsonl").read_text().splitlines()]
@@ -107,23 +146,23 @@ def test_train_on_wireframe_format_folder(tmp_path):
     from elsd_core.data.synthetic.writers import write_wireframe
 
     write_wireframe(tmp_path / "wf", n=6, size=64, seed=1, val_fraction=0.34)
-    cfg = load_train_config("synthetic-tiny", TINY + ["data.dataset=wireframe",
-                                                      f"data.root={tmp_path / 'wf'}",
-                                                      "optim.epochs=1"])
+    cfg = load_train_config(
+        "synthetic-tiny", TINY + ["data.dataset=wireframe", f"data.root={tmp_path / 'wf'}", "optim.epochs=1"]
+    )
     tr = Trainer(cfg, tmp_path / "run", progress=False)
     st = tr.fit()
     assert st.epoch == 1 and st.global_step == len(tr.train_set) // 2
     with pytest.raises(ValueError, match="unknown training dataset"):
-        Trainer(load_train_config("synthetic-tiny", TINY + ["data.dataset=nosuch"]),
-                tmp_path / "bad", progress=False)
+        Trainer(load_train_config("synthetic-tiny", TINY + ["data.dataset=nosuch"]), tmp_path / "bad", progress=False)
 
 
 def test_descriptor_phase_trains_only_the_descriptor_branch(tmp_path):
     cfg = load_train_config("synthetic-tiny", TINY + ["optim.epochs=1"])
     first = Trainer(cfg, tmp_path / "a", progress=False)
     first.fit(max_steps=1)
-    cfg2 = load_train_config("synthetic-tiny", TINY + [
-        "optim.epochs=1", "train_parts=descriptor", f"init_from={tmp_path / 'a' / 'last.pt'}"])
+    cfg2 = load_train_config(
+        "synthetic-tiny", TINY + ["optim.epochs=1", "train_parts=descriptor", f"init_from={tmp_path / 'a' / 'last.pt'}"]
+    )
     second = Trainer(cfg2, tmp_path / "b", progress=False)
     before = {k: v.clone() for k, v in second.model.state_dict().items()}
     second.fit(max_steps=2)
@@ -133,8 +172,9 @@ def test_descriptor_phase_trains_only_the_descriptor_branch(tmp_path):
     # It started from the first run's weights.
     torch.testing.assert_close(before["midpoint.up.weight"], first.model.state_dict()["midpoint.up.weight"])
     # init_skip leaves the named parts freshly initialised.
-    cfg3 = load_train_config("synthetic-tiny", TINY + [
-        f"init_from={tmp_path / 'a' / 'last.pt'}", "init_skip=[pooling.]", "data.seed=5"])
+    cfg3 = load_train_config(
+        "synthetic-tiny", TINY + [f"init_from={tmp_path / 'a' / 'last.pt'}", "init_skip=[pooling.]", "data.seed=5"]
+    )
     third = Trainer(cfg3, tmp_path / "c", progress=False)
     first_state = first.model.state_dict()
     assert not torch.equal(third.model.state_dict()["pooling.fc.weight"], first_state["pooling.fc.weight"])
@@ -144,16 +184,23 @@ def test_descriptor_phase_trains_only_the_descriptor_branch(tmp_path):
 def test_heads_phase_keeps_an_mlsd_backbone(tmp_path):
     """train_parts=heads on the mbv2 network started from M-LSD weights (written here in
     the public layout): the backbone, its BatchNorm statistics included, stays as loaded."""
-    from tests.peers.test_mlsd import public_layout
-
     from elsd_core.model.mlsd import MLSDNet
+    from tests.peers.test_mlsd import public_layout
 
     torch.manual_seed(1)
     mlsd = MLSDNet()
     torch.save(public_layout(mlsd), tmp_path / "m.pth")
-    cfg = load_train_config("synthetic-tiny", TINY + [
-        "model.preset=mbv2", "model.keep_aspect=false", "optim.epochs=1", "train_parts=heads",
-        f"init_backbone={tmp_path / 'm.pth'}"])
+    cfg = load_train_config(
+        "synthetic-tiny",
+        TINY
+        + [
+            "model.preset=mbv2",
+            "model.keep_aspect=false",
+            "optim.epochs=1",
+            "train_parts=heads",
+            f"init_backbone={tmp_path / 'm.pth'}",
+        ],
+    )
     tr = Trainer(cfg, tmp_path / "run", progress=False)
     teacher = mlsd.state_dict()
     loaded = tr.model.backbone.state_dict()
@@ -165,8 +212,7 @@ def test_heads_phase_keeps_an_mlsd_backbone(tmp_path):
     assert any(k.startswith("midpoint.") for k in changed), changed
     assert not any(k.startswith("backbone.") for k in changed), changed
     with pytest.raises(ValueError, match="train_parts must be one of"):
-        Trainer(load_train_config("synthetic-tiny", TINY + ["train_parts=backbone"]),
-                tmp_path / "bad", progress=False)
+        Trainer(load_train_config("synthetic-tiny", TINY + ["train_parts=backbone"]), tmp_path / "bad", progress=False)
 
 
 def test_sigterm_saves_last_and_resumes(tmp_path, monkeypatch):
@@ -196,8 +242,9 @@ def test_no_progress_prints_one_line_per_epoch_and_epochs_agree_in_metrics(tmp_p
     """--no-progress: a line per epoch on stderr; in metrics.jsonl a training step and the
     validation after its epoch carry the same epoch number (from 1)."""
     runner = CliRunner()
-    res = runner.invoke(app, ["train", "synthetic-tiny", *TINY, "--run-dir", str(tmp_path / "r"),
-                              "--no-progress", "--device", "cpu"])
+    res = runner.invoke(
+        app, ["train", "synthetic-tiny", *TINY, "--run-dir", str(tmp_path / "r"), "--no-progress", "--device", "cpu"]
+    )
     assert res.exit_code == 0, res.output
     lines = [ln for ln in res.stderr.splitlines() if ln.startswith("epoch ")]
     assert [ln.split(":")[0] for ln in lines] == ["epoch 1/2", "epoch 2/2"], res.stderr

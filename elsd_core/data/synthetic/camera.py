@@ -4,6 +4,7 @@ world-to-camera coordinates.
 World frame: z up, metres. Camera frame: OpenCV (x right, y down, z forward).
 Pixel centres are at integer coordinates (docs/conventions.md).
 """
+
 from __future__ import annotations
 
 import math

@@ -3,6 +3,7 @@
 ``sample(i)`` depends only on (seed, i, settings), never on the worker that draws it, so a
 DataLoader with any number of workers yields identical data.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -32,8 +33,7 @@ def held_out_camera(T_wc: np.ndarray, rng) -> tuple[np.ndarray, float]:
     return T, float(rng.uniform(*HELD_OUT_HFOV))
 
 
-def render_view(layout, size, rng, effects: float = 1.0, T_wc=None, hfov=None, tries: int = 6,
-                held_out: bool = False):
+def render_view(layout, size, rng, effects: float = 1.0, T_wc=None, hfov=None, tries: int = 6, held_out: bool = False):
     """Render one view of a layout; without ``T_wc`` draw views until one shows at least
     8 lines (up to ``tries``); ``held_out`` draws the camera's roll and field of view from
     the held-out ranges. Returns a :class:`~.render.Frame`."""
@@ -56,8 +56,7 @@ def render_view(layout, size, rng, effects: float = 1.0, T_wc=None, hfov=None, t
     return best
 
 
-def generate(family: str, size=256, seed: int = 0, effects: float = 1.0,
-             held_out: bool = False) -> dict:
+def generate(family: str, size=256, seed: int = 0, effects: float = 1.0, held_out: bool = False) -> dict:
     """One sample of ``family`` ('room', 'corridor', 'stairs', 'facade', 'street' or
     'shapes2d'). ``held_out``: 3D families use the held-out camera ranges (roll and field
     of view never drawn for training; 2D shapes are unaffected).
@@ -77,8 +76,15 @@ def generate(family: str, size=256, seed: int = 0, effects: float = 1.0,
         raise ValueError(f"unknown family {family!r}; choose from {', '.join(FAMILIES)}")
     layout = SCENES_3D[family](rng)
     fr = render_view(layout, size, rng, effects, held_out=held_out)
-    return {"image": fr.image, "lines": fr.lines, "edge_id": fr.edge_id, "edge_t": fr.edge_t,
-            "depth": fr.depth, "K": fr.K, "T_wc": fr.T_wc}
+    return {
+        "image": fr.image,
+        "lines": fr.lines,
+        "edge_id": fr.edge_id,
+        "edge_t": fr.edge_t,
+        "depth": fr.depth,
+        "K": fr.K,
+        "T_wc": fr.T_wc,
+    }
 
 
 def generate_pair(family: str, size=256, seed: int = 0, mode: str = "homography", effects: float = 1.0) -> dict:
@@ -98,8 +104,14 @@ def generate_pair(family: str, size=256, seed: int = 0, mode: str = "homography"
         a = generate(family, size, seed, effects)
         rng = np.random.default_rng([seed, 1])
         p = homography_pair(a["image"], a["lines"], rng)
-        return {"image0": a["image"], "lines0": a["lines"], "image1": p["image1"], "lines1": p["lines1"],
-                "matches": p["matches"], "H": p["H"]}
+        return {
+            "image0": a["image"],
+            "lines0": a["lines"],
+            "image1": p["image1"],
+            "lines1": p["lines1"],
+            "matches": p["matches"],
+            "H": p["H"],
+        }
     if mode != "multiview":
         raise ValueError(f"unknown pair mode {mode!r}; use 'homography' or 'multiview'")
     if family not in SCENES_3D:
@@ -110,10 +122,24 @@ def generate_pair(family: str, size=256, seed: int = 0, mode: str = "homography"
     fov = np.degrees(2 * np.arctan(size[0] / 2 / f0.K[0, 0]))
     f1 = render_view(layout, size, rng, effects, T_wc=second_view(f0.T_wc, rng), hfov=fov * rng.uniform(0.9, 1.1))
     m = multiview_matches(f0.edge_id, f0.edge_t, f1.edge_id, f1.edge_t)
-    return {"image0": f0.image, "lines0": f0.lines, "image1": f1.image, "lines1": f1.lines, "matches": m,
-            "K0": f0.K, "T_wc0": f0.T_wc, "K1": f1.K, "T_wc1": f1.T_wc, "depth0": f0.depth, "depth1": f1.depth,
-            "edge_id0": f0.edge_id, "edge_id1": f1.edge_id, "edge_t0": f0.edge_t, "edge_t1": f1.edge_t,
-            "edges3d": layout.scene.edge_array()}
+    return {
+        "image0": f0.image,
+        "lines0": f0.lines,
+        "image1": f1.image,
+        "lines1": f1.lines,
+        "matches": m,
+        "K0": f0.K,
+        "T_wc0": f0.T_wc,
+        "K1": f1.K,
+        "T_wc1": f1.T_wc,
+        "depth0": f0.depth,
+        "depth1": f1.depth,
+        "edge_id0": f0.edge_id,
+        "edge_id1": f1.edge_id,
+        "edge_t0": f0.edge_t,
+        "edge_t1": f1.edge_t,
+        "edges3d": layout.scene.edge_array(),
+    }
 
 
 def family_of(index: int, seed: int, families) -> str:
@@ -143,8 +169,16 @@ class SyntheticLines(_torch_dataset_base()):
     Lines vary in number, so batch with a collate_fn that keeps lists.
     """
 
-    def __init__(self, length: int, size=256, families=None, seed: int = 0, pairs: str | None = None,
-                 effects: float = 1.0, held_out: bool = False):
+    def __init__(
+        self,
+        length: int,
+        size=256,
+        families=None,
+        seed: int = 0,
+        pairs: str | None = None,
+        effects: float = 1.0,
+        held_out: bool = False,
+    ):
         fams = tuple(families or FAMILIES)
         if pairs == "multiview":
             fams = tuple(f for f in fams if f in SCENES_3D)

@@ -1,5 +1,6 @@
 """Camera effects applied to a rendered linear-RGB image: exposure, white balance, gamma,
 vignetting, defocus and motion blur, sensor noise and JPEG artefacts."""
+
 from __future__ import annotations
 
 import cv2
@@ -32,9 +33,15 @@ def motion_kernel(length: float, angle: float) -> np.ndarray:
     ker = np.zeros((k, k), np.float32)
     c = k // 2
     d = np.array([np.cos(angle), np.sin(angle)]) * (length - 1) / 2
-    cv2.line(ker, (int(round(c * 16 - d[0] * 16)), int(round(c * 16 - d[1] * 16))),
-             (int(round(c * 16 + d[0] * 16)), int(round(c * 16 + d[1] * 16))), 1.0, 1,
-             lineType=cv2.LINE_AA, shift=4)
+    cv2.line(
+        ker,
+        (int(round(c * 16 - d[0] * 16)), int(round(c * 16 - d[1] * 16))),
+        (int(round(c * 16 + d[0] * 16)), int(round(c * 16 + d[1] * 16))),
+        1.0,
+        1,
+        lineType=cv2.LINE_AA,
+        shift=4,
+    )
     return ker / max(ker.sum(), 1e-6)
 
 
@@ -59,6 +66,6 @@ def camera_effects(img: np.ndarray, rng: np.random.Generator, strength: float = 
     out = np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
     if rng.random() < 0.5 * strength:
         q = int(rng.integers(30, 95))
-        ok, buf = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, q])
+        _ok, buf = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, q])
         out = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
     return np.ascontiguousarray(out)

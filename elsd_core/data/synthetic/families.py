@@ -1,4 +1,5 @@
 """Registry of the scene families: name -> builder(rng) -> Layout."""
+
 from __future__ import annotations
 
 from . import outdoor, rooms

@@ -1,4 +1,5 @@
 """A gallery image of synthetic samples with their ground truth drawn on top."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -30,8 +31,9 @@ def make_gallery(path, size: int = 224, per_family: int = 4, seed: int = 0, fami
         for k in range(per_family):
             d = generate(fam, size, seed + k)
             cells.append(np.concatenate([d["image"], overlay(d["image"], d["lines"])], 1))
-            cv2.putText(cells[-1], f"{fam} #{k}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
-                        cv2.LINE_AA)
+            cv2.putText(
+                cells[-1], f"{fam} #{k}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA
+            )
         rows.append(np.concatenate(cells, 1))
     grid = np.concatenate(rows, 0)
     path = Path(path)
@@ -40,7 +42,8 @@ def make_gallery(path, size: int = 224, per_family: int = 4, seed: int = 0, fami
         from PIL import Image
 
         Image.fromarray(grid).quantize(colors=255, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
-            path, optimize=True)
+            path, optimize=True
+        )
     except ImportError:
         cv2.imwrite(str(path), grid[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
     return grid

@@ -1,4 +1,5 @@
 """Outdoor scene families: a building facade with a window grid, and a street block."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -56,17 +57,32 @@ def building(S, rng, x0, x1, y0, depth, height, ground, facing=-1, recessed=True
         faces = S.add_wall(o, uh * W, Z * height, fac_m, holes)
     else:
         faces = [S.add_quad(o, uh * W, Z * height, fac_m)]
-    for (a, b, z0, z1) in holes:
+    for a, b, z0, z1 in holes:
         c = o + a * uh + z0 * Z
         door = z0 == 0.0
         if recessed:
-            S.add_recess(c, uh, Z, inward, b - a, z1 - z0, rng.uniform(0.1, 0.3), fac_m,
-                         frame_m if door else glass, faces, door=door)
+            S.add_recess(
+                c,
+                uh,
+                Z,
+                inward,
+                b - a,
+                z1 - z0,
+                rng.uniform(0.1, 0.3),
+                fac_m,
+                frame_m if door else glass,
+                faces,
+                door=door,
+            )
         else:
             c = c - inward * 0.03
             g = S.add_quad(c, uh * (b - a), Z * (z1 - z0), frame_m if door else glass)
-            for p, q in ((c, c + uh * (b - a)), (c + Z * (z1 - z0), c + uh * (b - a) + Z * (z1 - z0)),
-                         (c, c + Z * (z1 - z0)), (c + uh * (b - a), c + uh * (b - a) + Z * (z1 - z0))):
+            for p, q in (
+                (c, c + uh * (b - a)),
+                (c + Z * (z1 - z0), c + uh * (b - a) + Z * (z1 - z0)),
+                (c, c + Z * (z1 - z0)),
+                (c + uh * (b - a), c + uh * (b - a) + Z * (z1 - z0)),
+            ):
                 S.add_edge(p, q, (g, *faces))
     # the building's other sides and roof, with its box edges
     ex, ey, ez = np.diag(hi - lo)
@@ -74,7 +90,7 @@ def building(S, rng, x0, x1, y0, depth, height, ground, facing=-1, recessed=True
     f["-x"] = S.add_quad(lo, ey, ez, fac_m)
     f["+x"] = S.add_quad(lo + ex, ey, ez, fac_m)
     back = S.add_quad(lo + (ey if facing < 0 else 0), ex, ez, fac_m)
-    f["top"] = S.add_quad(lo + ez, ex, ey, S.material("noise", palette.hsv(rng, (0, 1), (0, .2), (.2, .5))))
+    f["top"] = S.add_quad(lo + ez, ex, ey, S.material("noise", palette.hsv(rng, (0, 1), (0, 0.2), (0.2, 0.5))))
     front = tuple(faces)
     for sx in (0, 1):
         p = lo + sx * ex + (0 if facing < 0 else 1) * ey
@@ -124,17 +140,25 @@ def facade(rng: np.random.Generator) -> Layout:
 
 def _street_props(S, rng, ground, xr, y):
     """Lamp posts, bollards and trees (blobs) along a line y = const."""
-    pole = S.material("plain", palette.hsv(rng, (0, 1), (0, .3), (.05, .4)))
+    pole = S.material("plain", palette.hsv(rng, (0, 1), (0, 0.3), (0.05, 0.4)))
     x = xr[0] + rng.uniform(0, 6)
     while x < xr[1]:
         if rng.random() < 0.5:
             h = rng.uniform(3, 6)
             S.add_box((x, y, 0), (x + 0.12, y + 0.12, h), pole, adjacent=(ground,))
         else:
-            S.add_box((x, y, 0), (x + 0.25, y + 0.25, rng.uniform(1.5, 3)),
-                      S.material("wood", palette.wood(rng), palette.wood(rng) * 0.6, scale=0.5), adjacent=(ground,))
-            leaf = S.material("noise", palette.hsv(rng, (0.2, 0.4), (0.4, 0.9), (0.08, 0.4)),
-                              palette.hsv(rng, (0.2, 0.4), (0.4, 0.9), (0.08, 0.4)), scale=0.3)
+            S.add_box(
+                (x, y, 0),
+                (x + 0.25, y + 0.25, rng.uniform(1.5, 3)),
+                S.material("wood", palette.wood(rng), palette.wood(rng) * 0.6, scale=0.5),
+                adjacent=(ground,),
+            )
+            leaf = S.material(
+                "noise",
+                palette.hsv(rng, (0.2, 0.4), (0.4, 0.9), (0.08, 0.4)),
+                palette.hsv(rng, (0.2, 0.4), (0.4, 0.9), (0.08, 0.4)),
+                scale=0.3,
+            )
             c = np.array([x, y, rng.uniform(3, 5)])
             for _ in range(int(rng.integers(3, 8))):
                 S.add_blob(c + rng.normal(0, 0.8, 3), rng.uniform(0.8, 1.8), leaf, rng.uniform(0.7, 1.0))
@@ -146,7 +170,7 @@ def street(rng: np.random.Generator) -> Layout:
     S = Scene(outdoor=True, sun=_sun(rng))
     ground = _ground(S, rng)
     sw, walk = rng.uniform(7, 16), rng.uniform(2, 4)
-    curb_m = S.material("noise", palette.hsv(rng, (0, 1), (0, .1), (.4, .7)), scale=0.5)
+    curb_m = S.material("noise", palette.hsv(rng, (0, 1), (0, 0.1), (0.4, 0.7)), scale=0.5)
     L = rng.uniform(40, 70)
     for side in (-1, 1):
         x_in = side * sw / 2
@@ -163,8 +187,9 @@ def street(rng: np.random.Generator) -> Layout:
 
     def sample_view(r):
         p = np.array([r.uniform(-sw / 3, sw / 3), r.uniform(0, 10), r.uniform(1.4, 2.2)])
-        return pose_from_angles(p, np.pi / 2 + r.normal(0, 0.35), r.uniform(-0.05, 0.35), r.normal(0, 0.03)), \
-            r.uniform(55, 100)
+        return pose_from_angles(p, np.pi / 2 + r.normal(0, 0.35), r.uniform(-0.05, 0.35), r.normal(0, 0.03)), r.uniform(
+            55, 100
+        )
 
     return Layout(S, sample_view, np.array([[-sw / 3, 0, 1.4], [sw / 3, 10, 2.2]]))
 
@@ -211,8 +236,9 @@ def _building_x(S, rng, xf, y0, y1, h, ground, side):
     """A building on the side ``side`` of the street with its facade at x = xf facing the street."""
     A = _Swapped(S)
     # In swapped coordinates the facade is the plane "y = xf" facing -side.
-    building(A, rng, y0, y1, xf, rng.uniform(8, 15), h, ground, facing=1 if side < 0 else -1,
-             recessed=rng.random() < 0.15)
+    building(
+        A, rng, y0, y1, xf, rng.uniform(8, 15), h, ground, facing=1 if side < 0 else -1, recessed=rng.random() < 0.15
+    )
 
 
 def _street_props_x(S, rng, ground, x, L):

@@ -1,5 +1,6 @@
 """Training pairs with line correspondences: random homographies (SuperPoint style) and true
 multi-view pairs that share 3D edge ids."""
+
 from __future__ import annotations
 
 import cv2
@@ -8,9 +9,15 @@ import numpy as np
 from elsd_core.geometry.lines import clip_segments
 
 
-def sample_homography(size: tuple[int, int], rng: np.random.Generator, patch: float = 0.85,
-                      perspective: float = 0.1, scale: float = 0.15, rotation: float = np.pi / 8,
-                      translation: bool = True) -> np.ndarray:
+def sample_homography(
+    size: tuple[int, int],
+    rng: np.random.Generator,
+    patch: float = 0.85,
+    perspective: float = 0.1,
+    scale: float = 0.15,
+    rotation: float = np.pi / 8,
+    translation: bool = True,
+) -> np.ndarray:
     """A random 3x3 homography mapping pixels of image 0 to pixels of image 1.
 
     A patch of image 0 (``patch`` of its size, perturbed by perspective, scaling, rotation
@@ -49,8 +56,13 @@ def warp_points(points: np.ndarray, Hm: np.ndarray) -> np.ndarray:
     return q / w[..., None]
 
 
-def homography_pair(image: np.ndarray, lines: np.ndarray, rng: np.random.Generator,
-                    Hm: np.ndarray | None = None, min_length: float = 4.0) -> dict:
+def homography_pair(
+    image: np.ndarray,
+    lines: np.ndarray,
+    rng: np.random.Generator,
+    Hm: np.ndarray | None = None,
+    min_length: float = 4.0,
+) -> dict:
     """Warp an image and its lines with a random homography.
 
     Args:
@@ -69,8 +81,9 @@ def homography_pair(image: np.ndarray, lines: np.ndarray, rng: np.random.Generat
     return {"image1": image1, "lines1": lines1.astype(np.float32), "matches": matches, "H": Hm}
 
 
-def multiview_matches(edge_id0: np.ndarray, edge_t0: np.ndarray, edge_id1: np.ndarray,
-                      edge_t1: np.ndarray, min_overlap: float = 0.0) -> np.ndarray:
+def multiview_matches(
+    edge_id0: np.ndarray, edge_t0: np.ndarray, edge_id1: np.ndarray, edge_t1: np.ndarray, min_overlap: float = 0.0
+) -> np.ndarray:
     """Correspondences between the lines of two views of one scene.
 
     Two lines match when they come from the same 3D edge and their spans along it overlap

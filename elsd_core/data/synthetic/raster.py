@@ -5,6 +5,7 @@ find its pixels, and its inverse depth, which is affine in the pixel coordinates
 planar face, decides the z-test per pixel (vectorised numpy over the face's bounding box).
 Blobs are rasterised as ellipsoid caps with a per-pixel depth.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -52,8 +53,9 @@ def clip_near(P: np.ndarray, near: float) -> np.ndarray:
     return np.array(out) if out else np.zeros((0, 3))
 
 
-def rasterize(scene, K: np.ndarray, T_wc: np.ndarray, size: tuple[int, int],
-              near: float = 0.05, blobs: bool = True) -> Raster:
+def rasterize(
+    scene, K: np.ndarray, T_wc: np.ndarray, size: tuple[int, int], near: float = 0.05, blobs: bool = True
+) -> Raster:
     """Z-buffer the scene's faces (and blobs) seen by camera K (3x3), pose T_wc (4x4).
 
     Args:

@@ -1,5 +1,6 @@
 """Render a :class:`~.scene3d.Scene`: z-buffer, lighting, textures, fake ambient occlusion,
 sky, camera effects, and the visible-edge ground truth."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -35,8 +36,13 @@ class Frame:
 
 def _material_table(scene) -> np.ndarray:
     """(n_materials, 11) float32 rows for :func:`textures.albedo`."""
-    return np.array([[KIND_ID[m.kind], *m.color0, *m.color1, m.scale, m.angle, m.contrast, i]
-                     for i, m in enumerate(scene.materials)], np.float32)
+    return np.array(
+        [
+            [KIND_ID[m.kind], *m.color0, *m.color1, m.scale, m.angle, m.contrast, i]
+            for i, m in enumerate(scene.materials)
+        ],
+        np.float32,
+    )
 
 
 def shade(scene, raster, K, T_wc, rng: np.random.Generator) -> np.ndarray:
@@ -48,8 +54,7 @@ def shade(scene, raster, K, T_wc, rng: np.random.Generator) -> np.ndarray:
     out = np.zeros((H * W, 3), np.float32)
     table = _material_table(scene)
     u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
-    rays = np.stack([(u.ravel() - K[0, 2]) / K[0, 0], (v.ravel() - K[1, 2]) / K[1, 1],
-                     np.ones(H * W, np.float32)], 1)
+    rays = np.stack([(u.ravel() - K[0, 2]) / K[0, 0], (v.ravel() - K[1, 2]) / K[1, 1], np.ones(H * W, np.float32)], 1)
     depth = raster.depth.ravel()
     hit = np.flatnonzero(fid >= 0)
     Xw = (rays[hit] * depth[hit, None]) @ R.T.astype(np.float32) + pos.astype(np.float32)
@@ -117,8 +122,15 @@ def shade(scene, raster, K, T_wc, rng: np.random.Generator) -> np.ndarray:
     return img
 
 
-def render(scene, K: np.ndarray, T_wc: np.ndarray, size: tuple[int, int], rng: np.random.Generator,
-           effects: float = 1.0, min_length: float = 4.0) -> Frame:
+def render(
+    scene,
+    K: np.ndarray,
+    T_wc: np.ndarray,
+    size: tuple[int, int],
+    rng: np.random.Generator,
+    effects: float = 1.0,
+    min_length: float = 4.0,
+) -> Frame:
     """Rasterise, shade and label one view of ``scene``.
 
     Args:

@@ -1,5 +1,8 @@
 """Indoor scene families: furnished Manhattan rooms, corridors and stairwells."""
+
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 
@@ -59,7 +62,7 @@ def _bookshelf(S, lo, hi, mat, rng, adjacent):
         blo, bhi = lo + e * t, hi - e * t
         blo[2], bhi[2] = z, z + t
         S.add_box(blo, bhi, mat)
-    for z0, z1 in zip(zs[:-1], zs[1:]):
+    for z0, z1 in itertools.pairwise(zs):
         x = lo[span] + t + 0.01
         while x < hi[span] - t - 0.05 and rng.random() < 0.9:
             w = rng.uniform(0.02, 0.06)
@@ -85,7 +88,9 @@ def _table(S, x, y, w, d, h, mat, floor):
         S.add_box((lx, ly, 0), (lx + lw, ly + lw, h - t), mat, top=False, adjacent=(floor,))
 
 
-def furnished_room(rng: np.random.Generator, W=None, D=None, H=None, corridor=False) -> Layout:
+# One long recipe of the scene, step after step (walls, openings, furniture, lamps, clutter):
+# split, it would pass a dozen shared locals around. Its random draws fix the datasets.
+def furnished_room(rng: np.random.Generator, W=None, D=None, H=None, corridor=False) -> Layout:  # noqa: C901
     """A closed Manhattan room with doors, windows, furniture, frames, lamps and clutter."""
     S = Scene()
     W = W or rng.uniform(3.0, 7.0)
@@ -99,7 +104,7 @@ def furnished_room(rng: np.random.Generator, W=None, D=None, H=None, corridor=Fa
     glass_m = palette.glass_material(S, rng, indoor=True)
     floor = S.add_quad((0, 0, 0), (W, 0, 0), (0, D, 0), floor_m)
     ceil = S.add_quad((0, 0, H), (W, 0, 0), (0, D, 0), ceil_m)
-    wall_faces, used, frames = [], [], []
+    wall_faces, frames = [], []
     obstacles = []
     for wi, (o, u, n) in enumerate(_walls(W, D)):
         L = np.linalg.norm(u)
@@ -133,7 +138,7 @@ def furnished_room(rng: np.random.Generator, W=None, D=None, H=None, corridor=Fa
             if kind == "door":
                 S.add_recess(c, uh, Z, n, w, h, rng.uniform(0.08, 0.2), wm, door_m, faces, door=True)
             else:
-                back = S.add_recess(c, uh, Z, n, w, h, rng.uniform(0.1, 0.3), wm, glass_m, faces)
+                S.add_recess(c, uh, Z, n, w, h, rng.uniform(0.1, 0.3), wm, glass_m, faces)
                 if rng.random() < 0.5:  # mullion
                     m = S.material("plain", palette.hsv(rng, (0, 1), (0, 0.1), (0.7, 0.95)))
                     dep = c + n * 0.1
@@ -151,8 +156,13 @@ def furnished_room(rng: np.random.Generator, W=None, D=None, H=None, corridor=Fa
                     continue
                 z0 = rng.uniform(1.0, max(1.05, H - fh - 0.3))
                 lo, hi = _box_at_wall(o, uh, n, a, a + fw, rng.uniform(0.015, 0.04), z0, z0 + fh)
-                S.add_box(lo, hi, S.material("noise", palette.any_color(rng), palette.any_color(rng),
-                                             scale=rng.uniform(0.05, 0.3)), bottom=True, adjacent=faces)
+                S.add_box(
+                    lo,
+                    hi,
+                    S.material("noise", palette.any_color(rng), palette.any_color(rng), scale=rng.uniform(0.05, 0.3)),
+                    bottom=True,
+                    adjacent=faces,
+                )
                 continue
             fw = rng.uniform(0.5, 2.0)
             a = _place(occ, L, fw, rng)
@@ -160,17 +170,30 @@ def furnished_room(rng: np.random.Generator, W=None, D=None, H=None, corridor=Fa
                 continue
             m = palette.furniture_material(S, rng)
             if kind == "cabinet":
-                lo, hi = _box_at_wall(o, uh, n, a, a + fw, rng.uniform(0.35, 0.6), 0, rng.uniform(0.7, min(2.2, H - 0.1)))
-                f = S.add_box(lo, hi, m, adjacent=(floor,))
+                lo, hi = _box_at_wall(
+                    o, uh, n, a, a + fw, rng.uniform(0.35, 0.6), 0, rng.uniform(0.7, min(2.2, H - 0.1))
+                )
+                S.add_box(lo, hi, m, adjacent=(floor,))
                 if rng.random() < 0.6:  # doors of the cabinet as thin boxes on its front
                     k = int(rng.integers(1, 4))
                     ww = fw / k
                     for j in range(k):
-                        dlo, dhi = _box_at_wall(o, uh, n, a + j * ww + 0.01, a + (j + 1) * ww - 0.01, 0.015,
-                                                0.08, hi[2] - 0.03, gap=0.003 + (hi - lo)[:2].dot(np.abs(n[:2])))
+                        dlo, dhi = _box_at_wall(
+                            o,
+                            uh,
+                            n,
+                            a + j * ww + 0.01,
+                            a + (j + 1) * ww - 0.01,
+                            0.015,
+                            0.08,
+                            hi[2] - 0.03,
+                            gap=0.003 + (hi - lo)[:2].dot(np.abs(n[:2])),
+                        )
                         S.add_box(dlo, dhi, m, bottom=True)
             elif kind == "shelf":
-                lo, hi = _box_at_wall(o, uh, n, a, a + fw, rng.uniform(0.25, 0.4), 0, rng.uniform(1.0, min(2.2, H - 0.1)))
+                lo, hi = _box_at_wall(
+                    o, uh, n, a, a + fw, rng.uniform(0.25, 0.4), 0, rng.uniform(1.0, min(2.2, H - 0.1))
+                )
                 _bookshelf(S, lo, hi, m, rng, (floor,))
             elif kind == "low":
                 lo, hi = _box_at_wall(o, uh, n, a, a + fw, rng.uniform(0.4, 0.7), 0, rng.uniform(0.4, 0.8))
@@ -182,11 +205,15 @@ def furnished_room(rng: np.random.Generator, W=None, D=None, H=None, corridor=Fa
                     S.add_blob(top + Z * r * 0.9, r, S.material("plain", palette.any_color(rng)), rng.uniform(0.7, 1.5))
             else:
                 lo, hi = _box_at_wall(o, uh, n, a, a + fw, 0.08, 0.15, rng.uniform(0.5, 0.8), gap=0.04)
-                S.add_box(lo, hi, S.material("stripes", palette.wall(rng), palette.wall(rng) * 0.6,
-                                             scale=0.06, angle=0.0), bottom=True)
+                S.add_box(
+                    lo,
+                    hi,
+                    S.material("stripes", palette.wall(rng), palette.wall(rng) * 0.6, scale=0.06, angle=0.0),
+                    bottom=True,
+                )
             obstacles.append((lo, hi))
     # floor/ceiling corners and vertical corners
-    for wi, (o, u, n) in enumerate(_walls(W, D)):
+    for wi, (o, u, _n) in enumerate(_walls(W, D)):
         L = np.linalg.norm(u)
         uh = u / L
         faces = wall_faces[wi]
@@ -217,25 +244,44 @@ def furnished_room(rng: np.random.Generator, W=None, D=None, H=None, corridor=Fa
         S.add_light(p, rng.uniform(0.6, 1.4))
         if rng.random() < 0.5:
             a, b = rng.uniform(0.3, 0.6), rng.uniform(0.3, 1.2)
-            S.add_box((p[0] - a / 2, p[1] - b / 2, H - 0.03), (p[0] + a / 2, p[1] + b / 2, H),
-                      S.material("emissive", np.ones(3)), bottom=True, top=False, adjacent=(ceil,))
+            S.add_box(
+                (p[0] - a / 2, p[1] - b / 2, H - 0.03),
+                (p[0] + a / 2, p[1] + b / 2, H),
+                S.material("emissive", np.ones(3)),
+                bottom=True,
+                top=False,
+                adjacent=(ceil,),
+            )
         else:
             S.add_blob(p + Z * 0.1, rng.uniform(0.12, 0.25), S.material("emissive", np.ones(3) * 0.9), 0.6)
     if rng.random() < 0.5:  # plant
         c = np.array([rng.uniform(0.4, W - 0.4), rng.uniform(0.4, D - 0.4), 0])
         S.add_box(c - (0.15, 0.15, 0), c + (0.15, 0.15, 0.35), palette.furniture_material(S, rng), adjacent=(floor,))
-        leaf = S.material("noise", palette.hsv(rng, (0.22, 0.4), (0.4, 0.9), (0.1, 0.5)),
-                          palette.hsv(rng, (0.22, 0.4), (0.4, 0.9), (0.1, 0.5)), scale=0.05)
+        leaf = S.material(
+            "noise",
+            palette.hsv(rng, (0.22, 0.4), (0.4, 0.9), (0.1, 0.5)),
+            palette.hsv(rng, (0.22, 0.4), (0.4, 0.9), (0.1, 0.5)),
+            scale=0.05,
+        )
         for _ in range(int(rng.integers(6, 16))):
-            S.add_blob(c + (rng.normal(0, 0.15), rng.normal(0, 0.15), rng.uniform(0.5, 1.1)),
-                       rng.uniform(0.06, 0.15), leaf, rng.uniform(0.4, 1.0))
+            S.add_blob(
+                c + (rng.normal(0, 0.15), rng.normal(0, 0.15), rng.uniform(0.5, 1.1)),
+                rng.uniform(0.06, 0.15),
+                leaf,
+                rng.uniform(0.4, 1.0),
+            )
         obstacles.append((c - (0.3, 0.3, 0), c + (0.3, 0.3, 1.2)))
     S.add_light(np.array([W / 2, D / 2, H * 0.8]), 0.3)
 
     def sample_view(r):
         for _ in range(50):
-            p = np.array([r.uniform(0.4, W - 0.4), r.uniform(0.4, D - 0.4),
-                          r.uniform(1.0, 1.8) if r.random() < 0.8 else r.uniform(0.4, H - 0.3)])
+            p = np.array(
+                [
+                    r.uniform(0.4, W - 0.4),
+                    r.uniform(0.4, D - 0.4),
+                    r.uniform(1.0, 1.8) if r.random() < 0.8 else r.uniform(0.4, H - 0.3),
+                ]
+            )
             if corridor and r.random() < 0.7:
                 p[1] = r.uniform(0.3, D * 0.3)
             if not any((lo[:2] - 0.3 < p[:2]).all() and (p[:2] < hi[:2] + 0.3).all() for lo, hi in obstacles):
@@ -264,7 +310,7 @@ def _holes_of(S, faces, o, uh):
             iv.append((uu.min(), uu.max()))
     iv.sort()
     gaps = []
-    for (a0, a1), (b0, b1) in zip(iv[:-1], iv[1:]):
+    for (_a0, a1), (b0, _b1) in itertools.pairwise(iv):
         if b0 - a1 > 1e-6:
             gaps.append((a1, b0, 0.0, 1.0))
     return gaps
@@ -293,9 +339,9 @@ def stairs(rng: np.random.Generator) -> Layout:
     floor = S.add_quad((0, 0, 0), (W, 0, 0), (0, D, 0), floor_m)
     ceil = S.add_quad((0, 0, H), (W, 0, 0), (0, D, 0), S.material("plain", palette.wall(rng)))
     walls = []
-    for o, u, n in _walls(W, D):
+    for o, u, _n in _walls(W, D):
         walls.append(S.add_wall(o, u, Z * H, wall_m))
-    for wi, (o, u, n) in enumerate(_walls(W, D)):
+    for wi, (o, u, _n) in enumerate(_walls(W, D)):
         S.add_edge(o, o + u, (floor, *walls[wi]))
         S.add_edge(o + H * Z, o + u + H * Z, (ceil, *walls[wi]))
         S.add_edge(o + u, o + u + H * Z, (*walls[wi], *walls[(wi + 1) % 4]))
@@ -310,8 +356,11 @@ def stairs(rng: np.random.Generator) -> Layout:
         y, z = y0 + i * g, i * r
         riser = S.add_quad((0, y, z), (sw, 0, 0), (0, 0, r), step_m)
         tread = S.add_quad((0, y, z + r), (sw, 0, 0), (0, g, 0), step_m)
-        side = S.add_polygon(np.array([[sw, y, 0], [sw, y + g, 0], [sw, y + g, z + r], [sw, y, z + r]]), side_m,
-                             np.array([[sw, 0, 0], [0, 1, 0], [0, 0, 1.0]]))
+        side = S.add_polygon(
+            np.array([[sw, y, 0], [sw, y + g, 0], [sw, y + g, z + r], [sw, y, z + r]]),
+            side_m,
+            np.array([[sw, 0, 0], [0, 1, 0], [0, 0, 1.0]]),
+        )
         side_faces.append(side)
         S.add_edge((0, y, z), (sw, y, z), (riser, prev_tread))  # inner corner
         S.add_edge((0, y, z + r), (sw, y, z + r), (riser, tread))  # nosing
@@ -351,8 +400,9 @@ def stairs(rng: np.random.Generator) -> Layout:
             p = np.array([rr.uniform(sw * 0.5, W - 0.4), rr.uniform(0.3, max(0.35, y0 - 0.2)), rr.uniform(1.2, 1.8)])
             yaw, pitch = np.pi / 2 + rr.normal(0, 0.35), rr.uniform(0.0, 0.5)
         else:  # from the landing, looking down
-            p = np.array([rr.uniform(0.4, W - 0.4), rr.uniform(min(ye + 0.3, D - 0.4), D - 0.4),
-                          Hf + rr.uniform(1.2, 1.8)])
+            p = np.array(
+                [rr.uniform(0.4, W - 0.4), rr.uniform(min(ye + 0.3, D - 0.4), D - 0.4), Hf + rr.uniform(1.2, 1.8)]
+            )
             yaw, pitch = -np.pi / 2 + rr.normal(0, 0.35), rr.uniform(-0.6, -0.1)
         return pose_from_angles(p, yaw, pitch, rr.normal(0, 0.04)), rr.uniform(55, 105)
 

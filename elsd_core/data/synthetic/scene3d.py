@@ -8,8 +8,10 @@ shades, leaves) occlude but carry no edges.
 
 World frame: z up, metres.
 """
+
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +20,7 @@ import numpy as np
 def _cross(a, b) -> np.ndarray:
     """Cross product of two 3-vectors (much faster than np.cross for one pair)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
 
 KINDS = ("plain", "noise", "plaster", "wood", "tiles", "stripes", "brick", "glass", "emissive")
 KIND_ID = {k: i for i, k in enumerate(KINDS)}
@@ -52,8 +55,9 @@ class Scene:
     sun: np.ndarray | None = None  # (3,) unit direction towards the sun (outdoor)
 
     # -- building blocks ------------------------------------------------------------------
-    def material(self, kind: str, color0, color1=None, scale: float = 0.3, angle: float = 0.0,
-                 contrast: float = 0.15) -> int:
+    def material(
+        self, kind: str, color0, color1=None, scale: float = 0.3, angle: float = 0.0, contrast: float = 0.15
+    ) -> int:
         """Register a material; returns its index."""
         if kind not in KIND_ID:
             raise ValueError(f"unknown material kind {kind!r}")
@@ -89,8 +93,9 @@ class Scene:
         self.edge_faces.append(tuple(faces))
         return len(self.edges) - 1
 
-    def add_box(self, lo, hi, mat: int, bottom: bool = False, top: bool = True,
-                edges: bool = True, adjacent=()) -> dict[str, int]:
+    def add_box(
+        self, lo, hi, mat: int, bottom: bool = False, top: bool = True, edges: bool = True, adjacent=()
+    ) -> dict[str, int]:
         """Axis-aligned box [lo, hi] (3,) with its 12 edges (bottom/top faces optional).
 
         ``adjacent`` lists faces the box rests on or against (added to the adjacency of
@@ -112,7 +117,7 @@ class Scene:
         if edges:
             adj = tuple(adjacent)
             g = lambda k: (f[k],) if k in f else ()  # noqa: E731
-            for (sx, sy) in ((0, 0), (1, 0), (0, 1), (1, 1)):  # vertical edges
+            for sx, sy in ((0, 0), (1, 0), (0, 1), (1, 1)):  # vertical edges
                 p = lo + sx * ex + sy * ey
                 self.add_edge(p, p + ez, g("+x" if sx else "-x") + g("+y" if sy else "-y") + adj)
             for sz in (0, 1):
@@ -137,7 +142,7 @@ class Scene:
         axes = np.stack([o, uh, vh])
         vs = sorted({0.0, lv, *[c for h in holes for c in h[2:]]})
         ids = []
-        for v0, v1 in zip(vs[:-1], vs[1:]):
+        for v0, v1 in itertools.pairwise(vs):
             if v1 - v0 < 1e-9:
                 continue
             vm = (v0 + v1) / 2
@@ -146,14 +151,25 @@ class Scene:
             for u0, u1 in cuts + [(lu, lu)]:
                 if u0 - a > 1e-9:
                     p = o + a * uh + v0 * vh
-                    q = np.stack([p, p + (u0 - a) * uh, p + (u0 - a) * uh + (v1 - v0) * vh,
-                                  p + (v1 - v0) * vh])
+                    q = np.stack([p, p + (u0 - a) * uh, p + (u0 - a) * uh + (v1 - v0) * vh, p + (v1 - v0) * vh])
                     ids.append(self.add_polygon(q, mat, axes))
                 a = max(a, u1)
         return ids
 
-    def add_recess(self, corner, uh, vh, inward, w: float, h: float, depth: float,
-                   mat_reveal: int, mat_back: int, outer_adjacent=(), door: bool = False) -> int:
+    def add_recess(
+        self,
+        corner,
+        uh,
+        vh,
+        inward,
+        w: float,
+        h: float,
+        depth: float,
+        mat_reveal: int,
+        mat_back: int,
+        outer_adjacent=(),
+        door: bool = False,
+    ) -> int:
         """A recessed opening (window or door) of size w x h behind a wall hole.
 
         ``corner`` (3,) is the hole's (u0, v0) corner on the wall plane, ``uh``/``vh`` unit
@@ -171,14 +187,17 @@ class Scene:
             "right": self.add_quad(c + W, H, D, mat_reveal),
         }
         oa = tuple(outer_adjacent)
-        sides = {"bottom": (c, c + W), "top": (c + H, c + H + W), "left": (c, c + H),
-                 "right": (c + W, c + W + H)}
+        sides = {"bottom": (c, c + W), "top": (c + H, c + H + W), "left": (c, c + H), "right": (c + W, c + W + H)}
         for name, (p, q) in sides.items():
             if not (door and name == "bottom"):
                 self.add_edge(p, q, (rev[name],) + oa)
             self.add_edge(p + D, q + D, (rev[name], back))
-        for p, a, b in ((c, "bottom", "left"), (c + W, "bottom", "right"),
-                        (c + H, "top", "left"), (c + W + H, "top", "right")):
+        for p, a, b in (
+            (c, "bottom", "left"),
+            (c + W, "bottom", "right"),
+            (c + H, "top", "left"),
+            (c + W + H, "top", "right"),
+        ):
             self.add_edge(p, p + D, (rev[a], rev[b]))
         return back
 
@@ -201,7 +220,7 @@ class Scene:
             cnt = np.array([len(v) for v in self.face_verts], dtype=np.int64)
             for i, v in enumerate(self.face_verts):
                 V[i, : len(v)] = v
-                V[i, len(v):] = v[-1]
+                V[i, len(v) :] = v[-1]
             n = np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0]) if F else np.zeros((0, 3))
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
             axes = np.stack(self.face_axes) if F else np.zeros((0, 3, 3))

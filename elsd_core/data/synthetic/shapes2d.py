@@ -5,6 +5,7 @@ Ground truth is exact for what stays visible: every shape is also drawn into a l
 with its own id, and an edge sample is visible when one of the 4 pixels around it still
 carries the id of the shape that owns the edge.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -55,8 +56,13 @@ def _apply_h(Hm, p):
     return q[:, :2] / q[:, 2:3]
 
 
-def render_shapes(size: tuple[int, int], rng: np.random.Generator, n_shapes: int | None = None,
-                  effects: float = 1.0, min_length: float = 4.0):
+def render_shapes(  # noqa: C901 (one branch per shape kind)
+    size: tuple[int, int],
+    rng: np.random.Generator,
+    n_shapes: int | None = None,
+    effects: float = 1.0,
+    min_length: float = 4.0,
+):
     """Draw random shapes and their visible edges.
 
     Args:
@@ -80,7 +86,8 @@ def render_shapes(size: tuple[int, int], rng: np.random.Generator, n_shapes: int
         if kind == "polygon":
             k = int(rng.integers(3, 9))
             pts = c + rng.uniform(0.3, 1.0, (k, 1)) * r * np.stack(
-                [np.cos(a := np.sort(rng.uniform(0, 2 * np.pi, k))), np.sin(a)], 1)
+                [np.cos(a := np.sort(rng.uniform(0, 2 * np.pi, k))), np.sin(a)], 1
+            )
             hull = cv2.convexHull(pts.astype(np.float32))[:, 0].astype(np.float64)
             if len(hull) < 3:
                 continue

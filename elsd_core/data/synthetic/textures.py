@@ -5,6 +5,7 @@ Kinds: plain, noise, plaster, wood, tiles, stripes, brick, glass, emissive. Text
 All randomness comes from one periodic noise tile built from a fixed seed, so the textures
 are deterministic functions of their parameters.
 """
+
 from __future__ import annotations
 
 import functools
@@ -89,7 +90,7 @@ def albedo(params: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
             warp = 1.5 * noise(uu * 2 + ox, vv * 0.3 + oy)
             ring = np.abs(np.sin((vv * 6 + warp) * np.pi))
             streak = 0.5 + 0.5 * noise(uu * 1.0 + ox, vv * 40 + oy)
-            col = _mix(C0, C1, np.clip(0.6 * ring ** 3 + 0.4 * streak, 0, 1))
+            col = _mix(C0, C1, np.clip(0.6 * ring**3 + 0.4 * streak, 0, 1))
         elif k == KIND_ID["tiles"]:
             iu, iv = np.floor(uu), np.floor(vv)
             fu, fv = uu - iu, vv - iv

@@ -1,6 +1,7 @@
 """Ground truth from visibility: sample each projected edge about once per pixel, test every
 sample against the rendered buffers, keep the visible runs as segments.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,8 +29,9 @@ def sample_segments(segments: np.ndarray, step: float = 1.0):
     return xy, owner, s, start
 
 
-def visible_runs(segments: np.ndarray, ok: np.ndarray, s: np.ndarray, start: np.ndarray,
-                 min_length: float = 4.0, max_gap: int = 1):
+def visible_runs(
+    segments: np.ndarray, ok: np.ndarray, s: np.ndarray, start: np.ndarray, min_length: float = 4.0, max_gap: int = 1
+):
     """Turn per-sample visibility into visible sub-segments.
 
     Args:
@@ -101,8 +103,16 @@ def project_edges(edges: np.ndarray, K: np.ndarray, T_wc: np.ndarray, near: floa
     return seg, idx, t, z
 
 
-def edge_ground_truth(scene, raster, K: np.ndarray, T_wc: np.ndarray, size,
-                      min_length: float = 4.0, depth_tol: float = 0.01, near: float = 0.05):
+def edge_ground_truth(
+    scene,
+    raster,
+    K: np.ndarray,
+    T_wc: np.ndarray,
+    size,
+    min_length: float = 4.0,
+    depth_tol: float = 0.01,
+    near: float = 0.05,
+):
     """Visible parts of the scene's structural edges.
 
     A sample is visible when one of the 4 pixels around it shows a face the edge bounds, or

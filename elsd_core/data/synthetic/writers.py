@@ -1,5 +1,6 @@
 """Write synthetic data to disk: a Wireframe dataset (L-CNN raw layout) and ScanNet-format
 RGB-D sequences with line ground truth."""
+
 from __future__ import annotations
 
 import json
@@ -15,9 +16,17 @@ def _lines_json(lines: np.ndarray) -> list:
     return [[round(float(v), 3) for v in seg.reshape(4)] for seg in lines]
 
 
-def write_wireframe(out, n: int, size: int = 512, seed: int = 0, val_fraction: float = 0.1,
-                    families=None, effects: float = 1.0, progress=None,
-                    held_out: bool = False) -> dict:
+def write_wireframe(
+    out,
+    n: int,
+    size: int = 512,
+    seed: int = 0,
+    val_fraction: float = 0.1,
+    families=None,
+    effects: float = 1.0,
+    progress=None,
+    held_out: bool = False,
+) -> dict:
     """Render ``n`` images into ``out`` in the Wireframe raw layout.
 
     Writes ``out/images/00000.png`` ... and ``out/train.json`` / ``out/valid.json``: JSON lists
@@ -61,9 +70,18 @@ def write_4x4(path: Path, M: np.ndarray) -> None:
     path.write_text("".join(" ".join(f"{v:.6f}" if np.isfinite(v) else "-inf" for v in row) + "\n" for row in M))
 
 
-def write_scannet(out, frames: int = 300, seed: int = 0, scene_name: str = "scene0000_00",
-                  color_size=(640, 480), depth_size=None, family: str = "room",
-                  invalid_fraction: float = 0.02, effects: float = 0.6, progress=None) -> Path:
+def write_scannet(
+    out,
+    frames: int = 300,
+    seed: int = 0,
+    scene_name: str = "scene0000_00",
+    color_size=(640, 480),
+    depth_size=None,
+    family: str = "room",
+    invalid_fraction: float = 0.02,
+    effects: float = 0.6,
+    progress=None,
+) -> Path:
     """Render a hand-held camera walk through one 3D scene in the ScanNet SensReader layout.
 
     Writes under ``out/<scene_name>/``: color/<i>.jpg, depth/<i>.png (uint16 mm, 0 invalid,
@@ -108,9 +126,15 @@ def write_scannet(out, frames: int = 300, seed: int = 0, scene_name: str = "scen
         dep = rasterize(layout.scene, Kd, T, depth_size).depth
         cv2.imwrite(str(root / "depth" / f"{i}.png"), np.clip(np.round(dep * 1000), 0, 65535).astype(np.uint16))
         write_4x4(root / "pose" / f"{i}.txt", np.full((4, 4), -np.inf) if invalid[i] else T)
-        (root / "lines" / f"{i}.json").write_text(json.dumps({
-            "lines": _lines_json(fr.lines), "edge_id": fr.edge_id.tolist(),
-            "edge_t": np.round(fr.edge_t, 5).tolist()}))
+        (root / "lines" / f"{i}.json").write_text(
+            json.dumps(
+                {
+                    "lines": _lines_json(fr.lines),
+                    "edge_id": fr.edge_id.tolist(),
+                    "edge_t": np.round(fr.edge_t, 5).tolist(),
+                }
+            )
+        )
         if progress:
             progress(1)
     return root

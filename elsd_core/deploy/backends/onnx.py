@@ -12,6 +12,7 @@ PyTorch backend: :class:`OnnxDetector` is a :class:`~elsd_core.inference.detecto
 :class:`~elsd_core.model.pooling.LinePooling`, rebuilt from the weights stored in the file, for
 ``describe``). Needs ``pip install 'elsd[onnx]'`` (onnxruntime) and torch.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -20,9 +21,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-from elsd_core.threads import torch
 
 from elsd_core.inference.detector import Detector, override_decoding
+from elsd_core.threads import torch
 
 INSTALL_HINT = "the onnxruntime backend needs onnxruntime: pip install 'elsd[onnx]'"
 
@@ -46,11 +47,9 @@ def read_metadata(session) -> dict[str, str]:
 
     meta = dict(session.get_modelmeta().custom_metadata_map)
     if meta.get("elsd.format") != FORMAT:
-        raise OnnxModelError("not an elsd ONNX export (no elsd.format metadata); "
-                             "make one with `elsd export`")
+        raise OnnxModelError("not an elsd ONNX export (no elsd.format metadata); make one with `elsd export`")
     if int(meta.get("elsd.format_version", "0")) > FORMAT_VERSION:
-        raise OnnxModelError(f"written by a newer elsd ({meta.get('elsd.elsd_version')}); "
-                             "upgrade elsd to read it")
+        raise OnnxModelError(f"written by a newer elsd ({meta.get('elsd.elsd_version')}); upgrade elsd to read it")
     return meta
 
 
@@ -113,13 +112,19 @@ class OnnxDetector(Detector):
         FileNotFoundError: no such file.
     """
 
-    def __init__(self, path: str | Path, input_size: int | None = None,
-                 threshold: float | None = None, max_lines: int | None = None,
-                 threads: int | None = None, refine: bool | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        input_size: int | None = None,
+        threshold: float | None = None,
+        max_lines: int | None = None,
+        threads: int | None = None,
+        refine: bool | None = None,
+    ) -> None:
         ort = import_onnxruntime()
+        from elsd_core.deploy.export import decode_state
         from elsd_core.model.config import LinePoolingConfig, ModelConfig, from_dict
         from elsd_core.model.pooling import LinePooling
-        from elsd_core.deploy.export import decode_state
 
         path = Path(path)
         if not path.is_file():
@@ -129,7 +134,7 @@ class OnnxDetector(Detector):
         so.inter_op_num_threads = 1
         try:
             session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-        except Exception as e:  # noqa: BLE001 - onnxruntime raises its own types
+        except Exception as e:
             first = next((ln for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
             raise OnnxModelError(f"onnxruntime cannot load {path}: {first[:160]}") from None
         meta = read_metadata(session)
@@ -141,17 +146,19 @@ class OnnxDetector(Detector):
             if not self.dynamic and input_size != config.input_size:
                 raise OnnxModelError(
                     f"{path.name} was exported for input size {config.input_size} only; "
-                    f"export with dynamic=True to use input_size={input_size}")
+                    f"export with dynamic=True to use input_size={input_size}"
+                )
         decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
-        self.config = dataclasses.replace(config, decode=decode_cfg,
-                                          input_size=input_size or config.input_size)
+        self.config = dataclasses.replace(config, decode=decode_cfg, input_size=input_size or config.input_size)
         pooling = None
         if "elsd.pooling_state" in meta:
-            pcfg = config.pooling if isinstance(config.pooling, LinePoolingConfig) else \
-                from_dict(LinePoolingConfig, config.pooling)
+            pcfg = (
+                config.pooling
+                if isinstance(config.pooling, LinePoolingConfig)
+                else from_dict(LinePoolingConfig, config.pooling)
+            )
             pooling = LinePooling(config.descriptor_map_channels, config.descriptor_dim, pcfg)
-            state = {k: torch.from_numpy(v) for k, v in
-                     decode_state(meta["elsd.pooling_state"]).items()}
+            state = {k: torch.from_numpy(v) for k, v in decode_state(meta["elsd.pooling_state"]).items()}
             pooling.load_state_dict(state)
             pooling.eval()
         self.net = OnnxNetwork(session, json.loads(meta["elsd.outputs"]), pooling)

@@ -14,6 +14,7 @@
 - Thresholds: by default the distinct values among ``n_thresholds`` quantiles of the pooled
   (capped) prediction scores, so the list is dense whatever the score range of a method.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -71,9 +72,7 @@ def pixel_graph(pred_px: np.ndarray, gt_px: np.ndarray, tolerance: float):
     shape = (len(pred_px), len(gt_px))
     if shape[0] == 0 or shape[1] == 0:
         return csr_matrix(shape, dtype=np.int8)
-    pairs = cKDTree(pred_px).sparse_distance_matrix(
-        cKDTree(gt_px), tolerance, output_type="ndarray"
-    )
+    pairs = cKDTree(pred_px).sparse_distance_matrix(cKDTree(gt_px), tolerance, output_type="ndarray")
     data = np.ones(len(pairs), np.int8)
     return csr_matrix((data, (pairs["i"], pairs["j"])), shape=shape)
 

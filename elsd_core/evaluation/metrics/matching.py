@@ -7,19 +7,19 @@ precision = correct / predicted, recall = correct / GT correspondences, F = harm
 AP = VOC all-points average precision of the predicted matches ranked by score (recall
 against all GT correspondences). Values are fractions here; the CLI prints percentages.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["score_pair", "pool_pairs", "average_precision", "f_score"]
+__all__ = ["average_precision", "f_score", "pool_pairs", "score_pair"]
 
 
 def f_score(p: float, r: float) -> float:
     return 2 * p * r / (p + r) if p + r > 0 else 0.0
 
 
-def score_pair(matches0: np.ndarray, scores0: np.ndarray, gt0: np.ndarray,
-               gt1: np.ndarray) -> dict:
+def score_pair(matches0: np.ndarray, scores0: np.ndarray, gt0: np.ndarray, gt1: np.ndarray) -> dict:
     """Score one pair's predicted matches.
 
     Args:
@@ -42,9 +42,14 @@ def score_pair(matches0: np.ndarray, scores0: np.ndarray, gt0: np.ndarray,
     ignored = (gt0[i] == -2) | (gt1[j] == -2)
     i, j = i[~ignored], j[~ignored]
     correct = gt0[i] == j
-    return {"n_pred": int(len(i)), "n_correct": int(correct.sum()),
-            "n_gt": int((gt0 >= 0).sum()), "n_ignored": int(ignored.sum()),
-            "scores": s[i], "correct": correct}
+    return {
+        "n_pred": int(len(i)),
+        "n_correct": int(correct.sum()),
+        "n_gt": int((gt0 >= 0).sum()),
+        "n_ignored": int(ignored.sum()),
+        "scores": s[i],
+        "correct": correct,
+    }
 
 
 def average_precision(scores: np.ndarray, correct: np.ndarray, n_gt: int) -> float:
@@ -76,6 +81,13 @@ def pool_pairs(results: list[dict]) -> dict:
     rec = n_correct / n_gt if n_gt else 0.0
     scores = np.concatenate([r["scores"] for r in results]) if results else np.zeros(0)
     correct = np.concatenate([r["correct"] for r in results]) if results else np.zeros(0, bool)
-    return {"precision": p, "recall": rec, "f_score": f_score(p, rec),
-            "ap": average_precision(scores, correct, n_gt), "n_pairs": len(results),
-            "n_pred": n_pred, "n_correct": n_correct, "n_gt": n_gt}
+    return {
+        "precision": p,
+        "recall": rec,
+        "f_score": f_score(p, rec),
+        "ap": average_precision(scores, correct, n_gt),
+        "n_pairs": len(results),
+        "n_pred": n_pred,
+        "n_correct": n_correct,
+        "n_gt": n_gt,
+    }

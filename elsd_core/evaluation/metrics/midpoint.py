@@ -5,6 +5,7 @@ descending score, each looks only at its nearest GT mid-point (Euclidean distanc
 TP if that distance is strictly below the threshold and the GT mid-point is not taken yet.
 Thresholds 0.5, 1 and 2 (128-frame pixels); the reported value is the mean of the three APs.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence

@@ -6,17 +6,17 @@ it is *repeated* when some line of image 1 lies within ``tolerance`` pixels of i
 copy (root of the summed squared endpoint distances, the better endpoint order). The same
 is done from image 1 to image 0 with ``H^-1``, and the two directions are pooled.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 from elsd_core.data.synthetic.pairs import warp_points
-from elsd_core.geometry.lines import inside_frame
 from elsd_core.evaluation.metrics.sap import segment_distances
+from elsd_core.geometry.lines import inside_frame
 
 
-def repeatability(lines0: np.ndarray, lines1: np.ndarray, H: np.ndarray, size0, size1,
-                  tolerance: float = 5.0) -> dict:
+def repeatability(lines0: np.ndarray, lines1: np.ndarray, H: np.ndarray, size0, size1, tolerance: float = 5.0) -> dict:
     """Repeatability of two line sets related by a homography.
 
     Args:
@@ -36,9 +36,12 @@ def repeatability(lines0: np.ndarray, lines1: np.ndarray, H: np.ndarray, size0, 
         hit = d < tolerance
         repeated += int(hit.sum())
         dist_sum += float(d[hit].sum())
-    return {"counted": counted, "repeated": repeated,
-            "rep": repeated / counted if counted else 0.0,
-            "loc": dist_sum / repeated if repeated else float("nan")}
+    return {
+        "counted": counted,
+        "repeated": repeated,
+        "rep": repeated / counted if counted else 0.0,
+        "loc": dist_sum / repeated if repeated else float("nan"),
+    }
 
 
 def nearest_distances(lines0: np.ndarray, lines1: np.ndarray, H: np.ndarray, size1) -> np.ndarray:

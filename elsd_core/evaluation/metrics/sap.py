@@ -12,6 +12,7 @@ Protocol (docs/evaluation.md):
 - TP/FP/scores are pooled over the dataset; recall is divided by the number of GT lines of
   the dataset; AP is VOC all-points, reported x100.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -161,9 +162,7 @@ class GreedyAPAccumulator:
     def curves(self) -> dict[float, tuple[np.ndarray, np.ndarray]]:
         """``{threshold: (recall, precision)}`` over everything added."""
         scores = np.concatenate(self._scores) if self._scores else np.zeros(0)
-        tps = (
-            np.concatenate(self._tp, 1) if self._tp else np.zeros((len(self.thresholds), 0), bool)
-        )
+        tps = np.concatenate(self._tp, 1) if self._tp else np.zeros((len(self.thresholds), 0), bool)
         return {t: pr_curve(tps[k], scores, self.n_gt) for k, t in enumerate(self.thresholds)}
 
     def best_threshold(self, threshold: float) -> tuple[float, float]:

@@ -1,4 +1,5 @@
 """Synthetic data engine: ground truth, occlusion, pairs, writers, determinism, CLI."""
+
 from __future__ import annotations
 
 import json
@@ -71,10 +72,16 @@ def test_edge_hidden_behind_box_is_absent():
     # the box's front edges are labelled
     assert len(set(eid.tolist()) - {corner}) >= 4
     # without the box the corner is one piece
-    S2 = Scene(materials=S.materials, face_verts=S.face_verts[:2], face_mat=S.face_mat[:2],
-               face_axes=S.face_axes[:2], edges=S.edges[:1], edge_faces=S.edge_faces[:1])
+    S2 = Scene(
+        materials=S.materials,
+        face_verts=S.face_verts[:2],
+        face_mat=S.face_mat[:2],
+        face_axes=S.face_axes[:2],
+        edges=S.edges[:1],
+        edge_faces=S.edge_faces[:1],
+    )
     ras2 = rasterize(S2, K, T, (SIZE, SIZE))
-    l2, e2, _ = edge_ground_truth(S2, ras2, K, T, (SIZE, SIZE))
+    l2, _e2, _ = edge_ground_truth(S2, ras2, K, T, (SIZE, SIZE))
     assert len(l2) == 1
 
 
@@ -108,7 +115,7 @@ def test_homography_pair_correspondences():
         assert dist.max() < 1e-2
     # the warped image agrees with the source image at warped pixel positions
     img0, img1 = d["image0"].astype(float), d["image1"].astype(float)
-    ys, xs = np.mgrid[10:SIZE - 10:7, 10:SIZE - 10:7]
+    ys, xs = np.mgrid[10 : SIZE - 10 : 7, 10 : SIZE - 10 : 7]
     p1 = np.stack([xs.ravel(), ys.ravel()], 1).astype(float)
     p0 = warp_points(p1, np.linalg.inv(Hm))
     ok = (p0 >= 0).all(1) & (p0 <= SIZE - 1).all(1)
@@ -171,8 +178,7 @@ def test_dataloader_workers_match_main_process():
     import torch
 
     ds = SyntheticLines(4, 40, families=["shapes2d", "corridor"], seed=9)
-    dl = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2,
-                                     multiprocessing_context="fork")
+    dl = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2, multiprocessing_context="fork")
     for k, item in enumerate(dl):
         ref = ds[k]
         assert np.array_equal(item["image"].numpy(), ref["image"])
@@ -223,7 +229,11 @@ def test_scannet_writer_round_trips_through_reader(tmp_path):
     Kc, Kd = sc.K_color, sc.K_depth
     assert Kc.shape == Kd.shape == (3, 3) and np.isclose(Kd[0, 0], Kc[0, 0] / 2)
     T = sc.pose(1)
-    assert T.shape == (4, 4) and np.allclose(T[3], [0, 0, 0, 1]) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4)
+    assert (
+        T.shape == (4, 4)
+        and np.allclose(T[3], [0, 0, 0, 1])
+        and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4)
+    )
     # depth agrees with the scene geometry: back-project a valid depth pixel, re-render
     from elsd_core.data.synthetic.families import SCENES_3D
 
@@ -243,19 +253,36 @@ def test_cli_synth(tmp_path):
     from elsd_cli.app import app
 
     r = CliRunner()
-    res = r.invoke(app, ["synth", "wireframe", str(tmp_path / "wf"), "--n", "3", "--size", "32", "--seed", "4",
-                         "--val-fraction", "0.34"])
+    res = r.invoke(
+        app,
+        [
+            "synth",
+            "wireframe",
+            str(tmp_path / "wf"),
+            "--n",
+            "3",
+            "--size",
+            "32",
+            "--seed",
+            "4",
+            "--val-fraction",
+            "0.34",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert len(json.loads((tmp_path / "wf" / "train.json").read_text())) == 2
     assert len(json.loads((tmp_path / "wf" / "valid.json").read_text())) == 1
-    res = r.invoke(app, ["synth", "scannet", str(tmp_path / "sn"), "--frames", "2", "--seed", "1",
-                         "--color-size", "48x36"])
+    res = r.invoke(
+        app, ["synth", "scannet", str(tmp_path / "sn"), "--frames", "2", "--seed", "1", "--color-size", "48x36"]
+    )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "sn" / "scene0000_00" / "depth" / "1.png").exists()
-    for bad in (["wireframe", str(tmp_path / "x"), "--n", "0"],
-                ["wireframe", str(tmp_path / "x"), "--families", "moon"],
-                ["scannet", str(tmp_path / "y"), "--color-size", "big"],
-                ["scannet", str(tmp_path / "y"), "--family", "shapes2d"]):
+    for bad in (
+        ["wireframe", str(tmp_path / "x"), "--n", "0"],
+        ["wireframe", str(tmp_path / "x"), "--families", "moon"],
+        ["scannet", str(tmp_path / "y"), "--color-size", "big"],
+        ["scannet", str(tmp_path / "y"), "--family", "shapes2d"],
+    ):
         res = r.invoke(app, ["synth", *bad])
         assert res.exit_code == 2, (bad, res.output)
         assert "error" in res.output

@@ -1,4 +1,5 @@
 """onnxruntime backend: same lines, scores and descriptors as the PyTorch backend."""
+
 from __future__ import annotations
 
 import sys
@@ -9,7 +10,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "data"))
-from image_factory import scene, write_scene  # noqa: E402
+from image_factory import scene, write_scene
 
 SETTINGS = dict(input_size=64, threshold=0.0, max_lines=1000)  # every NMS peak: no top-K cut
 
@@ -44,15 +45,13 @@ def test_lines_scores_descriptors_match_torch(onnx_path):
     odet = OnnxDetector(onnx_path, **SETTINGS)
     assert odet.config == tdet.config and odet.has_descriptors
     images = [scene(100, 80, 0), scene(64, 64, 1), scene(50, 90, 2)]
-    for a, b in zip(tdet.detect_batch(images, descriptors=True),
-                    odet.detect_batch(images, descriptors=True)):
+    for a, b in zip(tdet.detect_batch(images, descriptors=True), odet.detect_batch(images, descriptors=True)):
         assert len(a["lines"]) > 20
         j = _pair_up(a["lines"], b["lines"])
         np.testing.assert_allclose(b["scores"][j], a["scores"], atol=1e-5)
         np.testing.assert_allclose(b["descriptors"][j], a["descriptors"], atol=1e-4)
     lines = tdet.detect(images[0])["lines"]
-    np.testing.assert_allclose(odet.describe(images[0], lines), tdet.describe(images[0], lines),
-                               atol=1e-4)
+    np.testing.assert_allclose(odet.describe(images[0], lines), tdet.describe(images[0], lines), atol=1e-4)
     assert set(odet.detect(images[1])) == {"lines", "scores"}
 
 
@@ -74,14 +73,38 @@ def test_cli_detect_backends_agree(onnx_path, tmp_path):
 
     write_scene(tmp_path / "imgs" / "a.png", 80, 60, 0)
     write_scene(tmp_path / "imgs" / "b.jpg", 64, 90, 1)
-    common = ["--input-size", "64", "--threshold", "0", "--max-lines", "1000", "--workers", "0",
-              "--descriptors", "--device", "cpu"]
+    common = [
+        "--input-size",
+        "64",
+        "--threshold",
+        "0",
+        "--max-lines",
+        "1000",
+        "--workers",
+        "0",
+        "--descriptors",
+        "--device",
+        "cpu",
+    ]
     runner = CliRunner()
-    r = runner.invoke(app, ["detect", str(tmp_path / "imgs"), "-o", str(tmp_path / "t.h5"),
-                            "-m", "random:tiny", *common])
+    r = runner.invoke(
+        app, ["detect", str(tmp_path / "imgs"), "-o", str(tmp_path / "t.h5"), "-m", "random:tiny", *common]
+    )
     assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["detect", str(tmp_path / "imgs"), "-o", str(tmp_path / "o.h5"),
-                            "-m", str(onnx_path), "--backend", "onnxruntime", *common])
+    r = runner.invoke(
+        app,
+        [
+            "detect",
+            str(tmp_path / "imgs"),
+            "-o",
+            str(tmp_path / "o.h5"),
+            "-m",
+            str(onnx_path),
+            "--backend",
+            "onnxruntime",
+            *common,
+        ],
+    )
     assert r.exit_code == 0, r.output
     t, o = read_all_features(tmp_path / "t.h5"), read_all_features(tmp_path / "o.h5")
     assert set(t) == set(o) == {"a.png", "b.jpg"}
@@ -103,17 +126,45 @@ def test_cli_describe_and_match_take_the_backend(onnx_path, tmp_path):
     runner = CliRunner()
     out = {}
     for tag, model, backend in [("t", "random:tiny", "torch"), ("o", str(onnx_path), "onnxruntime")]:
-        r = runner.invoke(app, ["describe", str(tmp_path / "a.png"),
-                                "-o", str(tmp_path / f"d{tag}.h5"), "-m", model, "--backend", backend,
-                                "--workers", "0", *common])
+        r = runner.invoke(
+            app,
+            [
+                "describe",
+                str(tmp_path / "a.png"),
+                "-o",
+                str(tmp_path / f"d{tag}.h5"),
+                "-m",
+                model,
+                "--backend",
+                backend,
+                "--workers",
+                "0",
+                *common,
+            ],
+        )
         assert r.exit_code == 0, r.output
-        r = runner.invoke(app, ["match", str(tmp_path / "a.png"), str(tmp_path / "b.png"),
-                                "-o", str(tmp_path / f"m{tag}.h5"), "-m", model, "--backend", backend,
-                                *common])
+        r = runner.invoke(
+            app,
+            [
+                "match",
+                str(tmp_path / "a.png"),
+                str(tmp_path / "b.png"),
+                "-o",
+                str(tmp_path / f"m{tag}.h5"),
+                "-m",
+                model,
+                "--backend",
+                backend,
+                *common,
+            ],
+        )
         assert r.exit_code == 0, r.output
         with open_results(tmp_path / f"m{tag}.h5") as f:
-            out[tag] = (read_all_features(tmp_path / f"d{tag}.h5")["a.png"],
-                        read_all_features(tmp_path / f"m{tag}.h5"), read_matches(f, "a.png", "b.png")[0])
+            out[tag] = (
+                read_all_features(tmp_path / f"d{tag}.h5")["a.png"],
+                read_all_features(tmp_path / f"m{tag}.h5"),
+                read_matches(f, "a.png", "b.png")[0],
+            )
     (dt, ft, mt), (do, fo, mo) = out["t"], out["o"]
     assert do["model"] == "random:tiny (onnxruntime)"
     j = _pair_up(dt["lines"], do["lines"])
@@ -132,11 +183,23 @@ def test_cli_backend_usage_errors(tmp_path):
 
     write_scene(tmp_path / "a.png", 64, 64, 0)
     runner = CliRunner()
-    r = runner.invoke(app, ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "x.h5"),
-                            "-m", "random:tiny", "--backend", "onnxruntime"])
+    r = runner.invoke(
+        app,
+        [
+            "detect",
+            str(tmp_path / "a.png"),
+            "-o",
+            str(tmp_path / "x.h5"),
+            "-m",
+            "random:tiny",
+            "--backend",
+            "onnxruntime",
+        ],
+    )
     assert r.exit_code == 2 and ".onnx" in r.output
-    r = runner.invoke(app, ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "x.h5"),
-                            "-m", "m.onnx", "--backend", "torch"])
+    r = runner.invoke(
+        app, ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "x.h5"), "-m", "m.onnx", "--backend", "torch"]
+    )
     assert r.exit_code == 2 and "--backend onnxruntime" in r.output
 
 
@@ -149,8 +212,7 @@ def test_missing_onnxruntime_is_one_line(tmp_path, monkeypatch):
     model = tmp_path / "m.onnx"
     model.write_bytes(b"not used")
     write_scene(tmp_path / "a.png", 64, 64, 0)
-    r = CliRunner().invoke(app, ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "x.h5"),
-                                 "-m", str(model)])
+    r = CliRunner().invoke(app, ["detect", str(tmp_path / "a.png"), "-o", str(tmp_path / "x.h5"), "-m", str(model)])
     assert r.exit_code == 2
     assert "pip install 'elsd[onnx]'" in r.output and len(r.output.strip().splitlines()) == 1
 

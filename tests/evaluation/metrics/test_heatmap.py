@@ -1,4 +1,5 @@
 """AP^H / F^H on small rasters computed by hand."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -135,9 +136,7 @@ def test_prefix_counts_equal_one_matching_per_prefix_on_random_graphs(rng):
         assert got == _reference_prefix_counts(graph, sizes), trial
         # every prefix size at once (each row its own block) and the flow count agree too
         every = np.arange(n_pred + 1)
-        assert prefix_matched_counts(graph, every).tolist() == _reference_prefix_counts(
-            graph, every
-        ), trial
+        assert prefix_matched_counts(graph, every).tolist() == _reference_prefix_counts(graph, every), trial
         assert prefix_matched_counts(graph, [n_pred])[0] == matched_count(graph)
 
 

@@ -1,4 +1,5 @@
 """Ground-truth line correspondences (elsd_core.evaluation.matching_gt) and matching metrics."""
+
 from __future__ import annotations
 
 import json
@@ -7,7 +8,12 @@ import numpy as np
 import pytest
 
 from elsd_core.evaluation.matching_gt import (
-    IGNORE, UNMATCHED, close_counts, gt_from_depth, gt_from_homography, sample_points,
+    IGNORE,
+    UNMATCHED,
+    close_counts,
+    gt_from_depth,
+    gt_from_homography,
+    sample_points,
 )
 from elsd_core.evaluation.metrics.matching import average_precision, pool_pairs, score_pair
 
@@ -18,15 +24,19 @@ def scene(tmp_path_factory):
     from elsd_core.data.scannet import ScanNetScene
     from elsd_core.data.synthetic.writers import write_scannet
 
-    root = write_scannet(tmp_path_factory.mktemp("scannet"), frames=16, seed=0,
-                         color_size=(160, 120), invalid_fraction=0.0)
+    root = write_scannet(
+        tmp_path_factory.mktemp("scannet"), frames=16, seed=0, color_size=(160, 120), invalid_fraction=0.0
+    )
     return ScanNetScene(root)
 
 
 def _gt_lines(scene, i):
     d = json.loads((scene.root / "lines" / f"{i}.json").read_text())
-    return (np.array(d["lines"], np.float32).reshape(-1, 2, 2), np.array(d["edge_id"]),
-            np.array(d["edge_t"], np.float64).reshape(-1, 2))
+    return (
+        np.array(d["lines"], np.float32).reshape(-1, 2, 2),
+        np.array(d["edge_id"]),
+        np.array(d["edge_t"], np.float64).reshape(-1, 2),
+    )
 
 
 def _ambiguous(lines):
@@ -43,8 +53,7 @@ def _depth_gt(scene, i, j, Kd=None):
     l1, _, _ = _gt_lines(scene, j)
     T = np.linalg.inv(scene.pose(j)) @ scene.pose(i)
     Kd = scene.K_depth if Kd is None else Kd
-    return gt_from_depth(l0, l1, scene.depth(i), scene.depth(j), scene.K_color, scene.K_color,
-                         Kd, Kd, T)
+    return gt_from_depth(l0, l1, scene.depth(i), scene.depth(j), scene.K_color, scene.K_color, Kd, Kd, T)
 
 
 def _agreement(scene, Kd=None):
@@ -71,8 +80,11 @@ def _agreement(scene, Kd=None):
             s0, s1 = np.sort(t0, 1)[ref[:, 0]], np.sort(t1, 1)[ref[:, 1]]
             ov = np.minimum(s0[:, 1], s1[:, 1]) - np.maximum(s0[:, 0], s1[:, 0])
             strong = ref[(ov > 0.5 * (s0[:, 1] - s0[:, 0])) & (ov > 0.5 * (s1[:, 1] - s1[:, 0]))]
-            strong = [(a, b) for a, b in strong.tolist() if not a0[a] and not a1[b]
-                      and g["gt0"][a] != IGNORE and g["gt1"][b] != IGNORE]
+            strong = [
+                (a, b)
+                for a, b in strong.tolist()
+                if not a0[a] and not a1[b] and g["gt0"][a] != IGNORE and g["gt1"][b] != IGNORE
+            ]
             n_ref += len(strong)
             n_found += sum(g["gt0"][a] == b for a, b in strong)
     return n_gt, n_agree / max(n_gt, 1), n_ref, n_found / max(n_ref, 1)
@@ -98,8 +110,7 @@ def test_depth_resolution_is_taken_into_account(scene):
 def test_same_view_matches_itself(scene):
     l0, _, _ = _gt_lines(scene, 0)
     d = scene.depth(0)
-    g = gt_from_depth(l0, l0, d, d, scene.K_color, scene.K_color, scene.K_depth,
-                      scene.K_depth, np.eye(4))
+    g = gt_from_depth(l0, l0, d, d, scene.K_color, scene.K_color, scene.K_depth, scene.K_depth, np.eye(4))
     # every line with depth is its own match (a near-duplicate collects fewer close points)
     known = g["gt0"] != IGNORE
     assert known.mean() > 0.9 and len(l0) >= 100
@@ -112,8 +123,7 @@ def test_missing_depth_gives_ignore(scene):
     d0 = scene.depth(0).copy()
     d0[:, : d0.shape[1] // 2] = 0  # left half unknown
     T = np.linalg.inv(scene.pose(1)) @ scene.pose(0)
-    g = gt_from_depth(l0, l1, d0, scene.depth(1), scene.K_color, scene.K_color,
-                      scene.K_depth, scene.K_depth, T)
+    g = gt_from_depth(l0, l1, d0, scene.depth(1), scene.K_color, scene.K_color, scene.K_depth, scene.K_depth, T)
     left = l0[:, :, 0].max(1) < 75  # entirely in the left half (x < 79.5)
     right = l0[:, :, 0].min(1) > 85
     assert left.sum() >= 5 and right.sum() >= 5
@@ -126,8 +136,9 @@ def test_no_overlap_no_matches(scene):
     l1, _, _ = _gt_lines(scene, 1)
     far = np.eye(4)
     far[0, 3] = 1000.0  # camera 1 a kilometre to the side: nothing projects inside
-    g = gt_from_depth(l0, l1, scene.depth(0), scene.depth(1), scene.K_color, scene.K_color,
-                      scene.K_depth, scene.K_depth, far)
+    g = gt_from_depth(
+        l0, l1, scene.depth(0), scene.depth(1), scene.K_color, scene.K_color, scene.K_depth, scene.K_depth, far
+    )
     assert (g["gt0"] == UNMATCHED).all() and (g["gt1"] == UNMATCHED).all()
     # A real pair of the walk that the depth overlap estimate puts at 0.
     from elsd_core.data.scannet_pairs import estimate_overlap, relative_pose
@@ -159,6 +170,7 @@ def test_depth_gt_is_symmetric(scene):
 
 
 # ----------------------------------------------------------------------------- homography
+
 
 def _separated_lines():
     """Horizontal lines 20 px apart and vertical lines 25 px apart in a 320x240 image."""
@@ -232,6 +244,7 @@ def test_empty_inputs():
 
 # ---------------------------------------------------------------------------- metrics
 
+
 def test_score_pair_counts_and_ignore():
     gt0 = np.array([0, 1, IGNORE, UNMATCHED, 3])
     gt1 = np.array([0, 1, UNMATCHED, 4, IGNORE])
@@ -248,10 +261,12 @@ def test_score_pair_counts_and_ignore():
 def test_average_precision():
     # ranked correct, wrong, correct with 4 GT: precision 1 up to recall .25, then 2/3 to .5
     assert average_precision(np.array([3, 2, 1.0]), np.array([1, 0, 1], bool), 4) == pytest.approx(
-        0.25 * 1 + 0.25 * 2 / 3)
+        0.25 * 1 + 0.25 * 2 / 3
+    )
     # order by score, not by position
     assert average_precision(np.array([1, 2, 3.0]), np.array([1, 0, 1], bool), 4) == pytest.approx(
-        0.25 * 1 + 0.25 * 2 / 3)
+        0.25 * 1 + 0.25 * 2 / 3
+    )
     assert average_precision(np.array([1.0, 0.5]), np.array([0, 0], bool), 3) == 0.0
 
 
@@ -260,8 +275,9 @@ def test_hamming_matcher_is_mutual_nn():
 
     rng = np.random.default_rng(0)
     d0 = rng.integers(0, 256, (30, 32), dtype=np.uint8)
-    d1 = np.concatenate([d0[:20] ^ (rng.random((20, 32)) < 0.03).astype(np.uint8),
-                         rng.integers(0, 256, (15, 32), dtype=np.uint8)])
+    d1 = np.concatenate(
+        [d0[:20] ^ (rng.random((20, 32)) < 0.03).astype(np.uint8), rng.integers(0, 256, (15, 32), dtype=np.uint8)]
+    )
     h = hamming_distance(d0, d1)
     m01, s01 = match_hamming(d0, d1)
     m10, _ = match_hamming(d1, d0)
@@ -280,8 +296,7 @@ def test_average_precision_sorts_by_score():
     correct = np.array([True, True, False])
     # recall 0, .5, 1 at precision 0, 1/2, 2/3 -> made monotone: 2/3 over the whole range
     assert average_precision(scores, correct, 2) == pytest.approx(2 / 3)
-    r = {"n_pred": 3, "n_correct": 2, "n_gt": 2, "n_ignored": 0, "scores": scores,
-         "correct": correct}
+    r = {"n_pred": 3, "n_correct": 2, "n_gt": 2, "n_ignored": 0, "scores": scores, "correct": correct}
     assert pool_pairs([r])["ap"] == pytest.approx(2 / 3)
     # Pooled over pairs, the ranking is over all matches of all pairs.
     a = score_pair(np.array([0, 1]), np.array([0.1, 0.9]), np.array([0, 0]), np.array([0, 0]))

@@ -1,5 +1,6 @@
 """Repeatability under a homography: found lines count, moved ones do not, and lines
 leaving the other image are not counted at all."""
+
 from __future__ import annotations
 
 import numpy as np

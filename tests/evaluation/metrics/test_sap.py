@@ -1,4 +1,5 @@
 """sAP on hand-computed cases (128x128 images, so the evaluation frame is the pixel frame)."""
+
 from __future__ import annotations
 
 import numpy as np
