@@ -133,6 +133,33 @@ def engine_runner(
     return run, (ResultsFileError, RayEngineError)
 
 
+class _ImagesProgress:
+    """The progress line of a run over images: its total once known, what the first
+    seconds are (``--engine ray``: Ray starting, the actors loading the model), one step
+    per image."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+        self.progress = make_progress("img")
+        self.task = None
+
+    def on_start(self, n: int) -> None:
+        if self.task is None:
+            self.task = self.progress.add_task(self.command, total=n)
+        else:
+            self.progress.update(self.task, total=n)
+
+    def on_phase(self, text: str | None) -> None:
+        description = self.command if text is None else f"{self.command} ({text})"
+        if self.task is None:
+            self.task = self.progress.add_task(description, total=None)
+        else:
+            self.progress.update(self.task, description=description)
+
+    def on_image(self, key: str, n_lines: int) -> None:
+        self.progress.advance(self.task)
+
+
 def run_images(
     *,
     command: str,
@@ -199,26 +226,8 @@ def run_images(
         detector = load_detector(**load)
         check_descriptors(detector, descriptors)
 
-    progress = make_progress("img")
-    state = {"task": None}
-
-    def on_start(n: int) -> None:
-        if state["task"] is None:
-            state["task"] = progress.add_task(command, total=n)
-        else:
-            progress.update(state["task"], total=n)
-
-    def on_phase(text: str | None) -> None:
-        """--engine ray: what the first seconds are (Ray starting, the actors loading the
-        model), in the progress line's description."""
-        description = command if text is None else f"{command} ({text})"
-        if state["task"] is None:
-            state["task"] = progress.add_task(description, total=None)
-        else:
-            progress.update(state["task"], description=description)
-
-    def on_image(key: str, n_lines: int) -> None:
-        progress.advance(state["task"])
+    bar = _ImagesProgress(command)
+    progress, on_start, on_phase, on_image = bar.progress, bar.on_start, bar.on_phase, bar.on_image
 
     def on_error(key: str, reason: str) -> None:
         say(f"skipped {key!r}: {reason}")

@@ -123,12 +123,7 @@ def run_matching(
     )
     from elsd_core.inference.params import ParameterError
 
-    if dataset not in DATASETS:
-        raise fail(f"--task matching needs --dataset {' or '.join(DATASETS)} (got {dataset!r})")
-    if method not in METHODS:
-        raise fail(f"--task matching needs --method {', '.join(METHODS)} (got {method!r})")
-    if input_size is not None and (input_size < 32 or input_size % 32):
-        raise fail(f"--input-size must be a positive multiple of 32, got {input_size}")
+    _check_options(dataset, method, METHODS, input_size)
     root = _root(dataset, data_root)
     skipped: list[str] = []
     progress = make_progress("pair")
@@ -161,6 +156,23 @@ def run_matching(
     _print(result, Console())
     if skipped:
         say(f"{len(skipped)} unreadable image(s) skipped: their pairs are not scored")
+    _write_outputs(result, output_dir, json_out)
+    if skipped:
+        raise typer.Exit(1)
+
+
+def _check_options(dataset: str, method: str, methods, input_size: int | None) -> None:
+    """A usage error (exit 2) for a dataset, method or input size matching cannot take."""
+    if dataset not in DATASETS:
+        raise fail(f"--task matching needs --dataset {' or '.join(DATASETS)} (got {dataset!r})")
+    if method not in methods:
+        raise fail(f"--task matching needs --method {', '.join(methods)} (got {method!r})")
+    if input_size is not None and (input_size < 32 or input_size % 32):
+        raise fail(f"--input-size must be a positive multiple of 32, got {input_size}")
+
+
+def _write_outputs(result, output_dir: Path | None, json_out: Path | None) -> None:
+    """The run folder's summary and the scores as JSON, each where asked."""
     if output_dir is not None:
         from elsd_core.evaluation.pipeline import save_summary
 
@@ -168,5 +180,3 @@ def run_matching(
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(result.summary(), indent=2) + "\n")
-    if skipped:
-        raise typer.Exit(1)

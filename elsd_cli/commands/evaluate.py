@@ -197,27 +197,12 @@ def evaluate(
     from rich.console import Console
 
     from elsd_cli.commands._common import parameter_message
-    from elsd_core.data.registry import DEFAULT_ROOTS, load_dataset
     from elsd_core.data.wireframe import DatasetError
-    from elsd_core.evaluation.detection import EvalError, make_method, plot_curves
+    from elsd_core.evaluation.detection import EvalError, make_method
     from elsd_core.evaluation.detection import evaluate as run_eval
     from elsd_core.inference.params import ParameterError
 
-    root = find_data_root(
-        dataset.value,
-        data_root,
-        DEFAULT_ROOTS[dataset.value],
-        f"a folder with {_WHERE[dataset.value]}",
-        annotation_file_ok=True,
-    )
-    try:
-        samples = load_dataset(dataset.value, root)
-    except DatasetError as e:
-        raise fail(str(e)) from None
-    if limit is not None:
-        samples = samples[:limit]
-    if not samples:
-        raise fail(f"no images in {root}")
+    root, samples = _detection_samples(dataset.value, data_root, limit)
     if output_dir is not None and cache is not None:
         raise fail("--output-dir keeps its predictions in OUTPUT_DIR/predictions.h5; leave out --cache")
     try:
@@ -232,6 +217,34 @@ def evaluate(
     except (EvalError, DatasetError) as e:
         raise fail(str(e)) from None
     _print_table(result, Console())
+    _write_detection_outputs(result, json_out, plot_dir, output_dir)
+    if result.n_skipped:
+        raise typer.Exit(1)  # as elsd detect: the others are scored, each skipped one reported
+
+
+def _detection_samples(dataset: str, data_root, limit):
+    """``(root, samples)`` of a detection benchmark (the first ``limit``), or a usage error."""
+    from elsd_core.data.registry import DEFAULT_ROOTS, load_dataset
+    from elsd_core.data.wireframe import DatasetError
+
+    root = find_data_root(
+        dataset, data_root, DEFAULT_ROOTS[dataset], f"a folder with {_WHERE[dataset]}", annotation_file_ok=True
+    )
+    try:
+        samples = load_dataset(dataset, root)
+    except DatasetError as e:
+        raise fail(str(e)) from None
+    if limit is not None:
+        samples = samples[:limit]
+    if not samples:
+        raise fail(f"no images in {root}")
+    return root, samples
+
+
+def _write_detection_outputs(result, json_out, plot_dir, output_dir) -> None:
+    """The scores as JSON, the PR curves and the run folder's summary, each where asked."""
+    from elsd_core.evaluation.detection import plot_curves
+
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(result.summary(), indent=2) + "\n")
@@ -243,5 +256,3 @@ def evaluate(
         from elsd_core.evaluation.pipeline import save_summary
 
         typer.echo(f"wrote {save_summary(output_dir, result.summary())}")
-    if result.n_skipped:
-        raise typer.Exit(1)  # as elsd detect: the others are scored, each skipped one reported

@@ -83,29 +83,7 @@ def info(
     from rich.markup import escape
     from rich.table import Table
 
-    t = Table(show_header=False, box=None, pad_edge=False)
-    t.add_column(style="bold")
-    t.add_column()
-    for k, v in s.items():
-        if v is None:  # not recorded in this file
-            continue
-        if isinstance(v, float):
-            v = f"{v:.1f}"
-        t.add_row(k, escape(str(v)))
-    if isinstance(cfg, dict):
-        dec = cfg.get("decode") or {}
-        ref = dec.get("refine") or {}
-        passes = ref.get("passes", 1)
-        refine = f"on ({passes} pass{'es' if passes != 1 else ''})" if ref.get("enabled") else "off"
-        t.add_row(
-            "config",
-            escape(
-                f"{cfg.get('name', '?')} input {cfg.get('input_size', '?')}, "
-                f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}, "
-                f"refinement {refine}"
-            ),
-        )
-    con.print(t)
+    con.print(_summary_table(s, cfg))
     if per_image:
         rows = Table(box=None, pad_edge=False, padding=(0, 2))
         rows.add_column("image")
@@ -113,3 +91,33 @@ def info(
         for k, n in per_image.items():
             rows.add_row(escape(k), str(n))
         con.print(rows)
+
+
+def _config_text(cfg: dict) -> str:
+    """One line of a stored model config: preset, input, threshold, top-K, refinement."""
+    dec = cfg.get("decode") or {}
+    ref = dec.get("refine") or {}
+    passes = ref.get("passes", 1)
+    refine = f"on ({passes} pass{'es' if passes != 1 else ''})" if ref.get("enabled") else "off"
+    return (
+        f"{cfg.get('name', '?')} input {cfg.get('input_size', '?')}, "
+        f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}, "
+        f"refinement {refine}"
+    )
+
+
+def _summary_table(summary: dict, cfg):
+    """The rich table of :func:`summarize`'s values (those recorded) and the model config."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(show_header=False, box=None, pad_edge=False)
+    t.add_column(style="bold")
+    t.add_column()
+    for k, v in summary.items():
+        if v is None:  # not recorded in this file
+            continue
+        t.add_row(k, escape(f"{v:.1f}" if isinstance(v, float) else str(v)))
+    if isinstance(cfg, dict):
+        t.add_row("config", escape(_config_text(cfg)))
+    return t

@@ -222,22 +222,11 @@ def _match_two(
     overwrite=False,
     max_draw=100,
 ):
-    from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
     from elsd_core.inference.matching import match_nn, match_quality
     from elsd_core.io.h5 import ResultsFileError
     from elsd_core.runs.match_run import normalized, open_matches
 
-    loaded = []
-    for p in images:
-        if not Path(p).is_file():
-            raise usage_error(f"no such file: {p!r}")
-        try:
-            loaded.append(decode_image(_read_bytes(p), DEFAULT_MAX_PIXELS))
-        except ImageError as e:
-            raise usage_error(f"{p!r}: {e}") from None
-    names = [Path(p).name for p in images]
-    if names[0] == names[1]:
-        names = [Path(p).as_posix() for p in images]
+    loaded, names = _load_two(images)
     results = None
     _check_two_outputs(output, overlay)
     det = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
@@ -267,6 +256,31 @@ def _match_two(
         _write_two(results, output, names, loaded, res, m, s, quality, str(det.name))
     if overlay is not None:
         _write_overlay(overlay, loaded, res, m, s, max_draw)
+    _report_two(names, res, m, n_match, quality, output, results, overlay)
+
+
+def _load_two(images) -> tuple[list, list[str]]:
+    """The two images decoded (``[(rgb, original (w, h))] x 2``) and their names in the
+    file (base names, or the paths when the base names are the same), or a usage error."""
+    from elsd_core.data.images import DEFAULT_MAX_PIXELS, ImageError, _read_bytes, decode_image
+
+    loaded = []
+    for p in images:
+        if not Path(p).is_file():
+            raise usage_error(f"no such file: {p!r}")
+        try:
+            loaded.append(decode_image(_read_bytes(p), DEFAULT_MAX_PIXELS))
+        except ImageError as e:
+            raise usage_error(f"{p!r}: {e}") from None
+    names = [Path(p).name for p in images]
+    if names[0] == names[1]:
+        names = [Path(p).as_posix() for p in images]
+    return loaded, names
+
+
+def _report_two(names, res, m, n_match: int, quality: dict, output, results, overlay) -> None:
+    """Two-image mode's summary: the counts and match quality, a warning when few matches
+    agree, the groups ``--overwrite`` dropped, the overlay's path."""
     where = f" -> {output}" if output is not None else ""
     out_console().print(
         f"match: {names[0]!r} {len(m)} lines, {names[1]!r} {len(res[1]['scores'])} lines, "
