@@ -303,8 +303,8 @@ def _report_two(names, res, m, n_match: int, quality: dict, output, results, ove
 
 
 # Below this share of matches that fit one homography, two-image mode says the images may
-# be unrelated (unrelated photos: 10-23 %; consecutive video frames and warped copies:
-# 65-94 %; docs/matching.md).
+# be unrelated: it lies between unrelated photos and related ones in
+# benchmarks/results/match-quality.json (docs/matching.md).
 WEAK_INLIER_RATIO = 0.4
 
 
