@@ -42,7 +42,8 @@ def import_onnxruntime():
 
 
 def read_metadata(session) -> dict[str, str]:
-    """The ``elsd.*`` metadata of a session's model (see :mod:`elsd_core.deploy.export`)."""
+    """The ``elsd.*`` metadata of the model an onnxruntime ``InferenceSession`` holds (see
+    :mod:`elsd_core.deploy.export`)."""
     from elsd_core.deploy.export import FORMAT, FORMAT_VERSION
 
     meta = dict(session.get_modelmeta().custom_metadata_map)
