@@ -52,10 +52,14 @@ ModelOpt = Annotated[
         "-m",
         help=(
             "Bundled model name, checkpoint path, or random:<preset> (untrained, for "
-            "tests). Bundled, all the same network: default (input 512, every line "
-            "checked by LSD's a-contrario test; also called accurate), fast (input 448, "
-            "without the test) and thorough (default with 6 refinement passes at lower "
-            "thresholds). Accuracy and speed of each: docs/model-card.md."
+            "tests). Bundled: default (M-LSD's detector with ELSD's descriptor, input 512, "
+            "lines refined against the image gradient and checked by LSD's a-contrario "
+            "test; with --no-refine its lines as the network gives them, which score "
+            "higher against hand labels but repeat less across views); tiny (a 0.11 M "
+            "parameter network, input 512, refined and checked alike; also called "
+            "accurate); fast (tiny's network at input 448, without the test) and "
+            "thorough (tiny with 6 refinement passes at lower thresholds). Accuracy and "
+            "speed of each: docs/model-card.md."
         ),
     ),
 ]
@@ -72,8 +76,8 @@ ThresholdOpt = Annotated[
         help=(
             "Keep lines whose network score is at least this. With the refinement, the bundled "
             "models then re-score each line by how much of it the image gradient supports and "
-            "drop those under their min_score (0.10 for default, 0.12 for fast, 0.08 for "
-            "thorough)."
+            "drop those under their min_score (0.10 for default and tiny, 0.12 for fast, "
+            "0.08 for thorough)."
         ),
     ),
 ]

@@ -103,9 +103,10 @@ def load_model(path: str | Path, device: str | torch.device = "cpu"):
     return model.to(device).eval(), config, blob
 
 
-BUNDLED_ALIASES = {"accurate": "default"}
-"""Other names of bundled models: ``accurate`` was the name of the default model's
-decoding (input 512, a-contrario test) before it became the default (0.1.0, 2026-12-17)."""
+BUNDLED_ALIASES = {"accurate": "tiny"}
+"""Other names of bundled models: ``accurate`` was the name of the tiny network's
+decoding at input 512 with the a-contrario test, the default model from 0.1.0
+(2026-12-17) until the tri-point model replaced it (0.2.0), and since then ``tiny``."""
 
 
 def resolve_model(name: str | Path) -> Path:

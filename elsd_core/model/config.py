@@ -125,6 +125,11 @@ class ModelConfig:
     # mbv2: append the M-LSD decoder's 16 output maps (line centres, displacements to the
     # endpoints, ...) to its 64 feature channels (feature_channels 80 keeps them as they are).
     mlsd_maps: bool = False
+    # Detector maps: "elsd" (the paper's midpoint, centerness, geometry and offset heads)
+    # or "tripoints" (M-LSD's centre and endpoint-displacement maps read as ELSD's maps,
+    # elsd_core.model.tripoints; needs mbv2 with mlsd_maps and feature_channels 80, and
+    # decoding without centerness).
+    detector_heads: str = "elsd"
     decode: DecodeConfig = field(default_factory=DecodeConfig)
 
     @property

@@ -11,6 +11,8 @@ from elsd_core.model.backbone import build_backbone
 from elsd_core.model.config import ModelConfig
 from elsd_core.model.heads import DescriptorHead, LocalizationHead, RegressionHead
 from elsd_core.model.pooling import LinePooling
+from elsd_core.model.tripoints import MAPS as TRIPOINT_MAPS
+from elsd_core.model.tripoints import TriPointMaps
 
 # ImageNet statistics: images enter as RGB in [0, 1] and are standardised inside.
 MEAN = (0.485, 0.456, 0.406)
@@ -37,6 +39,18 @@ def check_image_batch(image: torch.Tensor) -> None:
         )
 
 
+def _tripoint_maps(config: ModelConfig) -> TriPointMaps | None:
+    """The tri-point maps of ``config.detector_heads == "tripoints"``, None for ELSD's
+    heads; ValueError (one line) for another name or a backbone without M-LSD's maps."""
+    if config.detector_heads == "elsd":
+        return None
+    if config.detector_heads != "tripoints":
+        raise ValueError(f"detector_heads must be 'elsd' or 'tripoints', not {config.detector_heads!r}")
+    if config.backbone != "mbv2" or not config.mlsd_maps or config.feature_channels != 64 + TRIPOINT_MAPS:
+        raise ValueError("detector_heads='tripoints' needs the mbv2 backbone with mlsd_maps and feature_channels 80")
+    return TriPointMaps(config.length_norm)
+
+
 class ELSD(nn.Module):
     """Backbone -> shared feature -> detector heads and descriptor branch (paper Fig. 2).
 
@@ -49,14 +63,16 @@ class ELSD(nn.Module):
         self.config = config
         c, ch = config.feature_channels, config.head_channels
         self.backbone = build_backbone(config)
-        self.midpoint = LocalizationHead(c, ch, config.deformable)
-        self.centerness = LocalizationHead(c, ch, config.deformable)
         if config.angle_encoding not in ("direct", "doubled"):
             raise ValueError(f"angle_encoding must be 'direct' or 'doubled', not {config.angle_encoding!r}")
         self.doubled = config.angle_encoding == "doubled"
-        # angle (1 channel, or cos 2 theta and sin 2 theta), then length
-        self.geometry = RegressionHead(c, ch, 3 if self.doubled else 2)
-        self.offset = RegressionHead(c, ch, 2)  # dx, dy
+        self.tripoints = _tripoint_maps(config)
+        if self.tripoints is None:
+            self.midpoint = LocalizationHead(c, ch, config.deformable)
+            self.centerness = LocalizationHead(c, ch, config.deformable)
+            # angle (1 channel, or cos 2 theta and sin 2 theta), then length
+            self.geometry = RegressionHead(c, ch, 3 if self.doubled else 2)
+            self.offset = RegressionHead(c, ch, 2)  # dx, dy
         self.descriptor = None
         self.pooling = None
         if config.descriptor:
@@ -82,7 +98,9 @@ class ELSD(nn.Module):
             dense_regression: compute the regression maps (``angle``, ``angle_vec``,
                 ``length``, ``offset``) at every pixel; when false (a network fused for
                 inference only), return ``regression_features`` instead, from which
-                :meth:`regression_at` gives them at the pixels the decoding reads.
+                :meth:`regression_at` gives them at the pixels the decoding reads
+                (a tri-point network, ``detector_heads="tripoints"``, always computes
+                them, and has no ``cen_logits``).
         Returns:
             dict, with Hh = Wh = S * 2 / feature_stride (the head resolution):
             ``mid_logits`` (B, 1, Hh, Wh): midpoint logits;
@@ -103,6 +121,24 @@ class ELSD(nn.Module):
         """
         check_image_batch(image)
         feat = self.backbone(image if normalized else (image - self.mean) / self.std)
+        if self.tripoints is not None:
+            out = self._tripoint_outputs(feat)
+        else:
+            out = self._head_outputs(feat, dense_regression)
+        if self.descriptor is not None and descriptors:
+            out["desc_map"] = self.descriptor(feat)
+        return out
+
+    def _tripoint_outputs(self, feat: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The detector maps of a tri-point network (:mod:`elsd_core.model.tripoints`)
+        from the backbone's feature, whose last channels are M-LSD's maps."""
+        out = self.tripoints(feat[:, -TRIPOINT_MAPS:])
+        if not self.doubled:
+            del out["angle_vec"]
+        return out
+
+    def _head_outputs(self, feat: torch.Tensor, dense_regression: bool) -> dict[str, torch.Tensor]:
+        """The detector maps of :meth:`forward` from ELSD's heads (fused or not)."""
         if self.fused_heads is not None:
             heads = self.fused_heads(feat, dense_regression)
         elif not dense_regression:
@@ -124,8 +160,6 @@ class ELSD(nn.Module):
             out.update(self._regression_outputs(heads["geo"], heads["offset"]))
         else:
             out["regression_features"] = heads["regression_features"]
-        if self.descriptor is not None and descriptors:
-            out["desc_map"] = self.descriptor(feat)
         return out
 
     def _regression_outputs(self, geo: torch.Tensor, offset: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -104,11 +104,16 @@ def fuse_for_inference(net: ELSD, centerness: bool = True) -> ELSD:
     (:class:`elsd_core.model.fuse_heads.FusedDetectorHeads`), in place; eval mode only.
     ``centerness=False`` leaves the centerness head out of the merged heads: the outputs
     then have no ``cen_logits`` (for decodings without NCS, ``centerness_power == 0``).
-    The result cannot be trained or saved as a training checkpoint. Returns ``net``."""
+    The result cannot be trained or saved as a training checkpoint. A tri-point network
+    (``detector_heads="tripoints"``) has no heads to merge. Returns ``net``."""
     from elsd_core.model.fuse_heads import FusedDetectorHeads
 
     fuse_decoder(fuse_batchnorm(net.eval()))
-    if isinstance(net.midpoint.first, nn.Conv2d) and isinstance(net.centerness.first, nn.Conv2d):
+    if (
+        net.tripoints is None
+        and isinstance(net.midpoint.first, nn.Conv2d)
+        and isinstance(net.centerness.first, nn.Conv2d)
+    ):
         net.fused_heads = FusedDetectorHeads(
             net.midpoint, net.centerness if centerness else None, net.geometry, net.offset
         ).eval()

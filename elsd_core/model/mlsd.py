@@ -81,8 +81,10 @@ def load_mlsd_net(path: str | Path) -> MLSDNet:
 
 
 def init_backbone_from_mlsd(net: nn.Module, path: str | Path) -> int:
-    """Copy M-LSD's encoder and decoder weights (not its output layers) into the ``mbv2``
-    backbone of an ELSD network ``net``; returns the number of tensors copied.
+    """Copy M-LSD's encoder and decoder weights into the ``mbv2`` backbone of an ELSD
+    network ``net`` (its output layer too for a backbone with ``mlsd_maps``, and the
+    final deconvolution for a tri-point network, ``detector_heads="tripoints"``); returns
+    the number of tensors copied.
 
     Raises:
         ValueError: ``net`` has no ``mbv2`` backbone, or a tensor does not fit (one line).
@@ -101,4 +103,9 @@ def init_backbone_from_mlsd(net: nn.Module, path: str | Path) -> int:
             f"{path}: M-LSD weights do not fit the mbv2 backbone (shape differs: {bad[:3]}, missing: {missing[:3]})"
         )
     backbone.load_state_dict(weights, strict=False)
+    tripoints = getattr(net, "tripoints", None)
+    if tripoints is not None:  # M-LSD's last layer too: the network then detects as M-LSD
+        up = {k.removeprefix("upsample."): v for k, v in mlsd_state_dict(path).items() if k.startswith("upsample.")}
+        tripoints.upsample.load_state_dict(up)
+        return len(weights) + len(up)
     return len(weights)

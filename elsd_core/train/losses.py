@@ -111,7 +111,8 @@ def detector_loss(
     (and ``angle_line`` when ``cfg.w_angle_line`` > 0)."""
     mask = targets["mask"]
     mid = focal_loss(maps["mid_logits"], targets["mid"], cfg.focal_alpha, cfg.focal_beta)
-    cen = balanced_bce(maps["cen_logits"], targets["cen"])
+    # A tri-point network (elsd_core.model.tripoints) has no centerness map.
+    cen = balanced_bce(maps["cen_logits"], targets["cen"]) if "cen_logits" in maps else mid * 0
     ang = _per_sample_mean(angle_error(maps, targets["angle"]), mask)
     length = _per_sample_mean(
         F.smooth_l1_loss(maps["length"], targets["length"], reduction="none", beta=cfg.length_beta), mask

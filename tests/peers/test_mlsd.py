@@ -138,6 +138,26 @@ def test_init_backbone_with_maps_appends_the_teachers_maps(fake_weights):
         assert student(x)["mid_logits"].shape[-2:] == (32, 32)
 
 
+def test_init_of_a_tripoint_network_gives_the_teachers_maps(fake_weights):
+    """A tri-point network started from M-LSD's weights: every tensor copied, and its
+    centre logits and displacements are M-LSD's output maps."""
+    from elsd_core.model.tripoints import CENTER
+
+    path, teacher = fake_weights
+    cfg = preset("mbv2", mlsd_maps=True, feature_channels=80, detector_heads="tripoints", length_norm=16.0)
+    student = ELSD(cfg).eval()
+    assert init_backbone_from_mlsd(student, path) == len(teacher.state_dict())
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        want = teacher((x - student.mean) / student.std)
+        got = student(x)
+    torch.testing.assert_close(got["mid_logits"], want[:, CENTER : CENTER + 1])
+    d = want[:, CENTER + 1 : CENTER + 5]
+    torch.testing.assert_close(got["offset"], (d[:, :2] + d[:, 2:]) / 2)
+    rho = torch.linalg.vector_norm(d[:, 2:] - d[:, :2], dim=1, keepdim=True)
+    torch.testing.assert_close(got["length"] * 16.0, rho, atol=1e-5, rtol=1e-4)
+
+
 @pytest.mark.skipif(
     not (WEIGHTS / "mlsd_tiny_512_retrained.pth").is_file(),
     reason="M-LSD's public weights are not here (set ELSD_MLSD_WEIGHTS)",
