@@ -90,6 +90,39 @@ def import_torch():
     return torch
 
 
+def default_threads() -> int:
+    """The CPU threads a backend that is not torch (onnxruntime) uses by default, the count
+    torch would use, without importing it: ``torch.get_num_threads()`` when torch is loaded,
+    else ``OMP_NUM_THREADS`` or ``MKL_NUM_THREADS`` when set to a positive number (torch
+    reads them too), else the physical cores this process may run on (torch's default)."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        return max(1, torch.get_num_threads())
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        value = os.environ.get(name, "").strip()
+        if value.isdigit() and int(value) > 0:
+            return int(value)
+    return physical_cores()
+
+
+def physical_cores() -> int:
+    """Physical cores among the CPUs this process may run on (hyper-threads of one core
+    counted once; from Linux's ``/sys`` CPU topology, else the logical CPU count)."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+    cores = set()
+    for cpu in cpus:
+        topology = f"/sys/devices/system/cpu/cpu{cpu}/topology"
+        try:
+            with open(f"{topology}/physical_package_id") as package, open(f"{topology}/core_id") as core:
+                cores.add((package.read().strip(), core.read().strip()))
+        except OSError:
+            cores.add(("cpu", str(cpu)))
+    return max(1, len(cores))
+
+
 def thread_policy() -> dict:
     """What is in effect for torch's OpenMP threads: ``{"wait_policy", "source", "threads"}``,
     e.g. ``{"wait_policy": "PASSIVE", "source": "elsd", "threads": 2}``.

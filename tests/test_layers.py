@@ -32,9 +32,9 @@ LAYERS: list[set[str]] = [
     #          below; above data so that it may read what data lists
     {"inference"},  # the Detector and what follows the network (decode, refine, describe,
     #                 match): model (network, configs), data (images in), io, compiled kernels
-    {"deploy"},  # export and backends: the OnnxDetector is an inference.Detector over an
-    #              exported model (its decoding and refinement); export traces model on data's
-    #              synthetic images
+    {"deploy"},  # export and backends: the OnnxDetector runs an exported model with
+    #              inference's torch-free preprocessing, NumPy decoding and refinement; export
+    #              traces model on data's synthetic images
     {"runs"},  # runs over collections (folders, videos, pair lists, Ray): inference's Detector
     #            and matching over data's images into io's results files; Ray actors load
     #            deploy's OnnxDetector

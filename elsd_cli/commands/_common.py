@@ -364,7 +364,7 @@ def load_detector(
     else:
         detector = _load_torch(model, device, input_size, threshold, max_lines, backend, refine)
     if note and detector.config.decode.refine.enabled:
-        note_first_compilation()
+        note_first_compilation(network_loops=backend != "onnxruntime")
     return detector
 
 
@@ -394,12 +394,15 @@ def _load_torch(model, device, input_size, threshold, max_lines, backend, refine
         raise usage_error(f"cannot load model {model!r}: {reason}") from None
 
 
-def note_first_compilation() -> None:
+def note_first_compilation(network_loops: bool = True) -> None:
     """Say so when the refinement's loops are not compiled on this machine yet: the first
-    image then waits about 30 s for Numba (once; later runs load the cache)."""
+    image then waits about 30 s for Numba (once; later runs load the cache).
+    ``network_loops``: also the compiled loops of the PyTorch backend's CPU detection
+    (``refine_kernels.compiled_on_disk``); False for the onnxruntime backend (which
+    neither calls them nor imports torch)."""
     from elsd_core.inference.refine_kernels import compiled_on_disk
 
-    if compiled_on_disk() is False:
+    if (compiled_on_disk() if network_loops else compiled_on_disk(network_loops=False)) is False:
         say("compiling the line refinement for this machine (about 30 s, once; later runs load it from the cache)")
 
 

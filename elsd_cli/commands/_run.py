@@ -327,7 +327,7 @@ def load_while_ray_starts(load: dict, *, items, output, overwrite, overlay_dir, 
     except RayEngineError as e:
         raise usage_error(str(e)) from None
     if detector.config.decode.refine.enabled:
-        note_first_compilation()
+        note_first_compilation(network_loops=resolve_backend(load["model"], load["backend"]) != "onnxruntime")
     return detector, started
 
 

@@ -1,10 +1,11 @@
 """Export the ELSD network's dense maps to ONNX, checked against PyTorch.
 
-Only the network (``ELSD.forward``: image -> dense maps) goes into the graph. Decoding
-(:func:`elsd_core.inference.decode.decode`) and line pooling (``ELSD.describe``) stay in PyTorch and
-run on the onnxruntime outputs (:class:`elsd_core.deploy.backends.onnx.OnnxDetector`), so both
-backends share one post-processing code path; docs/deployment.md gives the measurements
-behind this choice.
+Only the network (``ELSD.forward``: image -> dense maps) goes into the graph. Decoding and
+line pooling (``ELSD.describe``) run on the onnxruntime outputs
+(:class:`elsd_core.deploy.backends.onnx.OnnxDetector`): the decoding as the PyTorch
+decoding's steps in NumPy (:mod:`elsd_core.inference.decode_numpy`, so that detection needs
+no torch), the pooling in PyTorch; clipping and refinement are the PyTorch backend's own
+code. docs/deployment.md gives the measurements behind this choice.
 
 The file's ``metadata_props`` carry what the runtime needs besides the graph:
 

@@ -12,7 +12,6 @@ import functools
 import re
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 # torch through elsd_core.threads, before any module that imports torch itself: loaded with
@@ -25,9 +24,12 @@ from elsd_core.threads import torch
 from elsd_core.geometry.lines import rescale_segments
 from elsd_core.inference.decode import decode
 from elsd_core.inference.params import ParameterError
-from elsd_core.inference.refine import clip_lines, refine_detections
+from elsd_core.inference.postprocess import image_lines
+from elsd_core.inference.preprocess import area_downscaled_batch as area_downscaled_batch
+from elsd_core.inference.preprocess import cpu_batch, resized, shape_groups, to_rgb_uint8
+from elsd_core.inference.preprocess import normalized_batch as normalized_batch
 from elsd_core.model.checkpoint import load_model, resolve_model
-from elsd_core.model.config import DecodeConfig, ModelConfig, preset
+from elsd_core.model.config import ModelConfig, override_decoding, preset
 from elsd_core.model.frozen import FrozenForward
 
 _DEVICE = re.compile(r"(cpu|cuda(:\d+)?|mps)")
@@ -78,69 +80,6 @@ def pick_device(device: str = "auto") -> torch.device:
                 "device", f"{device!r}: there are {torch.cuda.device_count()} CUDA devices (cuda:0 ...)"
             )
     return torch.device(device)
-
-
-def to_rgb_uint8(image: np.ndarray) -> np.ndarray:
-    """(H, W), (H, W, 1), (H, W, 3) or (H, W, 4), uint8 or uint16 -> (H, W, 3) uint8."""
-    img = np.asarray(image)
-    if img.dtype == np.uint16:
-        img = (img >> 8).astype(np.uint8)
-    elif img.dtype != np.uint8:
-        img = np.clip(img, 0, 255).astype(np.uint8)
-    if img.ndim == 2:
-        img = img[..., None]
-    if img.ndim != 3 or img.shape[2] not in (1, 3, 4):
-        raise ValueError(f"expected an (H, W[, 1|3|4]) image, got shape {image.shape}")
-    if img.shape[2] == 1:
-        img = np.repeat(img, 3, axis=2)
-    return np.ascontiguousarray(img[..., :3])
-
-
-def override_decoding(
-    cfg: DecodeConfig, threshold: float | None = None, max_lines: int | None = None, refine: bool | None = None
-) -> DecodeConfig:
-    """``cfg`` with the given (non-None) settings replaced."""
-    if threshold is not None:
-        cfg = dataclasses.replace(cfg, threshold=threshold)
-    if max_lines is not None:
-        cfg = dataclasses.replace(cfg, max_lines=max_lines)
-    if refine is not None:
-        cfg = dataclasses.replace(cfg, refine=dataclasses.replace(cfg.refine, enabled=refine))
-    return cfg
-
-
-def _normalization() -> tuple[np.ndarray, np.ndarray]:
-    """The network's input normalization of 8-bit values, ``(v - shift) * scale``:
-    shift = 255 MEAN, scale = 1 / (255 STD), each (3,) float64."""
-    from elsd_core.model.elsd import MEAN, STD
-
-    return (np.array([255.0 * m for m in MEAN]), np.array([1.0 / (255.0 * s) for s in STD]))
-
-
-def normalized_batch(images: np.ndarray) -> np.ndarray:
-    """The network's input normalization, ``(rgb / 255 - MEAN) / STD``, of a batch of
-    images, by OpenCV (a few times faster than the same arithmetic in PyTorch on a
-    channels-last tensor). (B, H, W, 3) uint8 -> (B, H, W, 3) float32."""
-    out = np.asarray(images).astype(np.float32)
-    shift, scale = (tuple(a.tolist()) + (0.0,) for a in _normalization())
-    for img in out:
-        cv2.subtract(img, shift, dst=img)
-        cv2.multiply(img, scale, dst=img)
-    return out
-
-
-def area_downscaled_batch(images: list[np.ndarray], size: tuple[int, int]) -> np.ndarray:
-    """:func:`normalized_batch` of the images downscaled by pixel area to ``size`` (w, h),
-    in one compiled pass (``elsd_core.inference.area_resize``: ``cv2.INTER_AREA``'s values
-    bit for bit, in less time). (H_i, W_i, 3) uint8 RGB, each at least ``size`` ->
-    (B, h, w, 3) float32."""
-    from elsd_core.inference.area_resize import resize_area_normalized
-
-    shift, scale = _normalization()
-    out = np.empty((len(images), size[1], size[0], 3), np.float32)
-    for img, dst in zip(images, out):
-        resize_area_normalized(img, size, shift, scale, out=dst)
-    return out
 
 
 class Detector:
@@ -310,27 +249,12 @@ class Detector:
         :attr:`input_normalized` (:func:`normalized_batch`, or :func:`area_downscaled_batch`
         for photos larger than the input on the CPU; else RGB in [0, 1]), and the original
         (w, h) of each."""
+        if self.device.type == "cpu":  # a (B, H, W, 3) array is a channels-last (B, 3, H, W)
+            batch, sizes = cpu_batch(images, self.config, self.input_normalized)
+            return torch.from_numpy(batch).permute(0, 3, 1, 2), sizes
         rgb = [to_rgb_uint8(image) for image in images]
         sizes = [(img.shape[1], img.shape[0]) for img in rgb]
-        sw, sh = self.config.input_shape(*sizes[0])  # the images share one input shape
-        if (
-            self.device.type == "cpu"
-            and self.input_normalized
-            and all(sw <= w and sh <= h and (sw, sh) != (w, h) for w, h in sizes)
-        ):
-            batch = area_downscaled_batch(rgb, (sw, sh))  # resized and normalized in one pass
-            return torch.from_numpy(batch).permute(0, 3, 1, 2), sizes
-        batch = []
-        for img, (w, h) in zip(rgb, sizes):
-            interp = cv2.INTER_AREA if max(w / sw, h / sh) > 1 else cv2.INTER_LINEAR
-            batch.append(cv2.resize(img, (sw, sh), interpolation=interp))
-        if self.device.type == "cpu":  # a (B, H, W, 3) array is a channels-last (B, 3, H, W)
-            batch = (
-                normalized_batch(np.stack(batch))
-                if self.input_normalized
-                else np.stack(batch).astype(np.float32) / np.float32(255.0)
-            )
-            return torch.from_numpy(batch).permute(0, 3, 1, 2), sizes
+        batch = resized(rgb, self.config.input_shape(*sizes[0]))  # the images share one input shape
         x = torch.from_numpy(np.stack(batch)).to(self.device).permute(0, 3, 1, 2)
         x = x.float().div_(255.0)
         if self.input_normalized:
@@ -340,11 +264,7 @@ class Detector:
 
     def _shape_groups(self, images: list[np.ndarray]) -> list[list[int]]:
         """Indices of ``images`` grouped by network input shape (one batch per group)."""
-        groups: dict[tuple[int, int], list[int]] = {}
-        for i, image in enumerate(images):
-            h, w = np.asarray(image).shape[:2]
-            groups.setdefault(self.config.input_shape(w, h), []).append(i)
-        return list(groups.values())
+        return shape_groups(images, self.config)
 
     @torch.inference_mode()
     def detect_batch(self, images: list[np.ndarray], descriptors: bool = False) -> list[dict]:
@@ -380,11 +300,7 @@ class Detector:
             valid = dec["valid"][b]
             lines_h = dec["lines"][b][valid].float().cpu().numpy()
             scores = dec["scores"][b][valid].float().cpu().numpy()
-            lines = rescale_segments(lines_h, head, (w, h))
-            lines, keep = clip_lines(lines, (w, h), min_length=1.0)
-            scores = scores[keep]
-            if refine.enabled and len(lines):
-                lines, scores = refine_detections(to_rgb_uint8(images[b]), lines, scores, refine)
+            lines, scores = image_lines(lines_h, scores, head, (w, h), images[b], refine)
             if descriptors:  # pooled on the clipped segments, exactly as describe() does
                 head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), head)).to(self.device))
             results.append({"lines": lines.astype(np.float32), "scores": scores.astype(np.float32)})

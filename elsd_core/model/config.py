@@ -12,6 +12,12 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
+# ImageNet statistics: images enter the network as RGB in [0, 1] and are standardised
+# inside it, ``(rgb - MEAN) / STD`` (here, not in elsd_core.model.elsd, so that the
+# torch-free input preparation reads them without importing torch).
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
 
 @dataclass(frozen=True)
 class LinePoolingConfig:
@@ -90,6 +96,19 @@ class DecodeConfig:
     line_nms: float = 0.0
     line_nms_angle: float = 10.0
     refine: RefineConfig = field(default_factory=RefineConfig)
+
+
+def override_decoding(
+    cfg: DecodeConfig, threshold: float | None = None, max_lines: int | None = None, refine: bool | None = None
+) -> DecodeConfig:
+    """``cfg`` with the given (non-None) settings replaced."""
+    if threshold is not None:
+        cfg = dataclasses.replace(cfg, threshold=threshold)
+    if max_lines is not None:
+        cfg = dataclasses.replace(cfg, max_lines=max_lines)
+    if refine is not None:
+        cfg = dataclasses.replace(cfg, refine=dataclasses.replace(cfg.refine, enabled=refine))
+    return cfg
 
 
 @dataclass(frozen=True)

@@ -8,13 +8,10 @@ import torch
 from torch import nn
 
 from elsd_core.model.backbone import build_backbone
-from elsd_core.model.config import ModelConfig
+from elsd_core.model.config import MEAN, STD, ModelConfig
 from elsd_core.model.heads import DescriptorHead, LocalizationHead, RegressionHead
 from elsd_core.model.pooling import LinePooling
 
-# ImageNet statistics: images enter as RGB in [0, 1] and are standardised inside.
-MEAN = (0.485, 0.456, 0.406)
-STD = (0.229, 0.224, 0.225)
 INPUT_MULTIPLE = 32
 """Input sides must be multiples of this (the backbone's total downsampling)."""
 
@@ -77,7 +74,7 @@ class ELSD(nn.Module):
                 for the preset's input size, or its aspect-kept shape).
             descriptors: compute ``desc_map`` (skipped when only lines are needed).
             normalized: ``image`` is already ``(rgb - MEAN) / STD`` (as
-                :func:`elsd_core.inference.detector.normalized_batch`
+                :func:`elsd_core.inference.preprocess.normalized_batch`
                 makes it): the network skips that step.
             dense_regression: compute the regression maps (``angle``, ``angle_vec``,
                 ``length``, ``offset``) at every pixel; when false (a network fused for

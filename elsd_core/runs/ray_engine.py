@@ -102,10 +102,7 @@ class DetectorSpec:
     threads: int = 1
 
     def __call__(self):
-        from elsd_core.threads import import_torch
-
-        import_torch().set_num_threads(max(1, self.threads))
-        if self.backend == "onnxruntime":
+        if self.backend == "onnxruntime":  # without torch (descriptors pool on one torch thread)
             from elsd_core.deploy.backends.onnx import OnnxDetector
 
             return OnnxDetector(
@@ -116,6 +113,9 @@ class DetectorSpec:
                 threads=self.threads,
                 refine=self.refine,
             )
+        from elsd_core.threads import import_torch
+
+        import_torch().set_num_threads(max(1, self.threads))
         from elsd_core.inference.detector import Detector
 
         return Detector(

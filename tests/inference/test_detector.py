@@ -67,7 +67,7 @@ def test_frozen_and_eager_detectors_agree(rng):
 
 
 def test_refine_override(rng, monkeypatch):
-    import elsd_core.inference.detector as inference
+    import elsd_core.inference.postprocess as inference
 
     calls = []
     real = inference.refine_detections

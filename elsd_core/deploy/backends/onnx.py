@@ -1,16 +1,19 @@
 """onnxruntime backend: the dense maps of an ``elsd export`` file computed by onnxruntime,
-everything else by the PyTorch code of :class:`elsd_core.inference.detector.Detector`.
+the rest in NumPy, without torch unless descriptors are asked for.
 
     >>> from elsd_core.deploy.backends.onnx import OnnxDetector
     >>> det = OnnxDetector("model.onnx")
-    >>> out = det.detect(rgb_uint8_image, descriptors=True)   # same keys as Detector
+    >>> out = det.detect(rgb_uint8_image)                   # same keys as Detector
+    >>> out = det.detect(rgb_uint8_image, descriptors=True)  # imports torch for line pooling
 
-Preprocessing (resize to the input size), decoding (:func:`elsd_core.inference.decode.decode`),
-clipping and mapping back to image pixels, and line pooling are *the same code* as the
-PyTorch backend: :class:`OnnxDetector` is a :class:`~elsd_core.inference.detector.Detector` whose
-``net`` is an :class:`OnnxNetwork` (onnxruntime for ``forward``, the model's own
-:class:`~elsd_core.model.pooling.LinePooling`, rebuilt from the weights stored in the file, for
-``describe``). Needs ``pip install 'elsd[onnx]'`` (onnxruntime) and torch.
+Preprocessing (:func:`elsd_core.inference.preprocess.cpu_batch`, resize to the input
+shape), decoding (:func:`elsd_core.inference.decode_numpy.decode`, the PyTorch decoding's
+steps in NumPy), and clipping, refinement and mapping back to image pixels
+(:func:`elsd_core.inference.postprocess.image_lines`, the same code as the PyTorch
+backend's) import no torch: ``elsd detect --backend onnxruntime`` runs without loading it
+(docs/deployment.md). Line pooling (descriptors) is the model's own
+:class:`~elsd_core.model.pooling.LinePooling` in PyTorch, rebuilt from the weights stored in
+the file on the first call that needs it. Needs ``pip install 'elsd[onnx]'`` (onnxruntime).
 """
 
 from __future__ import annotations
@@ -22,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from elsd_core.inference.detector import Detector, override_decoding
-from elsd_core.threads import torch
+from elsd_core.geometry.lines import rescale_segments
+from elsd_core.inference.postprocess import image_lines
+from elsd_core.inference.preprocess import cpu_batch, shape_groups
+from elsd_core.model.config import ModelConfig, override_decoding
 
 INSTALL_HINT = "the onnxruntime backend needs onnxruntime: pip install 'elsd[onnx]'"
 
@@ -56,7 +61,11 @@ def read_metadata(session) -> dict[str, str]:
 
 @contextmanager
 def torch_threads(n: int):
-    """Run the block with ``torch.set_num_threads(n)``, then restore the previous count."""
+    """Run the block with ``torch.set_num_threads(n)``, then restore the previous count
+    (imports torch)."""
+    from elsd_core.threads import import_torch
+
+    torch = import_torch()
     before = torch.get_num_threads()
     torch.set_num_threads(n)
     try:
@@ -66,52 +75,93 @@ def torch_threads(n: int):
 
 
 class OnnxNetwork:
-    """Stands in for :class:`elsd_core.model.elsd.ELSD` inside a Detector.
+    """The network of an elsd export in onnxruntime, and its line pooling.
 
     Args:
         session: ``onnxruntime.InferenceSession`` of an elsd export.
         outputs: its output names (``elsd.outputs``).
-        pooling: the model's LinePooling with its weights, or None (no descriptor branch).
+        pooling_state: the LinePooling weights stored in the file (``elsd.pooling_state``),
+            or None (no descriptor branch).
+        config: the model's config (the pooling's sizes).
     """
 
-    def __init__(self, session, outputs: list[str], pooling) -> None:
+    def __init__(self, session, outputs: list[str], pooling_state: dict | None, config: ModelConfig) -> None:
         self.session = session
         self.outputs = list(outputs)
-        self.pooling = pooling
+        self.pooling_state = pooling_state
+        self.config = config
         self.descriptor = "desc_map" in self.outputs or None
+        self._input_name = session.get_inputs()[0].name
+        self._pooling = None
 
-    def __call__(self, image: torch.Tensor, descriptors: bool = True) -> dict[str, torch.Tensor]:
-        """(B, 3, H, W) RGB in [0, 1] -> the dense maps of ``ELSD.forward`` (CPU tensors)."""
+    def __call__(self, image: np.ndarray, descriptors: bool = True) -> dict[str, np.ndarray]:
+        """(B, 3, H, W) float32 RGB in [0, 1] -> the dense maps of ``ELSD.forward``, each
+        (B, C, H_head, W_head) float32 (``desc_map`` only with ``descriptors``)."""
         names = [n for n in self.outputs if descriptors or n != "desc_map"]
-        # The NCHW copy in NumPy: a multi-threaded torch copy here would leave PyTorch's
-        # OpenMP workers spinning while onnxruntime runs (see OnnxDetector.detect_batch).
-        x = np.ascontiguousarray(image.detach().cpu().float().numpy())
-        got = self.session.run(names, {self.session.get_inputs()[0].name: x})
-        return {n: torch.from_numpy(np.asarray(a)) for n, a in zip(names, got)}
+        x = np.ascontiguousarray(image, np.float32)
+        got = self.session.run(names, {self._input_name: x})
+        return {n: np.asarray(a) for n, a in zip(names, got)}
 
-    def describe(self, desc_map: torch.Tensor, lines: list[torch.Tensor]) -> list[torch.Tensor]:
-        """Line pooling, as ``ELSD.describe``: B tensors (N_b, 2, 2) in head pixels ->
-        B tensors (N_b, D) unit descriptors."""
+    @property
+    def pooling(self):
+        """The model's :class:`~elsd_core.model.pooling.LinePooling` with its stored weights
+        (built, importing torch, on first use), or None without a descriptor branch."""
+        if self._pooling is None and self.pooling_state is not None:
+            from elsd_core.threads import import_torch
+
+            torch = import_torch()
+            from elsd_core.model.config import LinePoolingConfig, from_dict
+            from elsd_core.model.pooling import LinePooling
+
+            cfg = self.config
+            pcfg = cfg.pooling
+            if not isinstance(pcfg, LinePoolingConfig):
+                pcfg = from_dict(LinePoolingConfig, pcfg)
+            pooling = LinePooling(cfg.descriptor_map_channels, cfg.descriptor_dim, pcfg)
+            pooling.load_state_dict({k: torch.from_numpy(v) for k, v in self.pooling_state.items()})
+            self._pooling = pooling.eval()
+        return self._pooling
+
+    def describe(self, desc_map: np.ndarray, lines: list[np.ndarray]) -> list[np.ndarray]:
+        """Line pooling, as ``ELSD.describe``, in PyTorch on one thread (PyTorch's OpenMP
+        workers would otherwise keep spinning beside onnxruntime's threads): desc_map
+        (B, D_map, H_head, W_head) and B arrays (N_b, 2, 2) float32 in head pixels -> B
+        arrays (N_b, D) float32 unit descriptors."""
         if self.pooling is None:
             raise RuntimeError("this model was built without the descriptor branch")
-        return self.pooling(desc_map, lines)
+        from elsd_core.threads import import_torch
+
+        torch = import_torch()
+        with torch_threads(1), torch.inference_mode():
+            out = self.pooling(torch.from_numpy(desc_map), [torch.from_numpy(np.asarray(ln)) for ln in lines])
+        return [d.float().numpy() for d in out]
 
 
-class OnnxDetector(Detector):
-    """A Detector running the network of an ``elsd export`` file in onnxruntime (CPU).
+class OnnxDetector:
+    """A detector running the network of an ``elsd export`` file in onnxruntime (CPU), with
+    the interface of :class:`elsd_core.inference.detector.Detector` (``detect_batch``,
+    ``detect``, ``describe``, ``name``, ``config``, ``has_descriptors``). Detection
+    imports no torch; descriptors import it for line pooling.
 
     Args:
         path: the ``.onnx`` file.
         input_size: network input side; default the exported one. A fixed-size export
             accepts only its own size; a ``--dynamic`` one any multiple of 32.
         threshold, max_lines, refine: override the decoding config stored in the file.
-        threads: onnxruntime intra-op threads (default: ``torch.get_num_threads()``, so
-            both backends use the same number of cores).
+        threads: onnxruntime intra-op threads (default: the count torch would use,
+            :func:`elsd_core.threads.default_threads`, so both backends use the same number
+            of cores).
     Raises:
         ImportError: onnxruntime is not installed (one-line hint).
         OnnxModelError: not an elsd export, or an input size it cannot take.
+        ValueError: an input size that is not a positive multiple of 32.
         FileNotFoundError: no such file.
     """
+
+    input_normalized = False
+    """The exported graph normalizes its input itself: it takes RGB in [0, 1]."""
+
+    device = "cpu"
 
     def __init__(
         self,
@@ -124,14 +174,14 @@ class OnnxDetector(Detector):
     ) -> None:
         ort = import_onnxruntime()
         from elsd_core.deploy.export import decode_state
-        from elsd_core.model.config import LinePoolingConfig, ModelConfig, from_dict
-        from elsd_core.model.pooling import LinePooling
+        from elsd_core.model.config import from_dict
+        from elsd_core.threads import default_threads
 
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no such ONNX file: {path}")
         so = ort.SessionOptions()
-        so.intra_op_num_threads = int(threads or max(1, torch.get_num_threads()))
+        so.intra_op_num_threads = int(threads or default_threads())
         so.inter_op_num_threads = 1
         try:
             session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
@@ -151,36 +201,86 @@ class OnnxDetector(Detector):
                 )
         decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
         self.config = dataclasses.replace(config, decode=decode_cfg, input_size=input_size or config.input_size)
-        pooling = None
-        if "elsd.pooling_state" in meta:
-            pcfg = (
-                config.pooling
-                if isinstance(config.pooling, LinePoolingConfig)
-                else from_dict(LinePoolingConfig, config.pooling)
-            )
-            pooling = LinePooling(config.descriptor_map_channels, config.descriptor_dim, pcfg)
-            state = {k: torch.from_numpy(v) for k, v in decode_state(meta["elsd.pooling_state"]).items()}
-            pooling.load_state_dict(state)
-            pooling.eval()
-        self.net = OnnxNetwork(session, json.loads(meta["elsd.outputs"]), pooling)
-        self._forward = self.net
-        self.device = torch.device("cpu")
+        state = decode_state(meta["elsd.pooling_state"]) if "elsd.pooling_state" in meta else None
+        self.net = OnnxNetwork(session, json.loads(meta["elsd.outputs"]), state, config)
         self.path = path
         self.source_name = meta.get("elsd.model", path.stem)
         self.name = f"{self.source_name} (onnxruntime)"
 
-    # PyTorch's OpenMP workers keep spinning for a while after each multi-threaded torch
-    # operation and then compete with onnxruntime's own threads: measured, detect() took
-    # 22.6 ms per image with torch on 2 threads against 13.3 ms with torch on 1 thread.
-    # The torch work around the network (resize, decoding, pooling) is small, so it runs
-    # on one thread here.
+    @property
+    def has_descriptors(self) -> bool:
+        return self.net.pooling_state is not None
+
+    def _prepare(self, images: list[np.ndarray]) -> tuple[np.ndarray, list[tuple[int, int]]]:
+        """Images of one network input shape -> batch (B, 3, H, W) float32 RGB in [0, 1]
+        (:func:`elsd_core.inference.preprocess.cpu_batch`) and the original (w, h) of each."""
+        batch, sizes = cpu_batch(images, self.config, normalized=False)
+        return np.ascontiguousarray(batch.transpose(0, 3, 1, 2)), sizes
+
     def detect_batch(self, images: list[np.ndarray], descriptors: bool = False) -> list[dict]:
-        with torch_threads(1):
-            return super().detect_batch(images, descriptors)
+        """Detect lines in several images at once (:meth:`Detector.detect_batch
+        <elsd_core.inference.detector.Detector.detect_batch>`).
+
+        Args:
+            images: list of (H_i, W_i, 3) uint8 RGB images (grayscale and RGBA accepted).
+            descriptors: also return descriptors of the detected lines (imports torch).
+        Returns:
+            one dict per image: ``lines`` (N, 2, 2) float32 xy in original pixels, clipped
+            to the image (and refined if the decoding config's ``refine.enabled``);
+            ``scores`` (N,) float32, descending; ``descriptors`` (N, D) float32 unit rows
+            if asked.
+        """
+        from elsd_core.inference.decode_numpy import decode
+
+        if not images:
+            return []
+        if descriptors and not self.has_descriptors:
+            raise ValueError("this model has no descriptor branch")
+        groups = shape_groups(images, self.config)
+        if len(groups) > 1:  # images of several input shapes: one batch per shape
+            results: list[dict] = [{}] * len(images)
+            for group in groups:
+                for i, res in zip(group, self.detect_batch([images[i] for i in group], descriptors)):
+                    results[i] = res
+            return results
+        x, sizes = self._prepare(images)
+        maps = self.net(x, descriptors)
+        dec = decode(maps, self.config.decode, self.config.length_norm)
+        head = (maps["mid_logits"].shape[-1], maps["mid_logits"].shape[-2])  # (w, h)
+        results, head_lines = [], []
+        for b, (w, h) in enumerate(sizes):
+            valid = dec["valid"][b]
+            lines, scores = image_lines(
+                dec["lines"][b][valid], dec["scores"][b][valid], head, (w, h), images[b], self.config.decode.refine
+            )
+            if descriptors:  # pooled on the clipped segments, exactly as describe() does
+                head_lines.append(rescale_segments(lines, (w, h), head))
+            results.append({"lines": lines.astype(np.float32), "scores": scores.astype(np.float32)})
+        if descriptors:
+            for res, desc in zip(results, self.net.describe(maps["desc_map"], head_lines)):
+                res["descriptors"] = desc
+        return results
+
+    def detect(self, image: np.ndarray, descriptors: bool = False) -> dict:
+        """``detect_batch`` for one image."""
+        return self.detect_batch([image], descriptors)[0]
 
     def describe(self, image: np.ndarray, lines: np.ndarray) -> np.ndarray:
-        with torch_threads(1):
-            return super().describe(image, lines)
+        """Descriptors of given segments (imports torch for the line pooling).
+
+        Args:
+            image: (H, W, 3) uint8 RGB.
+            lines: (N, 2, 2) xy in original pixels (from any detector).
+        Returns:
+            (N, D) float32 unit descriptors.
+        """
+        if not self.has_descriptors:
+            raise ValueError("this model has no descriptor branch")
+        x, [(w, h)] = self._prepare([image])
+        maps = self.net(x, descriptors=True)
+        head = (maps["desc_map"].shape[-1], maps["desc_map"].shape[-2])  # (w, h)
+        lines_h = rescale_segments(np.asarray(lines, np.float32).reshape(-1, 2, 2), (w, h), head)
+        return self.net.describe(maps["desc_map"], [lines_h])[0]
 
     @classmethod
     def random(cls, *args, **kwargs):  # pragma: no cover - not meaningful here
