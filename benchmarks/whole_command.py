@@ -13,6 +13,10 @@ Rounds are interleaved (elsd, LSD, elsd one, LSD one, then again), so that a cha
 the machine's load hits each about equally. Printed: the median, min-max spread and
 interquartile range of each, and the ratio of the medians (elsd / LSD).
 
+``--onnx MODEL`` (an ``elsd export`` file) adds, to each round, ``elsd detect --backend
+onnxruntime --model MODEL`` on the folder and on the one image (the torch-free path,
+docs/deployment.md) and ``python -c "import torch"`` (what that path saves at least).
+
 ``--busy`` adds the busy-machine benchmark: ``Detector().detect`` per photo (median ms, in
 one process, after a warm-up) on an idle machine and beside a pure-Python busy loop that
 keeps one core busy, with elsd's thread settings and with libgomp's spinning
@@ -20,6 +24,7 @@ keeps one core busy, with elsd's thread settings and with libgomp's spinning
 
     python benchmarks/whole_command.py ../shared/york-train --rounds 5
     python benchmarks/whole_command.py ../shared/york-train --rounds 5 --busy --json > whole.json
+    python benchmarks/whole_command.py ../shared/york-train --rounds 5 --onnx /tmp/default.onnx
 
 Run it on a quiet machine: any other load on the cores is measured with it. By default the
 ``elsd`` of this checkout runs (``python -m elsd_cli`` from the repository root); ``--elsd``
@@ -113,26 +118,50 @@ def first_image(folder: Path) -> Path:
     raise SystemExit(f"no images in {folder}")
 
 
-def whole_commands(folder: Path, one: Path, rounds: int, elsd: list[str], tmp: Path) -> dict:
+ONNX_FOLDER, ONNX_ONE = "elsd detect FOLDER (onnxruntime)", "elsd detect ONE (onnxruntime)"
+
+
+def whole_commands(folder: Path, one: Path, rounds: int, elsd: list[str], tmp: Path, onnx: Path | None = None) -> dict:
+    """Wall seconds of each whole command over ``rounds`` interleaved rounds (module
+    docstring); with ``onnx``, also the onnxruntime backend's and ``import torch``."""
     lsd_script = tmp / "lsd_detect.py"
     lsd_script.write_text(LSD_SCRIPT)
     runs = {"elsd detect FOLDER": [], "LSD script FOLDER": [], "elsd detect ONE": [], "LSD script ONE": []}
+    backend = [] if onnx is None else ["--backend", "onnxruntime", "--model", str(onnx)]
+    if onnx is not None:
+        runs.update({ONNX_FOLDER: [], ONNX_ONE: [], "python -c 'import torch'": []})
     for r in range(rounds):
         out = tmp / f"elsd_{r}.h5"
         runs["elsd detect FOLDER"].append(
             _wall([*elsd, "detect", str(folder), "--recursive", "-o", str(out)], cwd=ROOT)
         )
+        if onnx is not None:
+            onnx_out = tmp / f"onnx_{r}.h5"
+            runs[ONNX_FOLDER].append(
+                _wall([*elsd, "detect", str(folder), "--recursive", "-o", str(onnx_out), *backend], cwd=ROOT)
+            )
         runs["LSD script FOLDER"].append(
             _wall([sys.executable, str(lsd_script), str(folder), str(tmp / f"lsd_{r}.h5")])
         )
         runs["elsd detect ONE"].append(
             _wall([*elsd, "detect", str(one), "-o", str(tmp / f"elsd_one_{r}.h5")], cwd=ROOT)
         )
+        if onnx is not None:
+            runs[ONNX_ONE].append(
+                _wall([*elsd, "detect", str(one), "-o", str(tmp / f"onnx_one_{r}.h5"), *backend], cwd=ROOT)
+            )
         runs["LSD script ONE"].append(_wall([sys.executable, str(lsd_script), str(one), str(tmp / f"lsd_one_{r}.h5")]))
+        if onnx is not None:
+            runs["python -c 'import torch'"].append(_wall([sys.executable, "-c", "import torch"]))
         print(f"round {r + 1}/{rounds}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in runs.items()), file=sys.stderr)
     result = {k: stats(v) for k, v in runs.items()}
     result["ratio FOLDER (elsd / LSD)"] = result["elsd detect FOLDER"]["median"] / result["LSD script FOLDER"]["median"]
     result["ratio ONE (elsd / LSD)"] = result["elsd detect ONE"]["median"] / result["LSD script ONE"]["median"]
+    if onnx is not None:
+        result["ratio FOLDER (onnxruntime / LSD)"] = (
+            result[ONNX_FOLDER]["median"] / result["LSD script FOLDER"]["median"]
+        )
+        result["ratio ONE (onnxruntime / LSD)"] = result[ONNX_ONE]["median"] / result["LSD script ONE"]["median"]
     return result
 
 
@@ -229,6 +258,13 @@ def main() -> None:
         default=f"{shlex.quote(sys.executable)} -m elsd_cli",
         help="the elsd command (default: this checkout's, python -m elsd_cli)",
     )
+    ap.add_argument(
+        "--onnx",
+        type=Path,
+        default=None,
+        metavar="MODEL",
+        help="also time elsd detect --backend onnxruntime --model MODEL (an elsd export file) and import torch",
+    )
     ap.add_argument("--busy", action="store_true", help="also Detector().detect per photo, idle and one core busy")
     ap.add_argument("--busy-photos", type=int, default=20, help="photos of the busy benchmark (default 20)")
     ap.add_argument("--busy-repeats", type=int, default=2, help="passes over them per process (default 2)")
@@ -238,7 +274,8 @@ def main() -> None:
     one = (args.one or first_image(folder)).resolve()
     report = {"folder": str(folder), "one": str(one), "rounds": args.rounds, "cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp:
-        report["whole_command_s"] = whole_commands(folder, one, args.rounds, shlex.split(args.elsd), Path(tmp))
+        onnx = args.onnx.resolve() if args.onnx is not None else None
+        report["whole_command_s"] = whole_commands(folder, one, args.rounds, shlex.split(args.elsd), Path(tmp), onnx)
     if args.busy:
         report["detect_per_photo_ms"] = busy_machine(folder, args.rounds, args.busy_photos, args.busy_repeats)
     if args.json:

@@ -217,6 +217,25 @@ class OnnxDetector:
         batch, sizes = cpu_batch(images, self.config, normalized=False)
         return np.ascontiguousarray(batch.transpose(0, 3, 1, 2)), sizes
 
+    def forward_maps(
+        self, x: np.ndarray, descriptors: bool = False, dense_regression: bool = True
+    ) -> dict[str, np.ndarray]:
+        """The graph's dense maps of a batch from :meth:`_prepare` (B, 3, H, W), as
+        :meth:`Detector.forward_maps <elsd_core.inference.detector.Detector.forward_maps>`
+        (the exported graph always computes the dense regression maps)."""
+        return self.net(x, descriptors)
+
+    def regression_at_peaks(self) -> bool:
+        """False: the exported graph computes the regression maps at every pixel."""
+        return False
+
+    def decode_maps(self, maps: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """:func:`elsd_core.inference.decode_numpy.decode` of :meth:`forward_maps`' output
+        with this detector's decoding config."""
+        from elsd_core.inference.decode_numpy import decode
+
+        return decode(maps, self.config.decode, self.config.length_norm)
+
     def detect_batch(self, images: list[np.ndarray], descriptors: bool = False) -> list[dict]:
         """Detect lines in several images at once (:meth:`Detector.detect_batch
         <elsd_core.inference.detector.Detector.detect_batch>`).
@@ -230,8 +249,6 @@ class OnnxDetector:
             ``scores`` (N,) float32, descending; ``descriptors`` (N, D) float32 unit rows
             if asked.
         """
-        from elsd_core.inference.decode_numpy import decode
-
         if not images:
             return []
         if descriptors and not self.has_descriptors:
@@ -244,8 +261,8 @@ class OnnxDetector:
                     results[i] = res
             return results
         x, sizes = self._prepare(images)
-        maps = self.net(x, descriptors)
-        dec = decode(maps, self.config.decode, self.config.length_norm)
+        maps = self.forward_maps(x, descriptors)
+        dec = self.decode_maps(maps)
         head = (maps["mid_logits"].shape[-1], maps["mid_logits"].shape[-2])  # (w, h)
         results, head_lines = [], []
         for b, (w, h) in enumerate(sizes):
