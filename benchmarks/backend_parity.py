@@ -104,6 +104,7 @@ def main() -> None:
         rows["backends"].append(pair_stats(got, tdet.detect(image)["lines"], args.tol))
         print(f"{item.key}: " + ", ".join(f"{k} {v[-1]}" for k, v in rows.items()), file=sys.stderr)
     report = {"folder": str(args.folder), "tol_px": args.tol, **{k: merge(v) for k, v in rows.items()}}
+    report["rows"] = [{"comparison": k, **report[k]} for k in rows]  # the docs' table
     if args.json:
         print(json.dumps(report, indent=2))
         return

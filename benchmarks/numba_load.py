@@ -129,11 +129,25 @@ def main() -> None:
     for mode, steps in report.items():
         steps["total"] = _stats([sum(x) for x in zip(*cells[mode].values())])
     report["signatures"] = signatures
+    report["rows"] = [  # the docs' table
+        {
+            "mode": mode,
+            "step": name,
+            "median_ms": round(st["median"], 1),
+            "min_ms": round(st["min"], 1),
+            "max_ms": round(st["max"], 1),
+            "n": st["n"],
+        }
+        for mode, steps in report.items()
+        if mode != "signatures"
+        for name, st in steps.items()
+        if not name.startswith("second call")
+    ]
     if args.json:
         print(json.dumps(report, indent=2))
         return
     for mode, steps in report.items():
-        if mode == "signatures":
+        if mode in ("signatures", "rows"):
             continue
         print(f"\n{mode} ({'compiled into an empty cache' if mode == 'cold' else 'loaded from the on-disk cache'}):")
         print("| step | median ms | min-max | n |\n|---|---|---|---|")

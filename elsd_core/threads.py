@@ -105,6 +105,16 @@ def default_threads() -> int:
     return physical_cores()
 
 
+def spin_waiting(environ: Mapping[str, str] | None = None) -> bool:
+    """Whether threads of a backend that is not torch (onnxruntime's) may spin-wait between
+    tasks: only when ``OMP_WAIT_POLICY=ACTIVE`` is set in ``environ`` (default
+    ``os.environ``); otherwise they wait passively, as elsd's setting for torch's OpenMP
+    threads has them (on the 2-core development CPU beside a training run, the default
+    model's network in onnxruntime took 59 ms per photo spinning against 33 ms not)."""
+    environ = os.environ if environ is None else environ
+    return environ.get("OMP_WAIT_POLICY", "").strip().upper() == "ACTIVE"
+
+
 def physical_cores() -> int:
     """Physical cores among the CPUs this process may run on (hyper-threads of one core
     counted once; from Linux's ``/sys`` CPU topology, else the logical CPU count)."""

@@ -1,6 +1,7 @@
 """Detector's OpenMP settings (elsd_core.threads): passive waiting for torch's import,
 the user's environment unchanged."""
 
+import os
 import subprocess
 import sys
 
@@ -75,3 +76,25 @@ def test_torch_imported_first_is_reported():
 def test_unknown_attribute():
     with pytest.raises(AttributeError):
         threads.nothing  # noqa: B018
+
+
+def test_spin_waiting_only_when_asked():
+    assert threads.spin_waiting({}) is False
+    assert threads.spin_waiting({"OMP_WAIT_POLICY": "PASSIVE"}) is False
+    assert threads.spin_waiting({"OMP_WAIT_POLICY": "active"}) is True
+
+
+def test_default_threads_without_torch():
+    code = (
+        "import os, sys\nfrom elsd_core import threads\n"
+        "print(threads.default_threads(), threads.physical_cores(), 'torch' in sys.modules)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stderr
+    n, cores, torch_loaded = r.stdout.split()
+    assert int(n) == int(cores) >= 1 and torch_loaded == "False"
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env={**env, "OMP_NUM_THREADS": "3"}
+    )
+    assert r.stdout.split()[0] == "3"

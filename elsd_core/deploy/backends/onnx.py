@@ -150,7 +150,8 @@ class OnnxDetector:
         threshold, max_lines, refine: override the decoding config stored in the file.
         threads: onnxruntime intra-op threads (default: the count torch would use,
             :func:`elsd_core.threads.default_threads`, so both backends use the same number
-            of cores).
+            of cores). They wait passively between tasks (no spinning) unless
+            ``OMP_WAIT_POLICY=ACTIVE`` is set (:func:`elsd_core.threads.spin_waiting`).
     Raises:
         ImportError: onnxruntime is not installed (one-line hint).
         OnnxModelError: not an elsd export, or an input size it cannot take.
@@ -175,7 +176,7 @@ class OnnxDetector:
         ort = import_onnxruntime()
         from elsd_core.deploy.export import decode_state
         from elsd_core.model.config import from_dict
-        from elsd_core.threads import default_threads
+        from elsd_core.threads import default_threads, spin_waiting
 
         path = Path(path)
         if not path.is_file():
@@ -183,6 +184,8 @@ class OnnxDetector:
         so = ort.SessionOptions()
         so.intra_op_num_threads = int(threads or default_threads())
         so.inter_op_num_threads = 1
+        # Passive waiting between tasks unless OMP_WAIT_POLICY=ACTIVE (threads.spin_waiting).
+        so.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin_waiting() else "0")
         try:
             session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
         except Exception as e:
