@@ -397,9 +397,9 @@ def _load_torch(model, device, input_size, threshold, max_lines, backend, refine
 def note_first_compilation(network_loops: bool = True) -> None:
     """Say so when the refinement's loops are not compiled on this machine yet: the first
     image then waits about 30 s for Numba (once; later runs load the cache).
-    ``network_loops``: also the compiled loops of the PyTorch backend's CPU detection
-    (``refine_kernels.compiled_on_disk``); False for the onnxruntime backend (which
-    neither calls them nor imports torch)."""
+    ``network_loops``: also the loop only the PyTorch backend calls, the regression at the
+    midpoints (``refine_kernels.compiled_on_disk``); False for the onnxruntime backend
+    (which neither calls it nor imports torch)."""
     from elsd_core.inference.refine_kernels import compiled_on_disk
 
     if (compiled_on_disk() if network_loops else compiled_on_disk(network_loops=False)) is False:

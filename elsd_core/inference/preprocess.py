@@ -51,14 +51,15 @@ def normalized_batch(images: np.ndarray) -> np.ndarray:
     return out
 
 
-def area_downscaled_batch(images: list[np.ndarray], size: tuple[int, int]) -> np.ndarray:
+def area_downscaled_batch(images: list[np.ndarray], size: tuple[int, int], normalized: bool = True) -> np.ndarray:
     """:func:`normalized_batch` of the images downscaled by pixel area to ``size`` (w, h),
     in one compiled pass (``elsd_core.inference.area_resize``: ``cv2.INTER_AREA``'s values
-    bit for bit, in less time). (H_i, W_i, 3) uint8 RGB, each at least ``size`` ->
-    (B, h, w, 3) float32."""
+    bit for bit, in less time); with ``normalized=False`` the downscaled 8-bit values
+    themselves, as float32 (divided by nothing). (H_i, W_i, 3) uint8 RGB, each at least
+    ``size`` -> (B, h, w, 3) float32."""
     from elsd_core.inference.area_resize import resize_area_normalized
 
-    shift, scale = normalization()
+    shift, scale = normalization() if normalized else (np.zeros(3), np.ones(3))
     out = np.empty((len(images), size[1], size[0], 3), np.float32)
     for img, dst in zip(images, out):
         resize_area_normalized(img, size, shift, scale, out=dst)
@@ -97,9 +98,10 @@ def cpu_batch(
         images: (H_i, W_i[, C]) images (anything :func:`to_rgb_uint8` takes), all with the
             same ``config.input_shape``.
         config: the model's config (input size, aspect handling).
-        normalized: normalize the batch (:func:`area_downscaled_batch` when every image
-            is larger than the input, else :func:`resized` then :func:`normalized_batch`);
-            else RGB / 255.
+        normalized: normalize the batch (:func:`normalized_batch`); else RGB / 255. Either
+            way images larger than the input along both axes are downscaled in one
+            compiled pass (:func:`area_downscaled_batch`, OpenCV's pixel-area values),
+            others by :func:`resized`.
     Returns:
         batch (B, h, w, 3) float32 (``transpose(0, 3, 1, 2)`` gives the network's
         (B, 3, h, w)), and the sizes [(w, h)] of the images.
@@ -107,8 +109,11 @@ def cpu_batch(
     rgb = [to_rgb_uint8(image) for image in images]
     sizes = [(img.shape[1], img.shape[0]) for img in rgb]
     sw, sh = config.input_shape(*sizes[0])  # the images share one input shape
-    if normalized and all(sw <= w and sh <= h and (sw, sh) != (w, h) for w, h in sizes):
-        return area_downscaled_batch(rgb, (sw, sh)), sizes  # resized and normalized in one pass
+    if all(sw <= w and sh <= h and (sw, sh) != (w, h) for w, h in sizes):
+        if normalized:
+            return area_downscaled_batch(rgb, (sw, sh)), sizes  # resized and normalized in one pass
+        batch = area_downscaled_batch(rgb, (sw, sh), normalized=False)  # the 8-bit values, exactly
+        return np.divide(batch, np.float32(255.0), out=batch), sizes
     batch = np.stack(resized(rgb, (sw, sh)))
     if normalized:
         return normalized_batch(batch), sizes

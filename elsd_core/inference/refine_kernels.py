@@ -386,15 +386,16 @@ KERNELS = (refine_position, refine_endpoints, duplicate_mask, support_shares, cl
 
 def compiled_on_disk(network_loops: bool = True) -> bool | None:
     """Whether Numba's on-disk cache holds code of every loop of :data:`KERNELS` for this
-    source and, with ``network_loops``, of the other compiled loops of the PyTorch backend's
-    CPU detection (the input resize, ``elsd_core.inference.area_resize``, and the
-    regression at the midpoints, ``elsd_core.model.peak_regression``, which imports torch;
-    the onnxruntime backend calls neither), so that the first detection of a process
-    loads them (about 1 s) instead of compiling them (about 30 s on the development CPU).
-    ``None`` when it cannot be told (a Numba whose cache internals differ from 0.68's)."""
-    if not network_loops:
-        return on_disk(KERNELS)
+    source, and of the input resize of CPU detection (``elsd_core.inference.area_resize``)
+    and, with ``network_loops``, of the regression at the midpoints
+    (``elsd_core.model.peak_regression``, which imports torch; only the PyTorch backend
+    calls it), so that the first detection of a process loads them (about 1 s) instead of
+    compiling them (about 30 s on the development CPU). ``None`` when it cannot be told (a
+    Numba whose cache internals differ from 0.68's)."""
     from elsd_core.inference.area_resize import _area_rows
+
+    if not network_loops:
+        return on_disk(KERNELS + (_area_rows,))
     from elsd_core.model.peak_regression import _tap_products
 
     return on_disk(KERNELS + (_area_rows, _tap_products))
