@@ -129,6 +129,7 @@ def main() -> None:
     for mode, steps in report.items():
         steps["total"] = _stats([sum(x) for x in zip(*cells[mode].values())])
     report["signatures"] = signatures
+    report["load_average_after"] = [round(v, 2) for v in os.getloadavg()]  # 1, 5, 15 min: others' load
     report["rows"] = [  # the docs' table
         {
             "mode": mode,
@@ -139,7 +140,7 @@ def main() -> None:
             "n": st["n"],
         }
         for mode, steps in report.items()
-        if mode != "signatures"
+        if isinstance(steps, dict) and mode != "signatures"
         for name, st in steps.items()
         if not name.startswith("second call")
     ]
@@ -147,7 +148,7 @@ def main() -> None:
         print(json.dumps(report, indent=2))
         return
     for mode, steps in report.items():
-        if mode in ("signatures", "rows"):
+        if mode in ("signatures", "rows", "load_average_after"):
             continue
         print(f"\n{mode} ({'compiled into an empty cache' if mode == 'cold' else 'loaded from the on-disk cache'}):")
         print("| step | median ms | min-max | n |\n|---|---|---|---|")

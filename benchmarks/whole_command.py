@@ -273,11 +273,13 @@ def main() -> None:
     folder = args.folder.resolve()
     one = (args.one or first_image(folder)).resolve()
     report = {"folder": str(folder), "one": str(one), "rounds": args.rounds, "cpus": os.cpu_count()}
+    report["load_average_before"] = [round(v, 2) for v in os.getloadavg()]  # 1, 5, 15 min: others' load
     with tempfile.TemporaryDirectory() as tmp:
         onnx = args.onnx.resolve() if args.onnx is not None else None
         report["whole_command_s"] = whole_commands(folder, one, args.rounds, shlex.split(args.elsd), Path(tmp), onnx)
     if args.busy:
         report["detect_per_photo_ms"] = busy_machine(folder, args.rounds, args.busy_photos, args.busy_repeats)
+    report["load_average_after"] = [round(v, 2) for v in os.getloadavg()]
     if args.json:
         print(json.dumps(with_rows(report), indent=2))
         return
