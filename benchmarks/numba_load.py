@@ -2,7 +2,8 @@
 
     python benchmarks/numba_load.py [--rounds 5] [--cold-rounds 1] [--json]
 
-Each round is a new Python process that times, in order: ``import numba``; ``import
+Each round is a new Python process that times, in order: ``import numpy`` (which any run
+imports anyway); ``import numba``; ``import
 elsd_core.inference.refine_kernels`` (the decorators; nothing compiled); ``import
 scipy.linalg`` (which Numba's CPU target imports on its first use, to find a BLAS);
 ``refresh()`` of Numba's CPU target context (the rest of that first use: Numba's lowering
@@ -43,9 +44,10 @@ def mark(name, t0):
     return time.perf_counter()
 mode = sys.argv[1]
 t0 = time.perf_counter()
+import numpy as np
+t0 = mark("import numpy", t0)
 import numba
 t0 = mark("import numba", t0)
-import numpy as np
 from elsd_core.inference import refine_kernels as k
 t0 = mark("import refine_kernels", t0)
 g = k.padded_gradients(np.zeros((8, 8), np.int16), np.full((8, 8), 9, np.int16))
