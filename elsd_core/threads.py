@@ -2,9 +2,9 @@
 
 torch's OpenMP threads (libgomp) spin-wait for about 300k iterations at every barrier.
 Beside another busy process they then wait for each other's time slices: on a 2-core
-machine with one core busy, ``Detector().detect`` took a median of 47.7 ms per photo
-instead of 32.5 ms with passive waiting (benchmarks/results/whole-command.json; docs/api.md,
-"Threads"). libgomp reads its settings from the
+machine with one core busy, ``Detector().detect`` took a median of 154.6 ms per photo
+instead of 126.2 ms with passive waiting (the default model; benchmarks/results/whole-command.json;
+docs/api.md, "Threads"). libgomp reads its settings from the
 environment once, when torch loads it, so they must be in the environment *during*
 ``import torch``:
 

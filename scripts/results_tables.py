@@ -10,7 +10,8 @@ The first names a JSON file (relative to the repository root) written by a bench
 script and a section of it (a list of row dicts: ``detection``, ``repeatability``,
 ``matching``, ...); an optional third word lists the columns (``method,sAP10,x_lsd``),
 and an optional fourth the rows to keep, by their first column's values
-(``elsd:default,lsd``; default: every row, in file order).
+(``elsd:default,lsd``; a ``~`` in a value stands for a space, ``elsd:default~--no-refine``;
+default: every row, in file order).
 ``--check`` exits 1 when a table differs from what its file gives, so a figure in a
 table is always the one in the file (``tests/test_docs.py`` runs it); without it the
 tables are rewritten in place.
@@ -51,7 +52,7 @@ def render(source: str, section: str, columns: str | None = None, keep: str | No
     rows = data[section]
     cols = tuple(columns.split(",")) if columns else COLUMNS.get(section) or tuple(rows[0])
     if keep:
-        wanted = keep.split(",")
+        wanted = [w.replace("~", " ") for w in keep.split(",")]
         rows = [r for r in rows if str(r.get(cols[0])) in wanted]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(_cell(r.get(c)) for c in cols) + " |" for r in rows]

@@ -76,3 +76,17 @@ def test_result_tables_check_fails_on_an_edited_figure(tmp_path):
     assert subprocess.run(script, capture_output=True).returncode == 0
     doc.write_text(doc.read_text().replace("9.12", "9.5"))
     assert subprocess.run(script, capture_output=True).returncode == 1
+
+
+def test_result_tables_keep_rows_whose_names_hold_spaces(tmp_path):
+    import json
+
+    src = tmp_path / "r.json"
+    rows = [{"method": "a", "x": 1}, {"method": "a --no-refine", "x": 2}, {"method": "b", "x": 3}]
+    src.write_text(json.dumps({"detection": rows}))
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"<!-- results {src} detection method,x a~--no-refine,b -->\n<!-- /results -->\n")
+    script = [sys.executable, str(ROOT / "scripts" / "results_tables.py"), str(doc)]
+    assert subprocess.run(script, capture_output=True).returncode == 0
+    table = doc.read_text().splitlines()[1:-1]
+    assert table == ["| method | x |", "|---|---|", "| a --no-refine | 2 |", "| b | 3 |"]

@@ -17,7 +17,7 @@ def train(
         str,
         typer.Argument(
             help="A shipped preset (synthetic-tiny, york-tiny, wireframe-res34, wireframe-lite, "
-            "mbv2-distill, mbv2-maps) or a YAML file."
+            "mbv2-distill, mbv2-maps, mbv2-tripoints) or a YAML file."
         ),
     ],
     overrides: Annotated[

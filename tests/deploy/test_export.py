@@ -154,6 +154,8 @@ def test_export_without_ncs_leaves_the_centerness_map_out(tmp_path, rng):
     centerness head; the export has no cen_logits output and still detects the same lines."""
     import dataclasses
 
+    import torch
+
     from elsd_core.deploy.backends.onnx import OnnxDetector
     from elsd_core.deploy.export import export_onnx
     from elsd_core.inference.detector import Detector
@@ -165,6 +167,9 @@ def test_export_without_ncs_leaves_the_centerness_map_out(tmp_path, rng):
     config = dataclasses.replace(
         config, decode=dataclasses.replace(config.decode, centerness_power=0.0, threshold=0.0, max_lines=50)
     )
+    # An untrained network's scores tie to 1e-7 (seeds 0, 6, 7, 10 here), and the two
+    # backends may order such ties differently: a seed whose scores do not.
+    torch.manual_seed(1)
     ckpt = save_checkpoint(tmp_path / "m.pt", ELSD(config), config)
     det = Detector(ckpt, device="cpu")
     result = export_onnx(det, tmp_path / "m.onnx")
