@@ -95,7 +95,8 @@ def init_backbone_from_mlsd(net: nn.Module, path: str | Path) -> int:
     if not isinstance(backbone, MobileNetV2Backbone):
         raise ValueError("init_backbone needs a model with the mbv2 backbone")
     target = backbone.state_dict()
-    weights = {k: v for k, v in mlsd_state_dict(path).items() if k in target}
+    state = mlsd_state_dict(path)
+    weights = {k: v for k, v in state.items() if k in target}
     bad = [k for k, v in weights.items() if v.shape != target[k].shape]
     missing = [k for k in target if k not in weights and not k.startswith("project.")]
     if bad or missing:
@@ -105,7 +106,7 @@ def init_backbone_from_mlsd(net: nn.Module, path: str | Path) -> int:
     backbone.load_state_dict(weights, strict=False)
     tripoints = getattr(net, "tripoints", None)
     if tripoints is not None:  # M-LSD's last layer too: the network then detects as M-LSD
-        up = {k.removeprefix("upsample."): v for k, v in mlsd_state_dict(path).items() if k.startswith("upsample.")}
+        up = {k.removeprefix("upsample."): v for k, v in state.items() if k.startswith("upsample.")}
         tripoints.upsample.load_state_dict(up)
         return len(weights) + len(up)
     return len(weights)
