@@ -54,7 +54,9 @@ def main() -> None:
     ap.add_argument("--wireframe", required=True, help="Wireframe-form folder (its test labels)")
     ap.add_argument("--photos", required=True)
     ap.add_argument("--photo-limit", type=int, default=30)
-    ap.add_argument("--matching", action="append", default=[])
+    ap.add_argument(
+        "--matching", action="append", default=[], help="homography pairs of these folders, at the largest size"
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
@@ -88,7 +90,8 @@ def main() -> None:
             print(json.dumps(row), flush=True)
             report["rows"].append(row)
         if args.matching:
-            best = [str(p) for n, p in models if "--input-size 512" in n]
+            largest = f"--input-size {max(args.size or [512])}"
+            best = [str(p) for n, p in models if largest in n]
             for row in matching_rows(args.matching, best, None):
                 for n, p in models:
                     row["method"] = row["method"].replace(f"elsd:{p}", f"elsd:{n}")

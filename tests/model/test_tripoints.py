@@ -101,7 +101,11 @@ def test_checkpoint_detects_alike_frozen_and_plain(tmp_path):
     path = save_checkpoint(tmp_path / "tp.pt", net, cfg)
     img = (np.random.default_rng(0).random((100, 140, 3)) * 255).astype(np.uint8)
     a = Detector(path, device="cpu", freeze=False).detect(img, descriptors=True)
-    b = Detector(path, device="cpu").detect(img, descriptors=True)  # frozen, oneDNN copy
+    frozen = Detector(path, device="cpu")  # oneDNN copy; a graph is traced on a shape's second call
+    frozen.detect(img, descriptors=True)
+    b = frozen.detect(img, descriptors=True)
+    graphs = frozen._forward._graphs.values()
+    assert graphs and all(g is not None for g, _ in graphs), "the second call should run a traced graph"
     assert len(a["lines"]) > 10
     np.testing.assert_allclose(a["lines"], b["lines"], atol=1e-3)
     np.testing.assert_allclose(a["descriptors"], b["descriptors"], atol=1e-4)
