@@ -48,8 +48,8 @@ def peer_methods(mlsd: list[str]) -> list[tuple[str, object]]:
 
 def detection_methods(models: list[str], sizes, thresholds, mlsd: list[str] = ()) -> list[tuple[str, object]]:
     """(name, fn(rgb) -> (lines, scores)): each model at each input size and threshold
-    (None: the model's own), with its refinement setting and with ``--no-refine``; then
-    the peers (:func:`peer_methods`)."""
+    (None: the model's own), with its refinement setting and with ``--no-refine`` (for
+    models that refine); then the peers (:func:`peer_methods`)."""
     import itertools
 
     from elsd_core.inference.detector import Detector
@@ -58,6 +58,8 @@ def detection_methods(models: list[str], sizes, thresholds, mlsd: list[str] = ()
     for m, size, thr in itertools.product(models, sizes, thresholds):
         for refine in (None, False):
             det = Detector(m, device="cpu", refine=refine, input_size=size, threshold=thr)
+            if refine is False and not Detector(m, device="cpu").config.decode.refine.enabled:
+                continue  # a model that does not refine: --no-refine is the model itself
             name = (
                 f"elsd:{m}"
                 + (f" --input-size {size}" if size else "")

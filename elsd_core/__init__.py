@@ -3,7 +3,7 @@
 Importing this package has no side effects; heavy modules are imported where used.
 """
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 _API = {
     "Detector",

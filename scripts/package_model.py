@@ -61,6 +61,13 @@ def main() -> None:
         help="another RefineConfig field, e.g. samples=12 (repeatable)",
     )
     ap.add_argument("--input-size", type=int, default=None, help="default network input side of the packaged model")
+    ap.add_argument("--max-lines", type=int, default=None, help="at most this many lines per image (decode config)")
+    ap.add_argument(
+        "--flip",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="test-time flip: also decode the mirrored image and fuse both (elsd_core.inference.flip)",
+    )
     args = ap.parse_args()
 
     import dataclasses
@@ -76,6 +83,8 @@ def main() -> None:
             ("nms_kernel", args.nms_kernel),
             ("line_nms", args.line_nms),
             ("line_nms_angle", args.line_nms_angle),
+            ("max_lines", args.max_lines),
+            ("flip", args.flip),
         )
         if v is not None
     }

@@ -23,6 +23,7 @@ from elsd_core.threads import torch
 # isort: on
 from elsd_core.geometry.lines import rescale_segments
 from elsd_core.inference.decode import decode
+from elsd_core.inference.flip import fuse_with_mirror
 from elsd_core.inference.params import ParameterError
 from elsd_core.inference.postprocess import image_lines
 from elsd_core.inference.preprocess import area_downscaled_batch as area_downscaled_batch
@@ -82,6 +83,12 @@ def pick_device(device: str = "auto") -> torch.device:
     return torch.device(device)
 
 
+def _valid(dec: dict[str, torch.Tensor], b: int) -> tuple[np.ndarray, np.ndarray]:
+    """Image ``b``'s valid decoded segments (N, 2, 2) and scores (N,), float32 NumPy."""
+    valid = dec["valid"][b]
+    return dec["lines"][b][valid].float().cpu().numpy(), dec["scores"][b][valid].float().cpu().numpy()
+
+
 class Detector:
     """An ELSD network with its decoding, ready for images.
 
@@ -94,6 +101,8 @@ class Detector:
         threshold, max_lines: override the decoding config stored in the model.
         refine: turn the gradient refinement of the segments (``elsd_core.inference.refine``) on or
             off; default: as the model's decoding config says.
+        flip: turn the test-time flip (``elsd_core.inference.flip``: a second pass on the
+            mirrored image, fused) on or off; default: as the model's decoding config says.
         freeze: run the network as frozen TorchScript graphs (``elsd_core.model.frozen``,
             same outputs, faster); ``None`` (default): on CPU only.
 
@@ -118,6 +127,7 @@ class Detector:
         seed: int = 0,
         freeze: bool | None = None,
         refine: bool | None = None,
+        flip: bool | None = None,
     ) -> None:
         self.thread_policy = _thread_policy()
         self.device = pick_device(device)
@@ -134,7 +144,7 @@ class Detector:
             path = resolve_model(model)
             net, config, _ = load_model(path, self.device)
             self.name = path.stem if path.parent.name == "weights" else str(path)
-        decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
+        decode_cfg = override_decoding(config.decode, threshold, max_lines, refine, flip)
         if input_size is not None:
             if input_size < 32 or input_size % 32:
                 raise ParameterError("input_size", f"must be a positive multiple of 32, got {input_size}")
@@ -293,13 +303,17 @@ class Detector:
         x, sizes = self._prepare(images)
         maps = self.forward_maps(x, descriptors, dense_regression=not self.regression_at_peaks())
         dec = self.decode_maps(maps)
+        dec_f = None
+        if self.config.decode.flip:  # the mirrored batch, in the memory format of x
+            x_f = x.flip(3).contiguous(memory_format=torch.channels_last) if self.device.type == "cpu" else x.flip(3)
+            dec_f = self.decode_maps(self.forward_maps(x_f, False, dense_regression=not self.regression_at_peaks()))
         head = (maps["mid_logits"].shape[-1], maps["mid_logits"].shape[-2])  # (w, h)
         refine = self.config.decode.refine
         results, head_lines = [], []
         for b, (w, h) in enumerate(sizes):
-            valid = dec["valid"][b]
-            lines_h = dec["lines"][b][valid].float().cpu().numpy()
-            scores = dec["scores"][b][valid].float().cpu().numpy()
+            lines_h, scores = _valid(dec, b)
+            if dec_f is not None:
+                lines_h, scores = fuse_with_mirror(lines_h, scores, _valid(dec_f, b), head[0], self.config.decode)
             lines, scores = image_lines(lines_h, scores, head, (w, h), images[b], refine)
             if descriptors:  # pooled on the clipped segments, exactly as describe() does
                 head_lines.append(torch.from_numpy(rescale_segments(lines, (w, h), head)).to(self.device))

@@ -95,11 +95,20 @@ class DecodeConfig:
     # and that neighbour's midpoint lies within line_nms of its line; 0 disables it.
     line_nms: float = 0.0
     line_nms_angle: float = 10.0
+    # Test-time flip (elsd_core.inference.flip): also decode the image mirrored left-right
+    # and fuse both sets, pairing segments whose endpoints lie within flip_distance head-map
+    # pixels; twice the network's time.
+    flip: bool = False
+    flip_distance: float = 4.0
     refine: RefineConfig = field(default_factory=RefineConfig)
 
 
 def override_decoding(
-    cfg: DecodeConfig, threshold: float | None = None, max_lines: int | None = None, refine: bool | None = None
+    cfg: DecodeConfig,
+    threshold: float | None = None,
+    max_lines: int | None = None,
+    refine: bool | None = None,
+    flip: bool | None = None,
 ) -> DecodeConfig:
     """``cfg`` with the given (non-None) settings replaced."""
     if threshold is not None:
@@ -108,6 +117,8 @@ def override_decoding(
         cfg = dataclasses.replace(cfg, max_lines=max_lines)
     if refine is not None:
         cfg = dataclasses.replace(cfg, refine=dataclasses.replace(cfg.refine, enabled=refine))
+    if flip is not None:
+        cfg = dataclasses.replace(cfg, flip=flip)
     return cfg
 
 

@@ -42,7 +42,7 @@ def test_detector_from_checkpoint(tmp_path):
     )
     with pytest.raises(CheckpointError, match="no model named") as err:
         Detector("no-such-model", device="cpu")
-    assert "default, fast, thorough, tiny, accurate (another name for tiny)" in str(err.value)
+    assert "default, fast, sap, thorough, tiny, accurate (another name for tiny)" in str(err.value)
     with pytest.raises(ValueError, match="multiple of 32"):
         Detector.random("tiny", input_size=100)
 

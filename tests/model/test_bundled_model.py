@@ -1,10 +1,11 @@
-"""Regression test of the shipped models (elsd_core/weights/default.pt, tiny.pt,
+"""Regression test of the shipped models (elsd_core/weights/default.pt, sap.pt, tiny.pt,
 fast.pt, thorough.pt) on
 examples/: their stored configs, and lines that lie on the image's edges (measured against
 OpenCV LSD)."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,21 @@ def test_bundled_model_config(detector, tiny):
     weights = resolve_model("default").parent
     assert "Apache License" in (weights / "LICENSE-mlsd").read_text()
     assert "M-LSD" in (weights / "NOTICE").read_text()
+
+
+def test_sap_model_is_the_default_network_decoded_for_sap(detector):
+    """``sap``: the default's weights, unrefined, with the test-time flip and 1000 lines
+    (benchmarks/flip_decoding.py); the NOTICE covers it."""
+    sap = Detector("sap", device="cpu")
+    c = sap.config
+    assert c.decode.flip and not c.decode.refine.enabled and c.decode.max_lines == 1000
+    assert c.decode.flip_distance == 4.0 and c.decode.threshold == 0.05 and c.input_size == 512
+    assert dataclasses.replace(c, decode=detector.config.decode) == detector.config
+    for name, p in sap.net.state_dict().items():
+        assert torch.equal(p, detector.net.state_dict()[name]), name
+    assert "sap.pt" in (resolve_model("sap").parent / "NOTICE").read_text()
+    img = load_image(EXAMPLES[0])
+    assert len(sap.detect(img)["lines"]) > len(Detector("default", device="cpu", refine=False).detect(img)["lines"])
 
 
 def test_tiny_model_config(tiny):

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from elsd_core.geometry.lines import rescale_segments
+from elsd_core.inference.flip import fuse_with_mirror
 from elsd_core.inference.postprocess import image_lines
 from elsd_core.inference.preprocess import cpu_batch, shape_groups
 from elsd_core.model.config import ModelConfig, override_decoding
@@ -172,6 +173,7 @@ class OnnxDetector:
         max_lines: int | None = None,
         threads: int | None = None,
         refine: bool | None = None,
+        flip: bool | None = None,
     ) -> None:
         ort = import_onnxruntime()
         from elsd_core.deploy.export import decode_state
@@ -202,7 +204,7 @@ class OnnxDetector:
                     f"{path.name} was exported for input size {config.input_size} only; "
                     f"export with dynamic=True to use input_size={input_size}"
                 )
-        decode_cfg = override_decoding(config.decode, threshold, max_lines, refine)
+        decode_cfg = override_decoding(config.decode, threshold, max_lines, refine, flip)
         self.config = dataclasses.replace(config, decode=decode_cfg, input_size=input_size or config.input_size)
         state = decode_state(meta["elsd.pooling_state"]) if "elsd.pooling_state" in meta else None
         self.net = OnnxNetwork(session, json.loads(meta["elsd.outputs"]), state, config)
@@ -266,13 +268,17 @@ class OnnxDetector:
         x, sizes = self._prepare(images)
         maps = self.forward_maps(x, descriptors)
         dec = self.decode_maps(maps)
+        dec_f = None
+        if self.config.decode.flip:  # the mirrored batch
+            dec_f = self.decode_maps(self.forward_maps(np.ascontiguousarray(x[..., ::-1])))
         head = (maps["mid_logits"].shape[-1], maps["mid_logits"].shape[-2])  # (w, h)
         results, head_lines = [], []
         for b, (w, h) in enumerate(sizes):
-            valid = dec["valid"][b]
-            lines, scores = image_lines(
-                dec["lines"][b][valid], dec["scores"][b][valid], head, (w, h), images[b], self.config.decode.refine
-            )
+            lines_h, scores = dec["lines"][b][dec["valid"][b]], dec["scores"][b][dec["valid"][b]]
+            if dec_f is not None:
+                mirrored = (dec_f["lines"][b][dec_f["valid"][b]], dec_f["scores"][b][dec_f["valid"][b]])
+                lines_h, scores = fuse_with_mirror(lines_h, scores, mirrored, head[0], self.config.decode)
+            lines, scores = image_lines(lines_h, scores, head, (w, h), images[b], self.config.decode.refine)
             if descriptors:  # pooled on the clipped segments, exactly as describe() does
                 head_lines.append(rescale_segments(lines, (w, h), head))
             results.append({"lines": lines.astype(np.float32), "scores": scores.astype(np.float32)})

@@ -55,6 +55,20 @@ def test_lines_scores_descriptors_match_torch(onnx_path):
     assert set(odet.detect(images[1])) == {"lines", "scores"}
 
 
+def test_flip_matches_torch(onnx_path):
+    from elsd_core.deploy.backends.onnx import OnnxDetector
+    from elsd_core.inference.detector import Detector
+
+    tdet = Detector("random:tiny", device="cpu", flip=True, **SETTINGS)
+    odet = OnnxDetector(onnx_path, flip=True, **SETTINGS)
+    assert odet.config.decode.flip and odet.config == tdet.config
+    img = scene(100, 80, 0)
+    a, b = tdet.detect(img), odet.detect(img)
+    assert len(a["lines"]) > len(Detector("random:tiny", device="cpu", **SETTINGS).detect(img)["lines"])
+    j = _pair_up(a["lines"], b["lines"])
+    np.testing.assert_allclose(b["scores"][j], a["scores"], atol=1e-5)
+
+
 def test_other_input_size_on_dynamic_export(onnx_path):
     from elsd_core.deploy.backends.onnx import OnnxDetector
     from elsd_core.inference.detector import Detector
