@@ -34,10 +34,27 @@ def _show(value) -> str:
     return repr(value) if isinstance(value, str) else str(value)
 
 
+def _config_defaults() -> dict:
+    """The default of every model config field, by its dotted path (``decode.flip``)."""
+    import dataclasses
+
+    from elsd_core.model.config import ModelConfig
+
+    return _flatten(dataclasses.asdict(ModelConfig()))
+
+
 def settings_diff(old: dict, new: dict) -> list[str]:
     """The settings that differ, one ``"name old -> new"`` each, e.g.
-    ``"decode.threshold 0.15 -> 0.3"`` (config entries by their dotted path)."""
+    ``"decode.threshold 0.15 -> 0.3"`` (config entries by their dotted path). A config
+    field that one side does not record (a file written before the field existed) is the
+    same when the other side holds the field's default, which is how the older version
+    behaved."""
     fo, fn = _flat_settings(old), _flat_settings(new)
+    defaults = _config_defaults() if isinstance(old.get("config"), dict) and isinstance(new.get("config"), dict) else {}
+    for a, b in ((fo, fn), (fn, fo)):
+        for k in set(b) - set(a):
+            if k in defaults and b[k] == defaults[k]:
+                a[k] = b[k]
     return [
         f"{k} {_show(fo.get(k, _UNSET))} -> {_show(fn.get(k, _UNSET))}"
         for k in sorted(set(fo) | set(fn))
