@@ -4,6 +4,9 @@ optimizer state.
 
     python scripts/package_model.py runs/default-v1/best.pt elsd_core/weights/default.pt \
         --note "CPU run, 2 cores"
+
+A packaged model as the source (another decoding of shipped weights) keeps its
+provenance, with ``repackaged_from`` added.
 """
 
 from __future__ import annotations
@@ -109,6 +112,9 @@ def main() -> None:
         "global_step": state.get("global_step"),
         "best_val_sAP10": state.get("best_sap10"),
     }
+    if "state" not in blob and blob.get("provenance"):  # a packaged model, decoded anew
+        provenance = {**blob["provenance"], "repackaged_from": str(args.src)}
+        provenance["note"] = args.note or provenance.get("note", "")
     path = save_checkpoint(
         args.dst,
         model,

@@ -81,10 +81,11 @@ def test_tiny_model_config(tiny):
 
 
 def test_fast_model_is_the_tiny_network_at_448_without_the_a_contrario_test(tiny, fast):
-    """Model v8's own decoding (the default model before 2026-12-17)."""
+    """Model v8's decoding (the default model before 2026-12-17), at threshold 0.16 since
+    0.3.0 (0.14 before: about 0.7x LSD's time instead of 0.78x)."""
     c, r = fast.config, fast.config.decode.refine
     assert c.input_size == 448 and c.input_shape(640, 480) == (448, 320) and c.keep_aspect
-    assert r.enabled and r.passes == 4 and c.decode.threshold == 0.14
+    assert r.enabled and r.passes == 4 and c.decode.threshold == 0.16
     assert r.score_power == 1 and r.min_score == 0.12 and r.nfa_log_p == 0
     tiny_weights = tiny.net.state_dict()
     for name, value in fast.net.state_dict().items():

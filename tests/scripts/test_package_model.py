@@ -70,3 +70,21 @@ def test_package_sets_decoding_and_halves_weights(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert not load_model(tmp_path / "off.pt")[1].decode.refine.enabled
+
+
+def test_flip_max_lines_and_a_packaged_source_keep_its_provenance(tmp_path):
+    """``--flip`` and ``--max-lines`` reach the decoding; a packaged model as the source
+    (re-decoded) keeps its training provenance and names what it was repackaged from."""
+    config = preset("tiny", input_size=64)
+    src = save_checkpoint(
+        tmp_path / "shipped.pt", ELSD(config), config, half=True, provenance={"source": "runs/x/last.pt", "epoch": 3}
+    )
+    dst = tmp_path / "again.pt"
+    args = [sys.executable, str(SCRIPT), str(src), str(dst), "--flip", "--max-lines", "700", "--no-refine"]
+    r = subprocess.run(args, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    net, cfg, blob = load_model(dst)
+    assert cfg.decode.flip and cfg.decode.max_lines == 700 and not cfg.decode.refine.enabled
+    assert blob["provenance"] == {"source": "runs/x/last.pt", "epoch": 3, "note": "", "repackaged_from": str(src)}
+    for name, value in load_model(src)[0].state_dict().items():
+        assert torch.equal(value, net.state_dict()[name])
