@@ -86,32 +86,19 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
-    from real_images import accuracy_rows
-    from repeatability import load_photos, make_pairs, score_method
+    from _selection import detector_fn, load_selection_sets, selection_scores
 
     from elsd_core.data.registry import load_dataset
 
-    york = load_dataset("york", args.york)
-    synth = load_dataset("wireframe", args.wireframe, "test")
-    photos = load_photos([args.photos], 512)[: args.photo_limit]
-    pairs = make_pairs(photos, 1, seed=0)
+    sets = load_selection_sets(args.york, args.wireframe, args.photos, args.photo_limit)
     timing = [s.load_image() for s in load_dataset("york", args.timing)[: args.timing_images]]
     detectors = {name: variant_detector(args.model, *v) for name, v in VARIANTS.items()}
     ratios = time_ratios(detectors, timing, args.rounds)
     report = {"date": time.strftime("%Y-%m-%d %H:%M"), "sets": vars(args), "rows": []}
     for name, det in detectors.items():
-        fn = lambda img, det=det: (lambda o: (o["lines"], o["scores"]))(det.detect(img))  # noqa: E731
-        y = accuracy_rows(york, [(name, fn)], "york", bootstrap=0)[0]
-        s = accuracy_rows(synth, [(name, fn)], "wireframe", bootstrap=0)[0]
-        r = score_method(lambda img, fn=fn: (fn(img)[0], None), photos, pairs)
-        row = {
-            "decoding": name,
-            "x_lsd": ratios[name],
-            "york_sAP10": y["sAP10"],
-            "synth_sAP10": s["sAP10"],
-            "rep5": round(r["rep5"], 1),
-            "lines_per_photo": round(r["lines_per_image"], 1),
-        }
+        scores = selection_scores(name, detector_fn(det), sets)
+        row = {"decoding": name, "x_lsd": ratios[name], **scores}
+        del row["loc5"]
         print(json.dumps(row), flush=True)
         report["rows"].append(row)
     if args.json:

@@ -81,35 +81,18 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
-    from real_images import accuracy_rows, matching_rows, peer_methods
-    from repeatability import load_photos, make_pairs, score_method
+    from _selection import detector_fn, load_selection_sets, selection_scores
+    from real_images import matching_rows, peer_methods
 
-    from elsd_core.data.registry import load_dataset
     from elsd_core.inference.detector import Detector
 
-    york = load_dataset("york", args.york)
-    synth = load_dataset("wireframe", args.wireframe, "test")
-    photos = load_photos([args.photos], 512)[: args.photo_limit]
-    pairs = make_pairs(photos, 1, seed=0)
+    sets = load_selection_sets(args.york, args.wireframe, args.photos, args.photo_limit)
     report = {"date": time.strftime("%Y-%m-%d %H:%M"), "sets": vars(args), "rows": [], "matching": []}
     with tempfile.TemporaryDirectory() as tmp:
         models = variant_models(args.model, Path(tmp))
-        methods = []
-        for name, path in models.items():
-            det = Detector(path, device="cpu")
-            methods.append((label(args.model, name), det_fn(det)))
+        methods = [(label(args.model, n), detector_fn(Detector(p, device="cpu"))) for n, p in models.items()]
         for name, fn in methods + peer_methods(args.mlsd):
-            y = accuracy_rows(york, [(name, fn)], "york", bootstrap=0)[0]
-            s = accuracy_rows(synth, [(name, fn)], "wireframe", bootstrap=0)[0]
-            r = score_method(lambda img, fn=fn: (fn(img)[0], None), photos, pairs)
-            row = {
-                "method": name,
-                "york_sAP10": y["sAP10"],
-                "synth_sAP10": s["sAP10"],
-                "rep5": round(r["rep5"], 1),
-                "loc5": round(r["loc5"], 2),
-                "lines_per_photo": round(r["lines_per_image"], 1),
-            }
+            row = {"method": name, **selection_scores(name, fn, sets)}
             print(json.dumps(row), flush=True)
             report["rows"].append(row)
         if args.matching:
@@ -125,16 +108,6 @@ def main() -> None:
 def label(model: str, variant: str) -> str:
     """The row name of a variant: ``default --flip``, or the model's name for its own decoding."""
     return model if variant == "default" else f"{model} {variant.removeprefix('default ')}"
-
-
-def det_fn(det):
-    """fn(rgb) -> (lines, scores) of a Detector."""
-
-    def fn(img):
-        out = det.detect(img)
-        return out["lines"], out["scores"]
-
-    return fn
 
 
 if __name__ == "__main__":

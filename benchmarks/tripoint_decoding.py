@@ -60,33 +60,17 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
-    from real_images import accuracy_rows, matching_rows
-    from repeatability import load_photos, make_pairs, score_method
+    from _selection import detector_fn, load_selection_sets, selection_scores
+    from real_images import matching_rows
 
-    from elsd_core.data.registry import load_dataset
     from elsd_core.inference.detector import Detector
 
-    york = load_dataset("york", args.york)
-    synth = load_dataset("wireframe", args.wireframe, "test")
-    photos = load_photos([args.photos], 512)[: args.photo_limit]
-    pairs = make_pairs(photos, 1, seed=0)
+    sets = load_selection_sets(args.york, args.wireframe, args.photos, args.photo_limit)
     report = {"date": time.strftime("%Y-%m-%d %H:%M"), "sets": vars(args), "rows": [], "matching": []}
     with tempfile.TemporaryDirectory() as tmp:
         models = variant_models(args.model, args.size or [384, 448, 512], Path(tmp))
         for name, path in models:
-            det = Detector(path, device="cpu")
-            fn = lambda img, det=det: (lambda o: (o["lines"], o["scores"]))(det.detect(img))  # noqa: E731
-            y = accuracy_rows(york, [(name, fn)], "york", bootstrap=0)[0]
-            s = accuracy_rows(synth, [(name, fn)], "wireframe", bootstrap=0)[0]
-            r = score_method(lambda img, det=det: (det.detect(img)["lines"], None), photos, pairs)
-            row = {
-                "method": name,
-                "york_sAP10": y["sAP10"],
-                "synth_sAP10": s["sAP10"],
-                "rep5": round(r["rep5"], 1),
-                "loc5": round(r["loc5"], 2),
-                "lines_per_photo": round(r["lines_per_image"], 1),
-            }
+            row = {"method": name, **selection_scores(name, detector_fn(Detector(path, device="cpu")), sets)}
             print(json.dumps(row), flush=True)
             report["rows"].append(row)
         if args.matching:
