@@ -94,7 +94,8 @@ def info(
 
 
 def _config_text(cfg: dict) -> str:
-    """One line of a stored model config: preset, input, threshold, top-K, refinement."""
+    """One line of a stored model config: preset, input, threshold, top-K, refinement,
+    and the test-time flip when it is on."""
     dec = cfg.get("decode") or {}
     ref = dec.get("refine") or {}
     passes = ref.get("passes", 1)
@@ -102,7 +103,7 @@ def _config_text(cfg: dict) -> str:
     return (
         f"{cfg.get('name', '?')} input {cfg.get('input_size', '?')}, "
         f"threshold {dec.get('threshold', '?')}, max_lines {dec.get('max_lines', '?')}, "
-        f"refinement {refine}"
+        f"refinement {refine}" + (", test-time flip" if dec.get("flip") else "")
     )
 
 

@@ -253,6 +253,18 @@ def test_info_names_the_refinement_passes(runner, folder, tmp_path, fast_args):
     assert "refinement on (1 pass)" in " ".join(r.stdout.split())  # RefineConfig's default
 
 
+def test_info_names_the_flip():
+    import dataclasses
+
+    from elsd_cli.commands.info import _config_text
+    from elsd_core.model.config import DecodeConfig, preset
+
+    cfg = dataclasses.asdict(preset("tiny"))
+    assert "flip" not in _config_text(cfg)
+    cfg["decode"] = dataclasses.asdict(DecodeConfig(flip=True, max_lines=1000))
+    assert _config_text(cfg).endswith("max_lines 1000, refinement off, test-time flip")
+
+
 def test_match_pairs_that_would_share_a_group(runner, tmp_path, fast_args):
     """hloc's pair groups replace '/' by '-': (a.png, sub/b.jpg) and (a.png, sub-b.jpg)
     would be one group, so one pair would replace or skip the other; both are refused."""
