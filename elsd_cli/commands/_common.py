@@ -97,6 +97,17 @@ RefineOpt = Annotated[
         show_default=False,
     ),
 ]
+FlipOpt = Annotated[
+    bool | None,
+    typer.Option(
+        "--flip/--no-flip",
+        metavar=FLAG,
+        help="Also run the network on the image mirrored left-right and fuse both passes' "
+        "lines (test-time flip): twice the network's time; the bundled sap model has it on; "
+        "default: as the model says (off for the others).",
+        show_default=False,
+    ),
+]
 MaxLinesOpt = Annotated[int | None, typer.Option(min=1, help="Keep at most this many lines per image.")]
 WorkersOpt = Annotated[int, typer.Option(min=0, help="Image-decoding threads (0: decode in the main thread).")]
 BatchOpt = Annotated[int, typer.Option(min=1, help="Images per network forward pass.")]
@@ -359,6 +370,7 @@ def load_detector(
     backend: str = "auto",
     refine: bool | None = None,
     note: bool = True,
+    flip: bool | None = None,
 ):
     """A Detector (or an OnnxDetector for ``backend="onnxruntime"``), or a usage error
     (exit 2) with a one-line reason. ``note``: say so when the refinement is not compiled
@@ -367,15 +379,15 @@ def load_detector(
         raise usage_error(f"--input-size: must be a positive multiple of 32, got {input_size}")
     backend = resolve_backend(model, backend)
     if backend == "onnxruntime":
-        detector = _load_onnx(model, device, input_size, threshold, max_lines, refine)
+        detector = _load_onnx(model, device, input_size, threshold, max_lines, refine, flip)
     else:
-        detector = _load_torch(model, device, input_size, threshold, max_lines, backend, refine)
+        detector = _load_torch(model, device, input_size, threshold, max_lines, backend, refine, flip)
     if note and detector.config.decode.refine.enabled:
         note_first_compilation(network_loops=backend != "onnxruntime")
     return detector
 
 
-def _load_torch(model, device, input_size, threshold, max_lines, backend, refine):
+def _load_torch(model, device, input_size, threshold, max_lines, backend, refine, flip=None):
     if backend != "torch":
         raise usage_error(f"unknown backend {backend!r}; choose torch, onnxruntime or auto")
     if str(model).lower().endswith(".onnx"):
@@ -393,6 +405,7 @@ def _load_torch(model, device, input_size, threshold, max_lines, backend, refine
             threshold=threshold,
             max_lines=max_lines,
             refine=refine,
+            flip=flip,
         )
     except ParameterError as e:
         raise usage_error(parameter_message(e)) from None
@@ -413,7 +426,7 @@ def note_first_compilation(network_loops: bool = True) -> None:
         say("compiling the line refinement for this machine (about 30 s, once; later runs load it from the cache)")
 
 
-def _load_onnx(model, device, input_size, threshold, max_lines, refine=None):
+def _load_onnx(model, device, input_size, threshold, max_lines, refine=None, flip=None):
     if device not in ("auto", "cpu"):
         raise usage_error("the onnxruntime backend runs on the CPU: use --device cpu")
     if not str(model).lower().endswith(".onnx"):
@@ -421,7 +434,9 @@ def _load_onnx(model, device, input_size, threshold, max_lines, refine=None):
     try:
         from elsd_core.deploy.backends.onnx import OnnxDetector
 
-        return OnnxDetector(model, input_size=input_size, threshold=threshold, max_lines=max_lines, refine=refine)
+        return OnnxDetector(
+            model, input_size=input_size, threshold=threshold, max_lines=max_lines, refine=refine, flip=flip
+        )
     except ImportError as e:
         raise usage_error(str(e).splitlines()[0]) from None
     except (ValueError, FileNotFoundError, KeyError, OSError) as e:

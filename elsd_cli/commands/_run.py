@@ -89,6 +89,7 @@ def engine_runner(
     max_lines,
     refine,
     address,
+    flip=None,
     num_workers,
     threads_per_worker,
     gpus_per_worker,
@@ -114,6 +115,7 @@ def engine_runner(
         max_lines=max_lines,
         refine=refine,
         threads=threads,
+        flip=flip,
     )
 
     def run(detector, items, output, options, **kwargs):
@@ -179,6 +181,7 @@ def run_images(
     lines_from: Path | None = None,
     backend: str = "torch",
     refine: bool | None = None,
+    flip: bool | None = None,
     shard: str | None = None,
     engine: str = "local",
     address: str | None = None,
@@ -207,6 +210,7 @@ def run_images(
         threshold=threshold,
         max_lines=max_lines,
         refine=refine,
+        flip=flip,
         address=address,
         num_workers=num_workers,
         threads_per_worker=threads_per_worker,
@@ -220,6 +224,7 @@ def run_images(
         max_lines=max_lines,
         backend=backend,
         refine=refine,
+        flip=flip,
     )
     detector = None
     if engine != "ray":

@@ -48,6 +48,7 @@ def run_videos(
     overwrite: bool,
     every: int,
     refine: bool | None = None,
+    flip: bool | None = None,
 ) -> None:
     """Check the videos, load the model, run :func:`elsd_core.runs.video.run_video` on each,
     write the overlay video, report."""
@@ -66,7 +67,7 @@ def run_videos(
         except VideoError as e:
             raise usage_error(str(e)) from None
     _check_outputs(output, overlay_dir, overlay_video)
-    detector = load_detector(model, device, input_size, threshold, max_lines, backend, refine)
+    detector = load_detector(model, device, input_size, threshold, max_lines, backend, refine, flip=flip)
     if descriptors and not getattr(detector, "has_descriptors", True):
         raise usage_error(f"model {detector.name!r} has no descriptor branch")
 

@@ -13,6 +13,7 @@ from elsd_cli.commands._common import (
     BatchOpt,
     DeviceOpt,
     EngineOpt,
+    FlipOpt,
     GpusPerWorkerOpt,
     InputSizeOpt,
     MaxLinesOpt,
@@ -42,7 +43,7 @@ def describe(
         typer.Option(
             "--lines",
             help="Describe the lines stored in this HDF5 file (from elsd detect or another "
-            "detector) instead of detecting (then --threshold, --max-lines and --refine are refused).",
+            "detector) instead of detecting (then --threshold, --max-lines, --refine and --flip are refused).",
         ),
     ] = None,
     recursive: RecursiveOpt = False,
@@ -54,6 +55,7 @@ def describe(
     threshold: ThresholdOpt = None,
     max_lines: MaxLinesOpt = None,
     refine: RefineOpt = None,
+    flip: FlipOpt = None,
     overlay_dir: Annotated[
         Path | None,
         typer.Option(help="Write an overlay PNG per image here (named as with elsd detect)."),
@@ -88,6 +90,7 @@ def describe(
                 ("--threshold", threshold),
                 ("--max-lines", max_lines),
                 ("--refine/--no-refine", refine),
+                ("--flip/--no-flip", flip),
             )
             if value is not None
         ]
@@ -115,6 +118,7 @@ def describe(
         lines_from=lines,
         backend=backend,
         refine=refine,
+        flip=flip,
         shard=shard,
         engine=engine,
         address=address,

@@ -14,6 +14,7 @@ from elsd_cli.commands._common import (
     BatchOpt,
     DeviceOpt,
     EngineOpt,
+    FlipOpt,
     GpusPerWorkerOpt,
     InputSizeOpt,
     MaxLinesOpt,
@@ -50,6 +51,7 @@ def detect(
     threshold: ThresholdOpt = None,
     max_lines: MaxLinesOpt = None,
     refine: RefineOpt = None,
+    flip: FlipOpt = None,
     descriptors: Annotated[
         bool, typer.Option("--descriptors/--no-descriptors", metavar=FLAG, help="Also store a descriptor per line.")
     ] = False,
@@ -123,6 +125,7 @@ def detect(
             overwrite=overwrite,
             every=every,
             refine=refine,
+            flip=flip,
         )
         return
     if every != 1 or overlay_video is not None:
@@ -146,6 +149,7 @@ def detect(
         overwrite=overwrite,
         backend=backend,
         refine=refine,
+        flip=flip,
         shard=shard,
         engine=engine,
         address=address,

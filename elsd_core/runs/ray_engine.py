@@ -100,6 +100,7 @@ class DetectorSpec:
     max_lines: int | None = None
     refine: bool | None = None
     threads: int = 1
+    flip: bool | None = None
 
     def __call__(self):
         if self.backend == "onnxruntime":  # without torch (descriptors pool on one torch thread)
@@ -112,6 +113,7 @@ class DetectorSpec:
                 max_lines=self.max_lines,
                 threads=self.threads,
                 refine=self.refine,
+                flip=self.flip,
             )
         from elsd_core.threads import import_torch
 
@@ -125,6 +127,7 @@ class DetectorSpec:
             threshold=self.threshold,
             max_lines=self.max_lines,
             refine=self.refine,
+            flip=self.flip,
         )
 
 

@@ -245,6 +245,21 @@ def test_refine_option_is_recorded_and_checked(runner, folder, tmp_path, fast_ar
     assert r.exit_code == 2 and "other settings" in r.stderr and "refine" in r.stderr
 
 
+def test_flip_option_is_recorded_and_checked(runner, folder, tmp_path, fast_args):
+    out, plain = tmp_path / "flip.h5", tmp_path / "plain.h5"
+    r = run(runner, ["detect", str(folder / "a.png"), "-o", str(out), *fast_args, "--flip"])
+    assert r.exit_code == 0, r.output
+    assert run(runner, ["detect", str(folder / "a.png"), "-o", str(plain), *fast_args]).exit_code == 0
+    with h5py.File(out, "r") as f, h5py.File(plain, "r") as g:
+        assert read_file_attrs(f)["config"]["decode"]["flip"] is True
+        assert read_file_attrs(g)["config"]["decode"]["flip"] is False
+        assert not np.array_equal(read_features(f, "a.png")["scores"], read_features(g, "a.png")["scores"])
+    r = run(runner, ["detect", str(folder / "a.png"), "-o", str(out), *fast_args])
+    assert r.exit_code == 2 and "other settings" in r.stderr and "flip" in r.stderr
+    r = run(runner, ["describe", str(folder / "a.png"), "-o", str(tmp_path / "d.h5"), "--lines", str(plain), "--flip"])
+    assert r.exit_code == 2 and "--flip/--no-flip selects detected lines" in r.stderr
+
+
 # ------------------------------------------------------------------ issue #17 hardening
 
 

@@ -269,3 +269,11 @@ def test_the_driver_writes_each_batch_as_it_comes(tmp_path, monkeypatch):
     with h5py.File(out, "r") as f:
         assert image_keys(f) == keys[:4]
         assert all(read_features(f, k)["lines"].shape == (12, 2, 2) for k in keys[:4])
+
+
+def test_detector_spec_carries_the_decoding_overrides():
+    """What each Ray actor builds: the driver's --refine and --flip reach it."""
+    det = DetectorSpec(model="random:tiny", input_size=64, refine=True, flip=True)()
+    assert det.config.decode.flip and det.config.decode.refine.enabled
+    det = DetectorSpec(model="random:tiny", input_size=64)()
+    assert not det.config.decode.flip and not det.config.decode.refine.enabled
