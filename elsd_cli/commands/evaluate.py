@@ -148,6 +148,13 @@ def evaluate(
         metavar=FLAG,
         help="ELSD: gradient refinement of the lines on or off (default: as the model says).",
     ),
+    flip: bool | None = typer.Option(
+        None,
+        "--flip/--no-flip",
+        show_default=False,
+        metavar=FLAG,
+        help="ELSD detection: test-time flip on or off (default: as the model says; on for sap).",
+    ),
     limit: int = typer.Option(None, "--limit", min=1, help="Only the first N images."),
     json_out: Path = typer.Option(None, "--json", help="Write the scores to this JSON file."),
     plot_dir: Path = typer.Option(None, "--plot-dir", help="Write PR-curve PNGs here."),
@@ -178,6 +185,8 @@ def evaluate(
     _check_task_options(task, dataset, method, weights, cache, pairs)
     _check_outputs(json_out, plot_dir, cache, output_dir)
     if task is TaskName.matching:
+        if flip is not None:
+            raise fail("--flip/--no-flip applies to the detection task")
         from elsd_cli.commands.eval_matching import run_matching
 
         return run_matching(
@@ -207,7 +216,13 @@ def evaluate(
         raise fail("--output-dir keeps its predictions in OUTPUT_DIR/predictions.h5; leave out --cache")
     try:
         m = make_method(
-            method.value, model, input_size, device, refine=refine, weights=None if weights is None else str(weights)
+            method.value,
+            model,
+            input_size,
+            device,
+            refine=refine,
+            weights=None if weights is None else str(weights),
+            flip=flip,
         )
         if output_dir is not None:
             cache = _prepare_output(output_dir, dataset.value, root, m.tag, limit, sap_only)

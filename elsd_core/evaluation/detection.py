@@ -60,14 +60,14 @@ def _torch_threads() -> int:
     return int(torch.get_num_threads())
 
 
-def _no_elsd_options(name: str, model, input_size, refine) -> None:
-    if model is not None or input_size is not None or refine is not None:
-        raise EvalError(f"the model, input size and refinement options apply to the elsd method, not {name}")
+def _no_elsd_options(name: str, model, input_size, refine, flip=None) -> None:
+    if model is not None or input_size is not None or refine is not None or flip is not None:
+        raise EvalError(f"the model, input size, refinement and flip options apply to the elsd method, not {name}")
 
 
-def _baseline_method(name: str, model, input_size, device, detector, refine, weights) -> Method:
+def _baseline_method(name: str, model, input_size, device, detector, refine, weights, flip=None) -> Method:
     """OpenCV's LSD or FLD (no model options)."""
-    _no_elsd_options(name, model, input_size, refine)
+    _no_elsd_options(name, model, input_size, refine, flip)
     if weights is not None:
         raise EvalError(f"weights apply to the mlsd method, not {name}")
     import cv2
@@ -77,9 +77,9 @@ def _baseline_method(name: str, model, input_size, device, detector, refine, wei
     return Method(name, name, make_baseline(name), "cpu", int(cv2.getNumThreads()))
 
 
-def _mlsd_method(name: str, model, input_size, device, detector, refine, weights) -> Method:
+def _mlsd_method(name: str, model, input_size, device, detector, refine, weights, flip=None) -> Method:
     """M-LSD with public weights (:mod:`elsd_core.peers.mlsd`; ``weights``: a .pth or .tflite file)."""
-    _no_elsd_options(name, model, input_size, refine)
+    _no_elsd_options(name, model, input_size, refine, flip)
     if not weights:
         raise EvalError("the mlsd method needs its weights file (a .pth or .tflite M-LSD model)")
     from elsd_core.peers.mlsd import MLSD, PeerError
@@ -93,7 +93,7 @@ def _mlsd_method(name: str, model, input_size, device, detector, refine, weights
     return Method("mlsd", tag, peer.detect, "cpu", _torch_threads(), cfg.input_size)
 
 
-def _elsd_method(name: str, model, input_size, device, detector, refine, weights) -> Method:
+def _elsd_method(name: str, model, input_size, device, detector, refine, weights, flip=None) -> Method:
     """The ELSD detector (a model by name or path, or an already built ``detector``)."""
     if weights is not None:
         raise EvalError("weights apply to the mlsd method; give an ELSD model as the model")
@@ -101,7 +101,7 @@ def _elsd_method(name: str, model, input_size, device, detector, refine, weights
         from elsd_core.inference.detector import Detector, ParameterError
 
         try:
-            detector = Detector(model or "default", device=device, input_size=input_size, refine=refine)
+            detector = Detector(model or "default", device=device, input_size=input_size, refine=refine, flip=flip)
         except ParameterError:
             raise  # names the parameter (device, input_size), not the model
         except (FileNotFoundError, ValueError, KeyError) as e:
@@ -116,11 +116,13 @@ def _elsd_method(name: str, model, input_size, device, detector, refine, weights
     tag = f"elsd:{detector.name}@{size}:threshold={dec.threshold:g}"
     if dec.refine.enabled:
         tag += "+refine"
+    if dec.flip:
+        tag += "+flip"
     return Method("elsd", tag, run, str(detector.device), _torch_threads(), size)
 
 
 METHODS = {"elsd": _elsd_method, "lsd": _baseline_method, "fld": _baseline_method, "mlsd": _mlsd_method}
-"""Method name -> builder ``(name, model, input_size, device, detector, refine, weights) -> Method``."""
+"""Method name -> builder ``(name, model, input_size, device, detector, refine, weights, flip) -> Method``."""
 
 
 def make_method(
@@ -131,6 +133,7 @@ def make_method(
     detector=None,
     refine: bool | None = None,
     weights: str | None = None,
+    flip: bool | None = None,
 ) -> Method:
     """Build a :class:`Method` from :data:`METHODS`.
 
@@ -141,6 +144,7 @@ def make_method(
         device: ELSD device.
         detector: an already built ``elsd_core.inference.detector.Detector`` (for tests).
         refine: ELSD gradient refinement on/off; default: the model's setting.
+        flip: ELSD test-time flip on/off (``elsd_core.inference.flip``); default: the model's.
         weights: the M-LSD weights file (``mlsd`` only; ``detector`` may be a built
             :class:`elsd_core.peers.mlsd.MLSD` instead).
     """
@@ -148,7 +152,7 @@ def make_method(
         builder = METHODS[name]
     except KeyError:
         raise EvalError(f"unknown method {name!r}; choose from {', '.join(METHODS)}") from None
-    return builder(name, model, input_size, device, detector, refine, weights)
+    return builder(name, model, input_size, device, detector, refine, weights, flip)
 
 
 @dataclass

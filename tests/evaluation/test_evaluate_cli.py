@@ -322,3 +322,19 @@ def test_a_file_as_data_root_says_it_is_a_file(tmp_path, task):
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert res.exit_code == 2 and len(lines) == 1, res.output
     assert "is a file, not a folder" in lines[0]
+
+
+def test_flip_reaches_the_elsd_method_and_is_refused_elsewhere(dataset):
+    from elsd_core.evaluation.detection import EvalError, make_method
+
+    kw = dict(model="random:tiny", input_size=64)
+    plain, flipped = make_method("elsd", **kw), make_method("elsd", flip=True, **kw)
+    assert flipped.tag == plain.tag + "+flip"  # another cache key
+    assert make_method("elsd", model="sap").tag.endswith("+flip")
+    with pytest.raises(EvalError, match="flip options apply to the elsd method"):
+        make_method("lsd", flip=True)
+    base = ["eval", "--dataset", "synthetic", "--data-root", str(dataset), "--method", "elsd", "--model"]
+    res = runner.invoke(app, [*base, "random:tiny", "--input-size", "64", "--flip", "--sap-only", "--limit", "1"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["eval", "--task", "matching", "--dataset", "homography", "--flip"])
+    assert res.exit_code == 2 and "--flip/--no-flip applies to the detection task" in res.output
